@@ -1,0 +1,42 @@
+"""Exceptions raised by the pipeline.
+
+One small hierarchy, so callers can catch everything the pipeline raises on bad
+input with ``PipelineError`` and still tell the kinds apart:
+
+- :class:`PipelineError`: base class.
+- :class:`BvhError`: a BVH file that cannot be read; names the file, the line and the problem.
+- :class:`ParameterError`: a bad argument; names the value and what was expected.
+"""
+
+from __future__ import annotations
+
+__all__ = ["PipelineError", "BvhError", "ParameterError"]
+
+
+class PipelineError(Exception):
+    """Base class of every error the pipeline raises on bad input."""
+
+
+class ParameterError(PipelineError, ValueError):
+    """A parameter is out of range or of the wrong shape."""
+
+
+class BvhError(PipelineError, ValueError):
+    """A BVH file is malformed.
+
+    Parameters
+    ----------
+    path : str
+        The file (or a label for in-memory input).
+    line : int or None
+        1-based line number where the problem was found, ``None`` for whole-file problems.
+    message : str
+        What is wrong, with the offending value and what was expected.
+    """
+
+    def __init__(self, path: str, line: int | None, message: str) -> None:
+        self.path = str(path)
+        self.line = line
+        self.message = message
+        where = f"{self.path}:{line}" if line is not None else self.path
+        super().__init__(f"{where}: {message}")

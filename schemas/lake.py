@@ -1,0 +1,213 @@
+"""Pyarrow schemas of the Parquet lake: the single source of column names, types and nullability.
+
+Layout under the lake root ``DIR`` (one file per session, written atomically)::
+
+    DIR/sessions/<session_id>.parquet        one row per recording
+    DIR/skeletons/<skeleton_id>.parquet      one row per joint of a hierarchy
+    DIR/frames/<session_id>.parquet          one row per frame and joint
+    DIR/errors/<sha16>.parquet               one row per file that failed to ingest
+    DIR/results/<dataset>/<library_version>/<session_id>.parquet   analysis output
+
+DuckDB reads each with ``read_parquet('DIR/<dataset>/**/*.parquet')``.
+Angles are degrees, times seconds, frames 0-based MOTION rows.
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+__all__ = [
+    "SESSIONS",
+    "SKELETONS",
+    "FRAMES",
+    "ERRORS",
+    "RECOGNITIONS",
+    "RECOGNITION_SCORES",
+    "FRAME_PATHS",
+    "JOINT_DEVIATIONS",
+    "RANGE_OF_MOTION",
+    "FEEDBACK",
+    "DATASETS",
+    "RESULT_DATASETS",
+]
+
+_ts = pa.timestamp("us", tz="UTC")
+
+
+def _schema(*fields: pa.Field, doc: str) -> pa.Schema:
+    return pa.schema(list(fields), metadata={"doc": doc})
+
+
+SESSIONS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),  # first 16 hex digits of sha256
+    pa.field("source_path", pa.string(), nullable=False),
+    pa.field("sha256", pa.string(), nullable=False),
+    pa.field("n_frames", pa.int32(), nullable=False),
+    pa.field("frame_time", pa.float64(), nullable=False),  # seconds per frame
+    pa.field("fps", pa.float64(), nullable=False),
+    pa.field("duration_s", pa.float64(), nullable=False),
+    pa.field("n_joints", pa.int32(), nullable=False),  # ROOT + JOINT entries, not End Sites
+    pa.field("n_channels", pa.int32(), nullable=False),
+    pa.field("skeleton_id", pa.string(), nullable=False),
+    pa.field("n_bytes", pa.int64(), nullable=False),
+    pa.field("patient_id", pa.string()),  # from the inbox path; NULL for plain ingests
+    pa.field("recorded_on", pa.date32()),
+    pa.field("prescribed_exercise", pa.string()),
+    pa.field("notes", pa.string()),
+    pa.field("ingested_at", _ts, nullable=False),
+    doc="one row per ingested BVH file",
+)
+
+SKELETONS = _schema(
+    pa.field("skeleton_id", pa.string(), nullable=False),
+    pa.field("joint_index", pa.int32(), nullable=False),  # order in HIERARCHY, 0 = first root
+    pa.field("joint", pa.string(), nullable=False),
+    pa.field("parent_index", pa.int32(), nullable=False),  # -1 for a root
+    pa.field("offset_x", pa.float64(), nullable=False),
+    pa.field("offset_y", pa.float64(), nullable=False),
+    pa.field("offset_z", pa.float64(), nullable=False),
+    pa.field("channels", pa.string(), nullable=False),  # space-separated, as written
+    pa.field("channel_start", pa.int32(), nullable=False),
+    pa.field("rotation_order", pa.string(), nullable=False),  # e.g. "ZYX"; "" when none
+    pa.field("end_site_x", pa.float64()),
+    pa.field("end_site_y", pa.float64()),
+    pa.field("end_site_z", pa.float64()),
+    doc="one row per joint of a skeleton hierarchy",
+)
+
+FRAMES = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("frame", pa.int32(), nullable=False),
+    pa.field("joint_index", pa.int32(), nullable=False),
+    pa.field("joint", pa.string(), nullable=False),
+    pa.field("rot_x", pa.float64()),  # degrees about X as written; NULL where no such channel
+    pa.field("rot_y", pa.float64()),
+    pa.field("rot_z", pa.float64()),
+    pa.field("qw", pa.float64(), nullable=False),
+    pa.field("qx", pa.float64(), nullable=False),
+    pa.field("qy", pa.float64(), nullable=False),
+    pa.field("qz", pa.float64(), nullable=False),
+    pa.field("pos_x", pa.float64()),  # NULL where the joint has no position channels
+    pa.field("pos_y", pa.float64()),
+    pa.field("pos_z", pa.float64()),
+    doc="one row per frame and joint",
+)
+
+ERRORS = _schema(
+    pa.field("source_path", pa.string(), nullable=False),
+    pa.field("sha256", pa.string()),  # NULL when the file could not be read at all
+    pa.field("error", pa.string(), nullable=False),
+    pa.field("seen_at", _ts, nullable=False),
+    doc="one row per file that failed to ingest",
+)
+
+# ---------------------------------------------------------------- analysis results
+
+RECOGNITIONS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("exercise", pa.string()),  # NULL when no template matches
+    pa.field("best_candidate", pa.string()),  # best-scoring template even when rejected
+    pa.field("score", pa.float64()),
+    pa.field("margin", pa.float64()),  # best score minus runner-up
+    pa.field("coverage", pa.float64()),  # share of the template the path covers in order
+    pa.field("confident_share", pa.float64()),
+    pa.field("cost_per_frame", pa.float64()),  # degrees
+    pa.field("start_frame", pa.int32()),
+    pa.field("end_frame", pa.int32()),
+    pa.field("reason", pa.string()),  # why rejected, or "accepted"
+    pa.field("model", pa.string(), nullable=False),  # "default" or "paper"
+    pa.field("decided_at", _ts, nullable=False),
+    doc="one row per session and library version",
+)
+
+RECOGNITION_SCORES = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("exercise", pa.string(), nullable=False),
+    pa.field("score", pa.float64()),
+    pa.field("coverage", pa.float64()),
+    pa.field("confident_share", pa.float64()),
+    pa.field("path_share", pa.float64()),  # share of session frames whose path is in this template
+    pa.field("cost_per_frame", pa.float64()),
+    doc="one row per session, library version and candidate exercise",
+)
+
+FRAME_PATHS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("frame", pa.int32(), nullable=False),
+    pa.field("time_s", pa.float64(), nullable=False),
+    pa.field("exercise", pa.string()),
+    pa.field("template_frame", pa.int32()),  # Viterbi (hindsight) path
+    pa.field("filtered_template_frame", pa.int32()),  # forward-filter argmax
+    pa.field("dtw_template_frame", pa.int32()),  # classic DTW baseline
+    pa.field("confidence", pa.float64()),  # 1 / variance of the state index
+    pa.field("max_probability", pa.float64()),
+    pa.field("difference", pa.float64()),  # D at (template_frame, frame), degrees
+    pa.field("unsure", pa.bool_(), nullable=False),
+    doc="one row per session frame",
+)
+
+JOINT_DEVIATIONS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("frame", pa.int32(), nullable=False),
+    pa.field("template_frame", pa.int32(), nullable=False),
+    pa.field("joint", pa.string(), nullable=False),
+    pa.field("anatomical", pa.string()),  # e.g. "left elbow"; NULL when unmapped
+    pa.field("dx", pa.float64()),  # session minus template, degrees about X (wrapped to [-180, 180))
+    pa.field("dy", pa.float64()),
+    pa.field("dz", pa.float64()),
+    pa.field("angle_deg", pa.float64(), nullable=False),  # quaternion geodesic angle
+    pa.field("flexion_deg", pa.float64()),  # hinge joints: session minus template flexion
+    pa.field("unsure", pa.bool_(), nullable=False),
+    doc="one row per matched frame and compared joint",
+)
+
+RANGE_OF_MOTION = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("exercise", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),  # repetition / aligned segment, 0-based
+    pa.field("frame_start", pa.int32(), nullable=False),
+    pa.field("frame_end", pa.int32(), nullable=False),
+    pa.field("joint", pa.string(), nullable=False),
+    pa.field("anatomical", pa.string()),
+    pa.field("measure", pa.string(), nullable=False),  # "flexion" or "rotation"
+    pa.field("template_range_deg", pa.float64(), nullable=False),
+    pa.field("session_range_deg", pa.float64(), nullable=False),
+    pa.field("template_peak_deg", pa.float64()),
+    pa.field("session_peak_deg", pa.float64()),
+    pa.field("deficit_deg", pa.float64(), nullable=False),  # template minus session range (>0: too little)
+    doc="one row per session, aligned segment and key joint",
+)
+
+FEEDBACK = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("frame_start", pa.int32(), nullable=False),
+    pa.field("frame_end", pa.int32(), nullable=False),
+    pa.field("joint", pa.string(), nullable=False),  # anatomical name
+    pa.field("skeleton_joint", pa.string()),
+    pa.field("degrees", pa.float64(), nullable=False),
+    pa.field("text", pa.string(), nullable=False),
+    pa.field("kind", pa.string(), nullable=False),  # "range" or "pose"
+    doc="one row per corrective message",
+)
+
+DATASETS: dict[str, pa.Schema] = {
+    "sessions": SESSIONS,
+    "skeletons": SKELETONS,
+    "frames": FRAMES,
+    "errors": ERRORS,
+}
+
+RESULT_DATASETS: dict[str, pa.Schema] = {
+    "recognitions": RECOGNITIONS,
+    "recognition_scores": RECOGNITION_SCORES,
+    "frame_paths": FRAME_PATHS,
+    "joint_deviations": JOINT_DEVIATIONS,
+    "range_of_motion": RANGE_OF_MOTION,
+    "feedback": FEEDBACK,
+}
