@@ -1,0 +1,34 @@
+# Virtual Trainer. `make run` and `make test` each set up .venv on first use.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.DEFAULT_GOAL := help
+.PHONY: help run test bench lint clean demo
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./data (made on first use)
+	$(BIN)/vtrainer demo --run
+
+test: $(STAMP) ## set up, then run the test suite
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP) ## benchmarks against the peers (installs the bench extras)
+	$(BIN)/python -m pip install -q -e '.[dev,bench]'
+	$(BIN)/python benchmarks/bench_parse.py
+	$(BIN)/python benchmarks/bench_align.py
+
+lint: $(STAMP) ## ruff
+	$(BIN)/ruff check pipeline flows schemas warehouse tests benchmarks
+
+clean: ## remove the virtualenv and generated data
+	rm -rf $(VENV) data .pytest_cache

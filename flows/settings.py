@@ -1,0 +1,42 @@
+"""Configuration: one settings object, read from ``VTRAINER_*`` environment variables.
+
+Every command-line flag that names a path or a knob defaults to the field here, so
+``VTRAINER_LAKE=/srv/lake vtrainer nightly`` and ``vtrainer nightly --lake /srv/lake`` agree.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+__all__ = ["Settings", "get_settings"]
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="VTRAINER_", extra="ignore")
+
+    data_dir: Path = Field(Path("data"), description="Root of the default inbox, templates, lake and warehouse.")
+    inbox: Path | None = Field(None, description="Folder of new recordings: <inbox>/<patient_id>/<YYYY-MM-DD>[_<anything>].bvh.")
+    templates: Path | None = Field(None, description="Template library: one <exercise>.bvh per exercise, optional <exercise>.toml sidecar.")
+    lake: Path | None = Field(None, description="Parquet lake root (a local path; see README for object storage).")
+    warehouse: Path | None = Field(None, description="DuckDB warehouse file.")
+    reports: Path | None = Field(None, description="Folder for HTML reports.")
+    workers: int = Field(2, ge=1, description="Dask worker processes on the local cluster.")
+    dask_address: str | None = Field(None, description="Address of an existing Dask scheduler (tcp://host:8786) to use instead of a local cluster.")
+    max_bytes: int = Field(512 * 1024 * 1024, gt=0, description="BVH files larger than this are refused before they are read.")
+    file_mode: int = Field(0o660, description="Permission bits of lake and warehouse files (owner and group only by default).")
+    dir_mode: int = Field(0o770, description="Permission bits of lake and warehouse folders.")
+
+    def path(self, name: str) -> Path:
+        """The configured path ``name`` (inbox, templates, lake, warehouse, reports) or its default."""
+        value = getattr(self, name)
+        if value is not None:
+            return Path(value)
+        default = {"inbox": "inbox", "templates": "templates", "lake": "lake", "warehouse": "clinic.duckdb", "reports": "reports"}[name]
+        return self.data_dir / default
+
+
+def get_settings() -> Settings:
+    return Settings()

@@ -1,0 +1,322 @@
+"""The Parquet lake: write ingested recordings and analysis results, read them back.
+
+Public API
+----------
+- :func:`ingest_file` : parse one BVH file and store it (sessions, skeletons, frames) or its error.
+- :func:`read_motion` : rebuild a :class:`~pipeline.bvh.Motion` from the lake.
+- :func:`session_exists`, :func:`list_sessions` : what the lake holds.
+- :func:`write_table_atomic` : the one writer every dataset goes through.
+- :func:`result_path` : where an analysis result of a session lives.
+- :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
+
+Every file is written to a temporary name in its final folder and renamed into place
+(``os.replace`` is atomic on POSIX), so a killed run never leaves a partial file. A session
+is committed when its ``sessions/<session_id>.parquet`` row exists: frames and skeleton are
+written first, the sessions row last, so a rerun after a crash redoes exactly the sessions
+that did not finish. Re-ingesting identical bytes is a no-op (the session id is their hash).
+Files are created with mode ``file_mode`` (default 0o660) and folders with ``dir_mode``
+(default 0o770): patient data is readable by owner and group only.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import os
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
+from pipeline.errors import BvhError, ParameterError
+from schemas import lake as schema
+
+__all__ = [
+    "IngestResult",
+    "FILE_MODE",
+    "DIR_MODE",
+    "ingest_file",
+    "read_motion",
+    "read_session",
+    "session_exists",
+    "list_sessions",
+    "write_table_atomic",
+    "result_path",
+    "validate_session_id",
+]
+
+FILE_MODE = 0o660
+DIR_MODE = 0o770
+_SESSION_ID = re.compile(r"^[0-9a-f]{16}$")
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """Outcome of ingesting one file (the JSON line ``vtrainer ingest --json`` prints)."""
+
+    path: str
+    status: str  # "ok" or "failed"
+    session_id: str | None = None
+    n_frames: int | None = None
+    n_joints: int | None = None
+    error: str | None = None
+    new: bool = False  # False when the session was already in the lake
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        return d
+
+
+def validate_session_id(session_id: str) -> str:
+    """Return ``session_id`` if it is 16 lowercase hex digits, else raise ``ParameterError``."""
+    if not isinstance(session_id, str) or not _SESSION_ID.match(session_id):
+        raise ParameterError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
+    return session_id
+
+
+def _mkdir(path: Path, dir_mode: int) -> None:
+    if not path.is_dir():
+        path.mkdir(parents=True, exist_ok=True)
+        try:
+            os.chmod(path, dir_mode)
+        except OSError:
+            pass
+
+
+def write_table_atomic(
+    table: pa.Table,
+    path: str | os.PathLike,
+    *,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> Path:
+    """Write ``table`` to ``path`` as Parquet via a temporary file and an atomic rename."""
+    path = Path(path)
+    _mkdir(path.parent, dir_mode)
+    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        os.chmod(tmp, file_mode)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def result_path(lake: str | os.PathLike, dataset: str, library_version: str, session_id: str) -> Path:
+    """Path of one session's analysis result ``dataset`` for ``library_version``."""
+    if dataset not in schema.RESULT_DATASETS:
+        raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
+    if not re.fullmatch(r"[0-9a-zA-Z_.-]{1,64}", library_version or ""):
+        raise ParameterError(f"library_version={library_version!r}, must be 1-64 of [0-9a-zA-Z_.-]")
+    return Path(lake) / "results" / dataset / library_version / f"{validate_session_id(session_id)}.parquet"
+
+
+def session_exists(lake: str | os.PathLike, session_id: str) -> bool:
+    return (Path(lake) / "sessions" / f"{validate_session_id(session_id)}.parquet").is_file()
+
+
+def list_sessions(lake: str | os.PathLike) -> list[str]:
+    """Session ids committed to the lake, sorted."""
+    d = Path(lake) / "sessions"
+    if not d.is_dir():
+        return []
+    return sorted(p.stem for p in d.glob("*.parquet") if _SESSION_ID.match(p.stem))
+
+
+# ------------------------------------------------------------------------- tables
+
+
+def _skeleton_table(skeleton: Skeleton) -> pa.Table:
+    js = skeleton.joints
+    end = [j.end_sites[0] if j.end_sites else (None, None, None) for j in js]
+    cols = {
+        "skeleton_id": [skeleton.skeleton_id] * len(js),
+        "joint_index": list(range(len(js))),
+        "joint": [j.name for j in js],
+        "parent_index": [j.parent for j in js],
+        "offset_x": [j.offset[0] for j in js],
+        "offset_y": [j.offset[1] for j in js],
+        "offset_z": [j.offset[2] for j in js],
+        "channels": [" ".join(j.channels) for j in js],
+        "channel_start": [j.channel_start for j in js],
+        "rotation_order": [j.rotation_order for j in js],
+        "end_site_x": [e[0] for e in end],
+        "end_site_y": [e[1] for e in end],
+        "end_site_z": [e[2] for e in end],
+    }
+    return pa.table(cols, schema=schema.SKELETONS)
+
+
+def _frames_table(motion: Motion) -> pa.Table:
+    n_f, n_j = motion.n_frames, motion.n_joints
+    euler = motion.euler_xyz().reshape(n_f * n_j, 3)
+    quat = motion.quaternions().reshape(n_f * n_j, 4)  # scalar-last
+    pos = np.stack([motion.positions(j) for j in range(n_j)], axis=1).reshape(n_f * n_j, 3)
+    names = np.array(motion.skeleton.names, dtype=object)
+
+    def col(a: np.ndarray) -> pa.Array:
+        return pa.array(a, mask=np.isnan(a), type=pa.float64())
+
+    cols = {
+        "session_id": pa.array(np.full(n_f * n_j, motion.session_id, dtype=object), pa.string()),
+        "frame": pa.array(np.repeat(np.arange(n_f, dtype=np.int32), n_j)),
+        "joint_index": pa.array(np.tile(np.arange(n_j, dtype=np.int32), n_f)),
+        "joint": pa.array(np.tile(names, n_f), pa.string()),
+        "rot_x": col(euler[:, 0]),
+        "rot_y": col(euler[:, 1]),
+        "rot_z": col(euler[:, 2]),
+        "qw": pa.array(quat[:, 3]),
+        "qx": pa.array(quat[:, 0]),
+        "qy": pa.array(quat[:, 1]),
+        "qz": pa.array(quat[:, 2]),
+        "pos_x": col(pos[:, 0]),
+        "pos_y": col(pos[:, 1]),
+        "pos_z": col(pos[:, 2]),
+    }
+    return pa.table(cols, schema=schema.FRAMES)
+
+
+def _session_table(motion: Motion, n_bytes: int, meta: dict) -> pa.Table:
+    row = {
+        "session_id": motion.session_id,
+        "source_path": motion.source,
+        "sha256": motion.sha256,
+        "n_frames": motion.n_frames,
+        "frame_time": motion.frame_time,
+        "fps": motion.fps,
+        "duration_s": motion.n_frames * motion.frame_time,
+        "n_joints": motion.n_joints,
+        "n_channels": motion.skeleton.n_channels,
+        "skeleton_id": motion.skeleton.skeleton_id,
+        "n_bytes": n_bytes,
+        "patient_id": meta.get("patient_id"),
+        "recorded_on": meta.get("recorded_on"),
+        "prescribed_exercise": meta.get("prescribed_exercise"),
+        "notes": meta.get("notes"),
+        "ingested_at": dt.datetime.now(dt.UTC),
+    }
+    return pa.Table.from_pylist([row], schema=schema.SESSIONS)
+
+
+def write_error(
+    lake: str | os.PathLike,
+    source_path: str,
+    error: str,
+    *,
+    sha256: str | None = None,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> Path:
+    """Record one failed input in ``errors/`` (keyed by content hash, or path when unreadable)."""
+    key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
+    row = {"source_path": source_path, "sha256": sha256, "error": error, "seen_at": dt.datetime.now(dt.UTC)}
+    table = pa.Table.from_pylist([row], schema=schema.ERRORS)
+    return write_table_atomic(table, Path(lake) / "errors" / f"{key}.parquet", file_mode=file_mode, dir_mode=dir_mode)
+
+
+def ingest_file(
+    path: str | os.PathLike,
+    lake: str | os.PathLike,
+    *,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    meta: dict | None = None,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> IngestResult:
+    """Parse ``path`` and store it in ``lake``; never raises for a bad file.
+
+    Parameters
+    ----------
+    path : path
+        A BVH file.
+    lake : path
+        Lake root folder (created if absent).
+    meta : dict, optional
+        Extra session columns: ``patient_id``, ``recorded_on`` (date), ``prescribed_exercise``,
+        ``notes``.
+
+    Returns
+    -------
+    IngestResult
+        ``status="failed"`` with the error text (also written to ``errors/``) for a bad file.
+    """
+    path = str(path)
+    lake = Path(lake)
+    kw = dict(file_mode=file_mode, dir_mode=dir_mode)
+    try:
+        data = Path(path).read_bytes() if os.path.getsize(path) <= max_bytes else None
+    except OSError as exc:
+        msg = str(BvhError(path, None, f"cannot read file: {exc.strerror or exc}"))
+        write_error(lake, path, msg, **kw)
+        return IngestResult(path=path, status="failed", error=msg)
+    sha = hashlib.sha256(data).hexdigest() if data is not None else None
+    try:
+        if data is None:
+            motion = read_bvh(path, max_bytes=max_bytes)  # raises the size error
+        else:
+            motion = read_bvh(data, label=path, max_bytes=max_bytes)
+    except BvhError as exc:
+        write_error(lake, path, str(exc), sha256=sha, **kw)
+        return IngestResult(path=path, status="failed", error=str(exc))
+    sid = motion.session_id
+    result = IngestResult(path=path, status="ok", session_id=sid, n_frames=motion.n_frames, n_joints=motion.n_joints)
+    if session_exists(lake, sid):
+        return result
+    skel_path = lake / "skeletons" / f"{motion.skeleton.skeleton_id}.parquet"
+    if not skel_path.is_file():
+        write_table_atomic(_skeleton_table(motion.skeleton), skel_path, **kw)
+    write_table_atomic(_frames_table(motion), lake / "frames" / f"{sid}.parquet", **kw)
+    write_table_atomic(_session_table(motion, len(data), meta or {}), lake / "sessions" / f"{sid}.parquet", **kw)
+    return IngestResult(**{**asdict(result), "new": True})
+
+
+# -------------------------------------------------------------------------- reading
+
+
+def read_session(lake: str | os.PathLike, session_id: str) -> dict:
+    """The sessions row of ``session_id`` as a dict."""
+    p = Path(lake) / "sessions" / f"{validate_session_id(session_id)}.parquet"
+    if not p.is_file():
+        raise ParameterError(f"session_id={session_id!r} is not in the lake at {lake}")
+    return pq.read_table(p).to_pylist()[0]
+
+
+def read_motion(lake: str | os.PathLike, session_id: str) -> Motion:
+    """Rebuild the :class:`Motion` of ``session_id`` from ``sessions``, ``skeletons`` and ``frames``.
+
+    The values equal the file's exactly (they are stored as parsed, float64).
+    """
+    lake = Path(lake)
+    sess = read_session(lake, session_id)
+    sk = pq.read_table(lake / "skeletons" / f"{sess['skeleton_id']}.parquet").to_pylist()
+    sk.sort(key=lambda r: r["joint_index"])
+    joints = []
+    for r in sk:
+        end = () if r["end_site_x"] is None else ((r["end_site_x"], r["end_site_y"], r["end_site_z"]),)
+        joints.append(
+            Joint(
+                name=r["joint"],
+                parent=r["parent_index"],
+                offset=(r["offset_x"], r["offset_y"], r["offset_z"]),
+                channels=tuple(r["channels"].split()),
+                channel_start=r["channel_start"],
+                end_sites=end,
+            )
+        )
+    skeleton = Skeleton(tuple(joints))
+    frames = pq.read_table(lake / "frames" / f"{session_id}.parquet").sort_by([("frame", "ascending"), ("joint_index", "ascending")])
+    n_f, n_j = sess["n_frames"], len(joints)
+    cols = {c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64).reshape(n_f, n_j) for c in ("rot_x", "rot_y", "rot_z", "pos_x", "pos_y", "pos_z")}
+    values = np.empty((n_f, skeleton.n_channels))
+    for j, joint in enumerate(joints):
+        for k, ch in enumerate(joint.channels):
+            kind = "rot" if ch.endswith("rotation") else "pos"
+            values[:, joint.channel_start + k] = cols[f"{kind}_{ch[0].lower()}"][:, j]
+    values.setflags(write=False)
+    return Motion(skeleton=skeleton, frame_time=sess["frame_time"], values=values, source=sess["source_path"], sha256=sess["sha256"])

@@ -1,0 +1,50 @@
+"""Shared fixtures: the real BVH set in ../shared (skipped with a reason when absent) and a seeded RNG."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_BVH = REPO.parent / "shared" / "data" / "bvh"
+NO_SHARED = f"real BVH set not found at {SHARED_BVH} (../shared is not part of a fresh clone)"
+
+
+def manifest_rows() -> list[dict]:
+    """Rows of ../shared/data/bvh/MANIFEST.md: path, frames, frame_time, joints."""
+    manifest = SHARED_BVH / "MANIFEST.md"
+    if not manifest.is_file():
+        return []
+    rows = []
+    for line in manifest.read_text().splitlines():
+        m = re.match(r"^\| `([^`]+\.bvh)` \|", line)
+        if not m:
+            continue
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        rows.append(
+            {"path": m.group(1), "frames": int(cells[4]), "frame_time": float(cells[5]), "joints": int(cells[6])}
+        )
+    return rows
+
+
+def real_file(rel: str) -> Path:
+    """Path of a real take, skipping the test with a clear reason when ../shared is absent."""
+    p = SHARED_BVH / rel
+    if not p.is_file():
+        pytest.skip(NO_SHARED if not SHARED_BVH.is_dir() else f"{rel} missing from {SHARED_BVH}")
+    return p
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261213)
+
+
+@pytest.fixture
+def shared_bvh() -> Path:
+    if not SHARED_BVH.is_dir():
+        pytest.skip(NO_SHARED)
+    return SHARED_BVH
