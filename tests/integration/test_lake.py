@@ -65,7 +65,7 @@ def test_mixed_batch_stores_every_good_file_and_reports_json(tmp_path, capsys):
     assert set(out[0]) == {"path", "status", "session_id", "n_frames", "n_joints", "error"}
     assert len(list_sessions(lake)) == 2
     errors = duckdb.connect().execute(f"select source_path, error from read_parquet('{lake}/errors/**/*.parquet') order by 1").fetchall()
-    assert [os.path.basename(e[0]) for e in errors] == ["c.BVH", "d.bvh"]
+    assert sorted(os.path.basename(e[0]) for e in errors) == ["c.BVH", "d.bvh"]
     assert str(good1) in {o["path"] for o in out} and str(good2) in {o["path"] for o in out}
 
 
