@@ -1,0 +1,603 @@
+"""Integration tests of the warehouse: a fabricated Parquet lake loaded into DuckDB.
+
+The lake is written with pyarrow using exactly ``schemas.lake``; expectations are
+computed from those files with pandas, independently of DuckDB.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import duckdb
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from flows.cli import main
+from schemas import lake
+from schemas.warehouse import WAREHOUSE_TABLES, duckdb_type, table_columns
+from warehouse import (
+    LoadError,
+    QueryError,
+    ReadOnlyError,
+    WarehouseNotFoundError,
+    connect_readonly,
+    init_warehouse,
+    load_batch,
+    load_errors,
+    progress,
+    run_sql,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+LIB1, LIB2 = "2024.1", "2024.2"
+VIEWS = ("patient_progress", "range_of_motion_progress")
+KEY_JOINTS = {  # exercise -> (skeleton joint, anatomical name, measure)
+    "elbow_flexion": [("LeftForeArm", "left elbow", "flexion"), ("RightForeArm", "right elbow", "flexion")],
+    "squat": [("LeftLeg", "left knee", "flexion"), ("RightLeg", "right knee", "flexion")],
+}
+OTHER_JOINTS = [("Hips", None), ("Spine", "spine")]
+T0 = dt.datetime(2025, 1, 1, 3, 0, tzinfo=dt.UTC)
+
+
+# ------------------------------------------------------------------ the fabricated lake
+
+
+def _sid(name: str) -> str:
+    return hashlib.sha256(name.encode()).hexdigest()[:16]
+
+
+def _this_monday() -> dt.date:
+    today = duckdb.sql("SELECT current_date").fetchall()[0][0]  # the clock DuckDB's SQL uses
+    return today - dt.timedelta(days=today.weekday())
+
+
+def _write(root: Path, folder: str, name: str, rows: list[dict], schema: pa.Schema) -> Path:
+    path = root / folder / f"{name}.parquet"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.Table.from_pylist(rows, schema=schema)
+    assert table.schema.equals(schema)
+    tmp = path.with_suffix(".tmp")
+    pq.write_table(table, tmp)
+    tmp.replace(path)
+    return path
+
+
+def write_session(root: Path, spec: dict) -> None:
+    """Write one session's ingest row and, unless ``spec['analysed']`` is False, its results."""
+    sid, n = spec["session_id"], spec["n_frames"]
+    _write(root, "sessions", sid, [{
+        "session_id": sid,
+        "source_path": f"inbox/{spec['patient_id'] or 'plain'}/{sid}.bvh",
+        "sha256": sid + "0" * 48,
+        "n_frames": n,
+        "frame_time": 1 / 30,
+        "fps": 30.0,
+        "duration_s": n / 30,
+        "n_joints": 4,
+        "n_channels": 15,
+        "skeleton_id": "s" * 64,
+        "n_bytes": 1000 + n,
+        "patient_id": spec["patient_id"],
+        "recorded_on": spec["recorded_on"],
+        "prescribed_exercise": spec["prescribed"],
+        "notes": spec.get("notes"),
+        "ingested_at": T0,
+    }], lake.SESSIONS)
+    if not spec.get("analysed", True):
+        return
+    write_results(root, spec, spec.get("library_version", LIB1))
+
+
+def write_results(root: Path, spec: dict, version: str) -> None:
+    sid, n, ex = spec["session_id"], spec["n_frames"], spec["exercise"]
+    rng = np.random.default_rng(int(sid, 16) % 2**32 + spec.get("seed", 0))
+    res = f"results/{{}}/{version}"
+    cand = ex or spec["prescribed"]
+    _write(root, res.format("recognitions"), sid, [{
+        "session_id": sid, "library_version": version, "exercise": ex,
+        "best_candidate": cand, "score": float(rng.uniform(0, 1)), "margin": 0.2,
+        "coverage": float(rng.uniform(0.5, 1)), "confident_share": 0.8,
+        "cost_per_frame": 12.0, "start_frame": 0, "end_frame": n - 1,
+        "reason": "accepted" if ex else "coverage below 0.5", "model": "default",
+        "decided_at": spec.get("decided_at", T0),
+    }], lake.RECOGNITIONS)
+    _write(root, res.format("recognition_scores"), sid, [
+        {"session_id": sid, "library_version": version, "exercise": e, "score": float(rng.uniform()),
+         "coverage": 0.5, "confident_share": 0.5, "path_share": 0.5, "cost_per_frame": 10.0}
+        for e in KEY_JOINTS
+    ], lake.RECOGNITION_SCORES)
+    unsure = rng.uniform(size=n) < 0.25
+    confidence = rng.uniform(0.1, 5, size=n)
+    confidence[0] = math.inf  # a frame with zero state variance
+    _write(root, res.format("frame_paths"), sid, [
+        {"session_id": sid, "library_version": version, "frame": f, "time_s": f / 30,
+         "exercise": ex, "template_frame": f // 2, "filtered_template_frame": f // 2,
+         "dtw_template_frame": f // 2, "confidence": float(confidence[f]),
+         "max_probability": 0.5, "difference": float(rng.uniform(0, 30)),
+         "unsure": bool(unsure[f])}
+        for f in range(n)
+    ], lake.FRAME_PATHS)
+    joints = [(j, a) for j, a, _ in KEY_JOINTS.get(cand, [])] + OTHER_JOINTS
+    _write(root, res.format("joint_deviations"), sid, [
+        {"session_id": sid, "library_version": version, "frame": f, "template_frame": f // 2,
+         "joint": j, "anatomical": a, "dx": 1.0, "dy": None, "dz": -1.0,
+         "angle_deg": float(rng.uniform(0, 40)), "flexion_deg": None, "unsure": bool(unsure[f])}
+        for f in range(n) for j, a in joints
+    ], lake.JOINT_DEVIATIONS)
+    if ex is None:
+        return  # nothing to measure or say: no ROM or feedback files at all
+    rom = []
+    for seg in range(spec["n_segments"]):
+        for k, (j, a, m) in enumerate(KEY_JOINTS[ex]):
+            session_range = spec["rom"] + 5 * k + float(rng.uniform(-2, 2))
+            rom.append({
+                "session_id": sid, "library_version": version, "exercise": ex, "segment": seg,
+                "frame_start": seg * 10, "frame_end": seg * 10 + 9, "joint": j, "anatomical": a,
+                "measure": m, "template_range_deg": 90.0 + 5 * k, "session_range_deg": session_range,
+                "template_peak_deg": 95.0, "session_peak_deg": session_range + 5,
+                "deficit_deg": 90.0 + 5 * k - session_range,
+            })
+    _write(root, res.format("range_of_motion"), sid, rom, lake.RANGE_OF_MOTION)
+    _write(root, res.format("feedback"), sid, [
+        {"session_id": sid, "library_version": version, "frame_start": 10 * i, "frame_end": 10 * i + 9,
+         "joint": KEY_JOINTS[ex][0][1], "skeleton_joint": KEY_JOINTS[ex][0][0],
+         "degrees": 10.0 + i, "text": f"Bend your {KEY_JOINTS[ex][0][1]} {10 + i} degrees more", "kind": "range"}
+        for i in range(spec["n_feedback"])
+    ], lake.FEEDBACK)
+
+
+def _specs() -> list[dict]:
+    monday = _this_monday()
+    w = [monday - dt.timedelta(days=14), monday - dt.timedelta(days=7), monday]
+    rows = [
+        # patient, recorded_on, prescribed, recognised, rom, segments, messages
+        ("P001", w[0] + dt.timedelta(days=1), "elbow_flexion", "elbow_flexion", 60.0, 2, 2),
+        ("P001", w[1] + dt.timedelta(days=2), "elbow_flexion", "elbow_flexion", 66.0, 3, 1),
+        ("P001", w[1] + dt.timedelta(days=4), "elbow_flexion", "elbow_flexion", 70.0, 2, 1),
+        ("P001", w[2], "elbow_flexion", "elbow_flexion", 78.0, 2, 0),
+        ("P001", w[2], "elbow_flexion", None, None, 0, 0),  # rejected this week
+        ("P002", w[0] + dt.timedelta(days=3), "squat", "squat", 85.0, 2, 1),
+        ("P002", w[1] + dt.timedelta(days=3), "squat", "squat", 75.0, 2, 3),
+        ("P002", w[2], "squat", "squat", 0, 0, 0),  # recorded this week, not analysed yet
+        (None, None, None, "squat", 50.0, 1, 1),  # a plain ingest, no patient
+    ]
+    specs = []
+    for i, (patient, day, prescribed, ex, rom, n_seg, n_fb) in enumerate(rows):
+        specs.append({
+            "session_id": _sid(f"session-{i}"), "patient_id": patient, "recorded_on": day,
+            "prescribed": prescribed, "exercise": ex, "rom": rom, "n_segments": n_seg,
+            "n_feedback": n_fb, "n_frames": 12 + 3 * i, "analysed": i != 7,
+            "decided_at": T0 + dt.timedelta(hours=i),
+        })
+    return specs
+
+
+@pytest.fixture
+def lake_root(tmp_path) -> Path:
+    root = tmp_path / "lake"
+    specs = _specs()
+    for spec in specs:
+        write_session(root, spec)
+    _write(root, "errors", "e1", [{"source_path": "inbox/P001/broken.bvh", "sha256": "ab" * 32,
+                                    "error": "line 3: expected ROOT", "seen_at": T0}], lake.ERRORS)
+    _write(root, "errors", "e2", [{"source_path": "inbox/P002/empty.bvh", "sha256": None,
+                                    "error": "cannot read file", "seen_at": T0}], lake.ERRORS)
+    (root / "specs").mkdir()
+    return root
+
+
+@pytest.fixture
+def specs() -> list[dict]:
+    return _specs()
+
+
+@pytest.fixture
+def ids(specs) -> list[str]:
+    return [s["session_id"] for s in specs]
+
+
+@pytest.fixture
+def loaded(tmp_path, lake_root, ids) -> Path:
+    path = tmp_path / "wh" / "clinic.duckdb"
+    load_batch(path, lake_root, ids, library_version=LIB1)
+    return path
+
+
+def snapshot(path: Path) -> dict[str, pd.DataFrame]:
+    """Every table and view, rows sorted, as DataFrames."""
+    con = connect_readonly(path)
+    try:
+        return {t: con.sql(f"SELECT * FROM {t} ORDER BY ALL").df() for t in (*WAREHOUSE_TABLES, *VIEWS)}
+    finally:
+        con.close()
+
+
+def assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for t in a:
+        pd.testing.assert_frame_equal(a[t], b[t], obj=t)
+
+
+def read_lake(root: Path, dataset: str, version: str = LIB1) -> pd.DataFrame:
+    folder = root / ("sessions" if dataset == "sessions" else f"results/{dataset}/{version}")
+    files = sorted(folder.glob("*.parquet"))
+    return pd.concat([pq.read_table(f).to_pandas() for f in files], ignore_index=True)
+
+
+# ------------------------------------------------------------------ schema twin
+
+
+def test_warehouse_schema_is_the_lake_schema_in_duckdb(tmp_path, loaded):
+    # duckdb_type agrees with DuckDB's own reading of Parquet written with each lake schema
+    for table in WAREHOUSE_TABLES:
+        schema = __import__("schemas.warehouse", fromlist=["TABLE_SOURCES"]).TABLE_SOURCES[table]
+        f = tmp_path / f"empty_{table}.parquet"
+        pq.write_table(schema.empty_table(), f)
+        described = duckdb.sql(f"DESCRIBE SELECT * FROM read_parquet('{f}')").fetchall()
+        assert [(r[0], r[1]) for r in described] == [(c.name, c.type) for c in table_columns(table)]
+    # and the hand-written DDL agrees with schemas.warehouse, nullability included
+    con = connect_readonly(loaded)
+    try:
+        for table, columns in WAREHOUSE_TABLES.items():
+            got = con.execute(
+                "SELECT column_name, data_type, is_nullable = 'YES' FROM information_schema.columns "
+                "WHERE table_name = ? ORDER BY ordinal_position", [table]).fetchall()
+            assert got[: len(columns)] == [tuple(c) for c in columns], table
+    finally:
+        con.close()
+
+
+def test_duckdb_type_rejects_unknown_types():
+    with pytest.raises(TypeError, match="no DuckDB twin"):
+        duckdb_type(pa.list_(pa.int32()))
+
+
+# ------------------------------------------------------------------ loading
+
+
+def test_row_counts_match_the_lake(loaded, lake_root, specs):
+    counts = run_sql(loaded, "SELECT "
+                     + ", ".join(f"(SELECT count(*) FROM {t}) AS {t}" for t in WAREHOUSE_TABLES))
+    for table in WAREHOUSE_TABLES:
+        if table == "sessions":
+            expected = len(specs)
+        elif table == "ingest_errors":
+            expected = 2
+        else:
+            expected = len(read_lake(lake_root, table))
+        assert counts.loc[0, table] == expected, table
+    assert counts.loc[0, "recognitions"] == len(specs) - 1  # one session not analysed
+
+
+def _same(a, b) -> bool:
+    return (pd.isna(a) and pd.isna(b)) or a == b
+
+
+def test_patient_progress_matches_pandas(loaded, lake_root, specs):
+    got = run_sql(loaded, "SELECT * FROM patient_progress ORDER BY session_id").set_index("session_id")
+    assert len(got) == len(specs) and got.index.is_unique
+
+    sessions = read_lake(lake_root, "sessions").set_index("session_id")
+    rec = read_lake(lake_root, "recognitions").set_index("session_id")
+    paths = read_lake(lake_root, "frame_paths")
+    dev = read_lake(lake_root, "joint_deviations")
+    rom = read_lake(lake_root, "range_of_motion")
+    fb = read_lake(lake_root, "feedback")
+    for sid, row in got.iterrows():
+        s = sessions.loc[sid]
+        assert _same(row["patient_id"], s["patient_id"])
+        assert row["n_frames"] == s["n_frames"]
+        if pd.isna(s["recorded_on"]):
+            assert pd.isna(row["week"])
+        else:
+            day = s["recorded_on"]
+            assert row["recorded_on"].date() == day
+            assert row["week"].date() == day - dt.timedelta(days=day.weekday())
+            assert row["week"].date().weekday() == 0
+        if sid not in rec.index:
+            assert pd.isna(row["exercise"]) and pd.isna(row["coverage"]) and row["n_feedback"] == 0
+            continue
+        r = rec.loc[sid]
+        assert _same(row["exercise"], r["exercise"])
+        assert row["coverage"] == pytest.approx(r["coverage"])
+        p = paths[paths.session_id == sid]
+        conf = p.confidence[np.isfinite(p.confidence)]
+        assert row["mean_confidence"] == pytest.approx(conf.mean())
+        assert row["unsure_share"] == pytest.approx(p.unsure.mean())
+        d = dev[(dev.session_id == sid) & ~dev.unsure]
+        assert row["mean_deviation_deg"] == pytest.approx(d.angle_deg.mean())
+        assert row["n_feedback"] == (fb.session_id == sid).sum()
+        ro = rom[(rom.session_id == sid) & (rom.exercise == r["exercise"])]
+        if ro.empty:
+            assert pd.isna(row["mean_session_range_deg"]) and pd.isna(row["mean_deficit_deg"])
+        else:
+            per_joint = ro.groupby("joint")[["session_range_deg", "template_range_deg", "deficit_deg"]].mean()
+            assert row["mean_session_range_deg"] == pytest.approx(per_joint.session_range_deg.mean())
+            assert row["mean_template_range_deg"] == pytest.approx(per_joint.template_range_deg.mean())
+            assert row["mean_deficit_deg"] == pytest.approx(per_joint.deficit_deg.mean())
+            assert row["n_repetitions"] == ro.segment.nunique()
+            assert row["n_key_joints"] == ro.joint.nunique()
+
+
+def test_range_of_motion_progress_per_joint(loaded, lake_root):
+    got = run_sql(loaded, "SELECT * FROM range_of_motion_progress ORDER BY session_id, anatomical")
+    rom = read_lake(lake_root, "range_of_motion")
+    expected = (rom.groupby(["session_id", "anatomical"])[["session_range_deg", "template_range_deg", "deficit_deg"]]
+                .mean().reset_index().sort_values(["session_id", "anatomical"], ignore_index=True))
+    assert len(got) == len(expected)
+    for col in ("session_range_deg", "template_range_deg", "deficit_deg"):
+        np.testing.assert_allclose(got[col], expected[col])
+    assert list(got.session_id) == list(expected.session_id)
+    assert {"patient_id", "exercise", "recorded_on", "anatomical"} <= set(got.columns)
+
+
+def test_loading_twice_changes_nothing(loaded, lake_root, ids):
+    before = snapshot(loaded)
+    result = load_batch(loaded, lake_root, ids, library_version=LIB1)
+    assert_same(before, snapshot(loaded))
+    assert len(result.analysed) == len(ids) - 1 and len(result.not_analysed) == 1
+    assert result.kept_newer == () and result.n_errors == 2
+
+
+def test_reload_replaces_only_that_session(loaded, lake_root, specs):
+    before = snapshot(loaded)
+    spec = dict(specs[1], n_frames=40, rom=71.0, n_segments=4, n_feedback=5, seed=7)
+    write_session(lake_root, spec)
+    sid = spec["session_id"]
+    load_batch(loaded, lake_root, [sid], library_version=LIB1)
+    after = snapshot(loaded)
+    for table in WAREHOUSE_TABLES:
+        if table == "ingest_errors":
+            continue
+        old, new = before[table], after[table]
+        pd.testing.assert_frame_equal(old[old.session_id != sid].reset_index(drop=True),
+                                      new[new.session_id != sid].reset_index(drop=True), obj=table)
+        if table in ("sessions", "recognitions"):
+            assert (new.session_id == sid).sum() == 1
+        else:
+            lake_rows = read_lake(lake_root, table)
+            assert (new.session_id == sid).sum() == (lake_rows.session_id == sid).sum(), table
+    assert after["sessions"].set_index("session_id").loc[sid, "n_frames"] == 40
+    assert (after["frame_paths"].session_id == sid).sum() == 40
+
+
+def test_newer_library_version_replaces_the_recognition(loaded, lake_root, specs):
+    spec = dict(specs[2], exercise="squat", rom=40.0, decided_at=T0 + dt.timedelta(days=30), seed=3)
+    sid = spec["session_id"]
+    write_results(lake_root, spec, LIB2)
+    result = load_batch(loaded, lake_root, [sid], library_version=LIB2)
+    assert result.analysed == (sid,)
+    rec = run_sql(loaded, "SELECT library_version, exercise FROM recognitions WHERE session_id = ?", [sid])
+    assert rec.to_dict("records") == [{"library_version": LIB2, "exercise": "squat"}]
+    versions = run_sql(loaded, "SELECT DISTINCT library_version FROM frame_paths WHERE session_id = $s "
+                               "UNION SELECT DISTINCT library_version FROM range_of_motion WHERE session_id = $s",
+                       {"s": sid})
+    assert versions.library_version.tolist() == [LIB2]  # no table mixes two analyses
+    assert progress(loaded, "P001", exercise="squat").session_id.tolist() == [sid]
+
+    # the older version, loaded again, does not take over
+    before = snapshot(loaded)
+    result = load_batch(loaded, lake_root, [sid], library_version=LIB1)
+    assert result.kept_newer == (sid,) and result.analysed == ()
+    assert_same(before, snapshot(loaded))
+
+
+def test_ingest_errors_upsert_by_source_and_sha(loaded, lake_root):
+    later = T0 + dt.timedelta(days=1)
+    _write(lake_root, "errors", "e3", [{"source_path": "inbox/P002/empty.bvh", "sha256": None,
+                                        "error": "still unreadable", "seen_at": later}], lake.ERRORS)
+    assert load_errors(loaded, lake_root) == 2
+    assert load_errors(loaded, lake_root) == 2
+    got = run_sql(loaded, "SELECT error, seen_at FROM ingest_errors WHERE sha256 IS NULL")
+    assert got.error.tolist() == ["still unreadable"]
+    assert got.seen_at[0] == pd.Timestamp(later)
+
+
+def test_bad_session_ids_are_rejected(tmp_path, lake_root, ids):
+    path = tmp_path / "clinic.duckdb"
+    for bad in ["../x", "a'; DROP TABLE sessions; --", ids[0].upper(), ids[0] + "\n", ids[0][:15], 12345]:
+        with pytest.raises(ValueError, match=re.escape(repr(bad))):
+            load_batch(path, lake_root, [ids[0], bad], library_version=LIB1)
+    with pytest.raises(ValueError, match=r"library_version='\.\./x'"):
+        load_batch(path, lake_root, ids, library_version="../x")
+    assert not path.exists()  # rejected before anything was opened
+
+
+def test_lake_inconsistencies_change_nothing(loaded, lake_root, ids):
+    before = snapshot(loaded)
+    with pytest.raises(LoadError, match="has no file"):
+        load_batch(loaded, lake_root, [ids[0], "0123456789abcdef"], library_version=LIB1)
+    # a file named for one session holding another's rows
+    src = lake_root / f"results/feedback/{LIB1}/{ids[0]}.parquet"
+    src.write_bytes((lake_root / f"results/feedback/{LIB1}/{ids[1]}.parquet").read_bytes())
+    with pytest.raises(LoadError, match=f"session_id='{ids[1]}'"):
+        load_batch(loaded, lake_root, ids[:2], library_version=LIB1)
+    assert_same(before, snapshot(loaded))
+
+
+def test_file_permissions(tmp_path, lake_root, ids):
+    path = tmp_path / "new" / "dir" / "clinic.duckdb"
+    init_warehouse(path)
+    assert path.stat().st_mode & 0o777 == 0o660
+    assert (tmp_path / "new").stat().st_mode & 0o777 == 0o770
+    assert (tmp_path / "new" / "dir").stat().st_mode & 0o777 == 0o770
+    init_warehouse(path)  # idempotent
+    load_batch(path, lake_root, ids, library_version=LIB1)
+    assert path.stat().st_mode & 0o777 == 0o660
+
+    other = tmp_path / "private.duckdb"
+    load_batch(other, lake_root, ids[:1], library_version=LIB1, mode=0o600)
+    assert other.stat().st_mode & 0o777 == 0o600
+
+
+# ------------------------------------------------------------------ reading
+
+
+def test_readonly_connection_refuses_changes(loaded):
+    con = connect_readonly(loaded)
+    try:
+        for sql in ["INSERT INTO sessions (session_id) VALUES ('x')", "DROP TABLE sessions",
+                    "DELETE FROM feedback"]:
+            with pytest.raises(duckdb.Error, match="read-only"):
+                con.execute(sql)
+    finally:
+        con.close()
+    with pytest.raises(ReadOnlyError, match="read-only"):
+        run_sql(loaded, "DROP TABLE sessions")
+    with pytest.raises(ReadOnlyError, match="read-only"):
+        run_sql(loaded, "INSERT INTO ingest_errors VALUES ('x', NULL, 'e', now())")
+    with pytest.raises(ReadOnlyError, match="only the warehouse"):
+        run_sql(loaded, f"COPY sessions TO '{loaded.parent / 'leak.csv'}'")
+    assert not (loaded.parent / "leak.csv").exists()
+    with pytest.raises(QueryError, match="no_such_table"):
+        run_sql(loaded, "SELECT * FROM no_such_table")
+    assert run_sql(loaded, "SELECT count(*) AS n FROM sessions").n[0] == 9
+
+
+def test_missing_warehouse_is_a_clear_error(tmp_path):
+    with pytest.raises(WarehouseNotFoundError, match="does not exist"):
+        connect_readonly(tmp_path / "nope.duckdb")
+
+
+def test_progress_is_parameterised(loaded):
+    df = progress(loaded, "P001")
+    assert len(df) == 5 and (df.patient_id == "P001").all()
+    assert df.recorded_on.is_monotonic_increasing
+    assert progress(loaded, "P001' OR '1'='1").empty
+    assert len(progress(loaded, "P001", exercise="elbow_flexion")) == 4
+
+
+# ------------------------------------------------------------------ CLI
+
+
+def test_cli_sql(loaded, capsys, monkeypatch):
+    monkeypatch.delenv("VTRAINER_WAREHOUSE", raising=False)
+    assert main(["sql", "SELECT patient_id, count(*) AS n FROM sessions WHERE patient_id IS NOT NULL "
+                 "GROUP BY ALL ORDER BY 1", "--warehouse", str(loaded)]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"P001\s+5", out) and re.search(r"P002\s+3", out) and "(2 rows)" in out
+
+    monkeypatch.setenv("VTRAINER_WAREHOUSE", str(loaded))
+    assert main(["sql", "SELECT patient_id, recorded_on FROM sessions WHERE patient_id = 'P002' "
+                 "ORDER BY recorded_on LIMIT 1", "--format", "csv"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "patient_id,recorded_on" and re.fullmatch(r"P002,\d{4}-\d\d-\d\d", lines[1])
+
+    assert main(["sql", "SELECT session_id, exercise FROM recognitions ORDER BY session_id LIMIT 2",
+                 "--format", "json"]) == 0
+    import json
+    records = json.loads(capsys.readouterr().out)
+    assert len(records) == 2 and set(records[0]) == {"session_id", "exercise"}
+
+
+def test_cli_errors_are_one_line(tmp_path, loaded, capsys):
+    assert main(["sql", "SELECT 1", "--warehouse", str(tmp_path / "missing.duckdb")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "does not exist" in err and err.count("\n") == 1
+    assert main(["sql", "SELEC nonsense", "--warehouse", str(loaded)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "Traceback" not in err and err.count("\n") == 1
+    assert main(["sql", "DROP TABLE sessions", "--warehouse", str(loaded)]) == 1
+    assert "read-only" in capsys.readouterr().err
+    assert main(["progress", "P001", "--warehouse", str(tmp_path / "missing.duckdb")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["progress", "P404", "--warehouse", str(loaded)]) == 1
+    assert "no sessions for patient 'P404'" in capsys.readouterr().err
+
+
+def test_cli_progress_week_by_week(loaded, specs, capsys):
+    assert main(["progress", "P001", "--warehouse", str(loaded)]) == 0
+    out = capsys.readouterr().out
+    monday = _this_monday()
+    weeks = [str(monday - dt.timedelta(days=d)) for d in (14, 7, 0)]
+    assert out.startswith("Patient P001: 5 sessions")
+    assert "elbow_flexion" in out and "not recognised: 1 session(s): " + specs[4]["session_id"] in out
+    lines = [ln for ln in out.splitlines() if ln.lstrip()[:10] in weeks]
+    assert [ln.split()[0] for ln in lines] == weeks
+    assert [ln.split()[1] for ln in lines] == ["1", "2", "1"]  # sessions per week
+    assert lines[0].split()[-1] == "+0.0" and lines[-1].split()[-1].startswith("+")
+
+    assert main(["progress", "P002", "--warehouse", str(loaded), "--exercise", "squat"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("Patient P002: 2 sessions") and "squat" in out
+
+
+# ------------------------------------------------------------------ docs
+
+
+def _doc_examples() -> dict[str, str]:
+    text = (REPO / "docs" / "warehouse.md").read_text()
+    blocks = re.findall(r"```sql\n(.*?)```", text, flags=re.S)
+    return {re.match(r"-- example: (\S+)", b).group(1): b for b in blocks if b.startswith("-- example:")}
+
+
+def test_doc_examples_return_what_they_claim(loaded, specs):
+    examples = _doc_examples()
+    assert {"patient-progress", "unrecognised-this-week", "rom-improved"} <= set(examples)
+    results = {name: run_sql(loaded, sql, date_as_object=True) for name, sql in examples.items()}
+
+    p = results["patient-progress"]
+    expected = sorted((s["recorded_on"], s["session_id"]) for s in specs
+                      if s["patient_id"] == "P001" and s["exercise"] == "elbow_flexion")
+    assert list(zip(p.recorded_on, p.session_id, strict=True)) == expected
+    assert p.rom_deg.is_monotonic_increasing  # fabricated: P001's elbow improves
+
+    u = results["unrecognised-this-week"]
+    assert sorted(u.session_id) == sorted([specs[4]["session_id"], specs[7]["session_id"]])
+    assert dict(zip(u.session_id, u.reason, strict=True)) == {
+        specs[4]["session_id"]: "coverage below 0.5", specs[7]["session_id"]: "not analysed yet"}
+
+    r = results["rom-improved"]
+    assert r[["patient_id", "exercise"]].values.tolist() == [["P001", "elbow_flexion"]]
+    assert r.gain_deg[0] > 10  # 60 -> 78 degrees on average over the two key joints
+
+    assert len(results["ingest-errors"]) == 2
+    assert len(results["latest-feedback"]) == 0  # P001's latest session is the rejected one
+
+
+# ------------------------------------------------------------------ crash safety
+
+
+def _load_in_subprocess(path, root, ids, env_extra=None) -> subprocess.Popen:
+    code = ("import sys; from warehouse.loader import load_batch; "
+            "load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(','), library_version=sys.argv[4])")
+    env = {**os.environ, **(env_extra or {}), "PYTHONPATH": str(REPO)}
+    return subprocess.Popen([sys.executable, "-c", code, str(path), str(root), ",".join(ids), LIB1],
+                            cwd=REPO, env=env)
+
+
+def test_killed_load_rolls_back_and_rerun_equals_clean_run(tmp_path, loaded, lake_root, specs, ids):
+    before = snapshot(loaded)
+    # the lake changes (a re-ingest with new content), then the load is killed mid-transaction
+    write_session(lake_root, dict(specs[0], n_frames=50, rom=64.0, seed=11))
+    marker = tmp_path / "inside-transaction"
+    proc = _load_in_subprocess(loaded, lake_root, ids, {"VTRAINER_TEST_PAUSE_AFTER_DELETE": str(marker)})
+    try:
+        deadline = time.monotonic() + 60
+        while not marker.exists():
+            assert proc.poll() is None, "loader exited before reaching the hook"
+            assert time.monotonic() < deadline, "loader never reached the hook"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert_same(before, snapshot(loaded))  # the half-done batch was rolled back
+
+    load_batch(loaded, lake_root, ids, library_version=LIB1)
+    clean = tmp_path / "clean.duckdb"
+    load_batch(clean, lake_root, ids, library_version=LIB1)
+    assert_same(snapshot(clean), snapshot(loaded))
+    assert snapshot(loaded)["sessions"].set_index("session_id").loc[ids[0], "n_frames"] == 50

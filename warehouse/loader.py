@@ -1,0 +1,475 @@
+"""Load the Parquet lake into the DuckDB warehouse: the single writer.
+
+Public API
+----------
+init_warehouse(path, *, mode=0o660, dir_mode=0o770) -> Path
+    create the warehouse file (and missing parent folders) and apply the DDL in
+    ``warehouse/sql/`` idempotently.
+load_batch(path, lake_root, session_ids, *, library_version, mode=0o660) -> LoadResult
+    load a batch of sessions and their analysis in one transaction; idempotent.
+load_errors(path, lake_root, *, mode=0o660) -> int
+    upsert the lake's ingest errors, keyed by (source_path, sha256).
+validate_session_id(session_id) -> str
+validate_library_version(library_version) -> str
+check_schema(con)
+    raise :class:`SchemaMismatchError` when a warehouse disagrees with ``schemas.warehouse``.
+LoadResult
+    what one batch did.
+WarehouseError, LoadError, SchemaMismatchError
+    the errors this package raises (``ValueError`` for bad ids).
+
+Batches
+-------
+One connection, one transaction. For each session of the batch the loader replaces its
+``sessions`` row, then, when ``results/recognitions/<library_version>/<id>.parquet``
+exists and that analysis is at least as new as the one in the warehouse ("newer" =
+later ``decided_at``, then the greater ``library_version``; reloading the warehouse's own
+version always replaces it), deletes the session's rows from every result table and
+inserts them again from exactly that session's files. A session whose warehouse analysis
+is newer keeps it. Ingest errors are upserted in the same transaction. A process killed
+mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
+transaction back), so a rerun ends equal to a clean run.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
+
+__all__ = [
+    "DDL_FILES",
+    "LoadError",
+    "LoadResult",
+    "SchemaMismatchError",
+    "WarehouseError",
+    "check_schema",
+    "init_warehouse",
+    "load_batch",
+    "load_errors",
+    "validate_library_version",
+    "validate_session_id",
+]
+
+#: DDL applied, in this order, every time the writer opens the warehouse
+DDL_FILES = ("tables.sql", "views.sql")
+
+#: test hook: when set to a file path, the loader creates that file after deleting the
+#: batch's rows and then sleeps, so a test can kill it inside the transaction
+_PAUSE_HOOK_ENV = "VTRAINER_TEST_PAUSE_AFTER_DELETE"
+
+_SESSION_ID = re.compile(r"[0-9a-f]{16}")
+_LIBRARY_VERSION = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,127}")
+_GLOB_CHARS = frozenset("*?[]{}")
+
+
+class WarehouseError(Exception):
+    """Base class of the warehouse's errors."""
+
+
+class LoadError(WarehouseError):
+    """The lake holds something the warehouse cannot load (nothing was changed)."""
+
+
+class SchemaMismatchError(WarehouseError):
+    """The warehouse's tables disagree with ``schemas.warehouse``."""
+
+
+@dataclass(frozen=True)
+class LoadResult:
+    """What one :func:`load_batch` did.
+
+    Attributes
+    ----------
+    sessions : tuple of str
+        session ids whose ``sessions`` row was (re)loaded: the whole batch.
+    analysed : tuple of str
+        sessions whose analysis at ``library_version`` replaced their result rows.
+    not_analysed : tuple of str
+        sessions with no recognition file at ``library_version``.
+    kept_newer : tuple of str
+        sessions whose warehouse analysis is newer than ``library_version``'s, left as is.
+    n_errors : int
+        rows in ``ingest_errors`` after the batch.
+    """
+
+    sessions: tuple[str, ...]
+    analysed: tuple[str, ...]
+    not_analysed: tuple[str, ...]
+    kept_newer: tuple[str, ...]
+    n_errors: int
+
+
+# ------------------------------------------------------------------ validation
+
+
+def validate_session_id(session_id: object) -> str:
+    """Return ``session_id`` when it is 16 lowercase hex digits, else raise ``ValueError``."""
+    if not isinstance(session_id, str) or not _SESSION_ID.fullmatch(session_id):
+        raise ValueError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
+    return session_id
+
+
+def validate_library_version(library_version: object) -> str:
+    """Return ``library_version`` when it is safe as one path component, else raise."""
+    if not isinstance(library_version, str) or not _LIBRARY_VERSION.fullmatch(library_version):
+        raise ValueError(
+            f"library_version={library_version!r}, must be 1-128 characters of "
+            "letters, digits and ._+- starting with a letter or digit"
+        )
+    return library_version
+
+
+def _validate_lake_root(lake_root: str | os.PathLike[str]) -> Path:
+    root = Path(lake_root)
+    bad = _GLOB_CHARS.intersection(str(root))
+    if bad:
+        raise ValueError(f"lake_root={str(root)!r} contains glob characters {sorted(bad)}")
+    if not root.is_dir():
+        raise ValueError(f"lake_root={str(root)!r} is not a folder")
+    return root
+
+
+# ------------------------------------------------------------------ opening
+
+
+def _ddl() -> Iterator[tuple[str, str]]:
+    folder = resources.files("warehouse") / "sql"
+    for name in DDL_FILES:
+        yield name, (folder / name).read_text(encoding="utf-8")
+
+
+def _make_dirs(folder: Path, dir_mode: int) -> None:
+    missing = []
+    while not folder.exists():
+        missing.append(folder)
+        folder = folder.parent
+    for d in reversed(missing):
+        d.mkdir(exist_ok=True)
+        os.chmod(d, dir_mode)  # mkdir's mode is filtered by the umask; chmod is not
+
+
+def check_schema(con) -> None:
+    """Raise :class:`SchemaMismatchError` when a table lacks a column or types differ.
+
+    Extra warehouse columns are allowed; every column of ``schemas.warehouse`` must exist
+    with the same DuckDB type and nullability.
+    """
+    rows = con.execute(
+        "SELECT table_name, column_name, data_type, is_nullable = 'YES' "
+        "FROM information_schema.columns WHERE table_schema = 'main'"
+    ).fetchall()
+    found = {(t, c): (ty, nullable) for t, c, ty, nullable in rows}
+    problems = []
+    for table, columns in WAREHOUSE_TABLES.items():
+        for col in columns:
+            got = found.get((table, col.name))
+            if got is None:
+                problems.append(f"{table}.{col.name} is missing")
+            elif got != (col.type, col.nullable):
+                problems.append(
+                    f"{table}.{col.name} is {got[0]} nullable={got[1]}, "
+                    f"expected {col.type} nullable={col.nullable}"
+                )
+    if problems:
+        raise SchemaMismatchError(
+            "warehouse disagrees with schemas/lake.py: " + "; ".join(problems)
+            + " (rebuild the warehouse from the lake)"
+        )
+
+
+@contextmanager
+def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
+    """The single writer's connection, with the DDL applied and the schema checked."""
+    import duckdb
+
+    path = Path(path)
+    _make_dirs(path.parent, dir_mode)
+    created = not path.exists()
+    try:
+        con = duckdb.connect(str(path))
+    except duckdb.IOException as exc:
+        raise WarehouseError(f"cannot open warehouse {str(path)!r} for writing: {exc}") from exc
+    try:
+        if created:
+            os.chmod(path, mode)  # a new file holds only DuckDB's header so far
+        for name, sql in _ddl():
+            try:
+                con.execute(sql)
+            except duckdb.Error as exc:
+                raise WarehouseError(f"applying warehouse/sql/{name} failed: {exc}") from exc
+        check_schema(con)
+        yield con
+    finally:
+        con.close()
+
+
+def init_warehouse(
+    path: str | os.PathLike[str], *, mode: int = 0o660, dir_mode: int = 0o770
+) -> Path:
+    """Create the warehouse (when absent) and apply its DDL; safe to call again.
+
+    Parameters
+    ----------
+    path : path-like
+        the DuckDB file, e.g. ``data/clinic.duckdb``.
+    mode : int
+        permission bits given to the file when this call creates it.
+    dir_mode : int
+        permission bits given to parent folders this call creates.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    with _writer(path, mode=mode, dir_mode=dir_mode):
+        pass
+    return Path(path)
+
+
+# ------------------------------------------------------------------ loading
+
+
+def _quoted(names: Iterable[str]) -> str:
+    return ", ".join('"' + n.replace('"', '""') + '"' for n in names)
+
+
+def _columns(table: str) -> str:
+    return _quoted(c.name for c in WAREHOUSE_TABLES[table])
+
+
+def _read(files_param: str = "$files") -> str:
+    return f"read_parquet({files_param}, union_by_name = true)"
+
+
+def _check_files(con, table: str, files: list[str], library_version: str | None) -> None:
+    """Raise LoadError when a file holds rows of another session or library version."""
+    version_check = (
+        "OR library_version IS DISTINCT FROM $version" if library_version is not None else ""
+    )
+    params: dict[str, object] = {"files": files}
+    if library_version is not None:
+        params["version"] = library_version
+    bad = con.execute(
+        f"""
+        SELECT filename, session_id{", library_version" if library_version else ""}
+        FROM read_parquet($files, union_by_name = true, filename = true)
+        WHERE session_id IS DISTINCT FROM parse_filename(filename, true) {version_check}
+        LIMIT 1
+        """,
+        params,
+    ).fetchall()  # fetch to the end: duckdb 2 keeps a half-read result open
+    if bad:
+        bad = bad[0]
+        raise LoadError(
+            f"{table}: file {bad[0]!r} holds a row of session_id={bad[1]!r}"
+            + (f", library_version={bad[2]!r}" if library_version else "")
+            + ", expected the session its name gives"
+            + (f" and library_version={library_version!r}" if library_version else "")
+        )
+
+
+def _delete_rows(con, table: str, session_ids: list[str]) -> None:
+    con.execute(
+        f"DELETE FROM {table} WHERE session_id IN (SELECT unnest($ids))", {"ids": session_ids}
+    )
+
+
+def _insert_rows(con, table: str, files: list[str]) -> None:
+    if files:
+        cols = _columns(table)
+        con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM {_read()}", {"files": files})
+
+
+def _upsert_errors(con, lake_root: Path) -> int:
+    files = sorted(str(p) for p in (lake_root / "errors").glob("*.parquet"))
+    if files:
+        cols = _columns("ingest_errors")
+        # one row per (source_path, sha256): the latest error seen, in the lake or already here
+        con.execute(
+            f"""
+            CREATE OR REPLACE TEMP TABLE _errors AS
+            WITH
+            seen AS (
+                SELECT {cols} FROM ingest_errors
+                UNION ALL
+                SELECT {cols} FROM {_read()}
+            ),
+            latest AS (
+                SELECT source_path, sha256, max({{'seen_at': seen_at, 'error': error}}) AS last
+                FROM seen
+                GROUP BY source_path, sha256
+            )
+            SELECT source_path, sha256, last.error AS error, last.seen_at AS seen_at
+            FROM latest
+            """,
+            {"files": files},
+        )
+        con.execute("DELETE FROM ingest_errors")
+        con.execute(f"INSERT INTO ingest_errors ({cols}) SELECT {cols} FROM _errors")
+        con.execute("DROP TABLE _errors")
+    return con.execute("SELECT count(*) FROM ingest_errors").fetchall()[0][0]
+
+
+def _pause_hook() -> None:
+    marker = os.environ.get(_PAUSE_HOOK_ENV)
+    if marker:
+        Path(marker).write_text(str(os.getpid()))
+        time.sleep(600)
+
+
+def _current_analyses(con, rec_files: list[str], library_version: str) -> tuple[set, set]:
+    """Split sessions with a recognition file into (replace, keep newer)."""
+    if not rec_files:
+        return set(), set()
+    rows = con.execute(
+        f"""
+        SELECT
+            i.session_id,
+            c.session_id IS NULL                                    -- first analysis
+            OR c.library_version = i.library_version                -- same version again
+            OR i.decided_at > c.decided_at                          -- newer decision
+            OR (i.decided_at = c.decided_at AND i.library_version > c.library_version)
+                AS replace
+        FROM {_read()} AS i
+        LEFT JOIN recognitions AS c USING (session_id)
+        """,
+        {"files": rec_files},
+    ).fetchall()
+    counts: dict[str, int] = {}
+    for sid, _ in rows:
+        counts[sid] = counts.get(sid, 0) + 1
+    many = sorted(s for s, n in counts.items() if n != 1)
+    if many:
+        raise LoadError(
+            f"recognitions at library_version={library_version!r} hold {counts[many[0]]} rows "
+            f"for session_id={many[0]!r}, expected 1"
+        )
+    return {s for s, r in rows if r}, {s for s, r in rows if not r}
+
+
+def load_batch(
+    path: str | os.PathLike[str],
+    lake_root: str | os.PathLike[str],
+    session_ids: Iterable[str],
+    *,
+    library_version: str,
+    mode: int = 0o660,
+) -> LoadResult:
+    """Load sessions and their analysis at one library version, in one transaction.
+
+    Parameters
+    ----------
+    path : path-like
+        the warehouse; created with permission bits ``mode`` when absent.
+    lake_root : path-like
+        the lake folder holding ``sessions/``, ``errors/`` and ``results/``.
+    session_ids : iterable of str
+        16 lowercase hex digits each; every one must have ``sessions/<id>.parquet``.
+    library_version : str
+        the template library version whose ``results/<dataset>/<library_version>/``
+        files to load.
+
+    Returns
+    -------
+    LoadResult
+
+    Raises
+    ------
+    ValueError
+        a session id, the library version or the lake root is malformed.
+    LoadError
+        a session has no sessions file, or a file holds rows of another session or
+        version; nothing was changed.
+    WarehouseError
+        the warehouse cannot be opened for writing (e.g. another process holds it).
+    """
+    import duckdb
+
+    ids = list(dict.fromkeys(validate_session_id(s) for s in session_ids))
+    library_version = validate_library_version(library_version)
+    root = _validate_lake_root(lake_root)
+
+    session_files = [root / "sessions" / f"{s}.parquet" for s in ids]
+    missing = [s for s, f in zip(ids, session_files, strict=True) if not f.is_file()]
+    if missing:
+        raise LoadError(f"session_id={missing[0]!r} has no file in {str(root / 'sessions')!r}")
+
+    def result_files(dataset: str, sids: Iterable[str]) -> list[str]:
+        folder = root / "results" / dataset / library_version
+        return [str(p) for p in (folder / f"{s}.parquet" for s in sids) if p.is_file()]
+
+    rec_files = result_files("recognitions", ids)
+    has_analysis = {Path(f).stem for f in rec_files}
+
+    with _writer(path, mode=mode) as con:
+        con.execute("BEGIN TRANSACTION")
+        try:
+            sessions_files = [str(f) for f in session_files]
+            if ids:
+                _check_files(con, "sessions", sessions_files, None)
+            replace, keep = _current_analyses(con, rec_files, library_version)
+            winners = sorted(replace)
+            dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES}
+            for table, files in dataset_files.items():
+                if files:
+                    _check_files(con, table, files, library_version)
+            # replace: delete the batch's rows, then insert them again from the lake
+            if ids:
+                _delete_rows(con, "sessions", ids)
+            if winners:
+                for table in SESSION_TABLES:
+                    _delete_rows(con, table, winners)
+            if ids:
+                _pause_hook()
+            _insert_rows(con, "sessions", sessions_files)
+            for table in SESSION_TABLES:
+                _insert_rows(con, table, dataset_files[table])
+            n_errors = _upsert_errors(con, root)
+            con.execute("COMMIT")
+        except BaseException:
+            try:
+                con.execute("ROLLBACK")
+            except duckdb.Error:
+                pass
+            raise
+    return LoadResult(
+        sessions=tuple(ids),
+        analysed=tuple(s for s in ids if s in replace),
+        not_analysed=tuple(s for s in ids if s not in has_analysis),
+        kept_newer=tuple(s for s in ids if s in keep),
+        n_errors=n_errors,
+    )
+
+
+def load_errors(
+    path: str | os.PathLike[str], lake_root: str | os.PathLike[str], *, mode: int = 0o660
+) -> int:
+    """Upsert every ``errors/*.parquet`` of the lake into ``ingest_errors``.
+
+    Rows are keyed by (source_path, sha256), NULL sha256 included; the latest
+    ``seen_at`` wins. Returns the number of rows in ``ingest_errors`` afterwards.
+    """
+    import duckdb
+
+    root = _validate_lake_root(lake_root)
+    with _writer(path, mode=mode) as con:
+        con.execute("BEGIN TRANSACTION")
+        try:
+            n = _upsert_errors(con, root)
+            con.execute("COMMIT")
+        except BaseException:
+            try:
+                con.execute("ROLLBACK")
+            except duckdb.Error:
+                pass
+            raise
+    return n

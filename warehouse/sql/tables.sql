@@ -1,0 +1,131 @@
+-- Warehouse tables: DuckDB twins of the lake datasets (schemas/lake.py).
+--
+-- Column names, types and nullability follow schemas/lake.py column for column;
+-- schemas/warehouse.py derives them and the loader refuses a warehouse that disagrees.
+-- Units: angles in degrees, times in seconds, frames are 0-based MOTION rows,
+-- timestamps are UTC instants (TIMESTAMPTZ).
+--
+-- Every statement is idempotent (CREATE ... IF NOT EXISTS): applying this file to an
+-- existing warehouse changes nothing.
+
+-- one row per ingested BVH recording
+CREATE TABLE IF NOT EXISTS sessions (
+    session_id          VARCHAR PRIMARY KEY,   -- first 16 hex digits of the file's sha256
+    source_path         VARCHAR NOT NULL,      -- where the BVH file was found
+    sha256              VARCHAR NOT NULL,
+    n_frames            INTEGER NOT NULL,
+    frame_time          DOUBLE  NOT NULL,      -- seconds per frame
+    fps                 DOUBLE  NOT NULL,      -- frames per second
+    duration_s          DOUBLE  NOT NULL,      -- seconds
+    n_joints            INTEGER NOT NULL,      -- ROOT + JOINT entries, not End Sites
+    n_channels          INTEGER NOT NULL,
+    skeleton_id         VARCHAR NOT NULL,      -- sha256 of the canonical hierarchy
+    n_bytes             BIGINT  NOT NULL,
+    patient_id          VARCHAR,               -- from the inbox path; NULL for plain ingests
+    recorded_on         DATE,
+    prescribed_exercise VARCHAR,
+    notes               VARCHAR,
+    ingested_at         TIMESTAMPTZ NOT NULL
+);
+
+-- one row per session: the analysis with the newest library version
+-- ("newest" = latest decided_at, then the greater library_version string)
+CREATE TABLE IF NOT EXISTS recognitions (
+    session_id      VARCHAR PRIMARY KEY,
+    library_version VARCHAR NOT NULL,
+    exercise        VARCHAR,                   -- NULL when no template matches
+    best_candidate  VARCHAR,                   -- best-scoring template even when rejected
+    score           DOUBLE,
+    margin          DOUBLE,                    -- best score minus runner-up
+    coverage        DOUBLE,                    -- share [0, 1] of the template covered in order
+    confident_share DOUBLE,                    -- share [0, 1] of confident frames
+    cost_per_frame  DOUBLE,                    -- degrees
+    start_frame     INTEGER,
+    end_frame       INTEGER,
+    reason          VARCHAR,                   -- why rejected, or 'accepted'
+    model           VARCHAR NOT NULL,          -- 'default' or 'paper'
+    decided_at      TIMESTAMPTZ NOT NULL
+);
+
+-- one row per session and candidate exercise (library version as in recognitions)
+CREATE TABLE IF NOT EXISTS recognition_scores (
+    session_id      VARCHAR NOT NULL,
+    library_version VARCHAR NOT NULL,
+    exercise        VARCHAR NOT NULL,
+    score           DOUBLE,
+    coverage        DOUBLE,                    -- share [0, 1]
+    confident_share DOUBLE,                    -- share [0, 1]
+    path_share      DOUBLE,                    -- share of session frames whose path is in this template
+    cost_per_frame  DOUBLE                     -- degrees
+);
+
+-- one row per session frame: where in the template the patient was
+CREATE TABLE IF NOT EXISTS frame_paths (
+    session_id              VARCHAR NOT NULL,
+    library_version         VARCHAR NOT NULL,
+    frame                   INTEGER NOT NULL,  -- 0-based session frame
+    time_s                  DOUBLE  NOT NULL,  -- seconds from the first frame
+    exercise                VARCHAR,
+    template_frame          INTEGER,           -- Viterbi (hindsight) path
+    filtered_template_frame INTEGER,           -- forward-filter argmax
+    dtw_template_frame      INTEGER,           -- classic DTW baseline
+    confidence              DOUBLE,            -- 1 / variance of the state index, frames^-2
+    max_probability         DOUBLE,            -- [0, 1]
+    difference              DOUBLE,            -- D at (template_frame, frame), degrees
+    unsure                  BOOLEAN NOT NULL
+);
+
+-- one row per matched frame and compared joint
+CREATE TABLE IF NOT EXISTS joint_deviations (
+    session_id      VARCHAR NOT NULL,
+    library_version VARCHAR NOT NULL,
+    frame           INTEGER NOT NULL,
+    template_frame  INTEGER NOT NULL,
+    joint           VARCHAR NOT NULL,          -- skeleton joint name
+    anatomical      VARCHAR,                   -- e.g. 'left elbow'; NULL when unmapped
+    dx              DOUBLE,                    -- session minus template, degrees about X, [-180, 180)
+    dy              DOUBLE,                    -- degrees about Y
+    dz              DOUBLE,                    -- degrees about Z
+    angle_deg       DOUBLE NOT NULL,           -- quaternion geodesic angle, degrees
+    flexion_deg     DOUBLE,                    -- hinge joints: session minus template flexion, degrees
+    unsure          BOOLEAN NOT NULL
+);
+
+-- one row per session, aligned segment (repetition) and key joint
+CREATE TABLE IF NOT EXISTS range_of_motion (
+    session_id         VARCHAR NOT NULL,
+    library_version    VARCHAR NOT NULL,
+    exercise           VARCHAR NOT NULL,
+    segment            INTEGER NOT NULL,       -- repetition / aligned segment, 0-based
+    frame_start        INTEGER NOT NULL,
+    frame_end          INTEGER NOT NULL,
+    joint              VARCHAR NOT NULL,
+    anatomical         VARCHAR,
+    measure            VARCHAR NOT NULL,       -- 'flexion' or 'rotation'
+    template_range_deg DOUBLE  NOT NULL,       -- degrees
+    session_range_deg  DOUBLE  NOT NULL,       -- degrees
+    template_peak_deg  DOUBLE,                 -- degrees
+    session_peak_deg   DOUBLE,                 -- degrees
+    deficit_deg        DOUBLE  NOT NULL        -- template minus session range, degrees (> 0: too little)
+);
+
+-- one row per corrective message
+CREATE TABLE IF NOT EXISTS feedback (
+    session_id      VARCHAR NOT NULL,
+    library_version VARCHAR NOT NULL,
+    frame_start     INTEGER NOT NULL,
+    frame_end       INTEGER NOT NULL,
+    joint           VARCHAR NOT NULL,          -- anatomical name
+    skeleton_joint  VARCHAR,
+    degrees         DOUBLE  NOT NULL,
+    text            VARCHAR NOT NULL,
+    kind            VARCHAR NOT NULL           -- 'range' or 'pose'
+);
+
+-- one row per (source_path, sha256) that failed to ingest: the latest error seen
+CREATE TABLE IF NOT EXISTS ingest_errors (
+    source_path VARCHAR NOT NULL,
+    sha256      VARCHAR,                       -- NULL when the file could not be read at all
+    error       VARCHAR NOT NULL,
+    seen_at     TIMESTAMPTZ NOT NULL
+);
