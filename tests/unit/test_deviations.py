@@ -1,0 +1,229 @@
+"""Deviations and range of motion on real skeletons with known edits, and the bad inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from scipy.spatial.transform import Rotation
+
+from pipeline.anatomy import flexion_angles, hinge_joints
+from pipeline.bvh import Motion, read_bvh
+from pipeline.deviations import (
+    DEVIATION_COLUMNS,
+    ROM_COLUMNS,
+    joint_deviations,
+    range_of_motion,
+    segments,
+)
+from pipeline.errors import ParameterError
+from pipeline.feedback import feedback_messages
+from pipeline.kinematics import kinematics
+from pipeline.rotations import quat_to_euler
+from schemas.lake import JOINT_DEVIATIONS, RANGE_OF_MOTION
+from tests.conftest import real_file
+from tests.unit.test_anatomy import paper_motion, paper_values
+
+SPAN = (300, 399)
+
+
+def with_flexion_change(motion: Motion, anatomical: str, theta_deg: float, frames: np.ndarray) -> Motion:
+    """Copy of ``motion`` whose hinge bends ``theta_deg`` more (exactly) on ``frames``.
+
+    The hinge's local rotation is pre-multiplied by a rotation about the normal of the plane of
+    its two bones, so the angle between the bones grows by theta and nothing else moves.
+    """
+    sk = motion.skeleton
+    prox, hinge, dist = hinge_joints(sk)[anatomical]
+    joint = sk.joints[hinge]
+    k = kinematics(motion, frames=frames)
+    r_parent = k.rotations[:, joint.parent]
+    r_local = np.einsum("fba,fbc->fac", r_parent, k.rotations[:, hinge])  # parent^T @ world
+    a = np.asarray(joint.offset)  # upper bone, in the parent's frame
+    c = np.einsum("fab,fb->fa", r_parent.transpose(0, 2, 1), k.positions[:, dist] - k.positions[:, hinge])
+    n = np.cross(np.broadcast_to(a, c.shape), c)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    r_new = Rotation.from_rotvec(n * np.radians(theta_deg)).as_matrix() @ r_local
+    euler = quat_to_euler(Rotation.from_matrix(r_new).as_quat(), joint.rotation_order)
+    values = motion.values.copy()
+    cols = [joint.channel_start + i for i, ch in enumerate(joint.channels) if ch.endswith("rotation")]
+    values[np.ix_(frames, cols)] = euler
+    return Motion(skeleton=sk, frame_time=motion.frame_time, values=values, source="edited")
+
+
+@pytest.fixture(scope="module")
+def dance() -> Motion:
+    return read_bvh(real_file("cmu-cgspeed-mb/05_20.bvh"))
+
+
+def test_known_elbow_edit_shows_at_that_joint_and_span_only(dance):
+    frames = np.arange(SPAN[0], SPAN[1] + 1)
+    session = with_flexion_change(dance, "left elbow", 40.0, frames)
+    np.testing.assert_allclose(
+        flexion_angles(session)["left elbow"][frames] - flexion_angles(dance)["left elbow"][frames], 40.0, atol=1e-6
+    )
+    path = np.arange(dance.n_frames)
+    dev = joint_deviations(session, dance, path)
+    assert tuple(dev.columns) == DEVIATION_COLUMNS
+    assert len(dev) == dance.n_frames * 30  # 31 joints, all rotating, minus the root
+    elbow = dev[dev["joint"] == "LeftForeArm"]
+    assert (elbow["anatomical"] == "left elbow").all()
+    inside = elbow["frame"].between(*SPAN)
+    np.testing.assert_allclose(elbow.loc[inside, "flexion_deg"], 40.0, atol=1e-6)
+    np.testing.assert_allclose(elbow.loc[inside, "angle_deg"], 40.0, atol=1e-6)
+    np.testing.assert_allclose(elbow.loc[~inside, "angle_deg"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(elbow.loc[~inside, "flexion_deg"], 0.0, atol=1e-6)
+    others = dev[dev["joint"] != "LeftForeArm"]
+    assert others["angle_deg"].max() < 1e-6
+    assert np.nanmax(np.abs(others["flexion_deg"])) < 1e-6
+
+    msgs = feedback_messages(dev, None)
+    assert len(msgs) == 1
+    m = msgs.iloc[0]
+    assert (m.frame_start, m.frame_end) == SPAN
+    assert m.text == "Straighten your left elbow by 40 degrees"
+    assert (m.joint, m.skeleton_joint, m.kind) == ("left elbow", "LeftForeArm", "pose")
+    assert m.degrees == pytest.approx(40.0, abs=1e-6)
+
+
+def test_known_knee_edit_less_bent_asks_to_bend_more():
+    walk = read_bvh(real_file("xia-cmu-skeleton/neutral_01_000.bvh"))
+    knee = flexion_angles(walk)["right knee"]
+    frames = np.flatnonzero(knee > 40)
+    frames = frames[: np.argmax(np.diff(frames) > 1)] if np.any(np.diff(frames) > 1) else frames
+    assert len(frames) >= 10
+    session = with_flexion_change(walk, "right knee", -25.0, frames)
+    dev = joint_deviations(session, walk, np.arange(walk.n_frames), joints=["RightLeg", "LeftLeg", "RightUpLeg"])
+    msgs = feedback_messages(dev, None)
+    assert len(msgs) == 1
+    assert msgs.iloc[0].text == "Bend your right knee 25 degrees more"
+    assert (msgs.iloc[0].frame_start, msgs.iloc[0].frame_end) == (frames[0], frames[-1])
+
+
+def test_euler_differences_wrap_and_match_by_name(dance):
+    values = dance.values.copy()
+    j = dance.skeleton.joints[dance.skeleton.index("Head")]
+    col = j.column("Yrotation")
+    values[:, col] += 350.0  # the same rotation written 350 degrees on: -10 after wrapping
+    session = Motion(skeleton=dance.skeleton, frame_time=dance.frame_time, values=values)
+    dev = joint_deviations(session, dance, np.arange(dance.n_frames), joints=["Head"])
+    np.testing.assert_allclose(dev["dy"], -10.0, atol=1e-9)
+    np.testing.assert_allclose(dev["dx"], 0.0, atol=1e-9)
+    assert (dev["anatomical"] == "head").all()
+    assert dev["flexion_deg"].isna().all()
+
+
+def test_unmatched_frames_give_no_rows_and_unsure_is_copied(dance):
+    path = np.arange(dance.n_frames)
+    path[:10] = -1
+    unsure = np.zeros(dance.n_frames, dtype=bool)
+    unsure[20:30] = True
+    dev = joint_deviations(dance, dance, path, unsure=unsure, joints=["LeftForeArm"])
+    assert dev["frame"].min() == 10
+    assert dev.loc[dev["unsure"], "frame"].tolist() == list(range(20, 30))
+
+
+def test_output_fits_the_lake_schemas(dance):
+    path = np.arange(dance.n_frames)
+    dev = joint_deviations(dance, dance, path, joints=["LeftForeArm", "Head"])
+    ids = {"session_id": "s" * 16, "library_version": "v1"}
+    pa.Table.from_pandas(dev.assign(**ids), schema=JOINT_DEVIATIONS, preserve_index=False)
+    rom = range_of_motion(dance, dance, path, exercise="dance")
+    assert tuple(rom.columns) == ROM_COLUMNS
+    assert len(rom) > 0
+    pa.Table.from_pandas(rom.assign(**ids), schema=RANGE_OF_MOTION, preserve_index=False)
+    np.testing.assert_allclose(rom["deficit_deg"], 0.0, atol=1e-9)
+
+
+# ------------------------------------------------------------------------------- range of motion
+
+REP = 60  # frames per repetition
+
+
+def elbow_reps(peaks: list[float], *, rest: int = 0) -> np.ndarray:
+    """Left elbow flexion curve (0 -> peak -> 0 per repetition) on the paper skeleton."""
+    t = np.linspace(0.0, np.pi, REP)
+    curve = np.concatenate([np.zeros(rest)] + [p * np.sin(t) for p in peaks])
+    return paper_values([{"LeftForeArm": (0.0, -v, 0.0)} for v in curve])
+
+
+def test_rom_deficit_hidden_from_frame_deviations_is_reported():
+    template = paper_motion(values=elbow_reps([90.0]))
+    session = paper_motion(values=elbow_reps([45.0, 45.0, 45.0]))
+    # Pose-similarity alignment (FINDINGS 7): each session frame is matched to the template frame
+    # with the same flexion on the same side of the peak, so frame deviations are ~0.
+    t_flex = flexion_angles(template)["left elbow"]
+    s_flex = flexion_angles(session)["left elbow"]
+    path = np.empty(session.n_frames, dtype=np.int64)
+    for f in range(session.n_frames):
+        rising = (f % REP) < REP // 2
+        side = np.arange(REP // 2) if rising else np.arange(REP // 2, REP)
+        path[f] = side[np.argmin(np.abs(t_flex[side] - s_flex[f]))]
+    dev = joint_deviations(session, template, path)
+    assert np.nanmax(np.abs(dev["flexion_deg"])) < 5
+    rom = range_of_motion(session, template, path, exercise="elbow curl")
+    elbow = rom[rom["joint"] == "LeftForeArm"]
+    assert elbow["segment"].tolist() == [0, 1, 2]
+    assert elbow[["frame_start", "frame_end"]].values.tolist() == [[0, 59], [60, 119], [120, 179]]
+    assert (elbow["measure"] == "flexion").all()
+    np.testing.assert_allclose(elbow["template_range_deg"], 90.0, atol=0.2)
+    np.testing.assert_allclose(elbow["session_range_deg"], 45.0, atol=0.2)
+    np.testing.assert_allclose(elbow["deficit_deg"], 45.0, atol=0.3)
+    assert set(rom["joint"]) == {"LeftForeArm"}  # key joints default: only the elbow moves
+    msgs = feedback_messages(dev, rom)
+    assert msgs["kind"].tolist() == ["range"]
+    m = msgs.iloc[0]
+    assert m.text == "Bend your left elbow 45 degrees further at the top of each repetition"
+    assert (m.frame_start, m.frame_end) == (0, 179)
+    assert m.degrees == pytest.approx(45.0, abs=0.3)
+
+
+def test_rom_overshoot_says_less():
+    template = paper_motion(values=elbow_reps([60.0]))
+    session = paper_motion(values=elbow_reps([100.0, 100.0]))
+    path = np.tile(np.arange(REP), 2)
+    rom = range_of_motion(session, template, path, exercise="elbow curl", key_joints=["LeftForeArm"])
+    np.testing.assert_allclose(rom["deficit_deg"], -40.0, atol=0.3)
+    msgs = feedback_messages(joint_deviations(session, template, path, unsure=np.ones(2 * REP, bool)), rom)
+    assert msgs["text"].tolist() == ["Bend your left elbow 40 degrees less far at the top of each repetition"]
+
+
+def test_segments_split_on_wraps_and_idle_runs():
+    path = np.concatenate([np.arange(50), np.arange(50), np.full(20, 49), np.arange(50)])
+    assert segments(path, n_template_frames=50, gap_frames=10, min_frames=10) == [(0, 49), (50, 99), (120, 169)]
+    unsure = np.zeros(len(path), bool)
+    unsure[10:15] = True  # a short unsure run stays inside its repetition
+    assert segments(path, unsure=unsure, n_template_frames=50, gap_frames=10, min_frames=10)[0] == (0, 49)
+    short = np.concatenate([np.arange(50), np.arange(5)])
+    assert segments(short, n_template_frames=50, gap_frames=10, min_frames=10) == [(0, 49)]
+
+
+# ------------------------------------------------------------------------------- bad inputs
+
+
+def test_bad_inputs(dance):
+    n = dance.n_frames
+    with pytest.raises(ParameterError, match=rf"path.shape=\(5,\), must be \({n},\)"):
+        joint_deviations(dance, dance, np.arange(5))
+    bad = np.arange(n)
+    bad[7] = n + 3
+    with pytest.raises(ParameterError, match=rf"path\[7\]={n + 3} out of range, must be -1 .* \[0, {n - 1}\]"):
+        joint_deviations(dance, dance, bad)
+    bad[7] = -2
+    with pytest.raises(ParameterError, match="out of range"):
+        range_of_motion(dance, dance, bad, exercise="x")
+    with pytest.raises(ParameterError, match=r"unsure.shape=\(3,\)"):
+        joint_deviations(dance, dance, np.arange(n), unsure=np.zeros(3, bool))
+    bandai = read_bvh(real_file("bandai-namco/dataset-2_walk_normal_001.bvh"))
+    with pytest.raises(ParameterError, match="mismatched skeletons"):
+        joint_deviations(bandai, dance, np.zeros(bandai.n_frames, dtype=np.int64))
+    with pytest.raises(ParameterError, match="'LowerArm_L' is not in the template's skeleton"):
+        joint_deviations(bandai, dance, np.zeros(bandai.n_frames, dtype=np.int64), joints=["LowerArm_L"])
+    with pytest.raises(ParameterError, match="not in the session's skeleton"):
+        joint_deviations(dance, dance, np.arange(n), joints=["NoSuchJoint"])
+    with pytest.raises(ParameterError, match="reference='peak'"):
+        range_of_motion(dance, dance, np.arange(n), exercise="x", reference="peak")
+    with pytest.raises(ParameterError, match="exercise=''"):
+        range_of_motion(dance, dance, np.arange(n), exercise="")
+    with pytest.raises(ParameterError, match="non-integer"):
+        joint_deviations(dance, dance, np.arange(n) + 0.5)
