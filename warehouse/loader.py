@@ -180,7 +180,8 @@ def check_schema(con) -> None:
                 )
     if problems:
         raise SchemaMismatchError(
-            "warehouse disagrees with schemas/lake.py: " + "; ".join(problems)
+            "warehouse disagrees with schemas/lake.py: "
+            + "; ".join(problems)
             + " (rebuild the warehouse from the lake)"
         )
 

@@ -74,7 +74,11 @@ def format_frame(df, fmt: str) -> str:
     n = len(df)
     if len(df.columns) == 0:
         return "OK\n"
-    body = df.to_string(index=False, na_rep="NULL") if n else "  ".join(map(str, df.columns))
+    if n:
+        shown = df.astype(object).where(df.notna(), "NULL")  # NaT, NaN and None alike
+        body = shown.to_string(index=False)
+    else:
+        body = "  ".join(map(str, df.columns))
     return f"{body}\n({n} row{'s' if n != 1 else ''})\n"
 
 

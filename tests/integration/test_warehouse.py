@@ -11,6 +11,7 @@ import hashlib
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -26,11 +27,12 @@ import pytest
 
 from flows.cli import main
 from schemas import lake
-from schemas.warehouse import WAREHOUSE_TABLES, duckdb_type, table_columns
+from schemas.warehouse import TABLE_SOURCES, WAREHOUSE_TABLES, duckdb_type, table_columns
 from warehouse import (
     LoadError,
     QueryError,
     ReadOnlyError,
+    WarehouseError,
     WarehouseNotFoundError,
     connect_readonly,
     init_warehouse,
@@ -44,7 +46,10 @@ REPO = Path(__file__).resolve().parents[2]
 LIB1, LIB2 = "2024.1", "2024.2"
 VIEWS = ("patient_progress", "range_of_motion_progress")
 KEY_JOINTS = {  # exercise -> (skeleton joint, anatomical name, measure)
-    "elbow_flexion": [("LeftForeArm", "left elbow", "flexion"), ("RightForeArm", "right elbow", "flexion")],
+    "elbow_flexion": [
+        ("LeftForeArm", "left elbow", "flexion"),
+        ("RightForeArm", "right elbow", "flexion"),
+    ],
     "squat": [("LeftLeg", "left knee", "flexion"), ("RightLeg", "right knee", "flexion")],
 }
 OTHER_JOINTS = [("Hips", None), ("Spine", "spine")]
@@ -77,24 +82,32 @@ def _write(root: Path, folder: str, name: str, rows: list[dict], schema: pa.Sche
 def write_session(root: Path, spec: dict) -> None:
     """Write one session's ingest row and, unless ``spec['analysed']`` is False, its results."""
     sid, n = spec["session_id"], spec["n_frames"]
-    _write(root, "sessions", sid, [{
-        "session_id": sid,
-        "source_path": f"inbox/{spec['patient_id'] or 'plain'}/{sid}.bvh",
-        "sha256": sid + "0" * 48,
-        "n_frames": n,
-        "frame_time": 1 / 30,
-        "fps": 30.0,
-        "duration_s": n / 30,
-        "n_joints": 4,
-        "n_channels": 15,
-        "skeleton_id": "s" * 64,
-        "n_bytes": 1000 + n,
-        "patient_id": spec["patient_id"],
-        "recorded_on": spec["recorded_on"],
-        "prescribed_exercise": spec["prescribed"],
-        "notes": spec.get("notes"),
-        "ingested_at": T0,
-    }], lake.SESSIONS)
+    _write(
+        root,
+        "sessions",
+        sid,
+        [
+            {
+                "session_id": sid,
+                "source_path": f"inbox/{spec['patient_id'] or 'plain'}/{sid}.bvh",
+                "sha256": sid + "0" * 48,
+                "n_frames": n,
+                "frame_time": 1 / 30,
+                "fps": 30.0,
+                "duration_s": n / 30,
+                "n_joints": 4,
+                "n_channels": 15,
+                "skeleton_id": "s" * 64,
+                "n_bytes": 1000 + n,
+                "patient_id": spec["patient_id"],
+                "recorded_on": spec["recorded_on"],
+                "prescribed_exercise": spec["prescribed"],
+                "notes": spec.get("notes"),
+                "ingested_at": T0,
+            }
+        ],
+        lake.SESSIONS,
+    )
     if not spec.get("analysed", True):
         return
     write_results(root, spec, spec.get("library_version", LIB1))
@@ -105,57 +118,145 @@ def write_results(root: Path, spec: dict, version: str) -> None:
     rng = np.random.default_rng(int(sid, 16) % 2**32 + spec.get("seed", 0))
     res = f"results/{{}}/{version}"
     cand = ex or spec["prescribed"]
-    _write(root, res.format("recognitions"), sid, [{
-        "session_id": sid, "library_version": version, "exercise": ex,
-        "best_candidate": cand, "score": float(rng.uniform(0, 1)), "margin": 0.2,
-        "coverage": float(rng.uniform(0.5, 1)), "confident_share": 0.8,
-        "cost_per_frame": 12.0, "start_frame": 0, "end_frame": n - 1,
-        "reason": "accepted" if ex else "coverage below 0.5", "model": "default",
-        "decided_at": spec.get("decided_at", T0),
-    }], lake.RECOGNITIONS)
-    _write(root, res.format("recognition_scores"), sid, [
-        {"session_id": sid, "library_version": version, "exercise": e, "score": float(rng.uniform()),
-         "coverage": 0.5, "confident_share": 0.5, "path_share": 0.5, "cost_per_frame": 10.0}
-        for e in KEY_JOINTS
-    ], lake.RECOGNITION_SCORES)
+    _write(
+        root,
+        res.format("recognitions"),
+        sid,
+        [
+            {
+                "session_id": sid,
+                "library_version": version,
+                "exercise": ex,
+                "best_candidate": cand,
+                "score": float(rng.uniform(0, 1)),
+                "margin": 0.2,
+                "coverage": float(rng.uniform(0.5, 1)),
+                "confident_share": 0.8,
+                "cost_per_frame": 12.0,
+                "start_frame": 0,
+                "end_frame": n - 1,
+                "reason": "accepted" if ex else "coverage below 0.5",
+                "model": "default",
+                "decided_at": spec.get("decided_at", T0),
+            }
+        ],
+        lake.RECOGNITIONS,
+    )
+    _write(
+        root,
+        res.format("recognition_scores"),
+        sid,
+        [
+            {
+                "session_id": sid,
+                "library_version": version,
+                "exercise": e,
+                "score": float(rng.uniform()),
+                "coverage": 0.5,
+                "confident_share": 0.5,
+                "path_share": 0.5,
+                "cost_per_frame": 10.0,
+            }
+            for e in KEY_JOINTS
+        ],
+        lake.RECOGNITION_SCORES,
+    )
     unsure = rng.uniform(size=n) < 0.25
     confidence = rng.uniform(0.1, 5, size=n)
     confidence[0] = math.inf  # a frame with zero state variance
-    _write(root, res.format("frame_paths"), sid, [
-        {"session_id": sid, "library_version": version, "frame": f, "time_s": f / 30,
-         "exercise": ex, "template_frame": f // 2, "filtered_template_frame": f // 2,
-         "dtw_template_frame": f // 2, "confidence": float(confidence[f]),
-         "max_probability": 0.5, "difference": float(rng.uniform(0, 30)),
-         "unsure": bool(unsure[f])}
-        for f in range(n)
-    ], lake.FRAME_PATHS)
+    _write(
+        root,
+        res.format("frame_paths"),
+        sid,
+        [
+            {
+                "session_id": sid,
+                "library_version": version,
+                "frame": f,
+                "time_s": f / 30,
+                "exercise": ex,
+                "template_frame": f // 2,
+                "filtered_template_frame": f // 2,
+                "dtw_template_frame": f // 2,
+                "confidence": float(confidence[f]),
+                "max_probability": 0.5,
+                "difference": float(rng.uniform(0, 30)),
+                "unsure": bool(unsure[f]),
+            }
+            for f in range(n)
+        ],
+        lake.FRAME_PATHS,
+    )
     joints = [(j, a) for j, a, _ in KEY_JOINTS.get(cand, [])] + OTHER_JOINTS
-    _write(root, res.format("joint_deviations"), sid, [
-        {"session_id": sid, "library_version": version, "frame": f, "template_frame": f // 2,
-         "joint": j, "anatomical": a, "dx": 1.0, "dy": None, "dz": -1.0,
-         "angle_deg": float(rng.uniform(0, 40)), "flexion_deg": None, "unsure": bool(unsure[f])}
-        for f in range(n) for j, a in joints
-    ], lake.JOINT_DEVIATIONS)
+    _write(
+        root,
+        res.format("joint_deviations"),
+        sid,
+        [
+            {
+                "session_id": sid,
+                "library_version": version,
+                "frame": f,
+                "template_frame": f // 2,
+                "joint": j,
+                "anatomical": a,
+                "dx": 1.0,
+                "dy": None,
+                "dz": -1.0,
+                "angle_deg": float(rng.uniform(0, 40)),
+                "flexion_deg": None,
+                "unsure": bool(unsure[f]),
+            }
+            for f in range(n)
+            for j, a in joints
+        ],
+        lake.JOINT_DEVIATIONS,
+    )
     if ex is None:
         return  # nothing to measure or say: no ROM or feedback files at all
     rom = []
     for seg in range(spec["n_segments"]):
         for k, (j, a, m) in enumerate(KEY_JOINTS[ex]):
             session_range = spec["rom"] + 5 * k + float(rng.uniform(-2, 2))
-            rom.append({
-                "session_id": sid, "library_version": version, "exercise": ex, "segment": seg,
-                "frame_start": seg * 10, "frame_end": seg * 10 + 9, "joint": j, "anatomical": a,
-                "measure": m, "template_range_deg": 90.0 + 5 * k, "session_range_deg": session_range,
-                "template_peak_deg": 95.0, "session_peak_deg": session_range + 5,
-                "deficit_deg": 90.0 + 5 * k - session_range,
-            })
+            rom.append(
+                {
+                    "session_id": sid,
+                    "library_version": version,
+                    "exercise": ex,
+                    "segment": seg,
+                    "frame_start": seg * 10,
+                    "frame_end": seg * 10 + 9,
+                    "joint": j,
+                    "anatomical": a,
+                    "measure": m,
+                    "template_range_deg": 90.0 + 5 * k,
+                    "session_range_deg": session_range,
+                    "template_peak_deg": 95.0,
+                    "session_peak_deg": session_range + 5,
+                    "deficit_deg": 90.0 + 5 * k - session_range,
+                }
+            )
     _write(root, res.format("range_of_motion"), sid, rom, lake.RANGE_OF_MOTION)
-    _write(root, res.format("feedback"), sid, [
-        {"session_id": sid, "library_version": version, "frame_start": 10 * i, "frame_end": 10 * i + 9,
-         "joint": KEY_JOINTS[ex][0][1], "skeleton_joint": KEY_JOINTS[ex][0][0],
-         "degrees": 10.0 + i, "text": f"Bend your {KEY_JOINTS[ex][0][1]} {10 + i} degrees more", "kind": "range"}
-        for i in range(spec["n_feedback"])
-    ], lake.FEEDBACK)
+    _write(
+        root,
+        res.format("feedback"),
+        sid,
+        [
+            {
+                "session_id": sid,
+                "library_version": version,
+                "frame_start": 10 * i,
+                "frame_end": 10 * i + 9,
+                "joint": KEY_JOINTS[ex][0][1],
+                "skeleton_joint": KEY_JOINTS[ex][0][0],
+                "degrees": 10.0 + i,
+                "text": f"Bend your {KEY_JOINTS[ex][0][1]} {10 + i} degrees more",
+                "kind": "range",
+            }
+            for i in range(spec["n_feedback"])
+        ],
+        lake.FEEDBACK,
+    )
 
 
 def _specs() -> list[dict]:
@@ -175,27 +276,76 @@ def _specs() -> list[dict]:
     ]
     specs = []
     for i, (patient, day, prescribed, ex, rom, n_seg, n_fb) in enumerate(rows):
-        specs.append({
-            "session_id": _sid(f"session-{i}"), "patient_id": patient, "recorded_on": day,
-            "prescribed": prescribed, "exercise": ex, "rom": rom, "n_segments": n_seg,
-            "n_feedback": n_fb, "n_frames": 12 + 3 * i, "analysed": i != 7,
-            "decided_at": T0 + dt.timedelta(hours=i),
-        })
+        specs.append(
+            {
+                "session_id": _sid(f"session-{i}"),
+                "patient_id": patient,
+                "recorded_on": day,
+                "prescribed": prescribed,
+                "exercise": ex,
+                "rom": rom,
+                "n_segments": n_seg,
+                "n_feedback": n_fb,
+                "n_frames": 12 + 3 * i,
+                "analysed": i != 7,
+                "decided_at": T0 + dt.timedelta(hours=i),
+            }
+        )
     return specs
 
 
-@pytest.fixture
-def lake_root(tmp_path) -> Path:
-    root = tmp_path / "lake"
+def build_lake(root: Path) -> Path:
+    """Fabricate the lake: nine sessions of two patients over three weeks, two errors."""
     specs = _specs()
     for spec in specs:
         write_session(root, spec)
-    _write(root, "errors", "e1", [{"source_path": "inbox/P001/broken.bvh", "sha256": "ab" * 32,
-                                    "error": "line 3: expected ROOT", "seen_at": T0}], lake.ERRORS)
-    _write(root, "errors", "e2", [{"source_path": "inbox/P002/empty.bvh", "sha256": None,
-                                    "error": "cannot read file", "seen_at": T0}], lake.ERRORS)
-    (root / "specs").mkdir()
+    _write(
+        root,
+        "errors",
+        "e1",
+        [
+            {
+                "source_path": "inbox/P001/broken.bvh",
+                "sha256": "ab" * 32,
+                "error": "line 3: expected ROOT",
+                "seen_at": T0,
+            }
+        ],
+        lake.ERRORS,
+    )
+    _write(
+        root,
+        "errors",
+        "e2",
+        [
+            {
+                "source_path": "inbox/P002/empty.bvh",
+                "sha256": None,
+                "error": "cannot read file",
+                "seen_at": T0,
+            }
+        ],
+        lake.ERRORS,
+    )
     return root
+
+
+@pytest.fixture(scope="module")
+def base_lake(tmp_path_factory) -> Path:
+    return build_lake(tmp_path_factory.mktemp("base") / "lake")
+
+
+@pytest.fixture(scope="module")
+def base_warehouse(base_lake) -> Path:
+    path = base_lake.parent / "wh" / "clinic.duckdb"
+    load_batch(path, base_lake, [s["session_id"] for s in _specs()], library_version=LIB1)
+    return path
+
+
+@pytest.fixture
+def lake_root(tmp_path, base_lake) -> Path:
+    """A private copy of the lake, free to change."""
+    return Path(shutil.copytree(base_lake, tmp_path / "lake"))
 
 
 @pytest.fixture
@@ -209,9 +359,11 @@ def ids(specs) -> list[str]:
 
 
 @pytest.fixture
-def loaded(tmp_path, lake_root, ids) -> Path:
+def loaded(tmp_path, lake_root, base_warehouse) -> Path:
+    """A private copy of the warehouse loaded from the lake (a closed DuckDB file copies)."""
     path = tmp_path / "wh" / "clinic.duckdb"
-    load_batch(path, lake_root, ids, library_version=LIB1)
+    path.parent.mkdir()
+    shutil.copy2(base_warehouse, path)
     return path
 
 
@@ -219,7 +371,9 @@ def snapshot(path: Path) -> dict[str, pd.DataFrame]:
     """Every table and view, rows sorted, as DataFrames."""
     con = connect_readonly(path)
     try:
-        return {t: con.sql(f"SELECT * FROM {t} ORDER BY ALL").df() for t in (*WAREHOUSE_TABLES, *VIEWS)}
+        return {
+            t: con.sql(f"SELECT * FROM {t} ORDER BY ALL").df() for t in (*WAREHOUSE_TABLES, *VIEWS)
+        }
     finally:
         con.close()
 
@@ -242,7 +396,7 @@ def read_lake(root: Path, dataset: str, version: str = LIB1) -> pd.DataFrame:
 def test_warehouse_schema_is_the_lake_schema_in_duckdb(tmp_path, loaded):
     # duckdb_type agrees with DuckDB's own reading of Parquet written with each lake schema
     for table in WAREHOUSE_TABLES:
-        schema = __import__("schemas.warehouse", fromlist=["TABLE_SOURCES"]).TABLE_SOURCES[table]
+        schema = TABLE_SOURCES[table]
         f = tmp_path / f"empty_{table}.parquet"
         pq.write_table(schema.empty_table(), f)
         described = duckdb.sql(f"DESCRIBE SELECT * FROM read_parquet('{f}')").fetchall()
@@ -253,7 +407,9 @@ def test_warehouse_schema_is_the_lake_schema_in_duckdb(tmp_path, loaded):
         for table, columns in WAREHOUSE_TABLES.items():
             got = con.execute(
                 "SELECT column_name, data_type, is_nullable = 'YES' FROM information_schema.columns "
-                "WHERE table_name = ? ORDER BY ordinal_position", [table]).fetchall()
+                "WHERE table_name = ? ORDER BY ordinal_position",
+                [table],
+            ).fetchall()
             assert got[: len(columns)] == [tuple(c) for c in columns], table
     finally:
         con.close()
@@ -268,8 +424,10 @@ def test_duckdb_type_rejects_unknown_types():
 
 
 def test_row_counts_match_the_lake(loaded, lake_root, specs):
-    counts = run_sql(loaded, "SELECT "
-                     + ", ".join(f"(SELECT count(*) FROM {t}) AS {t}" for t in WAREHOUSE_TABLES))
+    counts = run_sql(
+        loaded,
+        "SELECT " + ", ".join(f"(SELECT count(*) FROM {t}) AS {t}" for t in WAREHOUSE_TABLES),
+    )
     for table in WAREHOUSE_TABLES:
         if table == "sessions":
             expected = len(specs)
@@ -286,7 +444,9 @@ def _same(a, b) -> bool:
 
 
 def test_patient_progress_matches_pandas(loaded, lake_root, specs):
-    got = run_sql(loaded, "SELECT * FROM patient_progress ORDER BY session_id").set_index("session_id")
+    got = run_sql(loaded, "SELECT * FROM patient_progress ORDER BY session_id").set_index(
+        "session_id"
+    )
     assert len(got) == len(specs) and got.index.is_unique
 
     sessions = read_lake(lake_root, "sessions").set_index("session_id")
@@ -323,9 +483,15 @@ def test_patient_progress_matches_pandas(loaded, lake_root, specs):
         if ro.empty:
             assert pd.isna(row["mean_session_range_deg"]) and pd.isna(row["mean_deficit_deg"])
         else:
-            per_joint = ro.groupby("joint")[["session_range_deg", "template_range_deg", "deficit_deg"]].mean()
-            assert row["mean_session_range_deg"] == pytest.approx(per_joint.session_range_deg.mean())
-            assert row["mean_template_range_deg"] == pytest.approx(per_joint.template_range_deg.mean())
+            per_joint = ro.groupby("joint")[
+                ["session_range_deg", "template_range_deg", "deficit_deg"]
+            ].mean()
+            assert row["mean_session_range_deg"] == pytest.approx(
+                per_joint.session_range_deg.mean()
+            )
+            assert row["mean_template_range_deg"] == pytest.approx(
+                per_joint.template_range_deg.mean()
+            )
             assert row["mean_deficit_deg"] == pytest.approx(per_joint.deficit_deg.mean())
             assert row["n_repetitions"] == ro.segment.nunique()
             assert row["n_key_joints"] == ro.joint.nunique()
@@ -334,8 +500,14 @@ def test_patient_progress_matches_pandas(loaded, lake_root, specs):
 def test_range_of_motion_progress_per_joint(loaded, lake_root):
     got = run_sql(loaded, "SELECT * FROM range_of_motion_progress ORDER BY session_id, anatomical")
     rom = read_lake(lake_root, "range_of_motion")
-    expected = (rom.groupby(["session_id", "anatomical"])[["session_range_deg", "template_range_deg", "deficit_deg"]]
-                .mean().reset_index().sort_values(["session_id", "anatomical"], ignore_index=True))
+    expected = (
+        rom.groupby(["session_id", "anatomical"])[
+            ["session_range_deg", "template_range_deg", "deficit_deg"]
+        ]
+        .mean()
+        .reset_index()
+        .sort_values(["session_id", "anatomical"], ignore_index=True)
+    )
     assert len(got) == len(expected)
     for col in ("session_range_deg", "template_range_deg", "deficit_deg"):
         np.testing.assert_allclose(got[col], expected[col])
@@ -362,8 +534,11 @@ def test_reload_replaces_only_that_session(loaded, lake_root, specs):
         if table == "ingest_errors":
             continue
         old, new = before[table], after[table]
-        pd.testing.assert_frame_equal(old[old.session_id != sid].reset_index(drop=True),
-                                      new[new.session_id != sid].reset_index(drop=True), obj=table)
+        pd.testing.assert_frame_equal(
+            old[old.session_id != sid].reset_index(drop=True),
+            new[new.session_id != sid].reset_index(drop=True),
+            obj=table,
+        )
         if table in ("sessions", "recognitions"):
             assert (new.session_id == sid).sum() == 1
         else:
@@ -379,11 +554,16 @@ def test_newer_library_version_replaces_the_recognition(loaded, lake_root, specs
     write_results(lake_root, spec, LIB2)
     result = load_batch(loaded, lake_root, [sid], library_version=LIB2)
     assert result.analysed == (sid,)
-    rec = run_sql(loaded, "SELECT library_version, exercise FROM recognitions WHERE session_id = ?", [sid])
+    rec = run_sql(
+        loaded, "SELECT library_version, exercise FROM recognitions WHERE session_id = ?", [sid]
+    )
     assert rec.to_dict("records") == [{"library_version": LIB2, "exercise": "squat"}]
-    versions = run_sql(loaded, "SELECT DISTINCT library_version FROM frame_paths WHERE session_id = $s "
-                               "UNION SELECT DISTINCT library_version FROM range_of_motion WHERE session_id = $s",
-                       {"s": sid})
+    versions = run_sql(
+        loaded,
+        "SELECT DISTINCT library_version FROM frame_paths WHERE session_id = $s "
+        "UNION SELECT DISTINCT library_version FROM range_of_motion WHERE session_id = $s",
+        {"s": sid},
+    )
     assert versions.library_version.tolist() == [LIB2]  # no table mixes two analyses
     assert progress(loaded, "P001", exercise="squat").session_id.tolist() == [sid]
 
@@ -396,8 +576,20 @@ def test_newer_library_version_replaces_the_recognition(loaded, lake_root, specs
 
 def test_ingest_errors_upsert_by_source_and_sha(loaded, lake_root):
     later = T0 + dt.timedelta(days=1)
-    _write(lake_root, "errors", "e3", [{"source_path": "inbox/P002/empty.bvh", "sha256": None,
-                                        "error": "still unreadable", "seen_at": later}], lake.ERRORS)
+    _write(
+        lake_root,
+        "errors",
+        "e3",
+        [
+            {
+                "source_path": "inbox/P002/empty.bvh",
+                "sha256": None,
+                "error": "still unreadable",
+                "seen_at": later,
+            }
+        ],
+        lake.ERRORS,
+    )
     assert load_errors(loaded, lake_root) == 2
     assert load_errors(loaded, lake_root) == 2
     got = run_sql(loaded, "SELECT error, seen_at FROM ingest_errors WHERE sha256 IS NULL")
@@ -407,7 +599,14 @@ def test_ingest_errors_upsert_by_source_and_sha(loaded, lake_root):
 
 def test_bad_session_ids_are_rejected(tmp_path, lake_root, ids):
     path = tmp_path / "clinic.duckdb"
-    for bad in ["../x", "a'; DROP TABLE sessions; --", ids[0].upper(), ids[0] + "\n", ids[0][:15], 12345]:
+    for bad in [
+        "../x",
+        "a'; DROP TABLE sessions; --",
+        ids[0].upper(),
+        ids[0] + "\n",
+        ids[0][:15],
+        12345,
+    ]:
         with pytest.raises(ValueError, match=re.escape(repr(bad))):
             load_batch(path, lake_root, [ids[0], bad], library_version=LIB1)
     with pytest.raises(ValueError, match=r"library_version='\.\./x'"):
@@ -448,8 +647,11 @@ def test_file_permissions(tmp_path, lake_root, ids):
 def test_readonly_connection_refuses_changes(loaded):
     con = connect_readonly(loaded)
     try:
-        for sql in ["INSERT INTO sessions (session_id) VALUES ('x')", "DROP TABLE sessions",
-                    "DELETE FROM feedback"]:
+        for sql in [
+            "INSERT INTO sessions (session_id) VALUES ('x')",
+            "DROP TABLE sessions",
+            "DELETE FROM feedback",
+        ]:
             with pytest.raises(duckdb.Error, match="read-only"):
                 con.execute(sql)
     finally:
@@ -484,22 +686,62 @@ def test_progress_is_parameterised(loaded):
 
 def test_cli_sql(loaded, capsys, monkeypatch):
     monkeypatch.delenv("VTRAINER_WAREHOUSE", raising=False)
-    assert main(["sql", "SELECT patient_id, count(*) AS n FROM sessions WHERE patient_id IS NOT NULL "
-                 "GROUP BY ALL ORDER BY 1", "--warehouse", str(loaded)]) == 0
+    assert (
+        main(
+            [
+                "sql",
+                "SELECT patient_id, count(*) AS n FROM sessions WHERE patient_id IS NOT NULL "
+                "GROUP BY ALL ORDER BY 1",
+                "--warehouse",
+                str(loaded),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert re.search(r"P001\s+5", out) and re.search(r"P002\s+3", out) and "(2 rows)" in out
 
     monkeypatch.setenv("VTRAINER_WAREHOUSE", str(loaded))
-    assert main(["sql", "SELECT patient_id, recorded_on FROM sessions WHERE patient_id = 'P002' "
-                 "ORDER BY recorded_on LIMIT 1", "--format", "csv"]) == 0
+    assert (
+        main(
+            [
+                "sql",
+                "SELECT patient_id, recorded_on FROM sessions WHERE patient_id = 'P002' "
+                "ORDER BY recorded_on LIMIT 1",
+                "--format",
+                "csv",
+            ]
+        )
+        == 0
+    )
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == "patient_id,recorded_on" and re.fullmatch(r"P002,\d{4}-\d\d-\d\d", lines[1])
 
-    assert main(["sql", "SELECT session_id, exercise FROM recognitions ORDER BY session_id LIMIT 2",
-                 "--format", "json"]) == 0
+    assert (
+        main(
+            [
+                "sql",
+                "SELECT session_id, exercise FROM recognitions ORDER BY session_id LIMIT 2",
+                "--format",
+                "json",
+            ]
+        )
+        == 0
+    )
     import json
+
     records = json.loads(capsys.readouterr().out)
     assert len(records) == 2 and set(records[0]) == {"session_id", "exercise"}
+
+
+def test_cli_sql_reads_stdin(loaded, capsys, monkeypatch):
+    import io
+
+    monkeypatch.setattr(
+        sys, "stdin", io.StringIO("SELECT count(*) AS n_errors FROM ingest_errors;\n")
+    )
+    assert main(["sql", "-", "--warehouse", str(loaded), "--format", "csv"]) == 0
+    assert capsys.readouterr().out.splitlines() == ["n_errors", "2"]
 
 
 def test_cli_errors_are_one_line(tmp_path, loaded, capsys):
@@ -523,7 +765,9 @@ def test_cli_progress_week_by_week(loaded, specs, capsys):
     monday = _this_monday()
     weeks = [str(monday - dt.timedelta(days=d)) for d in (14, 7, 0)]
     assert out.startswith("Patient P001: 5 sessions")
-    assert "elbow_flexion" in out and "not recognised: 1 session(s): " + specs[4]["session_id"] in out
+    assert (
+        "elbow_flexion" in out and "not recognised: 1 session(s): " + specs[4]["session_id"] in out
+    )
     lines = [ln for ln in out.splitlines() if ln.lstrip()[:10] in weeks]
     assert [ln.split()[0] for ln in lines] == weeks
     assert [ln.split()[1] for ln in lines] == ["1", "2", "1"]  # sessions per week
@@ -540,7 +784,9 @@ def test_cli_progress_week_by_week(loaded, specs, capsys):
 def _doc_examples() -> dict[str, str]:
     text = (REPO / "docs" / "warehouse.md").read_text()
     blocks = re.findall(r"```sql\n(.*?)```", text, flags=re.S)
-    return {re.match(r"-- example: (\S+)", b).group(1): b for b in blocks if b.startswith("-- example:")}
+    return {
+        re.match(r"-- example: (\S+)", b).group(1): b for b in blocks if b.startswith("-- example:")
+    }
 
 
 def test_doc_examples_return_what_they_claim(loaded, specs):
@@ -549,15 +795,20 @@ def test_doc_examples_return_what_they_claim(loaded, specs):
     results = {name: run_sql(loaded, sql, date_as_object=True) for name, sql in examples.items()}
 
     p = results["patient-progress"]
-    expected = sorted((s["recorded_on"], s["session_id"]) for s in specs
-                      if s["patient_id"] == "P001" and s["exercise"] == "elbow_flexion")
+    expected = sorted(
+        (s["recorded_on"], s["session_id"])
+        for s in specs
+        if s["patient_id"] == "P001" and s["exercise"] == "elbow_flexion"
+    )
     assert list(zip(p.recorded_on, p.session_id, strict=True)) == expected
     assert p.rom_deg.is_monotonic_increasing  # fabricated: P001's elbow improves
 
     u = results["unrecognised-this-week"]
     assert sorted(u.session_id) == sorted([specs[4]["session_id"], specs[7]["session_id"]])
     assert dict(zip(u.session_id, u.reason, strict=True)) == {
-        specs[4]["session_id"]: "coverage below 0.5", specs[7]["session_id"]: "not analysed yet"}
+        specs[4]["session_id"]: "coverage below 0.5",
+        specs[7]["session_id"]: "not analysed yet",
+    }
 
     r = results["rom-improved"]
     assert r[["patient_id", "exercise"]].values.tolist() == [["P001", "elbow_flexion"]]
@@ -571,11 +822,14 @@ def test_doc_examples_return_what_they_claim(loaded, specs):
 
 
 def _load_in_subprocess(path, root, ids, env_extra=None) -> subprocess.Popen:
-    code = ("import sys; from warehouse.loader import load_batch; "
-            "load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(','), library_version=sys.argv[4])")
+    code = (
+        "import sys; from warehouse.loader import load_batch; "
+        "load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(','), library_version=sys.argv[4])"
+    )
     env = {**os.environ, **(env_extra or {}), "PYTHONPATH": str(REPO)}
-    return subprocess.Popen([sys.executable, "-c", code, str(path), str(root), ",".join(ids), LIB1],
-                            cwd=REPO, env=env)
+    return subprocess.Popen(
+        [sys.executable, "-c", code, str(path), str(root), ",".join(ids), LIB1], cwd=REPO, env=env
+    )
 
 
 def test_killed_load_rolls_back_and_rerun_equals_clean_run(tmp_path, loaded, lake_root, specs, ids):
@@ -583,15 +837,21 @@ def test_killed_load_rolls_back_and_rerun_equals_clean_run(tmp_path, loaded, lak
     # the lake changes (a re-ingest with new content), then the load is killed mid-transaction
     write_session(lake_root, dict(specs[0], n_frames=50, rom=64.0, seed=11))
     marker = tmp_path / "inside-transaction"
-    proc = _load_in_subprocess(loaded, lake_root, ids, {"VTRAINER_TEST_PAUSE_AFTER_DELETE": str(marker)})
+    proc = _load_in_subprocess(
+        loaded, lake_root, ids, {"VTRAINER_TEST_PAUSE_AFTER_DELETE": str(marker)}
+    )
     try:
         deadline = time.monotonic() + 60
         while not marker.exists():
             assert proc.poll() is None, "loader exited before reaching the hook"
             assert time.monotonic() < deadline, "loader never reached the hook"
             time.sleep(0.05)
+        with pytest.raises(WarehouseError, match="busy"):  # the writer holds the file
+            run_sql(loaded, "SELECT count(*) FROM sessions")
         os.kill(proc.pid, signal.SIGKILL)
     finally:
+        if proc.poll() is None:
+            proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
     assert_same(before, snapshot(loaded))  # the half-done batch was rolled back
