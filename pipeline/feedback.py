@@ -267,11 +267,11 @@ def summarise(messages: pd.DataFrame, *, max_items: int = 6) -> list[str]:
         start=("frame_start", "min"), end=("frame_end", "max"),
     )
     grouped = grouped.sort_values(["r", "deg"], ascending=[True, False])
-    for text, g in grouped.iterrows():
-        if g["n"] == 1:
-            lines.append(f"{text} (frames {g['start']}-{g['end']})")
+    for g in grouped.itertuples():
+        if g.n == 1:
+            lines.append(f"{g.Index} (frames {int(g.start)}-{int(g.end)})")
         else:
-            lines.append(f"{text} (x{g['n']}, first at frame {g['start']})")
+            lines.append(f"{g.Index} (x{int(g.n)}, first at frame {int(g.start)})")
     if len(lines) > max_items:
         rest = len(lines) - max_items
         lines = lines[:max_items] + [f"... and {rest} more"]
