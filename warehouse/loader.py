@@ -66,7 +66,7 @@ DDL_FILES = ("tables.sql", "views.sql")
 _PAUSE_HOOK_ENV = "VTRAINER_TEST_PAUSE_AFTER_DELETE"
 
 _SESSION_ID = re.compile(r"[0-9a-f]{16}")
-_LIBRARY_VERSION = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,127}")
+_LIBRARY_VERSION = re.compile(r"[0-9A-Za-z_+-][0-9A-Za-z_.+-]{0,127}")  # never "." or ".."
 _GLOB_CHARS = frozenset("*?[]{}")
 
 
@@ -121,8 +121,8 @@ def validate_library_version(library_version: object) -> str:
     """Return ``library_version`` when it is safe as one path component, else raise."""
     if not isinstance(library_version, str) or not _LIBRARY_VERSION.fullmatch(library_version):
         raise ValueError(
-            f"library_version={library_version!r}, must be 1-128 characters of "
-            "letters, digits and ._+- starting with a letter or digit"
+            f"library_version={library_version!r}, must be 1-128 of [0-9A-Za-z_.+-], "
+            "not starting with '.'"
         )
     return library_version
 

@@ -29,7 +29,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--warehouse",
         metavar="W",
         default=None,
-        help="DuckDB file (default: $VTRAINER_WAREHOUSE or ./data/clinic.duckdb)",
+        help="DuckDB file (default: $VTRAINER_WAREHOUSE, else $VTRAINER_DATA_DIR/clinic.duckdb, "
+        "else ./data/clinic.duckdb)",
     )
     parser.add_argument("--exercise", metavar="E", default=None, help="only this exercise")
     parser.set_defaults(func=run)
@@ -95,11 +96,17 @@ def _render(table) -> str:
     )
 
 
+def _default_warehouse():
+    from flows.settings import get_settings
+
+    return get_settings().path("warehouse")
+
+
 def run(args: argparse.Namespace) -> int:
     from warehouse.loader import WarehouseError
-    from warehouse.query import default_warehouse_path, progress
+    from warehouse.query import progress
 
-    path = args.warehouse or default_warehouse_path()
+    path = args.warehouse or _default_warehouse()
     try:
         df = progress(path, args.patient_id, exercise=args.exercise, date_as_object=True)
     except (WarehouseError, ValueError) as exc:

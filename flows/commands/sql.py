@@ -5,8 +5,8 @@ Examples::
     vtrainer sql "SELECT * FROM patient_progress WHERE patient_id = 'P001'"
     vtrainer sql --format csv - < query.sql
 
-The warehouse is ``--warehouse``, else ``$VTRAINER_WAREHOUSE``, else
-``./data/clinic.duckdb``. Exit status 1 with a one-line message on stderr when the
+The warehouse is ``--warehouse``, else the settings' warehouse (``$VTRAINER_WAREHOUSE``,
+else ``$VTRAINER_DATA_DIR/clinic.duckdb``, else ``./data/clinic.duckdb``). Exit status 1 with a one-line message on stderr when the
 warehouse is missing or busy, or the query fails or tries to change data.
 """
 
@@ -36,7 +36,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "--warehouse",
         metavar="W",
         default=None,
-        help="DuckDB file (default: $VTRAINER_WAREHOUSE or ./data/clinic.duckdb)",
+        help="DuckDB file (default: $VTRAINER_WAREHOUSE, else $VTRAINER_DATA_DIR/clinic.duckdb, "
+        "else ./data/clinic.duckdb)",
     )
     parser.add_argument(
         "--format", choices=sorted(FORMATS), default="table", help="output format (default table)"
@@ -82,15 +83,21 @@ def format_frame(df, fmt: str) -> str:
     return f"{body}\n({n} row{'s' if n != 1 else ''})\n"
 
 
+def _default_warehouse():
+    from flows.settings import get_settings
+
+    return get_settings().path("warehouse")
+
+
 def run(args: argparse.Namespace) -> int:
     from warehouse.loader import WarehouseError
-    from warehouse.query import default_warehouse_path, run_sql
+    from warehouse.query import run_sql
 
     query = sys.stdin.read() if args.query == "-" else args.query
     if not query.strip():
         print("error: empty query", file=sys.stderr)
         return 1
-    path = args.warehouse or default_warehouse_path()
+    path = args.warehouse or _default_warehouse()
     try:
         df = run_sql(path, query, date_as_object=True)
     except WarehouseError as exc:

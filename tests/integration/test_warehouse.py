@@ -609,8 +609,9 @@ def test_bad_session_ids_are_rejected(tmp_path, lake_root, ids):
     ]:
         with pytest.raises(ValueError, match=re.escape(repr(bad))):
             load_batch(path, lake_root, [ids[0], bad], library_version=LIB1)
-    with pytest.raises(ValueError, match=r"library_version='\.\./x'"):
-        load_batch(path, lake_root, ids, library_version="../x")
+    for bad in ["../x", "..", ".", "a/b", ""]:
+        with pytest.raises(ValueError, match=re.escape(f"library_version={bad!r}")):
+            load_batch(path, lake_root, ids, library_version=bad)
     assert not path.exists()  # rejected before anything was opened
 
 
@@ -742,6 +743,16 @@ def test_cli_sql_reads_stdin(loaded, capsys, monkeypatch):
     )
     assert main(["sql", "-", "--warehouse", str(loaded), "--format", "csv"]) == 0
     assert capsys.readouterr().out.splitlines() == ["n_errors", "2"]
+
+
+def test_cli_default_warehouse_comes_from_settings(tmp_path, loaded, capsys, monkeypatch):
+    monkeypatch.delenv("VTRAINER_WAREHOUSE", raising=False)
+    monkeypatch.setenv("VTRAINER_DATA_DIR", str(tmp_path / "elsewhere"))
+    assert main(["sql", "SELECT 1"]) == 1
+    assert str(tmp_path / "elsewhere" / "clinic.duckdb") in capsys.readouterr().err
+    monkeypatch.setenv("VTRAINER_WAREHOUSE", str(loaded))
+    assert main(["progress", "P002"]) == 0
+    assert capsys.readouterr().out.startswith("Patient P002: 3 sessions")
 
 
 def test_cli_errors_are_one_line(tmp_path, loaded, capsys):
