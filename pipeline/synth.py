@@ -352,7 +352,9 @@ def _axis_matrices(axis: str, deg: np.ndarray) -> np.ndarray:
     return m
 
 
-def _forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _forward_kinematics(
+    skeleton: Skeleton, values: np.ndarray, only: tuple[int, ...] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """World positions and rotations of every joint.
 
     Parameters
@@ -361,6 +363,8 @@ def _forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> tuple[np.ndar
     values : ndarray [shape=(n_frames, n_channels)]
         MOTION rows (degrees, intrinsic rotations in written order; root position = offset +
         position channels).
+    only : tuple of int, optional
+        Compute just these joints and their ancestors (the others are left 0).
 
     Returns
     -------
@@ -371,7 +375,16 @@ def _forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> tuple[np.ndar
     n = values.shape[0]
     pos = np.zeros((n, skeleton.n_joints, 3))
     rot = np.zeros((n, skeleton.n_joints, 3, 3))
+    needed = None
+    if only is not None:
+        needed = set()
+        for j in only:
+            while j >= 0 and j not in needed:
+                needed.add(j)
+                j = skeleton.joints[j].parent
     for j, joint in enumerate(skeleton.joints):
+        if needed is not None and j not in needed:
+            continue
         local = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
         trans = np.zeros((n, 3))
         for k, ch in enumerate(joint.channels):
@@ -460,7 +473,7 @@ def _plant(skeleton: Skeleton, vals: np.ndarray, planted: tuple[str, ...]) -> No
     idx = [skeleton.index(n) for n in planted]
     target = pos0[0, idx].mean(axis=0) - np.array([0.0, low, 0.0])
     vals[:, pcols] = 0.0
-    pos, _ = _forward_kinematics(skeleton, vals)
+    pos, _ = _forward_kinematics(skeleton, vals, only=tuple(idx))
     vals[:, pcols] = target - pos[:, idx].mean(axis=1)
 
 

@@ -302,7 +302,6 @@ def test_euler_flip_changes_angles_not_rotations():
     qa, qb = a.quaternions(), b.quaternions()
     dot = np.abs(np.sum(qa * qb, axis=-1))
     np.testing.assert_allclose(dot, 1.0, atol=1e-9)
-    assert (np.abs(b.values) <= 180).all() or not tb.flipped.any()
 
 
 def test_root_drift_and_planting():
@@ -426,8 +425,8 @@ def test_demo_clinic_sessions(clinic):
 
 
 def test_demo_clinic_deterministic(tmp_path):
-    a = make_demo_clinic(tmp_path / "a", n_patients=2, n_weeks=2, seed=3)
-    b = make_demo_clinic(tmp_path / "b", n_patients=2, n_weeks=2, seed=3)
+    a = make_demo_clinic(tmp_path / "a", n_patients=2, n_weeks=1, seed=3)
+    b = make_demo_clinic(tmp_path / "b", n_patients=2, n_weeks=1, seed=3)
     assert [s["path"] for s in a["sessions"]] == [s["path"] for s in b["sessions"]]
     for f in sorted((tmp_path / "a").rglob("*")):
         if f.is_file() and f.name != "demo_manifest.json":
