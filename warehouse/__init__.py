@@ -10,8 +10,9 @@ file). Views: ``patient_progress`` (session, week by week) and
 Public API
 ----------
 init_warehouse(path, *, mode=0o660, dir_mode=0o770) -> Path
-load_batch(path, lake_root, session_ids, *, library_version, mode=0o660) -> LoadResult
-load_errors(path, lake_root, *, mode=0o660) -> int
+load_batch(path, lake_root, session_ids, *, library_version, mode=0o660, dir_mode=0o770)
+    -> LoadResult
+load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
 connect_readonly(path) -> duckdb.DuckDBPyConnection
 run_sql(path, sql, params=None) -> pandas.DataFrame
 progress(path, patient_id, *, exercise=None) -> pandas.DataFrame

@@ -5,9 +5,10 @@ Public API
 init_warehouse(path, *, mode=0o660, dir_mode=0o770) -> Path
     create the warehouse file (and missing parent folders) and apply the DDL in
     ``warehouse/sql/`` idempotently.
-load_batch(path, lake_root, session_ids, *, library_version, mode=0o660) -> LoadResult
+load_batch(path, lake_root, session_ids, *, library_version, mode=0o660, dir_mode=0o770)
+    -> LoadResult
     load a batch of sessions and their analysis in one transaction; idempotent.
-load_errors(path, lake_root, *, mode=0o660) -> int
+load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
     upsert the lake's ingest errors, keyed by (source_path, sha256).
 validate_session_id(session_id) -> str
 validate_library_version(library_version) -> str
@@ -364,13 +365,15 @@ def load_batch(
     *,
     library_version: str,
     mode: int = 0o660,
+    dir_mode: int = 0o770,
 ) -> LoadResult:
     """Load sessions and their analysis at one library version, in one transaction.
 
     Parameters
     ----------
     path : path-like
-        the warehouse; created with permission bits ``mode`` when absent.
+        the warehouse; created with permission bits ``mode`` (its new parent folders
+        ``dir_mode``) when absent.
     lake_root : path-like
         the lake folder holding ``sessions/``, ``errors/`` and ``results/``.
     session_ids : iterable of str
@@ -411,7 +414,7 @@ def load_batch(
     rec_files = result_files("recognitions", ids)
     has_analysis = {Path(f).stem for f in rec_files}
 
-    with _writer(path, mode=mode) as con:
+    with _writer(path, mode=mode, dir_mode=dir_mode) as con:
         con.execute("BEGIN TRANSACTION")
         try:
             sessions_files = [str(f) for f in session_files]
@@ -452,7 +455,11 @@ def load_batch(
 
 
 def load_errors(
-    path: str | os.PathLike[str], lake_root: str | os.PathLike[str], *, mode: int = 0o660
+    path: str | os.PathLike[str],
+    lake_root: str | os.PathLike[str],
+    *,
+    mode: int = 0o660,
+    dir_mode: int = 0o770,
 ) -> int:
     """Upsert every ``errors/*.parquet`` of the lake into ``ingest_errors``.
 
@@ -462,7 +469,7 @@ def load_errors(
     import duckdb
 
     root = _validate_lake_root(lake_root)
-    with _writer(path, mode=mode) as con:
+    with _writer(path, mode=mode, dir_mode=dir_mode) as con:
         con.execute("BEGIN TRANSACTION")
         try:
             n = _upsert_errors(con, root)

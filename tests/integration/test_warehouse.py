@@ -640,6 +640,10 @@ def test_file_permissions(tmp_path, lake_root, ids):
     other = tmp_path / "private.duckdb"
     load_batch(other, lake_root, ids[:1], library_version=LIB1, mode=0o600)
     assert other.stat().st_mode & 0o777 == 0o600
+    nested = tmp_path / "team" / "clinic.duckdb"
+    load_batch(nested, lake_root, ids[:1], library_version=LIB1, mode=0o640, dir_mode=0o750)
+    assert nested.stat().st_mode & 0o777 == 0o640
+    assert nested.parent.stat().st_mode & 0o777 == 0o750
 
 
 # ------------------------------------------------------------------ reading
