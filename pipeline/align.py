@@ -57,6 +57,9 @@ __all__ = [
     "pose_features",
     "resample_index",
     "PoseFeatures",
+    "Decoded",
+    "decode",
+    "auto_tau",
 ]
 
 DISTANCES = frozenset({"euler", "quaternion"})
@@ -102,6 +105,10 @@ class AlignConfig:
         Resample both recordings to this rate before aligning (``None``: no resampling).
     confidence_threshold : float, 1/states^2
         Frames with confidence ``1/var`` below this are marked unsure (Fig. 25).
+    center : bool
+        Compare quaternions relative to each recording's mean pose per joint, so a constant
+        posture offset between two people (arms held 20 degrees apart at rest, FINDINGS.md item 5)
+        does not count as a pose difference; the movement does. The paper compares raw angles.
     """
 
     distance: str = "quaternion"
@@ -118,6 +125,7 @@ class AlignConfig:
     cyclic: bool = False
     analysis_fps: float | None = 30.0
     confidence_threshold: float = 0.01
+    center: bool = True
 
     @classmethod
     def paper(cls, **overrides) -> AlignConfig:
@@ -138,6 +146,7 @@ class AlignConfig:
             edge="renormalize",
             cyclic=False,
             analysis_fps=None,
+            center=False,
         )
         return replace(base, **overrides)
 
@@ -281,11 +290,39 @@ def compared_joints(template: Motion, exercise: Motion | None = None, joints=Non
     return out
 
 
-def pose_features(motion: Motion, joints: tuple[str, ...]) -> PoseFeatures:
+def mean_rotation(quat: np.ndarray) -> np.ndarray:
+    """Per-joint mean rotation of ``quat [n_frames, n_joints, 4]`` (sign-aligned, normalised)."""
+    ref = quat[quat.shape[0] // 2]
+    sign = np.sign(np.sum(quat * ref, axis=-1, keepdims=True))
+    sign[sign == 0] = 1
+    m = (quat * sign).mean(axis=0)
+    return m / np.maximum(np.linalg.norm(m, axis=-1, keepdims=True), 1e-12)
+
+
+def quat_relative(ref: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """``conj(ref) * quat`` (scalar-last), broadcast over frames: rotation relative to ``ref``."""
+    x1, y1, z1, w1 = (-ref[..., 0], -ref[..., 1], -ref[..., 2], ref[..., 3])
+    x2, y2, z2, w2 = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    return np.stack(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ],
+        axis=-1,
+    )
+
+
+def pose_features(motion: Motion, joints: tuple[str, ...], *, center: bool = False) -> PoseFeatures:
+    """Euler angles and quaternions of ``joints``; with ``center`` the quaternions are taken
+    relative to the recording's mean pose per joint (see ``AlignConfig.center``)."""
     idx = [motion.skeleton.index(j) for j in joints]
     euler = np.nan_to_num(motion.euler_xyz()[:, idx, :], nan=0.0)
-    quat = np.ascontiguousarray(motion.quaternions()[:, idx, :])
-    return PoseFeatures(tuple(joints), euler, quat, motion.fps)
+    quat = motion.quaternions()[:, idx, :]
+    if center:
+        quat = quat_relative(mean_rotation(quat)[None], quat)
+    return PoseFeatures(tuple(joints), euler, np.ascontiguousarray(quat), motion.fps)
 
 
 def joint_weights(template: PoseFeatures, how="motion") -> np.ndarray:
@@ -350,6 +387,41 @@ def auto_tau(D: np.ndarray) -> float:
     return max(0.1 * med, 0.5)
 
 
+@dataclass(frozen=True)
+class Decoded:
+    """What :func:`decode` returns: the Viterbi path and log-probability, the forward-filter
+    result, and the exponential-evidence temperature used (None for 1/D)."""
+
+    viterbi_path: np.ndarray
+    log_prob: float
+    filter: object
+    tau: float | None
+
+
+def decode(D: np.ndarray, config: AlignConfig, *, alpha: float, segments=None, cyclic=None, keep_posterior: bool = False) -> Decoded:
+    """Evidence from D, the Gaussian band, forward filter and Viterbi (analysis rate)."""
+    band = transition_gaussian(
+        D.shape[0],
+        sigma2=config.sigma2,
+        alpha=alpha,
+        floor=config.floor,
+        cyclic=config.cyclic if cyclic is None else cyclic,
+        edge=config.edge,
+        segments=segments,
+    )
+    tau = None
+    if config.evidence == "inverse":
+        ev = evidence_inverse(D, eps=config.eps)
+    else:
+        tau = config.tau if config.tau is not None else auto_tau(D)
+        ev = evidence_exponential(D, tau=tau)
+    filt = forward_filter(ev, band, keep_posterior=keep_posterior)
+    del ev
+    log_ev = log_evidence_inverse(D, eps=config.eps) if tau is None else log_evidence_exponential(D, tau=tau)
+    vpath, log_prob = viterbi(log_ev, band)
+    return Decoded(vpath, float(log_prob), filt, tau)
+
+
 def align_features(
     template: PoseFeatures,
     exercise: PoseFeatures,
@@ -375,27 +447,8 @@ def align_features(
     if seg is not None and len(t_idx) != template.n_frames:
         # map segment starts (original frames) to analysis states
         seg = [int(np.searchsorted(t_idx, s)) for s in seg]
-    band = transition_gaussian(
-        n_states,
-        sigma2=config.sigma2,
-        alpha=alpha,
-        floor=config.floor,
-        cyclic=config.cyclic if cyclic is None else cyclic,
-        edge=config.edge,
-        segments=seg,
-    )
-    tau = None
-    if config.evidence == "inverse":
-        ev = evidence_inverse(D, eps=config.eps)
-        log_ev = log_evidence_inverse(D, eps=config.eps)
-    else:
-        tau = config.tau if config.tau is not None else auto_tau(D)
-        ev = evidence_exponential(D, tau=tau)
-        log_ev = log_evidence_exponential(D, tau=tau)
-    filt = forward_filter(ev, band, keep_posterior=keep_matrices)
-    del ev
-    vpath, log_prob = viterbi(log_ev, band)
-    del log_ev
+    dec = decode(D, config, alpha=alpha, segments=seg, cyclic=cyclic, keep_posterior=keep_matrices)
+    vpath, filt, tau, log_prob = dec.viterbi_path, dec.filter, dec.tau, dec.log_prob
     dpath = dtw(D)
     along = D[vpath, np.arange(n_frames)].astype(np.float64)
     # map back to original exercise frames (nearest analysis frame)
@@ -444,4 +497,9 @@ def align(template: Motion, exercise: Motion, config: AlignConfig | None = None,
     """
     config = (config or AlignConfig()).validate()
     joints = compared_joints(template, exercise, config.joints)
-    return align_features(pose_features(template, joints), pose_features(exercise, joints), config, keep_matrices=keep_matrices)
+    return align_features(
+        pose_features(template, joints, center=config.center),
+        pose_features(exercise, joints, center=config.center),
+        config,
+        keep_matrices=keep_matrices,
+    )

@@ -112,7 +112,7 @@ def result_path(lake: str | os.PathLike, dataset: str, library_version: str, ses
     """Path of one session's analysis result ``dataset`` for ``library_version``."""
     if dataset not in schema.RESULT_DATASETS:
         raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
-    if not re.fullmatch(r"[0-9a-zA-Z_.-]{1,64}", library_version or ""):
+    if not re.fullmatch(r"[0-9a-zA-Z_-][0-9a-zA-Z_.-]{0,63}", library_version or ""):
         raise ParameterError(f"library_version={library_version!r}, must be 1-64 of [0-9a-zA-Z_.-]")
     return Path(lake) / "results" / dataset / library_version / f"{validate_session_id(session_id)}.parquet"
 

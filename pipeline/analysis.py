@@ -1,0 +1,241 @@
+"""Analyse one session against the template library: recognise, align, compare, phrase feedback.
+
+Public API
+----------
+- :func:`analyse_session` : Motion + Library -> :class:`SessionAnalysis` (with the result tables).
+- :func:`write_results` : store a SessionAnalysis in the lake, one atomic file per dataset.
+- :func:`results_complete` : whether the lake already holds a session's results for a version.
+- :func:`configs` : the (recognition, alignment) configs of a model, ``"default"`` or ``"paper"``.
+- :func:`stored_version` : the library version string results are stored under for a model.
+- :data:`MODELS`.
+
+The tables conform to :data:`schemas.lake.RESULT_DATASETS`, ``session_id`` and
+``library_version`` filled. Results of the paper's model are stored under
+``<library version>-paper`` so the two models never overwrite each other.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+
+from pipeline.align import AlignConfig, Alignment, align_features, compared_joints, pose_features
+from pipeline.bvh import Motion
+from pipeline.deviations import joint_deviations, range_of_motion
+from pipeline.errors import ParameterError
+from pipeline.feedback import feedback_messages
+from pipeline.lake import result_path, write_table_atomic
+from pipeline.library import Library, Template
+from pipeline.recognize import Recognition, RecognitionConfig, recognize
+from schemas import lake as schema
+
+__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "configs", "stored_version", "summary", "template_config"]
+
+MODELS = frozenset({"default", "paper"})
+
+
+@dataclass
+class SessionAnalysis:
+    """Everything the nightly job learns about one session.
+
+    Attributes
+    ----------
+    session_id, library_version : str
+    recognition : Recognition
+    alignment : Alignment or None
+        Alignment to the recognised exercise's template (None when nothing was recognised).
+    template : Template or None
+    tables : dict of str -> pyarrow.Table, one per :data:`schemas.lake.RESULT_DATASETS`
+    """
+
+    session_id: str
+    library_version: str
+    model: str
+    recognition: Recognition
+    alignment: Alignment | None
+    template: Template | None
+    tables: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def exercise(self) -> str | None:
+        return self.recognition.exercise
+
+
+def configs(model: str) -> tuple[RecognitionConfig, AlignConfig]:
+    if model not in MODELS:
+        raise ParameterError(f"model={model!r}, must be one of {sorted(MODELS)}")
+    if model == "paper":
+        return RecognitionConfig.paper(), AlignConfig.paper()
+    return RecognitionConfig(), AlignConfig()
+
+
+def stored_version(library: Library, model: str) -> str:
+    return library.version if model == "default" else f"{library.version}-{model}"
+
+
+def template_config(base: AlignConfig, template: Template) -> AlignConfig:
+    """The alignment config for one template: its sidecar's joints, weights, cyclic flag and
+    state velocity override the base (the paper's model ignores sidecar weights)."""
+    s = template.settings
+    kw = {"cyclic": s.cyclic or base.cyclic, "state_velocity": s.state_velocity}
+    if s.joints is not None:
+        kw["joints"] = s.joints
+    if s.weights is not None and base.weights != "equal":
+        kw["weights"] = s.weights
+    return replace(base, **kw)
+
+
+def _table(df: pd.DataFrame, name: str, session_id: str, version: str) -> pa.Table:
+    sch = schema.RESULT_DATASETS[name]
+    df = df.copy()
+    df["session_id"] = session_id
+    df["library_version"] = version
+    df = df[[f.name for f in sch]]
+    return pa.Table.from_pandas(df, schema=sch, preserve_index=False)
+
+
+def analyse_session(
+    motion: Motion,
+    library: Library,
+    *,
+    session_id: str | None = None,
+    model: str = "default",
+    keep_matrices: bool = False,
+    threshold_deg: float = 10.0,
+) -> SessionAnalysis:
+    """Recognise the exercise of ``motion``, align it to that template and compare.
+
+    Parameters
+    ----------
+    motion : Motion
+    library : Library
+    session_id : str, optional
+        Defaults to ``motion.session_id``.
+    model : {"default", "paper"}
+    keep_matrices : bool
+        Keep D and posteriors on the recognition and alignment (for reports).
+    threshold_deg : float
+        Feedback threshold.
+    """
+    sid = session_id or motion.session_id
+    rcfg, acfg = configs(model)
+    version = stored_version(library, model)
+    now = dt.datetime.now(dt.UTC)
+    rec = recognize(motion, library, rcfg, keep_matrices=keep_matrices)
+    n = motion.n_frames
+    time_s = np.arange(n) * motion.frame_time
+    alignment = template = None
+    dev = rom = fb = None
+    if rec.exercise is not None:
+        template = library[rec.exercise]
+        cfg = template_config(acfg, template)
+        active = template.active
+        joints = compared_joints(active, motion, cfg.joints)
+        alignment = align_features(
+            pose_features(active, joints, center=cfg.center), pose_features(motion, joints, center=cfg.center), cfg, keep_matrices=keep_matrices
+        )
+        path = alignment.viterbi_path + template.start
+        frame_paths = pd.DataFrame(
+            {
+                "frame": np.arange(n, dtype=np.int32),
+                "time_s": time_s,
+                "exercise": rec.exercise,
+                "template_frame": path.astype(np.int32),
+                "filtered_template_frame": (alignment.filtered_path + template.start).astype(np.int32),
+                "dtw_template_frame": (alignment.dtw_path + template.start).astype(np.int32),
+                "confidence": alignment.confidence,
+                "max_probability": alignment.max_probability,
+                "difference": alignment.difference,
+                "unsure": alignment.unsure,
+            }
+        )
+        dev = joint_deviations(motion, template.motion, path, unsure=alignment.unsure)
+        rom = range_of_motion(motion, template.motion, path, exercise=rec.exercise, key_joints=template.settings.key_joints, unsure=alignment.unsure)
+        fb = feedback_messages(dev, rom, threshold_deg=threshold_deg, min_frames=max(2, round(0.1 * motion.fps)))
+    else:
+        unsure = rec.confidence < rcfg.align.confidence_threshold
+        frame_paths = pd.DataFrame(
+            {
+                "frame": np.arange(n, dtype=np.int32),
+                "time_s": time_s,
+                "exercise": pd.Series([None] * n, dtype=object),
+                "template_frame": pd.array([None] * n, dtype="Int32"),
+                "filtered_template_frame": pd.array([None] * n, dtype="Int32"),
+                "dtw_template_frame": pd.array([None] * n, dtype="Int32"),
+                "confidence": rec.confidence,
+                "max_probability": np.full(n, np.nan),
+                "difference": np.full(n, np.nan),
+                "unsure": np.ones(n, dtype=bool) | unsure,
+            }
+        )
+    best = rec.scores[rec.best_candidate]
+    recog = pd.DataFrame(
+        [
+            {
+                "exercise": rec.exercise,
+                "best_candidate": rec.best_candidate,
+                "score": best["score"],
+                "margin": rec.margin,
+                "coverage": best["coverage"],
+                "confident_share": best["confident_share"],
+                "cost_per_frame": best["cost_per_frame"],
+                "start_frame": rec.start_frame,
+                "end_frame": rec.end_frame,
+                "reason": rec.reason,
+                "model": model,
+                "decided_at": now,
+            }
+        ]
+    )
+    recog["start_frame"] = recog["start_frame"].astype("Int32")
+    recog["end_frame"] = recog["end_frame"].astype("Int32")
+    scores = pd.DataFrame(
+        [{"exercise": k, **{m: v for m, v in s.items() if m in ("score", "coverage", "confident_share", "path_share", "cost_per_frame")}} for k, s in rec.scores.items()]
+    )
+    empty = {name: pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.RESULT_DATASETS[name]}) for name in ("joint_deviations", "range_of_motion", "feedback")}
+    tables = {
+        "recognitions": _table(recog, "recognitions", sid, version),
+        "recognition_scores": _table(scores, "recognition_scores", sid, version),
+        "frame_paths": _table(frame_paths, "frame_paths", sid, version),
+        "joint_deviations": _table(dev if dev is not None else empty["joint_deviations"], "joint_deviations", sid, version),
+        "range_of_motion": _table(rom if rom is not None else empty["range_of_motion"], "range_of_motion", sid, version),
+        "feedback": _table(fb if fb is not None else empty["feedback"], "feedback", sid, version),
+    }
+    return SessionAnalysis(sid, version, model, rec, alignment, template, tables)
+
+
+def write_results(analysis: SessionAnalysis, lake: str | Path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> list[Path]:
+    """Write every result table of ``analysis`` atomically; ``recognitions`` last, so its file
+    marks a complete analysis (see :func:`results_complete`)."""
+    out = []
+    order = [n for n in schema.RESULT_DATASETS if n != "recognitions"] + ["recognitions"]
+    for name in order:
+        p = result_path(lake, name, analysis.library_version, analysis.session_id)
+        out.append(write_table_atomic(analysis.tables[name], p, file_mode=file_mode, dir_mode=dir_mode))
+    return out
+
+
+def results_complete(lake: str | Path, library_version: str, session_id: str) -> bool:
+    """True when the lake holds a complete analysis of ``session_id`` for ``library_version``."""
+    return result_path(lake, "recognitions", library_version, session_id).is_file()
+
+
+def summary(analysis: SessionAnalysis) -> dict:
+    """A small JSON-able summary (what a flow task returns)."""
+    rec = analysis.recognition
+    fb = analysis.tables["feedback"]
+    return {
+        "session_id": analysis.session_id,
+        "library_version": analysis.library_version,
+        "exercise": rec.exercise,
+        "best_candidate": rec.best_candidate,
+        "reason": rec.reason,
+        "n_feedback": fb.num_rows,
+        "scores": json.loads(json.dumps(rec.to_json()["scores"])),
+    }

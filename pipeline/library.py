@@ -1,0 +1,222 @@
+"""The clinic's template library: one ``<exercise>.bvh`` per exercise, optional sidecars.
+
+Public API
+----------
+- :func:`load_library` : read a template folder into a :class:`Library`.
+- :class:`Library`, :class:`Template`, :class:`TemplateSettings`.
+- :func:`active_span` : the frames of a recording between its idle lead-in and idle tail.
+- :data:`MODEL_VERSION` : bumps the library version when the analysis code changes meaning.
+
+A sidecar ``<exercise>.toml`` (or ``.json``) may hold::
+
+    description = "Left elbow flexion, 3 repetitions"
+    key_joints = ["LeftForeArm"]          # joints whose range of motion matters
+    joints = ["LeftArm", "LeftForeArm"]   # compared joints (default: every rotating non-root joint)
+    weights = { LeftForeArm = 3.0 }       # explicit joint weights (default: derived from motion)
+    state_velocity = 1.0                  # template time per exercise time
+    cyclic = false
+    trim_idle = true                      # cut the therapist's idle standing before and after
+
+Without a sidecar everything is derived: weights from how much each joint moves in the template
+(:func:`pipeline.align.joint_weights`), key joints from the joints that move most, and the idle
+lead-in and tail are trimmed (:func:`active_span`) so a template recorded with the therapist
+standing still before and after does not attract every standing session.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.bvh import Motion, read_bvh
+from pipeline.errors import BvhError, PipelineError
+
+__all__ = ["MODEL_VERSION", "TemplateSettings", "Template", "Library", "load_library", "active_span"]
+
+#: Part of every library version: analysis results made by older code are redone.
+MODEL_VERSION = "1"
+_KEYS = {"description", "key_joints", "joints", "weights", "state_velocity", "cyclic", "trim_idle"}
+
+
+@dataclass(frozen=True)
+class TemplateSettings:
+    description: str = ""
+    key_joints: tuple[str, ...] | None = None
+    joints: tuple[str, ...] | None = None
+    weights: dict | None = None
+    state_velocity: float = 1.0
+    cyclic: bool = False
+    trim_idle: bool = True
+
+
+@dataclass(frozen=True)
+class Template:
+    """One exercise of the library.
+
+    Attributes
+    ----------
+    name : str
+        The file stem: the exercise's name.
+    motion : Motion
+        The whole recording.
+    settings : TemplateSettings
+    start, stop : int
+        The active span ``[start, stop)`` (idle lead-in and tail trimmed when enabled).
+    """
+
+    name: str
+    motion: Motion
+    settings: TemplateSettings
+    start: int
+    stop: int
+
+    @property
+    def active(self) -> Motion:
+        """The active span as a Motion of its own."""
+        if self.start == 0 and self.stop == self.motion.n_frames:
+            return self.motion
+        m = self.motion
+        return Motion(m.skeleton, m.frame_time, m.values[self.start : self.stop], m.source, m.sha256)
+
+
+@dataclass(frozen=True)
+class Library:
+    templates: tuple[Template, ...]
+    version: str
+    path: str = ""
+    names: tuple[str, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "names", tuple(t.name for t in self.templates))
+
+    def __getitem__(self, name: str) -> Template:
+        for t in self.templates:
+            if t.name == name:
+                return t
+        raise KeyError(f"no exercise {name!r} in the library; exercises are {list(self.names)}")
+
+    def __len__(self) -> int:
+        return len(self.templates)
+
+
+def active_span(motion: Motion, *, threshold_deg: float = 4.0, margin_s: float = 0.25, rest_s: float = 0.5) -> tuple[int, int]:
+    """Frames ``[start, stop)`` between the idle lead-in and the idle tail of a recording.
+
+    A frame is active when any rotating non-root joint is more than ``threshold_deg`` (geodesic)
+    away from its pose in the first ``rest_s`` seconds (for the start) or the last ``rest_s``
+    seconds (for the end); the span is widened by ``margin_s`` on each side. A recording
+    with no idle time is returned whole.
+    """
+    q = motion.quaternions()
+    joints = [i for i, j in enumerate(motion.skeleton.joints) if j.parent >= 0 and j.has_rotation]
+    if not joints or motion.n_frames < 4:
+        return 0, motion.n_frames
+    q = q[:, joints, :]
+    k = max(1, int(round(rest_s * motion.fps)))
+
+    def away(ref: np.ndarray) -> np.ndarray:
+        d = np.abs(np.sum(q * ref[None], axis=-1)).clip(0, 1)
+        return np.degrees(2 * np.arccos(d)).max(axis=1) > threshold_deg
+
+    first = q[min(k // 2, motion.n_frames - 1)]
+    last = q[max(motion.n_frames - 1 - k // 2, 0)]
+    a_start, a_end = np.flatnonzero(away(first)), np.flatnonzero(away(last))
+    if len(a_start) == 0 or len(a_end) == 0:
+        return 0, motion.n_frames
+    margin = int(round(margin_s * motion.fps))
+    start = max(0, int(a_start[0]) - margin)
+    stop = min(motion.n_frames, int(a_end[-1]) + 1 + margin)
+    if stop - start < max(8, motion.n_frames // 10):
+        return 0, motion.n_frames
+    return start, stop
+
+
+def _read_sidecar(path: Path) -> tuple[dict, bytes]:
+    raw = path.read_bytes()
+    try:
+        data = tomllib.loads(raw.decode()) if path.suffix == ".toml" else json.loads(raw)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PipelineError(f"{path}: cannot parse sidecar: {exc}") from exc
+    if not isinstance(data, dict):
+        raise PipelineError(f"{path}: sidecar must be a table/object")
+    unknown = set(data) - _KEYS
+    if unknown:
+        raise PipelineError(f"{path}: unknown sidecar keys {sorted(unknown)}; known keys are {sorted(_KEYS)}")
+    return data, raw
+
+
+def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
+    def joints(key):
+        v = data.get(key)
+        if v is None:
+            return None
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise PipelineError(f"{path}: {key} must be a list of joint names")
+        missing = [x for x in v if x not in motion.skeleton]
+        if missing:
+            raise PipelineError(f"{path}: {key} names joints not in the template: {missing}")
+        return tuple(v)
+
+    weights = data.get("weights")
+    if weights is not None:
+        if not isinstance(weights, dict) or not all(isinstance(v, (int, float)) and v >= 0 for v in weights.values()):
+            raise PipelineError(f"{path}: weights must map joint names to numbers >= 0")
+        missing = [x for x in weights if x not in motion.skeleton]
+        if missing:
+            raise PipelineError(f"{path}: weights name joints not in the template: {missing}")
+    sv = data.get("state_velocity", 1.0)
+    if not isinstance(sv, (int, float)) or not sv > 0:
+        raise PipelineError(f"{path}: state_velocity={sv!r}, must be a number > 0")
+    return TemplateSettings(
+        description=str(data.get("description", "")),
+        key_joints=joints("key_joints"),
+        joints=joints("joints"),
+        weights=dict(weights) if weights is not None else None,
+        state_velocity=float(sv),
+        cyclic=bool(data.get("cyclic", False)),
+        trim_idle=bool(data.get("trim_idle", True)),
+    )
+
+
+def load_library(path: str | Path, *, max_bytes: int | None = None) -> Library:
+    """Read every ``*.bvh`` in ``path`` (not recursive) as one exercise template.
+
+    Raises
+    ------
+    PipelineError
+        Naming the file, for an empty folder, a bad BVH, a bad sidecar or templates of
+        different skeleton families (no joint in common).
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise PipelineError(f"{root}: template folder not found")
+    files = sorted(p for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".bvh")
+    if not files:
+        raise PipelineError(f"{root}: no <exercise>.bvh templates found")
+    h = hashlib.sha256(f"model={MODEL_VERSION}\n".encode())
+    templates = []
+    for f in files:
+        try:
+            motion = read_bvh(f) if max_bytes is None else read_bvh(f, max_bytes=max_bytes)
+        except BvhError as exc:
+            raise PipelineError(f"template {exc}") from exc
+        data, raw = {}, b""
+        for ext in (".toml", ".json"):
+            side = f.with_suffix(ext)
+            if side.is_file():
+                data, raw = _read_sidecar(side)
+                break
+        settings = _settings(data, f, motion)
+        start, stop = active_span(motion) if settings.trim_idle else (0, motion.n_frames)
+        templates.append(Template(f.stem, motion, settings, start, stop))
+        h.update(f"{f.stem}\n{motion.sha256}\n".encode() + hashlib.sha256(raw).digest())
+    names = [set(t.motion.skeleton.names) for t in templates]
+    if not set.intersection(*names):
+        raise PipelineError(f"{root}: templates share no joint; keep one skeleton family per library")
+    return Library(tuple(templates), h.hexdigest()[:12], str(root))
+

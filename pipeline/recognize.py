@@ -1,0 +1,321 @@
+"""Recognise which exercise of a template library a session contains, or none (section 6.4).
+
+Public API
+----------
+- :func:`recognize` : session :class:`~pipeline.bvh.Motion` + :class:`~pipeline.library.Library`
+  -> :class:`Recognition`.
+- :class:`RecognitionConfig` : the decision rule (``"scored"``, ours, or ``"paper"``) and its
+  thresholds; ``RecognitionConfig.paper()`` is the paper's model and rule.
+- :data:`RULES`.
+
+Method
+------
+The library's templates (each trimmed to its active span) are concatenated into one state
+space; the Gaussian band never crosses a boundary between exercises and only the uniform floor
+lets the path jump between them. The session is decoded once over the whole space (forward
+filter and Viterbi). For each exercise we then score the part of the Viterbi path inside it:
+
+- ``path_share``: share of session frames whose state is in this exercise;
+- ``coverage``: share of the exercise's template (in 20 equal bins) that the path visits;
+  standing or idle frames match the rest pose of every template but cover almost none of it
+  (FINDINGS.md item 4);
+- ``cost_per_frame``: mean D along the path there (degrees), and ``cost_ratio``: that cost over
+  the template's own typical frame-to-frame difference, so a bad match is recognised whatever the
+  scale of the exercise;
+- ``confident_share``: share of those frames whose filter confidence passes the threshold.
+
+``score = path_share * coverage * max(0, 1 - cost_ratio)``. The scored rule accepts the best
+exercise when its score, coverage, cost ratio and path share pass the thresholds; otherwise the
+session matches none. Coverage is deliberately not required to be high: a patient with a
+range-of-motion deficit never reaches the template's peak frames. The paper's rule takes the exercise holding most of the Viterbi path, rejecting only
+when no exercise holds half of it (the path jumps between templates, Fig. 29).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.align import AlignConfig, PoseFeatures, decode, joint_weights, pose_features, resample_index
+from pipeline.bvh import Motion
+from pipeline.distance import difference_euler, difference_quaternion
+from pipeline.errors import ParameterError
+from pipeline.library import Library
+
+__all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_joints"]
+
+RULES = frozenset({"scored", "paper"})
+_BINS = 20
+
+
+@dataclass(frozen=True)
+class RecognitionConfig:
+    """Decision rule and thresholds of :func:`recognize`.
+
+    Attributes
+    ----------
+    align : AlignConfig
+        The HMM over the concatenated library.
+    rule : {"scored", "paper"}
+    min_score : float
+        Smallest accepted ``score`` (measured on the real takes: right matches 0.17 to 0.85,
+        actions not in the library 0.01 to 0.07, one similar kick 0.19; see the README).
+    min_coverage : float
+        Share of the template (20 bins) the path must visit.
+    max_cost_ratio : float
+        Largest accepted mean path difference relative to the template's own frame spread.
+    min_path_share : float
+        Share of session frames that must be in the exercise.
+    """
+
+    align: AlignConfig = field(default_factory=AlignConfig)
+    rule: str = "scored"
+    min_score: float = 0.12
+    min_coverage: float = 0.1
+    max_cost_ratio: float = 0.8
+    min_path_share: float = 0.3
+
+    @classmethod
+    def paper(cls) -> RecognitionConfig:
+        return cls(align=AlignConfig.paper(), rule="paper")
+
+    def validate(self) -> RecognitionConfig:
+        if self.rule not in RULES:
+            raise ParameterError(f"rule={self.rule!r}, must be one of {sorted(RULES)}")
+        for name in ("min_score", "min_coverage", "min_path_share"):
+            v = getattr(self, name)
+            if not 0 <= v <= 1:
+                raise ParameterError(f"{name}={v!r}, must be in [0, 1]")
+        if not self.max_cost_ratio > 0:
+            raise ParameterError(f"max_cost_ratio={self.max_cost_ratio!r}, must be > 0")
+        self.align.validate()
+        return self
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """Result of :func:`recognize`.
+
+    Attributes
+    ----------
+    exercise : str or None
+        The recognised exercise, None when the session matches none.
+    best_candidate : str
+        The best-scoring exercise even when rejected.
+    scores : dict
+        ``{exercise: {"score", "path_share", "coverage", "cost_per_frame", "cost_ratio",
+        "confident_share"}}``.
+    margin : float
+        Best score minus the runner-up's (paper rule: path shares).
+    reason : str
+        ``"accepted"`` or why the session was rejected.
+    start_frame, end_frame : int or None
+        First and last session frame (original rate) whose path is in the exercise.
+    segments : tuple of int
+        First state of each exercise in the concatenated library (analysis rate).
+    state_frames : ndarray [n_states] int64
+        For each concatenated state: its template's original frame.
+    path : ndarray [n_frames] int64
+        Viterbi state per session frame (original rate), concatenated-library states.
+    exercise_index : ndarray [n_frames] int64
+        Index into ``library.names`` of the exercise each frame's state is in.
+    confidence : ndarray [n_frames] float64
+    D, posterior : ndarrays or None (``keep_matrices``), analysis rate
+    """
+
+    exercise: str | None
+    best_candidate: str
+    scores: dict
+    margin: float
+    reason: str
+    start_frame: int | None
+    end_frame: int | None
+    names: tuple[str, ...]
+    segments: tuple[int, ...]
+    state_frames: np.ndarray = field(repr=False)
+    path: np.ndarray = field(repr=False)
+    exercise_index: np.ndarray = field(repr=False)
+    confidence: np.ndarray = field(repr=False)
+    rule: str = "scored"
+    D: np.ndarray | None = field(default=None, repr=False)
+    posterior: np.ndarray | None = field(default=None, repr=False)
+
+    def to_json(self) -> dict:
+        return {
+            "exercise": self.exercise,
+            "best_candidate": self.best_candidate,
+            "margin": round(float(self.margin), 6),
+            "reason": self.reason,
+            "rule": self.rule,
+            "start_frame": self.start_frame,
+            "end_frame": self.end_frame,
+            "scores": {k: {m: round(float(v), 6) for m, v in s.items()} for k, s in self.scores.items()},
+        }
+
+
+def library_joints(library: Library, session: Motion, config: AlignConfig) -> tuple[str, ...]:
+    """Compared joints for recognition: ``config.joints``, else the rotating non-root joints
+    that every template and the session share, in the first template's order."""
+    if config.joints is not None:
+        return tuple(config.joints)
+    first = library.templates[0].motion.skeleton
+    keep = []
+    for j in first.joints:
+        if j.parent < 0 or not j.has_rotation:
+            continue
+        ok = all(j.name in t.motion.skeleton and t.motion.skeleton.joints[t.motion.skeleton.index(j.name)].has_rotation for t in library.templates)
+        ok = ok and j.name in session.skeleton and session.skeleton.joints[session.skeleton.index(j.name)].has_rotation
+        if ok:
+            keep.append(j.name)
+    if not keep:
+        raise ParameterError(f"{session.source} shares no rotating joint with the templates in {library.path}; keep one skeleton family per library")
+    return tuple(keep)
+
+
+def _diff(t: PoseFeatures, e: PoseFeatures, w: np.ndarray, distance: str) -> np.ndarray:
+    if distance == "euler":
+        return difference_euler(t.euler, e.euler, weights=w, dtype=np.float64)
+    return difference_quaternion(t.quat, e.quat, weights=w, dtype=np.float32)
+
+
+def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str) -> float:
+    """Typical difference between two frames of one template (median off-diagonal), degrees."""
+    step = max(1, t.n_frames // 300)
+    sub = t.take(np.arange(0, t.n_frames, step), t.fps)
+    d = _diff(sub, sub, w, distance)
+    off = d[~np.eye(d.shape[0], dtype=bool)]
+    return float(np.median(off)) if off.size else 1.0
+
+
+def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *, keep_matrices: bool = False) -> Recognition:
+    """Decide which exercise of ``library`` the ``session`` contains, or none.
+
+    Parameters
+    ----------
+    session : Motion
+    library : Library
+        Templates of the session's skeleton family.
+    config : RecognitionConfig, optional
+    keep_matrices : bool
+        Keep the concatenated D and posterior (for reports).
+
+    Returns
+    -------
+    Recognition
+    """
+    config = (config or RecognitionConfig()).validate()
+    ac = config.align
+    joints = library_joints(library, session, ac)
+    ex = pose_features(session, joints, center=ac.center)
+    e_idx = resample_index(ex.n_frames, ex.fps, ac.analysis_fps)
+    e_fps = ex.fps if len(e_idx) == ex.n_frames else ac.analysis_fps
+    exa = ex.take(e_idx, e_fps)
+    feats_list, starts, state_frames, cyclic, ws = [], [], [], [], []
+    n = 0
+    for t in library.templates:
+        feats = pose_features(t.active, joints, center=ac.center)
+        t_idx = resample_index(feats.n_frames, feats.fps, ac.analysis_fps)
+        ta = feats.take(t_idx, feats.fps if len(t_idx) == feats.n_frames else ac.analysis_fps)
+        weights = t.settings.weights if t.settings.weights is not None and ac.weights != "equal" else ac.weights
+        if isinstance(weights, dict):
+            weights = {k: v for k, v in weights.items() if k in joints}
+        w = joint_weights(ta, weights)
+        ws.append(w / w.sum() if ac.weights != "equal" else w)
+        feats_list.append(ta)
+        starts.append(n)
+        state_frames.append(t.start + t_idx)
+        cyclic.append(bool(t.settings.cyclic or ac.cyclic))
+        n += len(t_idx)
+    # One metric over the whole state space: a joint matters if it matters to any template, so a
+    # template that keeps the left arm still does not become blind to a moving left arm.
+    w = np.max(ws, axis=0)
+    w = w / w.sum() if ac.weights != "equal" else w
+    blocks = [_diff(ta, exa, w, ac.distance) for ta in feats_list]
+    scales = [_self_scale(ta, w, ac.distance) for ta in feats_list]
+    D = np.vstack(blocks)
+    del blocks
+    # one alpha for the whole space: after resampling every template has the analysis rate
+    t_fps0 = library.templates[0].motion.fps if ac.analysis_fps is None else min(ac.analysis_fps, library.templates[0].motion.fps)
+    alpha = ac.state_velocity * (t_fps0 / e_fps if ac.rate_aware else 1.0)
+    dec = decode(D, ac, alpha=alpha, segments=starts, cyclic=cyclic, keep_posterior=keep_matrices)
+    vpath = dec.viterbi_path
+    conf = dec.filter.confidence
+    seg_arr = np.asarray(starts)
+    which = np.searchsorted(seg_arr, vpath, side="right") - 1
+    cols = np.arange(D.shape[1])
+    along = D[vpath, cols].astype(np.float64)
+    scores = {}
+    for k, t in enumerate(library.templates):
+        lo = starts[k]
+        hi = starts[k + 1] if k + 1 < len(starts) else D.shape[0]
+        inside = which == k
+        share = float(inside.mean())
+        if inside.any():
+            bins = np.unique(((vpath[inside] - lo) * _BINS) // max(hi - lo, 1))
+            coverage = len(bins) / _BINS
+            cost = float(along[inside].mean())
+            confident = float((conf[inside] >= ac.confidence_threshold).mean())
+        else:
+            coverage, cost, confident = 0.0, float("nan"), 0.0
+        ratio = cost / scales[k] if inside.any() and scales[k] > 0 else float("inf")
+        score = share * coverage * max(0.0, 1.0 - ratio) if inside.any() else 0.0
+        scores[t.name] = {
+            "score": score,
+            "path_share": share,
+            "coverage": coverage,
+            "cost_per_frame": cost,
+            "cost_ratio": ratio,
+            "confident_share": confident,
+        }
+    names = library.names
+    if config.rule == "paper":
+        order = sorted(names, key=lambda k: -scores[k]["path_share"])
+        best = order[0]
+        margin = scores[best]["path_share"] - (scores[order[1]]["path_share"] if len(order) > 1 else 0.0)
+        accepted = scores[best]["path_share"] >= 0.5
+        reason = "accepted" if accepted else f"the path jumps between templates (best holds {scores[best]['path_share']:.0%} of it)"
+    else:
+        order = sorted(names, key=lambda k: -scores[k]["score"])
+        best = order[0]
+        margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
+        s = scores[best]
+        problems = []
+        if s["score"] < config.min_score:
+            problems.append(f"score {s['score']:.2f} < {config.min_score}")
+        if s["path_share"] < config.min_path_share:
+            problems.append(f"path share {s['path_share']:.2f} < {config.min_path_share}")
+        if s["coverage"] < config.min_coverage:
+            problems.append(f"coverage {s['coverage']:.2f} < {config.min_coverage}")
+        if not s["cost_ratio"] <= config.max_cost_ratio:
+            problems.append(f"cost ratio {s['cost_ratio']:.2f} > {config.max_cost_ratio}")
+        accepted = not problems
+        reason = "accepted" if accepted else "; ".join(problems)
+    # back to original session frames
+    back = np.minimum(np.round(np.arange(session.n_frames) * e_fps / session.fps).astype(np.int64), D.shape[1] - 1) if len(e_idx) != session.n_frames else np.arange(session.n_frames)
+    path_o, which_o, conf_o = vpath[back], which[back], conf[back]
+    best_k = names.index(best)
+    frames_in = np.flatnonzero((which_o == best_k) & (conf_o >= ac.confidence_threshold))
+    if len(frames_in) == 0:
+        frames_in = np.flatnonzero(which_o == best_k)
+    start = int(frames_in[0]) if len(frames_in) else None
+    end = int(frames_in[-1]) if len(frames_in) else None
+    return Recognition(
+        exercise=best if accepted else None,
+        best_candidate=best,
+        scores=scores,
+        margin=float(margin),
+        reason=reason,
+        start_frame=start,
+        end_frame=end,
+        names=names,
+        segments=tuple(starts),
+        state_frames=np.concatenate(state_frames),
+        path=path_o,
+        exercise_index=which_o,
+        confidence=conf_o,
+        rule=config.rule,
+        D=D if keep_matrices else None,
+        posterior=dec.filter.posterior if keep_matrices else None,
+    )
+
