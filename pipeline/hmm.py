@@ -87,6 +87,8 @@ VAR_FLOOR = 1e-6
 _TAIL_EXPONENT = 62.0
 _TILE = 512
 _UNIFORM = 1
+#: Band cells per step (n_states * width) from which the step kernels use threads.
+_PARALLEL_CELLS = 1 << 17
 _MONOTONE = 2
 _NO_SOURCE = np.iinfo(np.int32).max
 _BLOCK = 64  # exercise frames transposed at a time from [N, T] inputs
@@ -492,6 +494,13 @@ def transition_gaussian(
     )
 
 
+def _use_threads(band, threads=None):
+    """Thread the per-step kernels only when a step is big enough to pay its fork/join."""
+    if threads is not None:
+        return bool(threads)
+    return band.n_states * band.width >= _PARALLEL_CELLS and band.tiles.shape[0] > 1
+
+
 def _check_band(band):
     if not isinstance(band, GaussianBand):
         raise ParameterError(f"band={type(band).__name__}, must be a GaussianBand")
@@ -526,32 +535,49 @@ def _load_block(X, t0, buf):
             buf[tt, r] = X[r, t0 + tt]
 
 
+@njit(cache=True)
+def _matvec_tile(weight, tiles, ext, out, ti):
+    r0 = tiles[ti, 0]
+    r1 = tiles[ti, 1]
+    base = tiles[ti, 2] + r0
+    nt = r1 - r0
+    uniform = (tiles[ti, 3] & _UNIFORM) != 0
+    acc = out[r0:r1]
+    acc[:] = 0.0
+    for j in range(weight.shape[0]):
+        e = ext[base + j: base + j + nt]
+        if uniform:
+            w = weight[j, r0]
+            if w != 0.0:
+                for i in range(nt):
+                    acc[i] += e[i] * w
+        else:
+            wj = weight[j, r0:r1]
+            for i in range(nt):
+                acc[i] += e[i] * wj[i]
+
+
 @njit(cache=True, parallel=True)
-def _band_matvec(weight, ext_src, tiles, p, ext, out):
-    """out = (1 - floor) * B @ p, the band part of T @ p (floor added by the caller)."""
+def _matvec_parallel(weight, tiles, ext, out):
+    for ti in prange(tiles.shape[0]):
+        _matvec_tile(weight, tiles, ext, out, ti)
+
+
+@njit(cache=True)
+def _band_matvec(weight, ext_src, tiles, p, ext, out, parallel):
+    """out = (1 - floor) * B @ p, the band part of T @ p (floor added by the caller).
+
+    Tiles are independent; ``parallel`` spreads them over threads (worth it only
+    for large bands: every step is one fork/join).
+    """
     for i in range(ext_src.shape[0]):
         s = ext_src[i]
         ext[i] = p[s] if s >= 0 else 0.0
-    width = weight.shape[0]
-    for ti in prange(tiles.shape[0]):
-        r0 = tiles[ti, 0]
-        r1 = tiles[ti, 1]
-        base = tiles[ti, 2] + r0
-        nt = r1 - r0
-        uniform = (tiles[ti, 3] & _UNIFORM) != 0
-        acc = out[r0:r1]
-        acc[:] = 0.0
-        for j in range(width):
-            e = ext[base + j: base + j + nt]
-            if uniform:
-                w = weight[j, r0]
-                if w != 0.0:
-                    for i in range(nt):
-                        acc[i] += e[i] * w
-            else:
-                wj = weight[j, r0:r1]
-                for i in range(nt):
-                    acc[i] += e[i] * wj[i]
+    if parallel:
+        _matvec_parallel(weight, tiles, ext, out)
+    else:
+        for ti in range(tiles.shape[0]):
+            _matvec_tile(weight, tiles, ext, out, ti)
 
 
 @njit(cache=True)
@@ -599,7 +625,7 @@ def _ff_finish(pred, floor_n, e_col, p_out):
 
 @njit(cache=True)
 def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
-            path, pmax, conf, post):
+            path, pmax, conf, post, parallel):
     n, m = evidence.shape
     p = np.empty(n)
     pred = np.zeros(n)
@@ -616,7 +642,7 @@ def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
             else:
                 a, b, c = _ff_finish(one, 0.0, buf[0], p)
         else:
-            _band_matvec(weight, ext_src, tiles, p, ext, pred)
+            _band_matvec(weight, ext_src, tiles, p, ext, pred, parallel)
             a, b, c = _ff_finish(pred, floor_n, buf[tt], p)
         path[t] = a
         pmax[t] = b
@@ -632,22 +658,22 @@ def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
 
 @njit(cache=True)
 def _maxplus_uniform(ext, base, w, nt, best, bj):
-    """best[i] = max_j ext[base + i + j] + w[j]; bj[i] = first j reaching it."""
+    """best[i] = max_j ext[base + i + j] + w[j]; bj[i] = first j reaching it (strict >)."""
     b = best[:nt]
     k = bj[:nt]
-    b[:] = -np.inf
-    k[:] = -1
-    for j in range(w.shape[0]):
+    e = ext[base: base + nt]
+    w0 = w[0]
+    for i in range(nt):
+        b[i] = e[i] + w0
+        k[i] = 0
+    for j in range(1, w.shape[0]):
         wj = w[j]
         e = ext[base + j: base + j + nt]
         for i in range(nt):
-            b[i] = max(b[i], e[i] + wj)
-    for j in range(w.shape[0]):
-        wj = w[j]
-        e = ext[base + j: base + j + nt]
-        for i in range(nt):
-            hit = (k[i] < 0) & (e[i] + wj == b[i])
-            k[i] = j if hit else k[i]
+            c = e[i] + wj
+            take = c > b[i]
+            b[i] = c if take else b[i]
+            k[i] = j if take else k[i]
 
 
 @njit(cache=True)
@@ -655,26 +681,27 @@ def _maxplus_rows(ext, base, log_weight, r0, nt, best, bj):
     """As _maxplus_uniform with per-row weights log_weight[j, r0 + i]."""
     b = best[:nt]
     k = bj[:nt]
-    b[:] = -np.inf
-    k[:] = -1
-    for j in range(log_weight.shape[0]):
+    e = ext[base: base + nt]
+    lw = log_weight[0, r0: r0 + nt]
+    for i in range(nt):
+        b[i] = e[i] + lw[i]
+        k[i] = 0
+    for j in range(1, log_weight.shape[0]):
         e = ext[base + j: base + j + nt]
         lw = log_weight[j, r0: r0 + nt]
         for i in range(nt):
-            b[i] = max(b[i], e[i] + lw[i])
-    for j in range(log_weight.shape[0]):
-        e = ext[base + j: base + j + nt]
-        lw = log_weight[j, r0: r0 + nt]
-        for i in range(nt):
-            hit = (k[i] < 0) & (e[i] + lw[i] == b[i])
-            k[i] = j if hit else k[i]
+            c = e[i] + lw[i]
+            take = c > b[i]
+            b[i] = c if take else b[i]
+            k[i] = j if take else k[i]
 
 
 @njit(cache=True)
 def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
     """Max-plus over slots for a tile whose sources rise with the slot.
 
-    Pass 1 takes the max; pass 2 the first slot reaching it (= lowest source).
+    Slots run in ascending source order and only a strictly better candidate
+    replaces the incumbent, so ties keep the lowest source.
     """
     nt = r1 - r0
     if uniform:
@@ -683,7 +710,7 @@ def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
     else:
         _maxplus_rows(ext, off + r0, log_weight, r0, nt, best, bj)
     for i in range(nt):
-        if bj[i] < 0:  # every candidate was -inf: keep the first real slot
+        if best[i] == -np.inf:  # every candidate was -inf: keep the first real slot
             bj[i] = 0
             for j in range(log_weight.shape[0]):
                 if log_weight[j, r0 + i] > -np.inf:
@@ -714,9 +741,39 @@ def _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj):
                 bj[i] = j
 
 
+@njit(cache=True)
+def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
+    r0 = tiles[ti, 0]
+    r1 = tiles[ti, 1]
+    off = tiles[ti, 2]
+    flags = tiles[ti, 3]
+    nt = r1 - r0
+    best = np.empty(nt)
+    bj = np.empty(nt, dtype=np.int32)
+    if (flags & _MONOTONE) != 0:
+        _vit_tile_fast(log_weight, ext, r0, r1, off, (flags & _UNIFORM) != 0, best, bj)
+    else:
+        _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj)
+    for i in range(nt):
+        r = r0 + i
+        b = best[i]
+        jv = bj[i]
+        if fv > b or (fv == b and garg < src[jv, r]):
+            b = fv
+            jv = -1
+        out[r] = b + np.float64(le_col[r])
+        bp_row[r] = jv
+
+
 @njit(cache=True, parallel=True)
+def _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row):
+    for ti in prange(tiles.shape[0]):
+        _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
+
+
+@njit(cache=True)
 def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col,
-                  out, bp_row):
+                  out, bp_row, parallel):
     """One max-plus step into out and bp_row. Returns the floor-jump source.
 
     The jump source is the lowest argmax of delta; bp_row holds the winning
@@ -733,33 +790,17 @@ def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col
         s = ext_src[i]
         ext[i] = delta[s] if s >= 0 else 0.0
     fv = gmax + log_floor
-    for ti in prange(tiles.shape[0]):
-        r0 = tiles[ti, 0]
-        r1 = tiles[ti, 1]
-        off = tiles[ti, 2]
-        flags = tiles[ti, 3]
-        nt = r1 - r0
-        best = np.empty(nt)
-        bj = np.empty(nt, dtype=np.int32)
-        if (flags & _MONOTONE) != 0:
-            _vit_tile_fast(log_weight, ext, r0, r1, off, (flags & _UNIFORM) != 0, best, bj)
-        else:
-            _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj)
-        for i in range(nt):
-            r = r0 + i
-            b = best[i]
-            jv = bj[i]
-            if fv > b or (fv == b and garg < src[jv, r]):
-                b = fv
-                jv = -1
-            out[r] = b + np.float64(le_col[r])
-            bp_row[r] = jv
+    if parallel:
+        _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row)
+    else:
+        for ti in range(tiles.shape[0]):
+            _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
     return garg
 
 
 @njit(cache=True)
 def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
-                 log_floor, bp, jump, path):
+                 log_floor, bp, jump, path, parallel):
     n, m = log_evidence.shape
     delta = np.empty(n)
     new = np.empty(n)
@@ -774,7 +815,7 @@ def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, t
                 delta[r] = log_prior[r] if use_prior else buf[0, r]
         else:
             jump[t] = _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor,
-                                    buf[tt], new, bp[t])
+                                    buf[tt], new, bp[t], parallel)
             delta, new = new, delta
     best = -np.inf
     arg = 0
@@ -837,7 +878,7 @@ def _check_evidence(evidence, band, name="evidence", allow_neg_inf=False):
     return np.ascontiguousarray(arr)
 
 
-def forward_filter(evidence, band, *, prior=None, keep_posterior=False):
+def forward_filter(evidence, band, *, prior=None, keep_posterior=False, threads=None):
     """Banded forward filter, paper eq. 13 and appendix B.
 
     ``P[:, 0] = prior`` (default: evidence column 0, eq. 9), and for t >= 1
@@ -853,6 +894,11 @@ def forward_filter(evidence, band, *, prior=None, keep_posterior=False):
         Normalised before use.
     keep_posterior : bool
         Also return the whole ``P`` as float32.
+    threads : bool or None
+        Spread each step's band over numba threads. ``None``: only when
+        ``n_states * band.width >= 2**17``. Every step is a fork/join, so on an
+        oversubscribed machine (several worker processes) pass False or set
+        ``NUMBA_NUM_THREADS=1``. Results are identical either way.
 
     Returns
     -------
@@ -876,7 +922,7 @@ def forward_filter(evidence, band, *, prior=None, keep_posterior=False):
     conf = np.empty(m)
     post = np.empty((m, n) if keep_posterior else (0, n), dtype=np.float32)
     _ff_run(ev, pr, use_prior, band.weight, band.ext_src, band.tiles, band.floor / n,
-            bool(keep_posterior), path, pmax, conf, post)
+            bool(keep_posterior), path, pmax, conf, post, _use_threads(band, threads))
     return FilterResult(path, pmax, conf, post.T if keep_posterior else None)
 
 
@@ -904,7 +950,7 @@ def unsure_frames(confidence, threshold):
 # --------------------------------------------------------------------------- viterbi
 
 
-def viterbi(log_evidence, band, *, log_prior=None):
+def viterbi(log_evidence, band, *, log_prior=None, threads=None):
     """Most likely state sequence in hindsight, banded and exact.
 
     ``delta_0 = log_prior`` (default ``log_evidence[:, 0]``), and for t >= 1
@@ -919,6 +965,8 @@ def viterbi(log_evidence, band, *, log_prior=None):
         e.g. :func:`log_evidence_inverse`.
     band : GaussianBand
     log_prior : ndarray [shape=(n_states,)], optional, no NaN or +inf
+    threads : bool or None
+        As in :func:`forward_filter`; results are identical either way.
 
     Returns
     -------
@@ -951,7 +999,7 @@ def viterbi(log_evidence, band, *, log_prior=None):
     path = np.empty(m, dtype=np.int64)
     log_floor = math.log(band.floor / n) if band.floor > 0 else -np.inf
     log_prob = _viterbi_run(le, lp, use_prior, band.log_weight, band.src, band.ext_src,
-                            band.tiles, log_floor, bp, jump, path)
+                            band.tiles, log_floor, bp, jump, path, _use_threads(band, threads))
     return path, float(log_prob)
 
 
@@ -1027,7 +1075,8 @@ class OnlineTracker:
             arg, _, conf = _ff_finish(np.ones(n), 0.0, e_col, self._p)
         else:
             b = self.band
-            _band_matvec(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred)
+            _band_matvec(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred,
+                         _use_threads(b))
             arg, _, conf = _ff_finish(self._pred, b.floor / n, e_col, self._p)
         self.n_frames += 1
         return int(arg), float(conf)

@@ -232,6 +232,22 @@ def test_viterbi_structured_warped_copy(rng, floor, edge):
     assert np.median(np.abs(path - warp)) <= 2
 
 
+def test_threaded_and_serial_steps_agree(rng):
+    n, m = 700, 30
+    band = transition_gaussian(n, alpha=1.2, floor=1e-4)
+    D = rng.uniform(1, 60, size=(n, m))
+    res = {}
+    for threads in (True, False):
+        res[threads] = (viterbi(log_evidence_inverse(D), band, threads=threads),
+                        forward_filter(evidence_inverse(D), band, keep_posterior=True,
+                                       threads=threads))
+    (p1, lp1), f1 = res[True]
+    (p2, lp2), f2 = res[False]
+    np.testing.assert_array_equal(p1, p2)
+    assert lp1 == lp2
+    np.testing.assert_array_equal(f1.posterior, f2.posterior)
+
+
 def test_viterbi_medium_equality(rng):
     n, m = 400, 150
     band = transition_gaussian(n, alpha=1.7, floor=1e-4, edge="leak", segments=[0, 150, 260],
@@ -377,11 +393,12 @@ def test_band_matvec_equals_dense_product(rng):
     for case in CASES:
         band, _ = _band(45, case)
         p = rng.dirichlet(np.ones(45))
-        out = np.empty(45)
-        ext = np.empty(band.ext_src.shape[0])
-        hmm._band_matvec(band.weight, band.ext_src, band.tiles, p, ext, out)
         T = transition_dense(band)
-        np.testing.assert_allclose(out + band.floor / 45, T @ p, rtol=1e-12, atol=1e-15)
+        for parallel in (False, True):
+            out = np.empty(45)
+            ext = np.empty(band.ext_src.shape[0])
+            hmm._band_matvec(band.weight, band.ext_src, band.tiles, p, ext, out, parallel)
+            np.testing.assert_allclose(out + band.floor / 45, T @ p, rtol=1e-12, atol=1e-15)
 
 
 def test_band_tiles_flags():
