@@ -114,7 +114,7 @@ class AlignConfig:
     distance: str = "quaternion"
     joints: tuple[str, ...] | None = None
     weights: str | dict = "motion"
-    sigma2: float = 5.0
+    sigma2: float = 1.0
     state_velocity: float = 1.0
     rate_aware: bool = True
     evidence: str = "exponential"

@@ -156,7 +156,9 @@ def analyse_session(
             }
         )
         dev = joint_deviations(motion, template.motion, path, unsure=alignment.unsure)
-        rom = range_of_motion(motion, template.motion, path, exercise=rec.exercise, key_joints=template.settings.key_joints, unsure=alignment.unsure)
+        rom = range_of_motion(
+            motion, template.motion, path, exercise=rec.exercise, key_joints=template.settings.key_joints, unsure=alignment.unsure, reference="active"
+        )
         fb = feedback_messages(dev, rom, threshold_deg=threshold_deg, min_frames=max(2, round(0.1 * motion.fps)))
     else:
         unsure = rec.confidence < rcfg.align.confidence_threshold

@@ -1,0 +1,73 @@
+"""``vtrainer feedback TEMPLATE.bvh EXERCISE.bvh``: what should the patient correct?"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["add_parser"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from flows.commands.align import add_model_arguments
+
+    p = sub.add_parser(
+        "feedback",
+        help="corrective feedback for an exercise against its template",
+        description=(
+            "Align EXERCISE to TEMPLATE, compare every confident frame with its matched template "
+            "frame (joint angles, and elbow/knee flexion and arm/leg elevation by forward "
+            "kinematics), compare the range of motion of each aligned repetition, and phrase one "
+            "message per fault: 'Bend your left elbow 45 degrees more'."
+        ),
+    )
+    p.add_argument("template", help="template BVH")
+    p.add_argument("exercise", help="exercise BVH")
+    p.add_argument("--threshold", type=float, default=10.0, help="smallest deviation reported, degrees (default 10)")
+    p.add_argument("--key-joints", help="comma-separated joints whose range of motion matters (default: the joints that move in the template)")
+    p.add_argument("--json", action="store_true", help="print the messages as JSON")
+    add_model_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from flows.commands._common import fail, read_or_exit
+    from flows.commands.align import config_from_args
+    from pipeline.align import align
+    from pipeline.deviations import joint_deviations, range_of_motion
+    from pipeline.errors import PipelineError
+    from pipeline.feedback import feedback_messages
+
+    template = read_or_exit(args.template)
+    exercise = read_or_exit(args.exercise)
+    try:
+        cfg = config_from_args(args)
+        a = align(template, exercise, cfg)
+        key = tuple(j.strip() for j in args.key_joints.split(",")) if args.key_joints else None
+        dev = joint_deviations(exercise, template, a.viterbi_path, unsure=a.unsure)
+        rom = range_of_motion(exercise, template, a.viterbi_path, exercise="exercise", key_joints=key, unsure=a.unsure, reference="active")
+        msgs = feedback_messages(dev, rom, threshold_deg=args.threshold, min_frames=max(2, round(0.1 * exercise.fps)))
+    except PipelineError as exc:
+        return fail(str(exc))
+    records = [
+        {
+            "frame": int(m.frame_start),
+            "frame_end": int(m.frame_end),
+            "time_s": round(m.frame_start * exercise.frame_time, 3),
+            "joint": m.joint,
+            "skeleton_joint": m.skeleton_joint,
+            "degrees": round(float(m.degrees), 2),
+            "text": m.text,
+            "kind": m.kind,
+        }
+        for m in msgs.itertuples()
+    ]
+    if args.json:
+        print(json.dumps({"messages": records, "confident_share": float((~a.unsure).mean())}))
+        return 0
+    if not records:
+        print(f"No deviation above {args.threshold:g} degrees: well done.")
+        return 0
+    for r in records:
+        print(f"frames {r['frame']:>5}-{r['frame_end']:<5} ({r['time_s']:6.1f} s)  [{r['kind']}] {r['text']}")
+    return 0
