@@ -533,53 +533,80 @@ def read_bvh(
 
 
 def _parse(data: bytes, path: str) -> Motion:
-    if not data.strip():
+    from pipeline._numparse import BAD_ROW, OK, Sha256, parse_rows
+
+    if not data or data.isspace():  # same as ``not data.strip()``, without the copy
         raise BvhError(path, 1, "empty file: expected 'HIERARCHY'")
     if b"\x00" in data[:65536]:
         raise BvhError(path, None, "binary file (NUL bytes): not a BVH text file")
-    digest = hashlib.sha256(data).hexdigest()
-    if data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]
-    if b"\r" in data:
-        data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
-    m = re.search(rb"(?im)^[ \t]*MOTION[ \t]*$", data)
-    if m is None:
-        # Parse the hierarchy anyway so structural errors are reported first.
-        text = data.decode("latin-1")
-        _parse_hierarchy(text, path)
-        raise BvhError(path, text.count("\n") + 1, "no MOTION section")
-    header = data[: m.start()].decode("latin-1")
-    skeleton, _ = _parse_hierarchy(header + "\nMOTION", path)
-    motion_line = header.count("\n") + 1
-    rest = data[m.end() + 1 :]
-    # Split off the (at most a few) header lines; the rest is the numeric block.
-    head_lines = rest.split(b"\n", 8)
-    n_declared, frame_time, used, frames_line = _motion_header(
-        head_lines[:-1] if len(head_lines) > 8 else head_lines, motion_line + 1, path
-    )
-    offset = 0
-    for _ in range(used):
-        nl = rest.find(b"\n", offset)
-        offset = len(rest) if nl < 0 else nl + 1
-    block = rest[offset:]
-    first_data_line = motion_line + 1 + used
-    n_ch = skeleton.n_channels
-    if not block.strip():
-        raise BvhError(path, first_data_line, f"Frames: {n_declared} declared but the file holds no MOTION rows")
+    # Hashed on a helper thread for large files: hashlib and the MOTION kernel release the GIL.
+    hasher = Sha256(data)
     try:
-        values = np.loadtxt(io.BytesIO(block), dtype=np.float64, ndmin=2, comments=None)
-    except ValueError:
-        raise _locate_row_problem(block, first_data_line, n_ch, path) from None
-    if values.shape[1] != n_ch:
-        raise _locate_row_problem(block, first_data_line, n_ch, path)
-    if not np.isfinite(values).all():
-        raise _locate_row_problem(block, first_data_line, n_ch, path)
-    n_rows = values.shape[0]
-    if n_rows != n_declared:
-        raise BvhError(
-            path,
-            frames_line,
-            f"Frames: {n_declared} declared but the file holds {n_rows} MOTION rows",
-        )
-    values.setflags(write=False)
-    return Motion(skeleton=skeleton, frame_time=frame_time, values=values, source=path, sha256=digest)
+        if data.startswith(b"\xef\xbb\xbf"):
+            data = data[3:]
+
+        def lf(raw: bytes) -> bytes:  # CRLF and lone CR to LF
+            return raw.replace(b"\r\n", b"\n").replace(b"\r", b"\n") if b"\r" in raw else raw
+
+        # The large MOTION block is not normalised (a copy): lines are found with CRLF, CR and
+        # LF all ending a line, which gives the same lines as normalising first would.
+        line_end = re.compile(rb"\r\n|\r|\n")
+        m = re.search(rb"(?i)(?:^|(?<=[\r\n]))[ \t]*MOTION[ \t]*(?=[\r\n]|\Z)", data)
+        if m is None:
+            # Parse the hierarchy anyway so structural errors are reported first.
+            text = lf(data).decode("latin-1")
+            _parse_hierarchy(text, path)
+            raise BvhError(path, text.count("\n") + 1, "no MOTION section")
+        header = lf(data[: m.start()]).decode("latin-1")
+        skeleton, _ = _parse_hierarchy(header + "\nMOTION", path)
+        motion_line = header.count("\n") + 1
+        # Offsets into ``data`` instead of slicing copies of the (large) rest of the file.
+        t = line_end.match(data, m.end())
+        rest_start = m.end() + 1 if t is None else t.end()
+        # Split off the (at most a few) header lines; the rest is the numeric block.
+        # Same lines as ``rest.split(b"\n", 8)`` minus its last piece when there are 8 line ends.
+        head_lines = []
+        pos = rest_start
+        for _ in range(8):
+            t = line_end.search(data, pos)
+            if t is None:
+                head_lines.append(data[pos:])
+                break
+            head_lines.append(data[pos : t.start()])
+            pos = t.end()
+        n_declared, frame_time, used, frames_line = _motion_header(head_lines, motion_line + 1, path)
+        offset = rest_start
+        for _ in range(used):
+            t = line_end.search(data, offset)
+            offset = len(data) if t is None else t.end()
+        block_start = min(offset, len(data))
+        first_data_line = motion_line + 1 + used
+        n_ch = skeleton.n_channels
+        if re.compile(rb"\S").search(data, block_start) is None:  # ``not block.strip()``
+            raise BvhError(path, first_data_line, f"Frames: {n_declared} declared but the file holds no MOTION rows")
+        view = memoryview(data)[block_start:]
+        values, status, _ = parse_rows(view, n_ch)
+        if status == BAD_ROW:
+            raise _locate_row_problem(lf(bytes(view)), first_data_line, n_ch, path)
+        if status != OK:
+            # Tokens the exact fast path does not take (nan, inf, other text): the general reader.
+            block = lf(bytes(view))
+            try:
+                values = np.loadtxt(io.BytesIO(block), dtype=np.float64, ndmin=2, comments=None)
+            except ValueError:
+                raise _locate_row_problem(block, first_data_line, n_ch, path) from None
+            if values.shape[1] != n_ch:
+                raise _locate_row_problem(block, first_data_line, n_ch, path)
+            if not np.isfinite(values).all():
+                raise _locate_row_problem(block, first_data_line, n_ch, path)
+        n_rows = values.shape[0]
+        if n_rows != n_declared:
+            raise BvhError(
+                path,
+                frames_line,
+                f"Frames: {n_declared} declared but the file holds {n_rows} MOTION rows",
+            )
+        values.setflags(write=False)
+        return Motion(skeleton=skeleton, frame_time=frame_time, values=values, source=path, sha256=hasher.hexdigest())
+    finally:
+        hasher.join()
