@@ -551,18 +551,26 @@ def _parse(data: bytes, path: str) -> Motion:
         # The large MOTION block is not normalised (a copy): lines are found with CRLF, CR and
         # LF all ending a line, which gives the same lines as normalising first would.
         line_end = re.compile(rb"\r\n|\r|\n")
-        m = re.search(rb"(?i)(?:^|(?<=[\r\n]))[ \t]*MOTION[ \t]*(?=[\r\n]|\Z)", data)
+        # The first line that is MOTION: at the start, or after a line end (the class-led
+        # pattern is scanned much faster than a ^/lookbehind one).
+        m = re.compile(rb"(?i)[ \t]*MOTION[ \t]*(?=[\r\n]|\Z)").match(data)
+        if m is not None:
+            m_start, m_end = m.start(), m.end()
+        else:
+            m = re.compile(rb"(?i)[\r\n][ \t]*MOTION[ \t]*(?=[\r\n]|\Z)").search(data)
+            if m is not None:
+                m_start, m_end = m.start() + 1, m.end()
         if m is None:
             # Parse the hierarchy anyway so structural errors are reported first.
             text = lf(data).decode("latin-1")
             _parse_hierarchy(text, path)
             raise BvhError(path, text.count("\n") + 1, "no MOTION section")
-        header = lf(data[: m.start()]).decode("latin-1")
+        header = lf(data[:m_start]).decode("latin-1")
         skeleton, _ = _parse_hierarchy(header + "\nMOTION", path)
         motion_line = header.count("\n") + 1
         # Offsets into ``data`` instead of slicing copies of the (large) rest of the file.
-        t = line_end.match(data, m.end())
-        rest_start = m.end() + 1 if t is None else t.end()
+        t = line_end.match(data, m_end)
+        rest_start = m_end + 1 if t is None else t.end()
         # Split off the (at most a few) header lines; the rest is the numeric block.
         # Same lines as ``rest.split(b"\n", 8)`` minus its last piece when there are 8 line ends.
         head_lines = []
