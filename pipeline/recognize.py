@@ -168,8 +168,12 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
         ok = ok and j.name in session.skeleton and session.skeleton.joints[session.skeleton.index(j.name)].has_rotation
         if ok:
             keep.append(j.name)
-    if not keep:
-        raise ParameterError(f"{session.source} shares no rotating joint with the templates in {library.path}; keep one skeleton family per library")
+    wanted = sum(1 for j in first.joints if j.parent >= 0 and j.has_rotation)
+    if len(keep) < max(1, wanted // 2):
+        raise ParameterError(
+            f"{session.source} shares {len(keep)} of {wanted} rotating joints with the templates in {library.path}"
+            " (shares no rotating joint family): keep one skeleton family per library"
+        )
     return tuple(keep)
 
 

@@ -906,7 +906,7 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
     sessions); 4 to 6 repetitions, 2 to 5 s idle start, speed 0.8 to 1.15, range of motion
     improving from about 0.55 to 0.95 over the weeks; about one session in eight has a glitch,
     a few have a mid-session pause or Euler flips; exactly one session is at 60 fps, one is an
-    action with no template (``"arm_circles"``), and exactly one file is truncated (its
+    action with no template (``"neck_rotation"``: arm circles sweep through every shoulder-abduction pose, so they are not a clean "no match"), and exactly one file is truncated (its
     ``Frames:`` count exceeds its rows, so ``read_bvh`` raises ``BvhError``).
 
     Parameters
@@ -993,7 +993,7 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
     for i, item in enumerate(plan):
         kind = special.get(i)
         sseed = int(rng.integers(0, 2**31 - 1))
-        exercise = "arm_circles" if kind == "unknown" else item["exercise"]
+        exercise = "neck_rotation" if kind == "unknown" else item["exercise"]
         fps = 60.0 if kind == "fps60" else 30.0
         n_reps = int(rng.integers(4, 7))
         idle0 = float(rng.uniform(2.0, 5.0))

@@ -398,7 +398,7 @@ def test_demo_clinic_sessions(clinic):
         read_bvh(root / bad[0]["path"])
     assert [s["fps"] for s in sessions].count(60.0) == 1
     unknown = [s for s in sessions if not s["in_library"]]
-    assert len(unknown) == 1 and unknown[0]["exercise"] == "arm_circles"
+    assert len(unknown) == 1 and unknown[0]["exercise"] == "neck_rotation"
     assert sum(1 for s in sessions if s["glitch_frames"]) >= 2
     assert any(s["euler_flip"] for s in sessions) and any(s["pause_frames"] for s in sessions)
     sidecars = [s for s in sessions if s["sidecar"]]
