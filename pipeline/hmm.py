@@ -494,11 +494,9 @@ def transition_gaussian(
     )
 
 
-def _use_threads(band, threads=None):
-    """Thread the per-step kernels only when a step is big enough to pay its fork/join."""
-    if threads is not None:
-        return bool(threads)
-    return band.n_states * band.width >= _PARALLEL_CELLS and band.tiles.shape[0] > 1
+def _use_threads(band, threads=False):
+    """Thread the per-step kernels when asked and a step is big enough to pay its fork/join."""
+    return bool(threads) and band.n_states * band.width >= _PARALLEL_CELLS and band.tiles.shape[0] > 1
 
 
 def _check_band(band):
@@ -878,7 +876,7 @@ def _check_evidence(evidence, band, name="evidence", allow_neg_inf=False):
     return np.ascontiguousarray(arr)
 
 
-def forward_filter(evidence, band, *, prior=None, keep_posterior=False, threads=None):
+def forward_filter(evidence, band, *, prior=None, keep_posterior=False, threads=False):
     """Banded forward filter, paper eq. 13 and appendix B.
 
     ``P[:, 0] = prior`` (default: evidence column 0, eq. 9), and for t >= 1
@@ -894,11 +892,12 @@ def forward_filter(evidence, band, *, prior=None, keep_posterior=False, threads=
         Normalised before use.
     keep_posterior : bool
         Also return the whole ``P`` as float32.
-    threads : bool or None
-        Spread each step's band over numba threads. ``None``: only when
-        ``n_states * band.width >= 2**17``. Every step is a fork/join, so on an
-        oversubscribed machine (several worker processes) pass False or set
-        ``NUMBA_NUM_THREADS=1``. Results are identical either way.
+    threads : bool
+        Spread each step's band over numba threads. Every step is then a
+        fork/join: about 1.2-1.6x faster at 5000 states on an idle 2-core
+        machine, but 10-20x slower when the cores are oversubscribed (other
+        processes, several pipeline workers), so it is off by default.
+        Results are identical either way.
 
     Returns
     -------
@@ -950,7 +949,7 @@ def unsure_frames(confidence, threshold):
 # --------------------------------------------------------------------------- viterbi
 
 
-def viterbi(log_evidence, band, *, log_prior=None, threads=None):
+def viterbi(log_evidence, band, *, log_prior=None, threads=False):
     """Most likely state sequence in hindsight, banded and exact.
 
     ``delta_0 = log_prior`` (default ``log_evidence[:, 0]``), and for t >= 1
@@ -965,8 +964,8 @@ def viterbi(log_evidence, band, *, log_prior=None, threads=None):
         e.g. :func:`log_evidence_inverse`.
     band : GaussianBand
     log_prior : ndarray [shape=(n_states,)], optional, no NaN or +inf
-    threads : bool or None
-        As in :func:`forward_filter`; results are identical either way.
+    threads : bool
+        As in :func:`forward_filter` (off by default); results are identical either way.
 
     Returns
     -------
@@ -1075,8 +1074,7 @@ class OnlineTracker:
             arg, _, conf = _ff_finish(np.ones(n), 0.0, e_col, self._p)
         else:
             b = self.band
-            _band_matvec(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred,
-                         _use_threads(b))
+            _band_matvec(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred, False)
             arg, _, conf = _ff_finish(self._pred, b.floor / n, e_col, self._p)
         self.n_frames += 1
         return int(arg), float(conf)

@@ -232,7 +232,8 @@ def test_viterbi_structured_warped_copy(rng, floor, edge):
     assert np.median(np.abs(path - warp)) <= 2
 
 
-def test_threaded_and_serial_steps_agree(rng):
+def test_threaded_and_serial_steps_agree(rng, monkeypatch):
+    monkeypatch.setattr(hmm, "_PARALLEL_CELLS", 1)
     n, m = 700, 30
     band = transition_gaussian(n, alpha=1.2, floor=1e-4)
     D = rng.uniform(1, 60, size=(n, m))
