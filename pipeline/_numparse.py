@@ -11,7 +11,7 @@ operation is correctly rounded.
 A well-formed decimal outside that range (more than 18 digits, or a decimal exponent beyond
 +-22) is not guessed at: the kernel leaves NaN in its slot and :func:`parse_rows` converts that
 token with ``float()``. Any other token (``nan``, ``inf``, ``1,5``, ``abc``, a byte other
-than space/tab/LF between values) gives :data:`FALLBACK`, and the caller takes its slow exact
+than space, tab, CR or LF between values) gives :data:`FALLBACK`, and the caller takes its slow exact
 path.
 
 Status codes
@@ -215,7 +215,7 @@ class Sha256:
     (also on errors), so no thread outlives the call.
     """
 
-    THREAD_MIN = 1 << 20
+    THREAD_MIN = 1 << 18  # 256 KiB: starting a thread (~50 us) costs less than hashing this
 
     def __init__(self, data: bytes) -> None:
         self._hexdigest: str | None = None
