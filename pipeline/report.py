@@ -43,6 +43,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
+from pipeline.align import AlignConfig
 from pipeline.errors import ParameterError
 
 __all__ = [
@@ -110,7 +111,8 @@ class SessionReportData:
     session_id : str
     template_name : str, the exercise the session was aligned to
     fps, template_fps : float, frames per second of the session and the template
-    n_template_frames : int
+    n_template_frames : int, template frames the matrices' rows span
+    template_offset : int, template frame of the matrices' first row (the aligned span's start)
     D : ndarray [shape=(n_states, n_cols)] or None, difference matrix at the analysis rate, degrees
     posterior : ndarray [shape=(n_states, n_cols)] or None, forward-filter path probability
     template_index : ndarray [shape=(n_states,)], analysis state -> template frame
@@ -147,6 +149,7 @@ class SessionReportData:
     confidence_threshold: float
     D: np.ndarray | None = None
     posterior: np.ndarray | None = None
+    template_offset: int = 0
     template_index: np.ndarray | None = None
     exercise_index: np.ndarray | None = None
     deviation: np.ndarray | None = None
@@ -307,13 +310,12 @@ def session_report_data(
     alignment,
     *,
     session_id: str,
-    template_name: str,
+    template_name: str | None,
+    template_start: int = 0,
     deviations: pd.DataFrame | None = None,
-    scores: pd.DataFrame | None = None,
+    scores=None,
     recognised: str | None = None,
-    library_posterior: np.ndarray | None = None,
-    library_segments=None,
-    library_path: np.ndarray | None = None,
+    recognition=None,
     feedback: pd.DataFrame | None = None,
     n_moments: int = 3,
     meta: dict | None = None,
@@ -322,50 +324,83 @@ def session_report_data(
 
     Parameters
     ----------
-    session, template : Motion
-    alignment : Alignment, from ``align(..., keep_matrices=True)`` (D and posterior may be None:
-        those figures then say so)
-    deviations : DataFrame, optional, JOINT_DEVIATIONS rows (default: computed from the Viterbi
-        path with :func:`pipeline.deviations.joint_deviations`)
-    scores, recognised, library_*, feedback, meta : see :class:`SessionReportData`
+    session : Motion
+    template : Motion or None, the whole template recording (None when nothing was recognised)
+    alignment : Alignment or None, from aligning ``session`` to ``template``'s frames
+        ``[template_start, ...)`` with ``keep_matrices=True`` (D and posterior may be None: those
+        figures then say so); None when nothing was recognised
+    template_start : int, template frame of the alignment's template frame 0 (the active span)
+    deviations : DataFrame, optional, JOINT_DEVIATIONS rows (template frames of the whole
+        template); default: computed from the Viterbi path
+    scores : DataFrame or ``Recognition.scores`` dict, optional
+    recognition : Recognition, optional; its concatenated-library posterior, bands and path
+        are drawn (see :func:`library_view`), and its scores when ``scores`` is None
+    recognised, feedback, meta : see :class:`SessionReportData`
     """
-    path = np.asarray(alignment.viterbi_path, dtype=np.int64)
-    if len(path) != session.n_frames:
-        raise ParameterError(f"alignment has {len(path)} frames, session {session_id!r} has {session.n_frames}")
+    n = session.n_frames
+    if scores is None and recognition is not None:
+        scores = getattr(recognition, "scores", None)
+    lib_P, lib_segs, lib_path = library_view(recognition) if recognition is not None else (None, [], None)
+    common = dict(
+        session_id=session_id,
+        fps=float(session.fps),
+        scores=scores_frame(scores) if scores is not None else None,
+        recognised=recognised,
+        library_posterior=lib_P,
+        library_segments=lib_segs,
+        library_path=lib_path,
+        feedback=feedback,
+        meta=dict(meta or {}),
+    )
+    if alignment is None or template is None:
+        conf = np.asarray(getattr(recognition, "confidence", np.full(n, np.nan)), dtype=np.float64)
+        return SessionReportData(
+            template_name=template_name or "none",
+            template_fps=float(session.fps),
+            n_template_frames=1,
+            viterbi_path=np.full(n, -1, dtype=np.int64),
+            filtered_path=np.full(n, -1, dtype=np.int64),
+            confidence=conf,
+            unsure=np.ones(n, dtype=bool),
+            confidence_threshold=float(AlignConfig().confidence_threshold),
+            **common,
+        )
+    start = int(template_start)
+    path = np.asarray(alignment.viterbi_path, dtype=np.int64) + start
+    if len(path) != n:
+        raise ParameterError(f"alignment has {len(path)} frames, session {session_id!r} has {n}")
     if deviations is None:
         from pipeline.deviations import joint_deviations
 
         deviations = joint_deviations(session, template, path, unsure=alignment.unsure)
-    dev, labels = deviation_matrix(deviations, session.n_frames)
+    dev, labels = deviation_matrix(deviations, n)
     skel_names = list(dict.fromkeys(deviations["joint"])) if len(deviations) else []
     poses = pose_moments(
         session, template, path, dev, labels, unsure=alignment.unsure, n=n_moments, skeleton_joints=skel_names
     ) if len(labels) else []
+    ti = np.asarray(alignment.template_index)
+    n_span = int(ti[-1]) + 1 if len(ti) else template.n_frames - start
+    if len(ti) > 1:  # the span's frame count: resampled rows cover it evenly
+        step = (ti[-1] - ti[0]) / (len(ti) - 1)
+        n_span = int(min(template.n_frames - start, round(len(ti) * step)))
     return SessionReportData(
-        session_id=session_id,
-        template_name=template_name,
-        fps=float(session.fps),
+        template_name=template_name or "template",
         template_fps=float(template.fps),
-        n_template_frames=int(template.n_frames),
+        n_template_frames=max(n_span, 1),
         viterbi_path=path,
-        filtered_path=np.asarray(alignment.filtered_path, dtype=np.int64),
+        filtered_path=np.asarray(alignment.filtered_path, dtype=np.int64) + start,
         confidence=np.asarray(alignment.confidence, dtype=np.float64),
         unsure=np.asarray(alignment.unsure, dtype=bool),
         confidence_threshold=float(alignment.config.confidence_threshold),
         D=alignment.D,
         posterior=alignment.posterior,
-        template_index=np.asarray(alignment.template_index),
+        template_offset=start,
+        template_index=ti,
         exercise_index=np.asarray(alignment.exercise_index),
         deviation=dev,
         deviation_joints=labels,
-        scores=scores,
-        recognised=recognised,
-        library_posterior=library_posterior,
-        library_segments=list(library_segments or []),
-        library_path=library_path,
-        feedback=feedback,
         poses=poses,
-        meta=dict(meta or {}),
+        **common,
     )
 
 
@@ -444,9 +479,10 @@ def _matrix_extent(data: SessionReportData, n_rows: int, n_cols: int, rs: int, c
         ti = data.template_index
         rows = len(ti) if ti is not None and len(ti) else n_rows
         fy = data.n_template_frames / rows
+        off = data.template_offset
     else:
-        fy = 1.0
-    y0, y1 = -0.5 * fy, (np.ceil(n_rows / rs) * rs - 0.5) * fy
+        fy, off = 1.0, 0
+    y0, y1 = off - 0.5 * fy, off + (np.ceil(n_rows / rs) * rs - 0.5) * fy
     return (x0, x1, y1, y0)
 
 
@@ -473,6 +509,12 @@ def _empty(fig: Figure, ax, text: str) -> None:
     ax.set_yticks([])
 
 
+def _no_matrix(data: SessionReportData, what: str) -> str:
+    if np.all(data.viterbi_path < 0):
+        return "no exercise recognised, so the session was not aligned to a template"
+    return f"{what} not kept (analysis run without keep_matrices)"
+
+
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     d = np.diff(m.astype(np.int8))
@@ -487,7 +529,7 @@ def figure_difference(data: SessionReportData) -> Figure:
     fig = _figure(9, 5.2)
     ax = fig.add_subplot()
     if data.D is None:
-        _empty(fig, ax, "difference matrix not kept (analysis run without keep_matrices)")
+        _empty(fig, ax, _no_matrix(data, "difference matrix"))
         return fig
     m, rs, cs = _shown(data.D)
     vmax = float(np.nanpercentile(m, 99)) if np.isfinite(m).any() else 1.0
@@ -498,7 +540,7 @@ def figure_difference(data: SessionReportData) -> Figure:
     ax.set_xlabel("session frame")
     ax.set_ylabel("template frame")
     ax.set_xlim(-0.5, data.n_frames - 0.5)
-    ax.set_ylim(data.n_template_frames - 0.5, -0.5)
+    ax.set_ylim(data.template_offset + data.n_template_frames - 0.5, data.template_offset - 0.5)
     _seconds_axis(ax, data.fps)
     ax.set_title(f"Pose difference between session and template '{data.template_name}', with the matched paths\n"
                  "(dark = similar poses; the path should run through the dark valley)", fontsize=10)
@@ -510,7 +552,7 @@ def figure_posterior(data: SessionReportData) -> Figure:
     fig = _figure(9, 5.2)
     ax = fig.add_subplot()
     if data.posterior is None:
-        _empty(fig, ax, "path probability matrix not kept (analysis run without keep_matrices)")
+        _empty(fig, ax, _no_matrix(data, "path probability matrix"))
         return fig
     m, rs, cs = _shown(data.posterior)
     m = np.clip(np.nan_to_num(m, nan=0.0), 1e-4, 1.0)
@@ -523,7 +565,7 @@ def figure_posterior(data: SessionReportData) -> Figure:
     ax.set_xlabel("session frame")
     ax.set_ylabel("template frame")
     ax.set_xlim(-0.5, data.n_frames - 0.5)
-    ax.set_ylim(data.n_template_frames - 0.5, -0.5)
+    ax.set_ylim(data.template_offset + data.n_template_frames - 0.5, data.template_offset - 0.5)
     _seconds_axis(ax, data.fps)
     ax.set_title("Path probability: where in the template the patient is, frame by frame\n"
                  "(black = certain; a thin dark line is a confident alignment, a smear is doubt)", fontsize=10)
@@ -670,10 +712,11 @@ def figure_library(data: SessionReportData) -> Figure:
     return fig
 
 
-def _draw_stick(ax, pts, bones, marked, h: int, v: int, colour: str, ls: str = "-") -> None:
-    for a, b in bones:
-        ax.plot([pts[a, h], pts[b, h]], [pts[a, v], pts[b, v]], color=colour, lw=2.0, ls=ls,
-                solid_capstyle="round")
+def _draw_stick(ax, pts, bones, marked, h: int, v: int, colour: str) -> None:
+    from matplotlib.collections import LineCollection
+
+    segs = np.stack([pts[bones[:, 0]][:, [h, v]], pts[bones[:, 1]][:, [h, v]]], axis=1)
+    ax.add_collection(LineCollection(segs, colors=colour, linewidths=2.0, capstyle="round"))
     ax.plot(pts[:, h], pts[:, v], "o", color=colour, ms=2.2)
     if len(marked):
         ax.plot(marked[:, h], marked[:, v], "o", ms=9, mfc="none", mec="#d62728", mew=1.8)
@@ -939,10 +982,9 @@ def _progress_figure(patient: str, exercise: str, rows: pd.DataFrame, rom: pd.Da
     for a in axes[2:]:
         a.set_xlabel("session date" if have_dates else "session (in order)")
         if have_dates:
-            a.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d"))
-            for lab in a.get_xticklabels():
-                lab.set_rotation(30)
-                lab.set_ha("right")
+            loc = mdates.AutoDateLocator(minticks=2, maxticks=6)
+            a.xaxis.set_major_locator(loc)
+            a.xaxis.set_major_formatter(mdates.ConciseDateFormatter(loc))
     if have_dates and len(rows) == 1:
         d0 = x[0]
         for a in axes:

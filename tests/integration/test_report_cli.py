@@ -1,0 +1,96 @@
+"""``vtrainer report`` end to end: real takes ingested into a temp lake, analysed, loaded into a
+temp warehouse, then reported from the warehouse (read-only), the lake and the template library."""
+
+from __future__ import annotations
+
+import datetime as dt
+import shutil
+from pathlib import Path
+
+import pytest
+
+from flows.cli import main
+from pipeline.report import SESSION_FIGURES
+from tests.unit.test_report import check_figures
+
+SHARED_BVH = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
+TAKES = SHARED_BVH / "animated-drawings-27j"
+NO_SHARED = f"real BVH set not found at {TAKES} (../shared is not part of a fresh clone)"
+
+
+@pytest.fixture(scope="module")
+def clinic(tmp_path_factory):
+    """Templates wave_hello (wave_hello_1) and jumping; two sessions of patient p01."""
+    if not (TAKES / "wave_hello_2.bvh").is_file():
+        pytest.skip(NO_SHARED)
+    from pipeline.analysis import analyse_session, write_results
+    from pipeline.lake import ingest_file, read_motion
+    from pipeline.library import load_library
+    from warehouse import load_batch
+
+    root = tmp_path_factory.mktemp("clinic")
+    templates, lake, wh = root / "templates", root / "lake", root / "clinic.duckdb"
+    templates.mkdir()
+    shutil.copy(TAKES / "wave_hello_1.bvh", templates / "wave_hello.bvh")
+    shutil.copy(TAKES / "jumping.bvh", templates / "jumping.bvh")
+    library = load_library(templates)
+    sids = []
+    for name, day in (("wave_hello_2.bvh", 3), ("fair1_wave_hello.bvh", 10)):
+        meta = {"patient_id": "p01", "recorded_on": dt.date(2025, 3, day), "prescribed_exercise": "wave_hello"}
+        r = ingest_file(TAKES / name, lake, meta=meta)
+        assert r.status == "ok", r.error
+        analysis = analyse_session(read_motion(lake, r.session_id), library, session_id=r.session_id)
+        write_results(analysis, lake)
+        sids.append(r.session_id)
+    load_batch(wh, lake, sids, library_version=library.version)
+    return {"root": root, "templates": templates, "lake": lake, "warehouse": wh, "sessions": sids}
+
+
+def test_session_report_cli(clinic, capsys):
+    out = clinic["root"] / "reports"
+    sid = clinic["sessions"][0]
+    rc = main([
+        "report", sid, "--warehouse", str(clinic["warehouse"]), "--lake", str(clinic["lake"]),
+        "--templates", str(clinic["templates"]), "--out", str(out),
+    ])
+    printed = capsys.readouterr().out.strip()
+    assert rc == 0
+    path = Path(printed)
+    assert path == out / f"session-{sid}.html" and path.is_file()
+    page = path.read_text()
+    check_figures(page, SESSION_FIGURES)
+    assert "p01" in page and "2025-03-03" in page
+    assert "feedback and deviations from</td><td>warehouse" in page
+
+
+def test_progress_report_cli(clinic, capsys):
+    out = clinic["root"] / "reports"
+    rc = main(["report", "--patient", "p01", "--warehouse", str(clinic["warehouse"]), "--out", str(out)])
+    printed = capsys.readouterr().out.strip()
+    assert rc == 0
+    page = Path(printed).read_text()
+    check_figures(page, ["progress-wave_hello"])
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["report", "0123456789abcdef"], "not in the warehouse"),
+        (["report", "--patient", "nobody"], "no sessions for patient"),
+    ],
+)
+def test_report_cli_errors(clinic, capsys, argv, message):
+    rc = main(argv + ["--warehouse", str(clinic["warehouse"]), "--lake", str(clinic["lake"]),
+                      "--templates", str(clinic["templates"]), "--out", str(clinic["root"] / "r")])
+    assert rc == 1
+    assert message in capsys.readouterr().err
+
+
+def test_report_cli_needs_one_target(tmp_path, capsys):
+    assert main(["report", "--warehouse", str(tmp_path / "none.duckdb")]) == 2
+    assert "either SESSION_ID or --patient" in capsys.readouterr().err
+
+
+def test_report_cli_missing_warehouse(tmp_path, capsys):
+    assert main(["report", "--patient", "p01", "--warehouse", str(tmp_path / "none.duckdb")]) == 1
+    assert "does not exist" in capsys.readouterr().err

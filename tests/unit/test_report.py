@@ -1,0 +1,271 @@
+"""Reports: every figure present in the page and not blank, for a synthetic and a real session."""
+
+from __future__ import annotations
+
+import base64
+import datetime as dt
+import io
+import re
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline import report as R
+from pipeline.align import AlignConfig, align
+from pipeline.bvh import read_bvh
+
+SHARED_BVH = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
+TAKES = SHARED_BVH / "animated-drawings-27j"
+NO_SHARED = f"real BVH set not found at {TAKES} (../shared is not part of a fresh clone)"
+
+_IMG = re.compile(r'<img alt="([^"]+)" data-figure="([^"]+)" src="data:image/png;base64,([A-Za-z0-9+/=]+)">')
+
+
+def figures_in(page: str) -> dict[str, np.ndarray]:
+    """``{data-figure id: RGBA pixels}`` of every embedded PNG in ``page``."""
+    out = {}
+    for alt, fid, b64 in _IMG.findall(page):
+        assert alt.strip(), f"figure {fid} has an empty alt text"
+        out[fid] = mpimg.imread(io.BytesIO(base64.b64decode(b64)), format="png")
+    return out
+
+
+def check_figures(page: str, ids) -> dict[str, np.ndarray]:
+    """Every id is a ``<figure data-figure=...>`` with a PNG that is not blank."""
+    assert page.startswith("<!DOCTYPE html>") and page.rstrip().endswith("</html>")
+    assert "<script" not in page and 'src="http' not in page  # self-contained
+    figs = figures_in(page)
+    for fid in ids:
+        assert f'<figure data-figure="{fid}"' in page, f"figure {fid} missing"
+        assert fid in figs, f"figure {fid} has no embedded PNG"
+        px = figs[fid][..., :3]
+        assert px.shape[0] > 150 and px.shape[1] > 300, (fid, px.shape)
+        colours = np.unique((px.reshape(-1, 3) * 255).astype(np.uint8), axis=0)
+        assert len(colours) > 20, f"figure {fid} has only {len(colours)} colours"
+        assert px.var() > 1e-3, f"figure {fid} is nearly blank (variance {px.var():.2e})"
+        ink = np.mean(px.mean(axis=-1) < 0.9)  # share of pixels clearly not white
+        assert ink > 0.01, f"figure {fid} has almost no ink ({ink:.3%})"
+    return figs
+
+
+# ------------------------------------------------------------------ a synthetic skeleton
+
+_HIERARCHY = """HIERARCHY
+ROOT Hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT Spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT Neck
+    {
+      OFFSET 0 10 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 5 0
+      }
+    }
+    JOINT LeftArm
+    {
+      OFFSET 4 9 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT LeftForeArm
+      {
+        OFFSET 7 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        End Site
+        {
+          OFFSET 6 0 0
+        }
+      }
+    }
+    JOINT RightArm
+    {
+      OFFSET -4 9 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      JOINT RightForeArm
+      {
+        OFFSET -7 0 0
+        CHANNELS 3 Zrotation Xrotation Yrotation
+        End Site
+        {
+          OFFSET -6 0 0
+        }
+      }
+    }
+  }
+  JOINT LeftUpLeg
+  {
+    OFFSET 3 -1 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT LeftLeg
+    {
+      OFFSET 0 -12 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 -12 0
+      }
+    }
+  }
+  JOINT RightUpLeg
+  {
+    OFFSET -3 -1 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    JOINT RightLeg
+    {
+      OFFSET 0 -12 0
+      CHANNELS 3 Zrotation Xrotation Yrotation
+      End Site
+      {
+        OFFSET 0 -12 0
+      }
+    }
+  }
+}
+"""
+_N_JOINTS = 11  # Hips + 10
+
+
+def _take(phase: np.ndarray, *, amplitude: float, fps: float, rng) -> bytes:
+    """A right-arm wave: shoulder raises, elbow bends, a little body sway."""
+    n = len(phase)
+    vals = np.zeros((n, 6 + 3 * (_N_JOINTS - 1)))
+    vals[:, 1] = 25 + 0.2 * np.sin(phase)  # root height
+    vals[:, 3] = 3 * np.sin(phase)  # root sway (removed in the stick figures)
+    j = {name: 6 + 3 * k for k, name in enumerate(
+        ["Spine", "Neck", "LeftArm", "LeftForeArm", "RightArm", "RightForeArm", "LeftUpLeg", "LeftLeg", "RightUpLeg", "RightLeg"])}
+    vals[:, j["RightArm"]] = -amplitude * (1 - np.cos(phase)) / 2  # Z: raise the right arm
+    vals[:, j["RightForeArm"]] = -0.8 * amplitude * np.sin(phase) ** 2
+    vals[:, j["LeftArm"]] = -70 + 5 * np.sin(phase)
+    vals[:, j["Spine"] + 1] = 5 * np.sin(phase / 2)
+    vals[:, j["LeftLeg"] + 1] = 10 * np.sin(phase) ** 2
+    vals += rng.normal(0, 0.3, vals.shape) * (np.arange(vals.shape[1]) >= 3)
+    rows = "\n".join(" ".join(f"{v:.4f}" for v in r) for r in vals)
+    return (_HIERARCHY + f"MOTION\nFrames: {n}\nFrame Time: {1 / fps:.6f}\n{rows}\n").encode()
+
+
+@pytest.fixture(scope="module")
+def synthetic():
+    rng = np.random.default_rng(7)
+    fps = 30.0
+    template = read_bvh(_take(np.linspace(0, 4 * np.pi, 120), amplitude=120, fps=fps, rng=rng), label="template.bvh")
+    # the patient waves slower, with less range, after a short idle lead-in
+    phase = np.concatenate([np.zeros(15), np.linspace(0, 4 * np.pi, 150)])
+    session = read_bvh(_take(phase, amplitude=80, fps=fps, rng=rng), label="session.bvh")
+    al = align(template, session, AlignConfig(), keep_matrices=True)
+    rows = al.D.shape[0]
+    lib = np.vstack([al.posterior, np.full((60, al.posterior.shape[1]), 1e-6, dtype=np.float32)])
+
+    class Rec:  # the attributes of pipeline.recognize.Recognition the report reads
+        names = ("wave", "squat")
+        segments = (0, rows)
+        posterior = lib
+        path = np.searchsorted(al.template_index, al.viterbi_path)
+        scores = {"wave": {"score": 0.61, "coverage": 0.9, "path_share": 0.95},
+                  "squat": {"score": 0.0, "coverage": 0.1, "path_share": 0.05}}
+
+    feedback = pd.DataFrame({
+        "frame_start": [40, 90], "frame_end": [70, 130], "joint": ["right shoulder", "right elbow"],
+        "skeleton_joint": ["RightArm", "RightForeArm"], "degrees": [38.0, 25.0],
+        "text": ["Raise your right arm by 38 degrees", "Bend your right elbow <more>"], "kind": ["range", "pose"],
+    })
+    data = R.session_report_data(
+        session, template, al, session_id="synthetic01", template_name="wave", recognition=Rec(),
+        recognised="wave", feedback=feedback, meta={"patient": "p-test", "recorded on": dt.date(2025, 1, 6)},
+    )
+    return data
+
+
+def test_synthetic_session_report(synthetic, tmp_path):
+    path = R.write_session_report(synthetic, tmp_path / "s.html")
+    page = path.read_text()
+    figs = check_figures(page, R.SESSION_FIGURES)
+    assert set(figs) == set(R.SESSION_FIGURES)
+    assert "&lt;more&gt;" in page and "<more>" not in page  # messages are escaped
+    assert 'data-feedback="2"' in page
+    assert "p-test" in page and "2025-01-06" in page
+    assert len(synthetic.poses) == 3
+    frames = [m.frame for m in synthetic.poses]
+    assert frames == sorted(frames) and min(np.diff(frames)) >= synthetic.n_frames // 10
+    for m in synthetic.poses:
+        assert m.session_xyz.shape == m.template_xyz.shape and m.session_xyz.shape[1] == 3
+        assert 0 <= m.template_frame < synthetic.n_template_frames
+        assert m.highlight and m.session_marked.shape[0] >= 1
+
+
+def test_deviation_matrix_places_rows():
+    df = pd.DataFrame({"frame": [0, 0, 2], "joint": ["A", "B", "A"], "anatomical": ["left knee", None, "left knee"],
+                       "angle_deg": [1.0, 2.0, 3.0]})
+    m, labels = R.deviation_matrix(df, 4)
+    assert labels == ["left knee (A)", "B"]
+    np.testing.assert_array_equal(m[0], [1.0, np.nan, 3.0, np.nan])
+    np.testing.assert_array_equal(m[1], [2.0, np.nan, np.nan, np.nan])
+
+
+def test_pose_moments_rejects_mismatched_frames(synthetic):
+    from pipeline.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="deviation has 3 frames"):
+        R.pose_moments(None, None, np.zeros(5, dtype=int), np.zeros((2, 3)), ["a", "b"])
+
+
+def test_unrecognised_session_report(synthetic):
+    class Rec:
+        names = ("wave",)
+        segments = (0,)
+        posterior = synthetic.library_posterior[: synthetic.library_segments[1][1]]
+        path = synthetic.library_path
+        confidence = synthetic.confidence
+        scores = {"wave": {"score": 0.01, "coverage": 0.2}}
+
+    class Session:
+        n_frames = synthetic.n_frames
+        fps = synthetic.fps
+
+    data = R.session_report_data(Session(), None, None, session_id="none01", template_name=None, recognition=Rec())
+    page = R.render_session_report(data)
+    figs = figures_in(page)
+    assert set(figs) == set(R.SESSION_FIGURES)  # placeholders say why instead of drawing
+    check_figures(page, ["scores", "library", "confidence"])
+    assert "No corrective messages" in page
+
+
+def test_progress_report(tmp_path):
+    days = pd.to_datetime(["2025-01-06", "2025-01-13", "2025-01-20"]).date
+    sessions = pd.DataFrame({
+        "patient_id": "p1", "exercise": ["squat"] * 3 + [None], "recorded_on": list(days) + [days[-1]],
+        "session_id": ["a", "b", "c", "d"], "coverage": [0.6, 0.8, 0.95, np.nan],
+        "mean_confidence": [0.05, 0.2, 0.4, np.nan], "unsure_share": [0.3, 0.1, 0.05, np.nan],
+        "mean_deviation_deg": [18.0, 12.0, 8.0, np.nan], "mean_session_range_deg": [60.0, 75.0, 88.0, np.nan],
+        "mean_template_range_deg": [95.0] * 3 + [np.nan], "n_feedback": [5, 3, 1, 0],
+    })
+    rom = pd.DataFrame({
+        "session_id": list("aabbcc"), "recorded_on": np.repeat(days, 2), "exercise": "squat",
+        "joint": ["LeftLeg", "RightLeg"] * 3, "anatomical": ["left knee", "right knee"] * 3,
+        "session_range_deg": [55, 65, 70, 80, 85, 91], "template_range_deg": [95.0, 96.0] * 3,
+    })
+    path = R.write_progress_report(R.ProgressReportData("p1", sessions, rom), tmp_path / "p.html")
+    page = path.read_text()
+    check_figures(page, ["progress-squat"])
+    assert page.count("<tr>") >= 5  # header + 4 sessions in the table
+
+
+def test_real_session_report(tmp_path):
+    if not (TAKES / "wave_hello_2.bvh").is_file():
+        pytest.skip(NO_SHARED)
+    template = read_bvh(TAKES / "wave_hello_1.bvh")
+    session = read_bvh(TAKES / "wave_hello_2.bvh")
+    al = align(template, session, keep_matrices=True)
+    data = R.session_report_data(session, template, al, session_id="wave_hello_2", template_name="wave_hello",
+                                 scores={"wave_hello": {"score": 0.5, "coverage": 0.9}}, recognised="wave_hello")
+    page = R.write_session_report(data, tmp_path / "real.html").read_text()
+    check_figures(page, [f for f in R.SESSION_FIGURES if f != "library"])
+    assert "right shoulder" in page or data.deviation_joints  # anatomical labels reached the data
+    assert len(data.poses) == 3
