@@ -982,9 +982,14 @@ def _progress_figure(patient: str, exercise: str, rows: pd.DataFrame, rom: pd.Da
     for a in axes[2:]:
         a.set_xlabel("session date" if have_dates else "session (in order)")
         if have_dates:
-            loc = mdates.AutoDateLocator(minticks=2, maxticks=6)
-            a.xaxis.set_major_locator(loc)
-            a.xaxis.set_major_formatter(mdates.ConciseDateFormatter(loc))
+            days = np.unique(x)
+            if len(days) <= 8:  # one tick per session date
+                a.set_xticks(days)
+                a.xaxis.set_major_formatter(mdates.DateFormatter("%d %b\n%Y"))
+            else:
+                loc = mdates.AutoDateLocator(minticks=2, maxticks=6)
+                a.xaxis.set_major_locator(loc)
+                a.xaxis.set_major_formatter(mdates.ConciseDateFormatter(loc))
     if have_dates and len(rows) == 1:
         d0 = x[0]
         for a in axes:
