@@ -46,6 +46,12 @@ Prior
 Ties
     Every argmax (path of the filter, the final Viterbi state, the Viterbi
     backpointer) picks the lowest state index among exact ties.
+Cost
+    Both decoders are O(n_frames * n_states * band.width) and keep no float64
+    ``N x T`` array: Viterbi backpointers are int8 band slots (int16 past 127
+    slots) with -1 for a floor jump, plus one jump source per frame. The
+    per-step kernels are serial by default (``threads=True`` to fork/join
+    each step over numba threads; identical results).
 """
 
 from __future__ import annotations
