@@ -38,6 +38,7 @@ BAD_ROW = 2
 _POW10 = np.array([float(10**k) for k in range(23)], dtype=np.float64)
 _TWO53 = 1 << 53
 _MAX_DIGITS = 18  # digits accumulated in the int64 mantissa (10**18 < 2**63)
+_SPLIT_MIN = 1 << 20  # blocks from 1 MiB are parsed as two halves on two threads
 
 
 @njit(cache=True, nogil=True, boundscheck=False)
@@ -191,6 +192,38 @@ def parse_rows(block, n_cols: int):
     The result may be a view into a slightly larger buffer (at most a row per blank line).
     """
     buf = np.frombuffer(block, dtype=np.uint8)
+    if buf.size >= _SPLIT_MIN:
+        # Two halves at a line end, the second on a helper thread (the kernel runs without the
+        # GIL), so a large block takes two cores.
+        mid = buf.size // 2
+        ends = np.flatnonzero(buf[mid : mid + (1 << 16)] == 10)
+        if ends.size:
+            cut = mid + int(ends[0]) + 1
+            second: list = [None]
+            th = threading.Thread(target=lambda: second.__setitem__(0, _rows(buf[cut:], n_cols)), daemon=True)
+            th.start()
+            try:
+                first = _rows(buf[:cut], n_cols)
+            finally:
+                th.join()
+            v1, s1, b1 = first
+            v2, s2, b2 = second[0]
+            if s1 != OK:
+                return first
+            if s2 != OK:
+                return None, s2, _line_count(buf[:cut]) + b2
+            return np.concatenate((v1, v2)), OK, -1
+    return _rows(buf, n_cols)
+
+
+def _line_count(buf) -> int:
+    """Lines ended in ``buf`` as the kernel counts them (LF, CRLF and lone CR)."""
+    lone_cr = np.count_nonzero((buf[:-1] == 13) & (buf[1:] != 10)) + int(buf.size > 0 and buf[-1] == 13)
+    return int(np.count_nonzero(buf == 10)) + int(lone_cr)
+
+
+def _rows(buf, n_cols: int):
+    """:func:`parse_rows` on one uint8 array, in one kernel call."""
     if buf.size == 0 or buf[-1] not in (9, 10, 13, 32):
         buf = np.concatenate((buf, np.array([10], dtype=np.uint8)))  # the kernel's sentinel
     values, status, bad_line, n_def = _parse_block(buf, n_cols)
@@ -198,7 +231,7 @@ def parse_rows(block, n_cols: int):
         return None, status, bad_line
     if n_def:
         flat = values.reshape(-1)
-        mv = memoryview(block)
+        mv = memoryview(buf)
         for k, start, end in _deferred_tokens(buf, flat, n_def).tolist():
             v = float(mv[start:end])
             if not math.isfinite(v):  # e.g. 1e400: the caller's general path reports it

@@ -134,6 +134,27 @@ def test_output_is_sized_by_lines_not_declared_frames():
     assert status == OK and values.shape == (5, 2)
 
 
+@pytest.mark.parametrize("eol", ["\n", "\r\n"])
+def test_large_block_split_in_two_halves(eol):
+    rng = np.random.default_rng(3)
+    vals = rng.uniform(-180, 180, size=(30000, 8)).round(4)
+    vals[::7, 3] = 1e-30  # deferred tokens in both halves
+    text = eol.join(" ".join(repr(float(v)) for v in row) for row in vals) + eol
+    assert len(text) > (1 << 20)
+    values, status, _ = kernel(text, 8)
+    assert status == OK
+    np.testing.assert_array_equal(bits(values), bits(vals))
+    lines = text.split(eol)
+    bad = list(lines)
+    bad[25000] = "1 2 3"
+    assert kernel(eol.join(bad), 8)[1:] == (BAD_ROW, 25000)
+    bad = list(lines)
+    bad[26000] = bad[26000].replace(" ", " nan ", 1)
+    assert kernel(eol.join(bad), 8)[1] == FALLBACK
+    bad[2] = "1"
+    assert kernel(eol.join(bad), 8)[1:] == (BAD_ROW, 2)
+
+
 def test_sha256_thread_matches_hashlib():
     import hashlib
 
@@ -155,7 +176,7 @@ def _block(path: Path) -> tuple[bytes, int]:
 
 
 @pytest.mark.skipif(not FILES, reason=f"real BVH set not present at {DATA}")
-@pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", FILES or [None], ids=lambda p: p.name if p else "absent")
 def test_real_files_bit_identical_to_loadtxt(path):
     block, n_ch = _block(path)
     expect = np.loadtxt(io.BytesIO(block), dtype=np.float64, ndmin=2, comments=None)
