@@ -206,6 +206,8 @@ def parse_rows(block, n_cols: int):
                 first = _rows(buf[:cut], n_cols)
             finally:
                 th.join()
+            if second[0] is None:  # the helper thread raised: do it all here instead
+                return _rows(buf, n_cols)
             v1, s1, b1 = first
             v2, s2, b2 = second[0]
             if s1 != OK:
