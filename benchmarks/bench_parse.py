@@ -71,6 +71,9 @@ def main() -> None:
         except Exception as exc:  # noqa: BLE001 - a peer failure only excludes the file
             print(f"pybvh cannot read {f.name}: {type(exc).__name__}: {exc}"[:160])
     mb = sum(f.stat().st_size for f in usable) / 1e6
+    for f in usable[:2]:  # warm up: numba import and cached kernels load (~1 s) stay out of the timing
+        read_bvh(f)
+        peer(f)
     ours = _time(read_bvh, usable, args.repeats)
     theirs = _time(peer, usable, args.repeats)
     rows = [
