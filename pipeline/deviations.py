@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.ndimage import median_filter
 from scipy.spatial.transform import Rotation
 
 from pipeline.anatomy import (
@@ -258,6 +259,74 @@ def _active_span(series: list[np.ndarray], n_frames: int, *, tol_deg: float = 5.
     return int(idx[0]), int(idx[-1])
 
 
+def _odd(n: int) -> int:
+    n = max(1, int(n))
+    return n if n % 2 else n + 1
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each run of True in ``mask``."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[::2].tolist(), d[1::2].tolist()))
+
+
+def _filled(p: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """``p`` as float with the ``missing`` frames linearly interpolated from their neighbours."""
+    q = p.astype(np.float64)
+    keep = ~missing
+    if keep.all() or not keep.any():
+        return q
+    idx = np.arange(len(p))
+    q[missing] = np.interp(idx[missing], idx[keep], q[keep])
+    return q
+
+
+def _restarts(sm: np.ndarray, back_jump: float) -> list[int]:
+    """Frames where a new pass through the template starts: progress falls > ``back_jump`` below its peak."""
+    cuts = []
+    start = 0
+    peak, at = sm[0], 0
+    for f in range(1, len(sm)):
+        if sm[f] >= peak:
+            peak, at = sm[f], f
+        elif peak - sm[f] > back_jump:
+            # The cut goes where the fall crosses half the jump (the jump itself when it is sudden).
+            c = at + 1 + int(np.argmax(sm[at + 1 : f + 1] < peak - back_jump / 2))
+            cuts.append(c)
+            start = c
+            rel = int(np.argmax(sm[start : f + 1]))
+            peak, at = sm[start + rel], start + rel
+    return cuts
+
+
+def _trim(sm: np.ndarray, s: int, e: int, tol: float, min_park: int) -> tuple[int, int] | None:
+    """``[s, e]`` without its idle lead-in and tail.
+
+    The lead-in is the longest prefix whose smoothed path stays within ``tol`` of its parked
+    level (the median of the first ``min_park`` frames); it is trimmed, up to the last frame at or
+    below that level (where the path leaves it), when at least ``min_park`` frames long. The tail
+    likewise, up to the first frame at or above its level. ``None`` when the piece never advances.
+    """
+    x = sm[s : e + 1]
+    if np.ptp(x) <= tol:
+        return None
+    k0 = min(min_park, len(x))
+    lead = float(np.median(x[:k0]))
+    off = np.flatnonzero(np.abs(x - lead) > tol)
+    prefix = int(off[0]) if off.size else len(x)
+    at = np.flatnonzero(x[:prefix] <= lead)
+    k = int(at[-1]) if at.size else 0
+    s2 = s + k if k >= min_park else s
+    tail = float(np.median(x[len(x) - k0 :]))
+    off = np.flatnonzero(np.abs(x - tail) > tol)
+    suffix = int(off[-1]) + 1 if off.size else 0
+    at = np.flatnonzero(x[suffix:] >= tail)
+    k = suffix + int(at[0]) if at.size else len(x) - 1
+    e2 = s + k if len(x) - 1 - k >= min_park else e
+    return (s2, e2) if e2 > s2 else None
+
+
 def segments(
     path,
     *,
@@ -267,14 +336,51 @@ def segments(
     back_jump: int | None = None,
     gap_frames: int = 10,
     min_frames: int = 10,
+    smooth_frames: int | None = None,
+    min_cover: float = 0.3,
 ) -> list[tuple[int, int]]:
     """Split an alignment path into aligned repetitions.
 
-    A new segment starts where the path jumps back towards the template start by more than
-    ``back_jump`` template frames (a new repetition, or a wrap of a cyclic template), and after a
-    run of at least ``gap_frames`` frames that are unmatched (``path < 0``), unsure, or parked on
-    the template's first or last active frame (idle between repetitions). Those frames, except
-    the run's first and last, belong to no segment. Segments shorter than ``min_frames`` are dropped.
+    A repetition is one pass of the path through the template's active span ``active``: from
+    the start region to the end region, or from one restart to the next. The steps:
+
+    1. short unmatched runs, and unsure frames whose path departs from the trusted path around
+       them by more than 20 % of the span (a capture glitch throws the path about), are bridged
+       (linearly interpolated); the path is clipped to the active span (the template's idle
+       lead-in and tail look alike, so a path walking on through them is parked) and
+       median-filtered over ``smooth_frames`` frames, so glitches, brief backward steps and
+       unsure frames at a hold do not matter;
+    2. a new repetition starts where the smoothed path falls more than ``back_jump`` template
+       frames below the highest point it reached since the last restart (a new repetition, or the
+       wrap of a cyclic template); a run of at least ``gap_frames`` unmatched frames (``path < 0``)
+       also ends one, and those frames belong to no segment;
+    3. each piece loses its idle lead-in and tail: runs of at least ``gap_frames`` frames parked
+       (within 5 % of the active span) before the path starts to advance or after it stops. The
+       frame where the path leaves (reaches) the parked pose stays in the segment. A pause inside
+       a repetition is not at an edge and stays in it;
+    4. pieces whose smoothed path covers less than ``min_cover`` of the active span, or shorter
+       than ``min_frames`` frames, are dropped (idle stretches, fragments).
+
+    Parameters
+    ----------
+    path : ndarray [shape=(n_frames,)], int
+        Matched template frame per session frame, -1 where unmatched.
+    unsure : ndarray [shape=(n_frames,)], bool, optional
+    active : (int, int), optional
+        First and last template frame of the template's active span (default: the whole template).
+    n_template_frames : int, optional
+        Template length (default: the largest frame in ``path`` plus one).
+    back_jump : int, optional
+        Template frames the path must fall back to start a new repetition (default 40 % of the
+        active span).
+    gap_frames : int
+        Shortest unmatched run that ends a segment; shortest parked lead-in/tail that is trimmed.
+    min_frames : int
+        Shortest kept segment, frames.
+    smooth_frames : int, optional
+        Median filter width, frames (made odd; default ``gap_frames``).
+    min_cover : float
+        Smallest fraction of the active span a kept segment's path must cover.
 
     Returns
     -------
@@ -283,45 +389,112 @@ def segments(
     """
     p = np.asarray(path, dtype=np.int64)
     n = len(p)
+    if n == 0 or p.max() < 0:
+        return []
     u = np.zeros(n, dtype=bool) if unsure is None else np.asarray(unsure, dtype=bool)
-    n_t = int(n_template_frames if n_template_frames is not None else (p.max() + 1 if n and p.max() >= 0 else 1))
+    n_t = int(n_template_frames if n_template_frames is not None else p.max() + 1)
     a0, a1 = active if active is not None else (0, n_t - 1)
+    span = max(1, a1 - a0 + 1)
     if back_jump is None:
-        back_jump = max(2, int(0.25 * (a1 - a0 + 1)))
-    idle = (p < 0) | u | ((p >= 0) & ((p <= a0) | (p >= a1)))
-    # Only runs of idle frames at least gap_frames long cut; shorter ones stay in their segment.
-    cut = np.zeros(n, dtype=bool)
-    f = 0
-    while f < n:
-        if not idle[f]:
-            f += 1
-            continue
-        g = f
-        while g < n and idle[g]:
-            g += 1
-        if g - f >= gap_frames:
-            # The run's first and last frames still reach / leave the template's edge.
-            cut[f + 1 : g - 1] = True
-        f = g
+        back_jump = max(2, int(0.4 * span))
+    w = _odd(smooth_frames if smooth_frames is not None else gap_frames)
+    tol = max(1.0, 0.05 * span)
+    gap = max(1, int(gap_frames))
+
+    unmatched = p < 0
+    blocks = []  # stretches between long unmatched runs
+    f0 = 0
+    for r0, r1 in _runs(unmatched):
+        if r1 - r0 >= gap:
+            if r0 > f0:
+                blocks.append((f0, r0))
+            f0 = r1
+    if f0 < n:
+        blocks.append((f0, n))
+
     out: list[tuple[int, int]] = []
-    start = prev = None
-    for f in range(n):
-        if cut[f]:
-            if start is not None:
-                out.append((start, prev))
-            start = prev = None
-            continue
-        if p[f] < 0:  # a short unmatched run: skipped, the segment goes on
-            continue
-        if start is not None and p[prev] - p[f] > back_jump:
-            out.append((start, prev))
-            start = None
-        if start is None:
-            start = f
-        prev = f
-    if start is not None:
-        out.append((start, prev))
-    return [(s, e) for s, e in out if e - s + 1 >= min_frames]
+    for b0, b1 in blocks:
+        pb, ub = p[b0:b1], u[b0:b1]
+        # Unmatched frames, and unsure frames whose path departs from the trusted path around
+        # them by a large fraction of the span (a glitch throws the path about), are bridged.
+        missing = (pb < 0) | ub
+        if missing.all():
+            missing = pb < 0
+        bridge = _filled(pb, missing)
+        q = np.where((pb < 0) | (ub & (np.abs(pb - bridge) > 0.2 * span)), bridge, pb.astype(np.float64))
+        # Progress through the active span: the template's idle lead-in and tail look alike, so a
+        # path walking on through them is parked at the span's start / end.
+        q = np.clip(q, a0, a1)
+        sm = median_filter(q, size=w, mode="nearest") if w > 1 and len(q) > 1 else q
+        bounds = [0, *_restarts(sm, back_jump), len(sm)]
+        for s, e in zip(bounds[:-1], bounds[1:]):
+            seg = _trim(sm, s, e - 1, tol, gap)
+            if seg is None:
+                continue
+            s2, e2 = seg
+            if e2 - s2 + 1 < min_frames or np.ptp(sm[s2 : e2 + 1]) < min_cover * (span - 1):
+                continue
+            out.append((b0 + s2, b0 + e2))
+    return out
+
+
+_SMOOTH_S = 0.3  # median filter of the path before segmentation, seconds
+_MAX_SPEED_DEG_S = 720.0  # faster local joint rotation between two frames is a capture glitch
+
+
+def _pose_spikes(quat: np.ndarray, motion: Motion) -> np.ndarray:
+    """Frames where some non-root joint turns faster than ``_MAX_SPEED_DEG_S`` into or out of them."""
+    n = quat.shape[0]
+    out = np.zeros(n, dtype=bool)
+    joints = [i for i, j in enumerate(motion.skeleton.joints) if j.parent >= 0 and j.has_rotation]
+    if n < 2 or not joints:
+        return out
+    q = quat[:, joints, :]
+    d = np.abs(np.sum(q[1:] * q[:-1], axis=-1)).clip(0.0, 1.0)
+    step = np.degrees(2.0 * np.arccos(d)).max(axis=1) > _MAX_SPEED_DEG_S * motion.frame_time
+    out[1:] |= step
+    out[:-1] |= step
+    return out
+
+
+_EDGE_S = 0.3  # the session still moves where a key measure changes over this window ...
+_EDGE_FRACTION = 0.03  # ... by more than this fraction of the template's range (at least 1 degree)
+
+
+def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_time: float) -> np.ndarray:
+    """Frames where some key measure, median-filtered over 0.2 s, changes by more than
+    ``_EDGE_FRACTION`` of its template range over ``_EDGE_S`` seconds centred on the frame;
+    never on corrupt frames. ``series``: (session measure, template range) per key joint."""
+    n = corrupt.shape[0]
+    out = np.zeros(n, dtype=bool)
+    h = max(1, int(round(_EDGE_S / frame_time / 2)))
+    w = _odd(round(0.2 / frame_time))
+    idx = np.arange(n)
+    hi, lo = np.minimum(idx + h, n - 1), np.maximum(idx - h, 0)
+    for x, t_range in series:
+        xs = median_filter(np.asarray(x, dtype=np.float64), size=w, mode="nearest")
+        out |= np.abs(xs[hi] - xs[lo]) > max(1.0, _EDGE_FRACTION * t_range)
+    return out & ~corrupt
+
+
+def _widen(segs: list[tuple[int, int]], moving: np.ndarray) -> list[tuple[int, int]]:
+    """Segments grown into the idle frames around them while the session is still moving.
+
+    The path crosses the template's idle lead-in and tail at its own pace, so the edges it gives
+    can be late (start) or early (end) by a fraction of a second, and a repetition's first and
+    last frames, near the rest pose, decide its range. A segment never grows into its neighbour:
+    in a gap between two, the earlier one's end grows first.
+    """
+    out: list[tuple[int, int]] = []
+    for k, (f0, f1) in enumerate(segs):
+        lo = out[-1][1] + 1 if out else 0
+        hi = segs[k + 1][0] - 1 if k + 1 < len(segs) else len(moving) - 1
+        while f0 > lo and moving[f0 - 1]:
+            f0 -= 1
+        while f1 < hi and moving[f1 + 1]:
+            f1 += 1
+        out.append((f0, f1))
+    return out
 
 
 def _rotation_from(quat: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -361,7 +534,18 @@ def range_of_motion(
         the template's active span.
     reference : {"covered", "active"}
     gap_s, min_segment_s : float
-        Idle/unsure run that cuts a segment, shortest kept segment; seconds of the session.
+        Shortest unmatched run that cuts a segment and shortest idle lead-in/tail trimmed from
+        one; shortest kept segment; seconds of the session. See :func:`segments` (the path is
+        median-filtered over 0.3 s).
+
+    Notes
+    -----
+    Each segment's edges are then grown into the idle frames next to it while a key measure
+    is still changing (the path crosses the template's idle frames at its own pace, so it may
+    mark a repetition's slow first and last frames as idle), and the session range is taken over
+    all of the segment's frames except unsure frames where some joint turns faster than
+    720 degrees/s (a capture glitch). Unsure frames otherwise count: a hold at the peak is often
+    unsure because its frames look alike.
 
     Returns
     -------
@@ -402,12 +586,23 @@ def range_of_motion(
         n_template_frames=template.n_frames,
         gap_frames=max(1, int(round(gap_s / session.frame_time))),
         min_frames=max(2, int(round(min_segment_s / session.frame_time))),
+        smooth_frames=max(1, int(round(_SMOOTH_S / session.frame_time))),
     )
+    corrupt = u & _pose_spikes(s_quat, session)
+    a0, a1 = active
+    moving = _moving(
+        [(s_series[n][2], float(np.ptp(t_all[n][2][a0 : a1 + 1])))
+         for n in keys if n in s_series and s_series[n][1] == t_all[n][1]],
+        corrupt,
+        session.frame_time,
+    )  # fmt: skip
     rows = []
-    for k, (f0, f1) in enumerate(segs):
+    for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, _widen(segs, moving))):
         fr = np.arange(f0, f1 + 1)
-        sure = fr[~u[fr]] if (~u[fr]).any() else fr
-        covered = p[fr][p[fr] >= 0]
+        # Every frame of the repetition counts (a hold at the peak is often unsure: its frames
+        # look alike), except unsure frames caught in a capture glitch.
+        sure = fr[~corrupt[fr]] if (~corrupt[fr]).any() else fr
+        covered = p[g0 : g1 + 1][p[g0 : g1 + 1] >= 0]
         t0, t1 = (int(covered.min()), int(covered.max())) if reference == "covered" else active
         for name in keys:
             anat, measure, t_vals = t_all[name]
