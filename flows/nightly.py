@@ -320,7 +320,7 @@ def _task_runner(workers: int, dask_address: str | None):
             "n_workers": int(workers),
             "threads_per_worker": 1,
             "processes": True,
-            "dashboard_address": None,
+            "dashboard_address": ":0",  # a free port: never collides with another cluster
         }
     )
 
