@@ -314,3 +314,25 @@ def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, da
     assert (out / "lake" / "results" / "recognitions" / old_version[0]).is_dir()
     again = run(prefect_server, root, out, templates=templates, dask_address=dask_cluster)
     assert again["analysed"] == 0 and again["loaded_sessions"] == 0
+
+
+def test_serve_without_server_says_how_to_start_one(tmp_path):
+    env = subprocess_env(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "flows.cli", "serve"], cwd=REPO, env=env,
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 2
+    assert "scripts/prefect-server.sh" in p.stderr and "PREFECT_API_URL" in p.stderr
+
+
+def test_nightly_options_default_from_settings(monkeypatch, tmp_path):
+    from flows.cli import build_parser
+    from flows.commands.nightly import flow_parameters
+
+    monkeypatch.setenv("VTRAINER_DATA_DIR", str(tmp_path))
+    monkeypatch.setenv("VTRAINER_LAKE", str(tmp_path / "elsewhere"))
+    monkeypatch.setenv("VTRAINER_WORKERS", "3")
+    args = build_parser().parse_args(["nightly", "--paper", "--warehouse", str(tmp_path / "w.duckdb")])
+    got = flow_parameters(args)
+    assert got["inbox"] == str(tmp_path / "inbox") and got["templates"] == str(tmp_path / "templates")
+    assert got["lake"] == str(tmp_path / "elsewhere") and got["warehouse"] == str(tmp_path / "w.duckdb")
+    assert got["workers"] == 3 and got["model"] == "paper" and got["dask_address"] is None
