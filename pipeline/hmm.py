@@ -758,15 +758,18 @@ def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
         _vit_tile_fast(log_weight, ext, r0, r1, off, (flags & _UNIFORM) != 0, best, bj)
     else:
         _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj)
-    for i in range(nt):
-        r = r0 + i
+    ob = out[r0:r1]
+    lc = le_col[r0:r1]
+    bpr = bp_row[r0:r1]
+    for i in range(nt):  # the floor candidate, shared by every target
         b = best[i]
-        jv = bj[i]
-        if fv > b or (fv == b and garg < src[jv, r]):
-            b = fv
-            jv = -1
-        out[r] = b + np.float64(le_col[r])
-        bp_row[r] = jv
+        take = fv > b
+        ob[i] = (fv if take else b) + np.float64(lc[i])
+        bpr[i] = -1 if take else bj[i]
+    if fv > -np.inf:  # exact ties with it: lowest source wins
+        for i in range(nt):
+            if best[i] == fv and garg < src[bj[i], r0 + i]:
+                bpr[i] = -1
 
 
 @njit(cache=True, parallel=True)
