@@ -69,7 +69,7 @@ def run(out: Path | None) -> str:
                     totals[label][0] += ok
                     totals[label][1] += 1
                     sc = r.scores[r.best_candidate]
-                    cells.append(f"{r.exercise or '(none)'} {'ok' if ok else 'WRONG'} (cov {sc['coverage']:.2f}, ratio {sc['cost_ratio']:.2f}, share {sc['path_share']:.2f}; {dt:.1f}s)")
+                    cells.append(f"{r.exercise or '(none)'} {'ok' if ok else 'WRONG'} (cov {sc['coverage']:.2f}, ratio {sc['cost_ratio']:.2f}, share {sc['path_share']:.2f}, moves {sc['movement_ratio']:.2f}; {dt:.1f}s)")
                 rows.append(cells)
     lines = [
         "| family | session | truth | ours (default) | paper's model and rule |",

@@ -105,10 +105,19 @@ class AlignConfig:
         Resample both recordings to this rate before aligning (``None``: no resampling).
     confidence_threshold : float, 1/states^2
         Frames with confidence ``1/var`` below this are marked unsure (Fig. 25).
-    center : bool
-        Compare quaternions relative to each recording's mean pose per joint, so a constant
-        posture offset between two people (arms held 20 degrees apart at rest, FINDINGS.md item 5)
-        does not count as a pose difference; the movement does. The paper compares raw angles.
+    center : {"rest", "mean"} or None
+        Compare quaternions relative to each recording's own reference pose per joint, so a
+        constant posture offset between two people (arms held 20 degrees apart at rest,
+        FINDINGS.md item 5) does not count as a pose difference; the movement does. ``"rest"``:
+        the pose of the first half second (frame 0 skipped: CMU takes start with a T-pose);
+        ``"mean"``: the mean pose (recognition uses it; it makes standing still look like the
+        middle of every exercise, which recognition's movement check catches). ``None`` (the
+        default for alignment, and the paper): raw rotations; a truncated or corrupted session
+        moves its mean pose, which cost path accuracy when centred.
+    smooth_s : float, seconds
+        Low-pass the quaternions with a centred moving average this long before comparing
+        (0: off, the default for alignment and the paper; recognition uses 0.2 s). Exercises are
+        slow; capture jitter summed over 30 joints is not (FINDINGS.md item 3).
     """
 
     distance: str = "quaternion"
@@ -125,7 +134,8 @@ class AlignConfig:
     cyclic: bool = False
     analysis_fps: float | None = 30.0
     confidence_threshold: float = 0.01
-    center: bool = True
+    center: str | None = None
+    smooth_s: float = 0.0
 
     @classmethod
     def paper(cls, **overrides) -> AlignConfig:
@@ -146,7 +156,8 @@ class AlignConfig:
             edge="renormalize",
             cyclic=False,
             analysis_fps=None,
-            center=False,
+            center=None,
+            smooth_s=0.0,
         )
         return replace(base, **overrides)
 
@@ -167,6 +178,10 @@ class AlignConfig:
             raise ParameterError(f"floor={self.floor!r}, must be in [0, 1)")
         if self.analysis_fps is not None and not self.analysis_fps > 0:
             raise ParameterError(f"analysis_fps={self.analysis_fps!r}, must be > 0")
+        if self.center is not None and self.center not in CENTERS:
+            raise ParameterError(f"center={self.center!r}, must be one of {sorted(CENTERS)} or None")
+        if not self.smooth_s >= 0:
+            raise ParameterError(f"smooth_s={self.smooth_s!r}, must be >= 0")
         if not self.confidence_threshold > 0:
             raise ParameterError(f"confidence_threshold={self.confidence_threshold!r}, must be > 0")
         return self
@@ -314,14 +329,46 @@ def quat_relative(ref: np.ndarray, quat: np.ndarray) -> np.ndarray:
     )
 
 
-def pose_features(motion: Motion, joints: tuple[str, ...], *, center: bool = False) -> PoseFeatures:
+def smooth_quaternions(quat: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average of ``n`` frames over axis 0, sign-continuous, renormalised."""
+    if n <= 1 or quat.shape[0] < 2:
+        return quat
+    from scipy.ndimage import uniform_filter1d
+
+    q = quat.copy()
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    sign = np.where(np.cumsum(flip, axis=0) % 2 == 1, -1.0, 1.0)
+    q[1:] *= sign[..., None]
+    q = uniform_filter1d(q, size=n, axis=0, mode="nearest")
+    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+
+
+def rest_rotation(quat: np.ndarray, fps: float, *, seconds: float = 0.5) -> np.ndarray:
+    """Per-joint reference pose: the mean rotation over the first ``seconds`` (frame 0 skipped)."""
+    n = quat.shape[0]
+    lo = 1 if n > 2 else 0
+    hi = min(n, lo + max(1, int(round(seconds * fps))))
+    return mean_rotation(quat[lo:hi])
+
+
+CENTERS = frozenset({"rest", "mean"})
+
+
+def pose_features(motion: Motion, joints: tuple[str, ...], *, center: str | None = None, smooth_s: float = 0.0) -> PoseFeatures:
     """Euler angles and quaternions of ``joints``; with ``center`` the quaternions are taken
-    relative to the recording's mean pose per joint (see ``AlignConfig.center``)."""
+    relative to the recording's mean pose per joint (see ``AlignConfig.center``), with
+    ``smooth_s`` low-passed over that many seconds."""
     idx = [motion.skeleton.index(j) for j in joints]
     euler = np.nan_to_num(motion.euler_xyz()[:, idx, :], nan=0.0)
     quat = motion.quaternions()[:, idx, :]
-    if center:
+    if smooth_s > 0:
+        quat = smooth_quaternions(quat, int(round(smooth_s * motion.fps)))
+    if center == "mean":
         quat = quat_relative(mean_rotation(quat)[None], quat)
+    elif center == "rest":
+        quat = quat_relative(rest_rotation(quat, motion.fps)[None], quat)
+    elif center is not None:
+        raise ParameterError(f"center={center!r}, must be one of {sorted(CENTERS)} or None")
     return PoseFeatures(tuple(joints), euler, np.ascontiguousarray(quat), motion.fps)
 
 
@@ -331,7 +378,7 @@ def joint_weights(template: PoseFeatures, how="motion") -> np.ndarray:
     ``"equal"``: all ones (the paper; not normalised). ``"motion"``: joints that move in the
     template matter, joints that stay still matter less. A joint's activity is the 95th
     percentile of its rotation's geodesic distance from its median pose, in degrees; its weight
-    is ``max(activity - 2, 0) + 0.5`` (2 degrees is capture noise, 0.5 keeps still joints in
+    is ``max(activity - 2, 0) + 0.1`` (2 degrees is capture noise, 0.1 keeps still joints in
     play so a patient who moves a joint the template keeps still is still seen), normalised.
     A mapping ``{joint: weight}`` is used as given (absent joints 0).
     """
@@ -498,8 +545,8 @@ def align(template: Motion, exercise: Motion, config: AlignConfig | None = None,
     config = (config or AlignConfig()).validate()
     joints = compared_joints(template, exercise, config.joints)
     return align_features(
-        pose_features(template, joints, center=config.center),
-        pose_features(exercise, joints, center=config.center),
+        pose_features(template, joints, center=config.center, smooth_s=config.smooth_s),
+        pose_features(exercise, joints, center=config.center, smooth_s=config.smooth_s),
         config,
         keep_matrices=keep_matrices,
     )

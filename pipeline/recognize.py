@@ -20,9 +20,11 @@ filter and Viterbi). For each exercise we then score the part of the Viterbi pat
   standing or idle frames match the rest pose of every template but cover almost none of it
   (FINDINGS.md item 4);
 - ``cost_per_frame``: mean D along the path there (degrees), and ``cost_ratio``: that cost over
-  the template's own typical frame-to-frame difference, so a bad match is recognised whatever the
-  scale of the exercise;
-- ``confident_share``: share of those frames whose filter confidence passes the threshold.
+  the template's own typical frame-to-frame difference (at least 3 degrees, the order of capture
+  noise), so a bad match is recognised whatever the scale of the exercise;
+- ``confident_share``: share of those frames whose filter confidence passes the threshold;
+- ``movement_ratio``: how much the session moves there against how much the template moves:
+  a session standing still can drift through a small exercise's states cheaply.
 
 ``score = path_share * coverage * max(0, 1 - cost_ratio)``. The scored rule accepts the best
 exercise when its score, coverage, cost ratio and path share pass the thresholds; otherwise the
@@ -47,6 +49,11 @@ __all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_jo
 
 RULES = frozenset({"scored", "paper"})
 _BINS = 20
+#: Smallest template spread (degrees) a cost is measured against: an exercise that moves a few
+#: joints by 10 degrees has a spread near the capture noise, which would make every cost look big.
+_COST_FLOOR = 3.0
+#: Weight of the library's shared joint weights mixed into each template's own (see recognize).
+_SHARED_MIX = 1.0
 
 
 @dataclass(frozen=True)
@@ -56,7 +63,12 @@ class RecognitionConfig:
     Attributes
     ----------
     align : AlignConfig
-        The HMM over the concatenated library.
+        The HMM over the concatenated library. Recognition compares poses relative to each
+        recording's mean pose (``center="mean"``: two people's rest postures differ, FINDINGS.md
+        item 5) and low-passes them over 0.2 s (jitter summed over 30 joints drowns an exercise
+        that moves three spine joints by 10 degrees). The alignment that follows does neither
+        (a truncated or corrupted session moves its mean: the path error on early stops and
+        corrupt blocks grew from 1-3 to 5-50 frames).
     rule : {"scored", "paper"}
     min_score : float
         Smallest accepted ``score`` (measured on the real takes: right matches 0.17 to 0.85,
@@ -67,14 +79,21 @@ class RecognitionConfig:
         Largest accepted mean path difference relative to the template's own frame spread.
     min_path_share : float
         Share of session frames that must be in the exercise.
+    min_movement : float
+        How much the session must move where it is matched, against how much the template moves
+        (90th percentile of frame-to-frame differences, same weights). Standing still through a
+        small exercise scores 0.48; a patient reaching 55% of the range 0.58 to 0.64 (demo
+        exercises). A session moving less than this is reported as not recognised, with the
+        reason, for a therapist to look at.
     """
 
-    align: AlignConfig = field(default_factory=AlignConfig)
+    align: AlignConfig = field(default_factory=lambda: AlignConfig(center="mean", smooth_s=0.2))
     rule: str = "scored"
     min_score: float = 0.12
     min_coverage: float = 0.1
     max_cost_ratio: float = 0.8
     min_path_share: float = 0.3
+    min_movement: float = 0.5
 
     @classmethod
     def paper(cls) -> RecognitionConfig:
@@ -83,7 +102,7 @@ class RecognitionConfig:
     def validate(self) -> RecognitionConfig:
         if self.rule not in RULES:
             raise ParameterError(f"rule={self.rule!r}, must be one of {sorted(RULES)}")
-        for name in ("min_score", "min_coverage", "min_path_share"):
+        for name in ("min_score", "min_coverage", "min_path_share", "min_movement"):
             v = getattr(self, name)
             if not 0 <= v <= 1:
                 raise ParameterError(f"{name}={v!r}, must be in [0, 1]")
@@ -183,13 +202,14 @@ def _diff(t: PoseFeatures, e: PoseFeatures, w: np.ndarray, distance: str) -> np.
     return difference_quaternion(t.quat, e.quat, weights=w, dtype=np.float32)
 
 
-def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str) -> float:
-    """Typical difference between two frames of one template (median off-diagonal), degrees."""
+def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str, q: float = 50) -> float:
+    """Difference between two frames of one recording: the ``q``-th percentile over frame pairs
+    (median by default), degrees."""
     step = max(1, t.n_frames // 300)
     sub = t.take(np.arange(0, t.n_frames, step), t.fps)
     d = _diff(sub, sub, w, distance)
     off = d[~np.eye(d.shape[0], dtype=bool)]
-    return float(np.median(off)) if off.size else 1.0
+    return float(np.percentile(off, q)) if off.size else 1.0
 
 
 def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *, keep_matrices: bool = False) -> Recognition:
@@ -211,14 +231,14 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     config = (config or RecognitionConfig()).validate()
     ac = config.align
     joints = library_joints(library, session, ac)
-    ex = pose_features(session, joints, center=ac.center)
+    ex = pose_features(session, joints, center=ac.center, smooth_s=ac.smooth_s)
     e_idx = resample_index(ex.n_frames, ex.fps, ac.analysis_fps)
     e_fps = ex.fps if len(e_idx) == ex.n_frames else ac.analysis_fps
     exa = ex.take(e_idx, e_fps)
     feats_list, starts, state_frames, cyclic, ws = [], [], [], [], []
     n = 0
     for t in library.templates:
-        feats = pose_features(t.active, joints, center=ac.center)
+        feats = pose_features(t.active, joints, center=ac.center, smooth_s=ac.smooth_s)
         t_idx = resample_index(feats.n_frames, feats.fps, ac.analysis_fps)
         ta = feats.take(t_idx, feats.fps if len(t_idx) == feats.n_frames else ac.analysis_fps)
         weights = t.settings.weights if t.settings.weights is not None and ac.weights != "equal" else ac.weights
@@ -231,12 +251,19 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         state_frames.append(t.start + t_idx)
         cyclic.append(bool(t.settings.cyclic or ac.cyclic))
         n += len(t_idx)
-    # One metric over the whole state space: a joint matters if it matters to any template, so a
-    # template that keeps the left arm still does not become blind to a moving left arm.
-    w = np.max(ws, axis=0)
-    w = w / w.sum() if ac.weights != "equal" else w
-    blocks = [_diff(ta, exa, w, ac.distance) for ta in feats_list]
-    scales = [_self_scale(ta, w, ac.distance) for ta in feats_list]
+    # Each template weighs the joints it moves, mixed half and half with the library's shared
+    # weights (a joint matters if it matters to any template), so a template that keeps the left
+    # arm still is not blind to a moving left arm, and a template that moves three spine joints
+    # by 10 degrees is not drowned by jitter on the joints others move. Measured on the demo
+    # exercises and the real takes (README, "Measured choices"): 22 of 27 right, against 19 with
+    # fully shared weights and 20 with per-template weights.
+    if ac.weights != "equal":
+        shared = np.max(ws, axis=0)
+        shared = shared / shared.sum()
+        ws = [(w + _SHARED_MIX * shared) / (1 + _SHARED_MIX) for w in ws]
+    blocks = [_diff(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
+    scales = [_self_scale(ta, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
+    spreads = [_self_scale(ta, w, ac.distance, q=90) for ta, w in zip(feats_list, ws, strict=True)]
     D = np.vstack(blocks)
     del blocks
     # one alpha for the whole space: after resampling every template has the analysis rate
@@ -262,7 +289,10 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
             confident = float((conf[inside] >= ac.confidence_threshold).mean())
         else:
             coverage, cost, confident = 0.0, float("nan"), 0.0
-        ratio = cost / scales[k] if inside.any() and scales[k] > 0 else float("inf")
+        ratio = cost / max(scales[k], _COST_FLOOR) if inside.any() else float("inf")
+        # how much the session moves where it is matched to this exercise, against how much the
+        # template moves (same weights): standing still through a template is no exercise
+        moving = _self_scale(exa.take(np.flatnonzero(inside), exa.fps), ws[k], ac.distance, q=90) / max(spreads[k], 1e-9) if inside.sum() > 2 else 0.0
         score = share * coverage * max(0.0, 1.0 - ratio) if inside.any() else 0.0
         scores[t.name] = {
             "score": score,
@@ -271,6 +301,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
             "cost_per_frame": cost,
             "cost_ratio": ratio,
             "confident_share": confident,
+            "movement_ratio": moving,
         }
     names = library.names
     if config.rule == "paper":
@@ -280,7 +311,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         accepted = scores[best]["path_share"] >= 0.5
         reason = "accepted" if accepted else f"the path jumps between templates (best holds {scores[best]['path_share']:.0%} of it)"
     else:
-        order = sorted(names, key=lambda k: -scores[k]["score"])
+        order = sorted(names, key=lambda k: (-scores[k]["score"], -scores[k]["path_share"]))
         best = order[0]
         margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
         s = scores[best]
@@ -291,6 +322,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
             problems.append(f"path share {s['path_share']:.2f} < {config.min_path_share}")
         if s["coverage"] < config.min_coverage:
             problems.append(f"coverage {s['coverage']:.2f} < {config.min_coverage}")
+        if s["movement_ratio"] < config.min_movement:
+            problems.append(f"moves too little: {s['movement_ratio']:.2f} of the template's movement < {config.min_movement}")
         if not s["cost_ratio"] <= config.max_cost_ratio:
             problems.append(f"cost ratio {s['cost_ratio']:.2f} > {config.max_cost_ratio}")
         accepted = not problems
