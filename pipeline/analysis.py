@@ -138,7 +138,7 @@ def analyse_session(
         active = template.active
         joints = compared_joints(active, motion, cfg.joints)
         alignment = align_features(
-            pose_features(active, joints, center=cfg.center), pose_features(motion, joints, center=cfg.center), cfg, keep_matrices=keep_matrices
+            pose_features(active, joints, center=cfg.center, smooth_s=cfg.smooth_s), pose_features(motion, joints, center=cfg.center, smooth_s=cfg.smooth_s), cfg, keep_matrices=keep_matrices
         )
         path = alignment.viterbi_path + template.start
         frame_paths = pd.DataFrame(
