@@ -353,7 +353,9 @@ def nightly_flow(
     dask_address : str, optional
         ``tcp://host:port`` of a running Dask scheduler to use instead.
     reports : bool
-        also write one HTML progress report per patient into ``reports_dir``.
+        also write one HTML progress report per patient and one session report per session
+        analysed tonight into ``reports_dir`` (a session report re-runs its analysis with the
+        matrices and draws seven figures: a few seconds each).
     model : {"default", "paper"}
         the analysis model.
     """
@@ -513,8 +515,10 @@ def nightly_flow(
     if reports:
         t0 = time.perf_counter()
         try:
-            n = _write_reports(wh_p, Path(reports_dir or settings.path("reports")))
-            _say(f"nightly: wrote {n} progress report(s) to {reports_dir or settings.path('reports')}")
+            folder = Path(reports_dir or settings.path("reports"))
+            n = _write_reports(wh_p, folder)
+            m = _write_session_reports(wh_p, lake_p, Path(templates), folder, [a["session_id"] for a in summary.analysed_sessions])
+            _say(f"nightly: wrote {n} progress report(s) and {m} session report(s) to {folder}")
         except Exception as exc:
             summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
         stage["reports"] = time.perf_counter() - t0
@@ -523,6 +527,15 @@ def nightly_flow(
     summary.seconds = time.perf_counter() - t_start
     _say(summary.format())
     return summary.to_json()
+
+
+def _write_session_reports(warehouse: Path, lake: Path, templates: Path, folder: Path, session_ids: list[str]) -> int:
+    """One HTML session report per session id (flows.commands.report.session_report)."""
+    from flows.commands.report import session_report
+
+    for sid in session_ids:
+        session_report(sid, warehouse=warehouse, lake=lake, templates=templates, out=folder)
+    return len(session_ids)
 
 
 def _write_reports(warehouse: Path, folder: Path) -> int:

@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["add_parser", "run", "RECOGNITIONS_SQL", "PROGRESS_SQL"]
+__all__ = ["add_parser", "run", "RECOGNITIONS_SQL", "PROGRESS_SQL", "LATEST_SQL"]
 
 #: one row per session: what the night recognised
 RECOGNITIONS_SQL = """
@@ -23,6 +23,15 @@ SELECT s.session_id, s.patient_id, s.recorded_on,
 FROM sessions AS s
 LEFT JOIN recognitions AS r USING (session_id)
 ORDER BY s.patient_id, s.recorded_on, s.session_id
+"""
+
+#: a patient's latest session with a recognised exercise (the one the demo draws a report of)
+LATEST_SQL = """
+SELECT s.session_id
+FROM sessions AS s JOIN recognitions AS r USING (session_id)
+WHERE s.patient_id = ? AND r.exercise IS NOT NULL
+ORDER BY s.recorded_on DESC, s.session_id
+LIMIT 1
 """
 
 #: per patient, exercise and ISO week: sessions, coverage, key-joint range of motion, deficit
@@ -106,10 +115,26 @@ def run(args: argparse.Namespace) -> int:
     print("\nProgress per patient, exercise and week (patient_progress)")
     print(format_frame(run_sql(wh, PROGRESS_SQL), "table"), end="")
     first = run_sql(wh, "SELECT min(patient_id) AS p FROM sessions")["p"].iloc[0]
+    report_path = progress_path = None
+    try:  # one session report and one progress report, named below
+        from flows.commands.report import progress_report, session_report
+
+        latest = run_sql(wh, LATEST_SQL, [first])
+        out = data / "reports"
+        if len(latest):
+            report_path = session_report(latest["session_id"].iloc[0], warehouse=wh, lake=params["lake"], templates=templates, out=out)
+        progress_path = progress_report(first, warehouse=wh, out=out)
+    except Exception as exc:  # a report is a bonus: never fail the demo for it
+        print(f"demo: report not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     print(f"\nwarehouse: {wh}")
+    if report_path:
+        print(f"session report:  {report_path}")
+    if progress_path:
+        print(f"progress report: {progress_path}")
     print("try:")
     print(f"  vtrainer sql --warehouse {wh} \"SELECT * FROM patient_progress WHERE patient_id = '{first}'\"")
     print(f"  vtrainer sql --warehouse {wh} \"SELECT source_path, error FROM ingest_errors\"")
     print(f"  vtrainer progress {first} --warehouse {wh}")
+    print(f"  vtrainer report --patient {first} --warehouse {wh}")
     ok = summary["library_error"] is None and summary["analysis_failed"] == 0
     return 0 if ok else 1
