@@ -35,7 +35,7 @@ from pipeline.library import Library, Template
 from pipeline.recognize import Recognition, RecognitionConfig, recognize
 from schemas import lake as schema
 
-__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "configs", "stored_version", "summary", "template_config"]
+__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "configs", "stored_version", "summary", "template_config", "compare"]
 
 MODELS = frozenset({"default", "paper"})
 
@@ -89,6 +89,29 @@ def template_config(base: AlignConfig, template: Template) -> AlignConfig:
     if s.weights is not None and base.weights != "equal":
         kw["weights"] = s.weights
     return replace(base, **kw)
+
+
+def compare(
+    session: Motion,
+    template: Motion,
+    path: np.ndarray,
+    unsure: np.ndarray,
+    *,
+    exercise: str,
+    key_joints=None,
+    threshold_deg: float = 10.0,
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Deviations, range of motion and feedback of an aligned session (sections 7, 8.4).
+
+    ``path`` is the matched template frame per session frame (original template frames).
+    Ranges are compared with the template repetition's whole range (``reference="active"``):
+    pose-similarity alignment never reaches a peak the patient does not reach (FINDINGS 7).
+    Messages need a fault to last 0.1 s.
+    """
+    dev = joint_deviations(session, template, path, unsure=unsure)
+    rom = range_of_motion(session, template, path, exercise=exercise, key_joints=key_joints, unsure=unsure, reference="active")
+    fb = feedback_messages(dev, rom, threshold_deg=threshold_deg, min_frames=max(2, round(0.1 * session.fps)))
+    return dev, rom, fb
 
 
 def _table(df: pd.DataFrame, name: str, session_id: str, version: str) -> pa.Table:
@@ -155,11 +178,9 @@ def analyse_session(
                 "unsure": alignment.unsure,
             }
         )
-        dev = joint_deviations(motion, template.motion, path, unsure=alignment.unsure)
-        rom = range_of_motion(
-            motion, template.motion, path, exercise=rec.exercise, key_joints=template.settings.key_joints, unsure=alignment.unsure, reference="active"
+        dev, rom, fb = compare(
+            motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints, threshold_deg=threshold_deg
         )
-        fb = feedback_messages(dev, rom, threshold_deg=threshold_deg, min_frames=max(2, round(0.1 * motion.fps)))
     else:
         unsure = rec.confidence < rcfg.align.confidence_threshold
         frame_paths = pd.DataFrame(

@@ -268,7 +268,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """``[start, stop)`` of each run of True in ``mask``."""
     m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return list(zip(d[::2].tolist(), d[1::2].tolist()))
+    return list(zip(d[::2].tolist(), d[1::2].tolist(), strict=False))
 
 
 def _filled(p: np.ndarray, missing: np.ndarray) -> np.ndarray:
@@ -427,7 +427,7 @@ def segments(
         q = np.clip(q, a0, a1)
         sm = median_filter(q, size=w, mode="nearest") if w > 1 and len(q) > 1 else q
         bounds = [0, *_restarts(sm, back_jump), len(sm)]
-        for s, e in zip(bounds[:-1], bounds[1:]):
+        for s, e in zip(bounds[:-1], bounds[1:], strict=False):
             seg = _trim(sm, s, e - 1, tol, gap)
             if seg is None:
                 continue
@@ -597,7 +597,7 @@ def range_of_motion(
         session.frame_time,
     )  # fmt: skip
     rows = []
-    for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, _widen(segs, moving))):
+    for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, _widen(segs, moving), strict=False)):
         fr = np.arange(f0, f1 + 1)
         # Every frame of the repetition counts (a hold at the peak is often unsure: its frames
         # look alike), except unsure frames caught in a capture glitch.

@@ -39,7 +39,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.align import AlignConfig, PoseFeatures, decode, joint_weights, pose_features, resample_index
+from pipeline.align import (
+    AlignConfig,
+    PoseFeatures,
+    decode,
+    joint_weights,
+    pose_features,
+    resample_index,
+)
 from pipeline.bvh import Motion
 from pipeline.distance import difference_euler, difference_quaternion
 from pipeline.errors import ParameterError

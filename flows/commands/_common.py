@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["read_or_exit", "fail"]
+__all__ = ["read_or_exit", "fail", "CommandError"]
+
+
+class CommandError(Exception):
+    """A user-facing error: ``vtrainer`` prints ``error: <message>`` and exits with status 1."""
 
 
 def fail(message: str) -> int:
@@ -13,12 +17,11 @@ def fail(message: str) -> int:
 
 
 def read_or_exit(path: str):
-    """Parse ``path`` or raise SystemExit(1) with the BvhError's file:line: problem."""
+    """Parse ``path`` or raise :class:`CommandError` with the BvhError's file:line: problem."""
     from pipeline.bvh import read_bvh
     from pipeline.errors import BvhError
 
     try:
         return read_bvh(path)
     except BvhError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        raise SystemExit(1) from None
+        raise CommandError(str(exc)) from None

@@ -44,7 +44,9 @@ def config_from_args(args: argparse.Namespace):
                 try:
                     w[name.strip()] = float(value)
                 except ValueError:
-                    raise SystemExit(f"error: --weights {part!r}, expected JOINT=NUMBER") from None
+                    from flows.commands._common import CommandError
+
+                    raise CommandError(f"--weights {part!r}, expected JOINT=NUMBER") from None
             kw["weights"] = w
     if args.analysis_fps is not None:
         kw["analysis_fps"] = args.analysis_fps or None

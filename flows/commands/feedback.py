@@ -34,9 +34,8 @@ def run(args: argparse.Namespace) -> int:
     from flows.commands._common import fail, read_or_exit
     from flows.commands.align import config_from_args
     from pipeline.align import align
-    from pipeline.deviations import joint_deviations, range_of_motion
+    from pipeline.analysis import compare
     from pipeline.errors import PipelineError
-    from pipeline.feedback import feedback_messages
 
     template = read_or_exit(args.template)
     exercise = read_or_exit(args.exercise)
@@ -44,9 +43,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = config_from_args(args)
         a = align(template, exercise, cfg)
         key = tuple(j.strip() for j in args.key_joints.split(",")) if args.key_joints else None
-        dev = joint_deviations(exercise, template, a.viterbi_path, unsure=a.unsure)
-        rom = range_of_motion(exercise, template, a.viterbi_path, exercise="exercise", key_joints=key, unsure=a.unsure, reference="active")
-        msgs = feedback_messages(dev, rom, threshold_deg=args.threshold, min_frames=max(2, round(0.1 * exercise.fps)))
+        _, _, msgs = compare(exercise, template, a.viterbi_path, a.unsure, exercise="exercise", key_joints=key, threshold_deg=args.threshold)
     except PipelineError as exc:
         return fail(str(exc))
     records = [

@@ -8,12 +8,16 @@ import numpy as np
 import pytest
 
 from pipeline.align import AlignConfig, align, joint_weights, pose_features, resample_index
-from pipeline.bvh import Motion
+from pipeline.bvh import Motion, read_bvh
 from pipeline.errors import ParameterError
 from pipeline.warps import Warp, flip_euler, warp_motion
 from tests.conftest import real_file
-from tests.unit.reference import difference_euler_ref, forward_filter_ref, transition_ref, viterbi_ref
-from pipeline.bvh import read_bvh
+from tests.unit.reference import (
+    difference_euler_ref,
+    forward_filter_ref,
+    transition_ref,
+    viterbi_ref,
+)
 
 
 def _take(rel: str, drop_first: bool = True) -> Motion:
@@ -88,7 +92,7 @@ def test_euler_flips_break_the_papers_model_not_ours(pairs):
 
 
 def test_flip_euler_is_the_same_rotation(rng):
-    from pipeline.rotations import EULER_ORDERS, quat_angle, euler_to_quat
+    from pipeline.rotations import EULER_ORDERS, euler_to_quat, quat_angle
 
     a = rng.uniform(-180, 180, size=(100, 3))
     for order in EULER_ORDERS:

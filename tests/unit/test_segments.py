@@ -54,7 +54,7 @@ def test_one_segment_per_repetition_through_holds_back_steps_and_unsure_runs():
     back[starts[2] + 70 : starts[2] + 73] = 179  # and a brief forward spike
     got = segments(back, unsure=unsure, **SPAN)
     assert len(got) == 3
-    for (f0, f1), s in zip(got, starts):
+    for (f0, f1), s in zip(got, starts, strict=False):
         assert iou((f0, f1), (s, s + len(rep))) >= 0.85  # its first 10 frames at rest may go
 
 
@@ -109,7 +109,7 @@ def test_synthetic_repetitions_match_the_truth(elbow_template, case):
     elbow = rom[rom["joint"] == "LeftForeArm"]
     assert len(elbow) == truth.n_reps
     flex = joint_series(session)["LeftForeArm"][2]
-    for row, (b0, b1) in zip(elbow.itertuples(), truth.rep_bounds):
+    for row, (b0, b1) in zip(elbow.itertuples(), truth.rep_bounds, strict=False):
         assert iou((row.frame_start, row.frame_end), (b0, b1)) >= 0.8
         clean = truth.label[b0:b1] == "rep"  # the truth's range leaves the glitch frames out
         assert row.session_range_deg == pytest.approx(np.ptp(flex[b0:b1][clean]), abs=5.0)
@@ -135,6 +135,6 @@ def test_real_take_repeated_three_times_gives_three_repetitions():
     for joint in ("UpperArm_L", "UpperArm_R"):
         rows = rom[rom["joint"] == joint]
         assert len(rows) == 3, rows[["frame_start", "frame_end"]]
-        for row, (b0, b1) in zip(rows.itertuples(), bounds):
+        for row, (b0, b1) in zip(rows.itertuples(), bounds, strict=False):
             assert iou((row.frame_start, row.frame_end), (b0, b1)) >= 0.8
             assert row.session_range_deg == pytest.approx(np.ptp(series[joint][2][b0:b1]), abs=5.0)
