@@ -100,6 +100,7 @@ class PoseMoment:
     highlight: tuple[str, ...] = ()
     session_marked: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     template_marked: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    label: str = ""  # what the row shows; default "mean deviation N degrees"
 
 
 @dataclass
@@ -230,6 +231,59 @@ def _pick_moments(per_frame: np.ndarray, n: int, min_gap: int) -> list[int]:
         if len(picked) == n:
             break
     return sorted(picked)
+
+
+def range_moments(session, template, feedback: pd.DataFrame | None, *, n: int = 1) -> list[PoseMoment]:
+    """For the largest range-of-motion messages: the patient at their extreme of the joint's
+    measure within the message's frames, beside the template at its own extreme.
+
+    Frame-matched poses hide a range deficit (the alignment pairs similar poses), so these rows
+    show the two peaks the feedback compares.
+    """
+    if feedback is None or not len(feedback) or "kind" not in feedback:
+        return []
+    from pipeline.deviations import joint_series
+
+    rng = feedback[feedback["kind"] == "range"].sort_values("degrees", ascending=False)
+    if rng.empty:
+        return []
+    s_series, t_series = joint_series(session), joint_series(template)
+    out, seen = [], set()
+    for row in rng.itertuples():
+        joint = getattr(row, "skeleton_joint", None)
+        if joint in seen or joint not in s_series or joint not in t_series:
+            continue
+        seen.add(joint)
+        anat, measure, sv = s_series[joint]
+        tv = t_series[joint][2]
+        f0, f1 = int(row.frame_start), int(row.frame_end) + 1
+        seg = sv[f0:f1]
+        top_gap, bottom_gap = float(np.max(tv) - np.max(seg)), float(np.min(seg) - np.min(tv))
+        if top_gap >= bottom_gap:
+            sf, tf, gap, where = f0 + int(np.argmax(seg)), int(np.argmax(tv)), top_gap, "peak"
+        else:
+            sf, tf, gap, where = f0 + int(np.argmin(seg)), int(np.argmin(tv)), bottom_gap, "low point"
+        s_pts, s_bones = _skeleton_points(session, np.asarray([sf]))
+        t_pts, t_bones = _skeleton_points(template, np.asarray([tf]))
+        i_s, i_t = session.skeleton.index(joint), template.skeleton.index(joint)
+        out.append(
+            PoseMoment(
+                frame=sf,
+                template_frame=tf,
+                deviation_deg=gap,
+                session_xyz=s_pts[0],
+                template_xyz=t_pts[0],
+                session_bones=s_bones,
+                template_bones=t_bones,
+                highlight=(anat or joint,),
+                session_marked=s_pts[0][[i_s]],
+                template_marked=t_pts[0][[i_t]],
+                label=f"{measure} {where}: patient {sv[sf]:.0f}°,\ntemplate {tv[tf]:.0f}° ({anat or joint})",
+            )
+        )
+        if len(out) == n:
+            break
+    return out
 
 
 def pose_moments(
@@ -375,9 +429,11 @@ def session_report_data(
         deviations = joint_deviations(session, template, path, unsure=alignment.unsure)
     dev, labels = deviation_matrix(deviations, n)
     skel_names = list(dict.fromkeys(deviations["joint"])) if len(deviations) else []
+    peaks = range_moments(session, template, feedback, n=1)
     poses = pose_moments(
-        session, template, path, dev, labels, unsure=alignment.unsure, n=n_moments, skeleton_joints=skel_names
+        session, template, path, dev, labels, unsure=alignment.unsure, n=max(1, n_moments - len(peaks)), skeleton_joints=skel_names
     ) if len(labels) else []
+    poses = peaks + poses
     ti = np.asarray(alignment.template_index)
     n_span = int(ti[-1]) + 1 if len(ti) else template.n_frames - start
     if len(ti) > 1:  # the span's frame count: resampled rows cover it evenly
@@ -758,8 +814,9 @@ def figure_poses(data: SessionReportData) -> Figure:
             ax.set_xticks([])
             ax.set_yticks([])
             ax.set_title(ttl, fontsize=8)
-        axes[r, 0].set_ylabel(f"mean deviation {m.deviation_deg:.1f}°\n" + "\n".join(m.highlight[:3]), fontsize=8)
-    fig.suptitle("Patient beside template at the moments of largest deviation (root motion removed; "
+        axes[r, 0].set_ylabel(m.label or (f"mean deviation {m.deviation_deg:.1f}°\n" + "\n".join(m.highlight[:3])), fontsize=8)
+    what = "the range-of-motion peaks the feedback compares and " if any(m.label for m in data.poses) else ""
+    fig.suptitle(f"Patient beside template at {what}the moments of largest deviation\n(root motion removed; "
                  "red circles: joints deviating most)", fontsize=10)
     return fig
 

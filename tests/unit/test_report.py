@@ -269,3 +269,25 @@ def test_real_session_report(tmp_path):
     check_figures(page, [f for f in R.SESSION_FIGURES if f != "library"])
     assert "right shoulder" in page or data.deviation_joints  # anatomical labels reached the data
     assert len(data.poses) == 3
+
+
+def test_range_moment_shows_the_two_peaks_the_feedback_compares(tmp_path):
+    """A 55% elbow range deficit: the first pose row is the patient's peak beside the template's."""
+    from pipeline.analysis import analyse_session
+    from pipeline.bvh import read_bvh as _read
+    from pipeline.bvh_write import write_bvh as _write
+    from pipeline.library import load_library
+    from pipeline.report import range_moments
+    from pipeline.synth import EXERCISES, make_session, make_template
+
+    (tmp_path / "t").mkdir()
+    _write(make_template(EXERCISES["elbow_flexion"], seed=1), tmp_path / "t" / "elbow_flexion.bvh")
+    s, _ = make_session(EXERCISES["elbow_flexion"], n_reps=3, rom_scale=0.55, seed=4)
+    _write(s, tmp_path / "s.bvh")
+    s = _read(tmp_path / "s.bvh")
+    a = analyse_session(s, load_library(tmp_path / "t"))
+    moments = range_moments(s, a.template.motion, a.tables["feedback"].to_pandas())
+    assert len(moments) == 1
+    m = moments[0]
+    assert m.highlight == ("left elbow",) and "flexion peak" in m.label
+    assert m.deviation_deg > 30  # template peak ~120 degrees, patient ~70
