@@ -26,6 +26,10 @@ bench: $(STAMP) ## benchmarks against the peers (installs the bench extras)
 	$(BIN)/python -m pip install -q -e '.[dev,bench]'
 	$(BIN)/python benchmarks/bench_parse.py
 	$(BIN)/python benchmarks/bench_align.py
+	$(BIN)/python benchmarks/bench_nightly.py
+	@if [ -d ../shared/data/bvh ]; then \
+		$(BIN)/python benchmarks/recognition_eval.py && $(BIN)/python benchmarks/state_velocity.py; \
+	else echo "skipping recognition_eval and state_velocity: they need ../shared/data/bvh"; fi
 
 lint: $(STAMP) ## ruff
 	$(BIN)/ruff check pipeline flows schemas warehouse tests benchmarks
