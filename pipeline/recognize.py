@@ -78,8 +78,9 @@ class RecognitionConfig:
         corrupt blocks grew from 1-3 to 5-50 frames).
     rule : {"scored", "paper"}
     min_score : float
-        Smallest accepted ``score`` (measured on the real takes: right matches 0.17 to 0.85,
-        actions not in the library 0.01 to 0.07, one similar kick 0.19; see the README).
+        Smallest accepted ``score``. Chosen, with the other thresholds, on the real takes of
+        benchmarks/recognition_eval.py and the demo exercises (README, "Recognition on real
+        takes"); there is no held-out set.
     min_coverage : float
         Share of the template (20 bins) the path must visit.
     max_cost_ratio : float
