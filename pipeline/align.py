@@ -60,6 +60,7 @@ __all__ = [
     "Decoded",
     "decode",
     "auto_tau",
+    "difference",
 ]
 
 DISTANCES = frozenset({"euler", "quaternion"})
@@ -378,7 +379,7 @@ def joint_weights(template: PoseFeatures, how="motion") -> np.ndarray:
     ``"equal"``: all ones (the paper; not normalised). ``"motion"``: joints that move in the
     template matter, joints that stay still matter less. A joint's activity is the 95th
     percentile of its rotation's geodesic distance from its median pose, in degrees; its weight
-    is ``max(activity - 2, 0) + 0.1`` (2 degrees is capture noise, 0.1 keeps still joints in
+    is ``max(activity - 2, 0) + 0.5`` (2 degrees is capture noise, 0.5 keeps still joints in
     play so a patient who moves a joint the template keeps still is still seen), normalised.
     A mapping ``{joint: weight}`` is used as given (absent joints 0).
     """
@@ -396,7 +397,7 @@ def joint_weights(template: PoseFeatures, how="motion") -> np.ndarray:
     if how != "motion":
         raise ParameterError(f"weights={how!r}, must be one of {sorted(WEIGHTINGS)} or a mapping")
     q = template.quat
-    # median pose per joint via the sign-aligned mean quaternion (robust enough for weights)
+    # reference pose per joint: the component-wise median of the sign-aligned quaternions
     ref = q[q.shape[0] // 2]
     sign = np.sign(np.sum(q * ref, axis=-1, keepdims=True))
     sign[sign == 0] = 1
@@ -414,13 +415,14 @@ def resample_index(n_frames: int, fps: float, target_fps: float | None) -> np.nd
     not faster."""
     if target_fps is None or target_fps >= fps:
         return np.arange(n_frames)
-    duration = n_frames / fps
-    n_out = max(1, int(round(duration * target_fps)))
+    n_out = max(1, int(np.ceil(n_frames * target_fps / fps - 1e-9)))
     idx = np.round(np.arange(n_out) * fps / target_fps).astype(np.int64)
     return np.minimum(idx, n_frames - 1)
 
 
-def _difference(t: PoseFeatures, e: PoseFeatures, w: np.ndarray, distance: str) -> np.ndarray:
+def difference(t: PoseFeatures, e: PoseFeatures, w: np.ndarray, distance: str) -> np.ndarray:
+    """D [n_states, n_frames] of two feature sets: Euler in float64 (the paper's), quaternion in
+    float32, degrees."""
     if distance == "euler":
         return difference_euler(t.euler, e.euler, weights=w, dtype=np.float64)
     return difference_quaternion(t.quat, e.quat, weights=w, dtype=np.float32)
@@ -487,7 +489,7 @@ def align_features(
     e_fps = exercise.fps if len(e_idx) == exercise.n_frames else config.analysis_fps
     ta, ea = template.take(t_idx, t_fps), exercise.take(e_idx, e_fps)
     w = joint_weights(template, config.weights) if weights is None else np.asarray(weights, dtype=np.float64)
-    D = _difference(ta, ea, w, config.distance)
+    D = difference(ta, ea, w, config.distance)
     n_states, n_frames = D.shape
     alpha = config.state_velocity * (t_fps / e_fps if config.rate_aware else 1.0)
     seg = segments

@@ -79,15 +79,19 @@ def stored_version(library: Library, model: str) -> str:
     return library.version if model == "default" else f"{library.version}-{model}"
 
 
-def template_config(base: AlignConfig, template: Template) -> AlignConfig:
+def template_config(base: AlignConfig, template: Template, session: Motion | None = None) -> AlignConfig:
     """The alignment config for one template: its sidecar's joints, weights, cyclic flag and
-    state velocity override the base (the paper's model ignores sidecar weights)."""
+    state velocity override the base (the paper's model ignores sidecar weights). Sidecar
+    weights on joints the session lacks are dropped; when none is left, the template's motion
+    decides (as in recognition)."""
     s = template.settings
     kw = {"cyclic": s.cyclic or base.cyclic, "state_velocity": s.state_velocity}
     if s.joints is not None:
         kw["joints"] = s.joints
     if s.weights is not None and base.weights != "equal":
-        kw["weights"] = s.weights
+        w = {k: v for k, v in s.weights.items() if session is None or k in session.skeleton}
+        if sum(w.values()) > 0:
+            kw["weights"] = w
     return replace(base, **kw)
 
 
@@ -157,7 +161,7 @@ def analyse_session(
     dev = rom = fb = None
     if rec.exercise is not None:
         template = library[rec.exercise]
-        cfg = template_config(acfg, template)
+        cfg = template_config(acfg, template, motion)
         active = template.active
         joints = compared_joints(active, motion, cfg.joints)
         alignment = align_features(
@@ -181,8 +185,7 @@ def analyse_session(
         dev, rom, fb = compare(
             motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints, threshold_deg=threshold_deg
         )
-    else:
-        unsure = rec.confidence < rcfg.align.confidence_threshold
+    else:  # nothing recognised: no alignment, so every frame is unsure
         frame_paths = pd.DataFrame(
             {
                 "frame": np.arange(n, dtype=np.int32),
@@ -194,7 +197,7 @@ def analyse_session(
                 "confidence": rec.confidence,
                 "max_probability": np.full(n, np.nan),
                 "difference": np.full(n, np.nan),
-                "unsure": np.ones(n, dtype=bool) | unsure,
+                "unsure": np.ones(n, dtype=bool),
             }
         )
     best = rec.scores[rec.best_candidate]

@@ -104,27 +104,44 @@ class Library:
         return len(self.templates)
 
 
-def active_span(motion: Motion, *, threshold_deg: float = 4.0, margin_s: float = 0.25, rest_s: float = 0.5) -> tuple[int, int]:
+def active_span(
+    motion: Motion, *, threshold_deg: float = 4.0, margin_s: float = 0.25, rest_s: float = 0.5, smooth_s: float = 0.0
+) -> tuple[int, int]:
     """Frames ``[start, stop)`` between the idle lead-in and the idle tail of a recording.
 
     A frame is active when any rotating non-root joint is more than ``threshold_deg`` (geodesic)
-    away from its pose in the first ``rest_s`` seconds (for the start) or the last ``rest_s``
-    seconds (for the end); the span is widened by ``margin_s`` on each side. A recording
-    with no idle time is returned whole.
+    away from its rest pose: the pose in the middle of the first ``rest_s`` seconds (for the
+    start) or the last (for the end); with ``smooth_s`` > 0 the rest pose is the mean over those
+    seconds and the distance is averaged over ``smooth_s``, so capture jitter on a patient's
+    session does not count as movement. The span is widened by ``margin_s`` on each side. A
+    recording with no idle time is returned whole. The defaults suit templates (a therapist's
+    clean recording); recognition uses ``threshold_deg=6, smooth_s=0.2`` on sessions.
     """
+    from scipy.ndimage import uniform_filter1d
+
     q = motion.quaternions()
     joints = [i for i, j in enumerate(motion.skeleton.joints) if j.parent >= 0 and j.has_rotation]
     if not joints or motion.n_frames < 4:
         return 0, motion.n_frames
     q = q[:, joints, :]
     k = max(1, int(round(rest_s * motion.fps)))
+    width = max(1, int(round(smooth_s * motion.fps))) if smooth_s > 0 else 1
 
     def away(ref: np.ndarray) -> np.ndarray:
         d = np.abs(np.sum(q * ref[None], axis=-1)).clip(0, 1)
-        return np.degrees(2 * np.arccos(d)).max(axis=1) > threshold_deg
+        ang = np.degrees(2 * np.arccos(d))
+        if width > 1:
+            ang = uniform_filter1d(ang, size=width, axis=0, mode="nearest")
+        return ang.max(axis=1) > threshold_deg
 
-    first = q[min(k // 2, motion.n_frames - 1)]
-    last = q[max(motion.n_frames - 1 - k // 2, 0)]
+    if smooth_s > 0:
+        from pipeline.align import mean_rotation
+
+        first = mean_rotation(q[: min(k, motion.n_frames)])
+        last = mean_rotation(q[max(motion.n_frames - k, 0) :])
+    else:
+        first = q[min(k // 2, motion.n_frames - 1)]
+        last = q[max(motion.n_frames - 1 - k // 2, 0)]
     a_start, a_end = np.flatnonzero(away(first)), np.flatnonzero(away(last))
     if len(a_start) == 0 or len(a_end) == 0:
         return 0, motion.n_frames
@@ -169,13 +186,20 @@ def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
         missing = [x for x in weights if x not in motion.skeleton]
         if missing:
             raise PipelineError(f"{path}: weights name joints not in the template: {missing}")
+        sk = motion.skeleton
+        fixed = [x for x in weights if sk.joints[sk.index(x)].parent < 0 or not sk.joints[sk.index(x)].has_rotation]
+        if fixed:
+            raise PipelineError(f"{path}: weights name joints that are never compared (roots or joints without rotation channels): {fixed}")
+    chosen = joints("joints")
+    if weights is not None and chosen is not None and set(weights) - set(chosen):
+        raise PipelineError(f"{path}: weights name joints outside 'joints': {sorted(set(weights) - set(chosen))}")
     sv = data.get("state_velocity", 1.0)
     if not isinstance(sv, (int, float)) or not sv > 0:
         raise PipelineError(f"{path}: state_velocity={sv!r}, must be a number > 0")
     return TemplateSettings(
         description=str(data.get("description", "")),
         key_joints=joints("key_joints"),
-        joints=joints("joints"),
+        joints=chosen,
         weights=dict(weights) if weights is not None else None,
         state_velocity=float(sv),
         cyclic=bool(data.get("cyclic", False)),
@@ -205,13 +229,14 @@ def load_library(path: str | Path, *, max_bytes: int | None = None) -> Library:
             motion = read_bvh(f) if max_bytes is None else read_bvh(f, max_bytes=max_bytes)
         except BvhError as exc:
             raise PipelineError(f"template {exc}") from exc
-        data, raw = {}, b""
+        data, raw, where = {}, b"", f
         for ext in (".toml", ".json"):
             side = f.with_suffix(ext)
             if side.is_file():
                 data, raw = _read_sidecar(side)
+                where = side
                 break
-        settings = _settings(data, f, motion)
+        settings = _settings(data, where, motion)
         start, stop = active_span(motion) if settings.trim_idle else (0, motion.n_frames)
         templates.append(Template(f.stem, motion, settings, start, stop))
         h.update(f"{f.stem}\n{motion.sha256}\n".encode() + hashlib.sha256(raw).digest())

@@ -42,15 +42,16 @@ import numpy as np
 from pipeline.align import (
     AlignConfig,
     PoseFeatures,
+    compared_joints,
     decode,
+    difference,
     joint_weights,
     pose_features,
     resample_index,
 )
 from pipeline.bvh import Motion
-from pipeline.distance import difference_euler, difference_quaternion
 from pipeline.errors import ParameterError
-from pipeline.library import Library
+from pipeline.library import Library, active_span
 
 __all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_joints"]
 
@@ -185,6 +186,8 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
     """Compared joints for recognition: ``config.joints``, else the rotating non-root joints
     that every template and the session share, in the first template's order."""
     if config.joints is not None:
+        for t in library.templates:
+            compared_joints(t.motion, session, config.joints)  # every joint in every recording
         return tuple(config.joints)
     first = library.templates[0].motion.skeleton
     keep = []
@@ -204,10 +207,7 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
     return tuple(keep)
 
 
-def _diff(t: PoseFeatures, e: PoseFeatures, w: np.ndarray, distance: str) -> np.ndarray:
-    if distance == "euler":
-        return difference_euler(t.euler, e.euler, weights=w, dtype=np.float64)
-    return difference_quaternion(t.quat, e.quat, weights=w, dtype=np.float32)
+_diff = difference
 
 
 def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str, q: float = 50) -> float:
@@ -243,15 +243,25 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     e_idx = resample_index(ex.n_frames, ex.fps, ac.analysis_fps)
     e_fps = ex.fps if len(e_idx) == ex.n_frames else ac.analysis_fps
     exa = ex.take(e_idx, e_fps)
+    # One state velocity for the whole space, so every template must share one frame rate: the
+    # slowest of the analysis rate and the templates' rates (the paper's model, not rate-aware,
+    # keeps every template as recorded and alpha in frames).
+    t_rate = ac.analysis_fps
+    if ac.rate_aware:
+        t_rate = min([ac.analysis_fps or np.inf] + [t.motion.fps for t in library.templates])
     feats_list, starts, state_frames, cyclic, ws = [], [], [], [], []
     n = 0
     for t in library.templates:
         feats = pose_features(t.active, joints, center=ac.center, smooth_s=ac.smooth_s)
-        t_idx = resample_index(feats.n_frames, feats.fps, ac.analysis_fps)
-        ta = feats.take(t_idx, feats.fps if len(t_idx) == feats.n_frames else ac.analysis_fps)
+        t_idx = resample_index(feats.n_frames, feats.fps, t_rate)
+        ta = feats.take(t_idx, feats.fps if len(t_idx) == feats.n_frames else t_rate)
         weights = t.settings.weights if t.settings.weights is not None and ac.weights != "equal" else ac.weights
         if isinstance(weights, dict):
+            # a sidecar may weigh joints this session lacks: keep the compared ones, and fall back
+            # to weights from the template's motion when none is left
             weights = {k: v for k, v in weights.items() if k in joints}
+            if sum(weights.values()) <= 0:
+                weights = "motion"
         w = joint_weights(ta, weights)
         ws.append(w / w.sum() if ac.weights != "equal" else w)
         feats_list.append(ta)
@@ -274,9 +284,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     spreads = [_self_scale(ta, w, ac.distance, q=90) for ta, w in zip(feats_list, ws, strict=True)]
     D = np.vstack(blocks)
     del blocks
-    # one alpha for the whole space: after resampling every template has the analysis rate
-    t_fps0 = library.templates[0].motion.fps if ac.analysis_fps is None else min(ac.analysis_fps, library.templates[0].motion.fps)
-    alpha = ac.state_velocity * (t_fps0 / e_fps if ac.rate_aware else 1.0)
+    alpha = ac.state_velocity * (t_rate / e_fps if ac.rate_aware else 1.0)
     dec = decode(D, ac, alpha=alpha, segments=starts, cyclic=cyclic, keep_posterior=keep_matrices)
     vpath = dec.viterbi_path
     conf = dec.filter.confidence
@@ -340,7 +348,12 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     back = np.minimum(np.round(np.arange(session.n_frames) * e_fps / session.fps).astype(np.int64), D.shape[1] - 1) if len(e_idx) != session.n_frames else np.arange(session.n_frames)
     path_o, which_o, conf_o = vpath[back], which[back], conf[back]
     best_k = names.index(best)
-    frames_in = np.flatnonzero((which_o == best_k) & (conf_o >= ac.confidence_threshold))
+    # the exercise's span: confident frames in the exercise, within the session's active span
+    # (idle standing before and after matches the template's rest frames confidently)
+    a0, a1 = active_span(session, threshold_deg=6.0, smooth_s=0.2)
+    span = np.zeros(session.n_frames, dtype=bool)
+    span[a0:a1] = True
+    frames_in = np.flatnonzero((which_o == best_k) & (conf_o >= ac.confidence_threshold) & span)
     if len(frames_in) == 0:
         frames_in = np.flatnonzero(which_o == best_k)
     start = int(frames_in[0]) if len(frames_in) else None

@@ -166,6 +166,9 @@ def test_motion_weights_favour_moving_joints(pairs):
 def test_resample_index():
     np.testing.assert_array_equal(resample_index(8, 120, 30), [0, 4])
     np.testing.assert_array_equal(resample_index(5, 30, 60), np.arange(5))
+    np.testing.assert_array_equal(resample_index(10, 120, 30), [0, 4, 8])  # the tail keeps its frame
+    idx = resample_index(1000, 125, 30)
+    assert len(idx) == 240 and idx[-1] <= 999 and np.all(np.diff(idx) > 0)
 
 
 def test_bad_config():

@@ -140,3 +140,59 @@ def test_to_json_has_scores_for_every_exercise(synth_library):
     assert {"exercise", "start_frame", "end_frame", "margin", "reason"} <= set(out)
     assert np.isfinite(out["scores"]["squat"]["cost_per_frame"])
 
+
+
+def test_sidecar_weights_on_roots_are_refused(tmp_path):
+    write_bvh(make_template(EXERCISES["squat"], seed=1), tmp_path / "squat.bvh")
+    (tmp_path / "squat.toml").write_text("weights = { Hips = 1.0, LeftLeg = 3.0 }\n")
+    with pytest.raises(PipelineError, match=r"squat.toml: weights name joints that are never compared.*Hips"):
+        load_library(tmp_path)
+
+
+def test_sidecar_weights_the_session_lacks_fall_back_to_motion(tmp_path):
+    """A sidecar naming only joints a session lacks must not break recognition or analysis."""
+    from pipeline.analysis import analyse_session
+    from pipeline.bvh import Joint, Motion, Skeleton
+
+    write_bvh(make_template(EXERCISES["squat"], seed=1), tmp_path / "squat.bvh")
+    (tmp_path / "squat.toml").write_text("weights = { LeftLeg = 3.0 }\n")
+    lib = load_library(tmp_path)
+    s, _ = make_session(EXERCISES["squat"], n_reps=2, seed=3)
+    joints = tuple(Joint(("LeftKneeRenamed" if j.name == "LeftLeg" else j.name), j.parent, j.offset, j.channels, j.channel_start, j.end_sites) for j in s.skeleton.joints)
+    renamed = Motion(Skeleton(joints), s.frame_time, s.values, "renamed.bvh", "0" * 64)
+    assert recognize(renamed, lib).exercise == "squat"
+    assert analyse_session(renamed, lib, session_id="0" * 16).exercise == "squat"
+
+
+def test_mixed_frame_rates_share_one_state_velocity(tmp_path):
+    """Templates at 30 and 15 fps: the state space is resampled to the slower rate, whatever the file order."""
+    import pipeline.recognize as rz
+    from pipeline.synth import make_template as mt
+
+    write_bvh(mt(EXERCISES["squat"], seed=1, fps=30), tmp_path / "a_squat.bvh")
+    write_bvh(mt(EXERCISES["elbow_flexion"], seed=1, fps=15), tmp_path / "b_elbow.bvh")
+    s, _ = make_session(EXERCISES["elbow_flexion"], n_reps=2, seed=3, fps=30)
+    seen = []
+    real = rz.decode
+
+    def spy(D, config, *, alpha, **kw):
+        seen.append(alpha)
+        return real(D, config, alpha=alpha, **kw)
+
+    rz.decode = spy
+    try:
+        r1 = recognize(s, load_library(tmp_path))
+        (tmp_path / "a_squat.bvh").rename(tmp_path / "z_squat.bvh")
+        r2 = recognize(s, load_library(tmp_path))
+    finally:
+        rz.decode = real
+    assert seen[0] == pytest.approx(0.5) and seen[1] == pytest.approx(0.5)  # 15 fps states, 30 fps frames
+    assert r1.exercise == r2.exercise == "b_elbow"
+
+
+def test_exercise_span_excludes_idle_tail(synth_library):
+    s, truth = make_session(SPECS["squat"], n_reps=3, idle_start_s=2, idle_end_s=2, seed=8)
+    r = recognize(s, synth_library)
+    active = np.flatnonzero(truth.template_frame >= 0)
+    assert r.exercise == "squat"
+    assert abs(r.start_frame - active[0]) <= 15 and abs(r.end_frame - active[-1]) <= 15  # 0.5 s at 30 fps
