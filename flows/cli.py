@@ -59,11 +59,20 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     from flows.commands._common import CommandError
+    from pipeline.errors import PipelineError
 
     try:
         return int(args.func(args) or 0)
-    except CommandError as exc:
+    except (CommandError, PipelineError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except BrokenPipeError:  # e.g. `vtrainer align ... --json | head`
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except OSError as exc:
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -301,8 +301,12 @@ def compared_joints(template: Motion, exercise: Motion | None = None, joints=Non
         for j in sk.joints
         if j.parent >= 0 and j.has_rotation and (exercise is None or (j.name in exercise.skeleton and exercise.skeleton.joints[exercise.skeleton.index(j.name)].has_rotation))
     )
-    if not out:
-        raise ParameterError(f"{template.source} and {exercise.source if exercise else ''} share no rotating non-root joint")
+    wanted = sum(1 for j in sk.joints if j.parent >= 0 and j.has_rotation)
+    if not out or (exercise is not None and len(out) < max(1, wanted // 2)):
+        raise ParameterError(
+            f"mismatched skeletons: {exercise.source if exercise else ''} shares {len(out)} of the {wanted} rotating joints of "
+            f"{template.source}; compare recordings of one skeleton family (or name --joints)"
+        )
     return out
 
 

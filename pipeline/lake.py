@@ -47,6 +47,7 @@ __all__ = [
     "write_table_atomic",
     "result_path",
     "validate_session_id",
+    "ensure_dir",
 ]
 
 FILE_MODE = 0o660
@@ -78,11 +79,25 @@ def validate_session_id(session_id: str) -> str:
     return session_id
 
 
+def ensure_dir(path: str | os.PathLike, dir_mode: int = DIR_MODE) -> Path:
+    """Create folder ``path`` and its missing parents with ``dir_mode``; returns it."""
+    _mkdir(Path(path), dir_mode)
+    return Path(path)
+
+
 def _mkdir(path: Path, dir_mode: int) -> None:
-    if not path.is_dir():
-        path.mkdir(parents=True, exist_ok=True)
+    """Create ``path`` and any missing parents, each with ``dir_mode`` (not the umask's)."""
+    if path.is_dir():
+        return
+    missing = []
+    p = path
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
+    for d in reversed(missing):
+        d.mkdir(exist_ok=True)
         try:
-            os.chmod(path, dir_mode)
+            os.chmod(d, dir_mode)
         except OSError:
             pass
 

@@ -178,7 +178,7 @@ class Recognition:
             "rule": self.rule,
             "start_frame": self.start_frame,
             "end_frame": self.end_frame,
-            "scores": {k: {m: round(float(v), 6) for m, v in s.items()} for k, s in self.scores.items()},
+            "scores": {k: {m: (round(float(v), 6) if np.isfinite(v) else None) for m, v in s.items()} for k, s in self.scores.items()},
         }
 
 
@@ -202,7 +202,7 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
     if len(keep) < max(1, wanted // 2):
         raise ParameterError(
             f"{session.source} shares {len(keep)} of {wanted} rotating joints with the templates in {library.path}"
-            " (shares no rotating joint family): keep one skeleton family per library"
+            ": keep one skeleton family per library"
         )
     return tuple(keep)
 

@@ -941,11 +941,15 @@ def render_session_report(data: SessionReportData) -> str:
     return _page(f"Session report {data.session_id}", "\n".join(parts))
 
 
-def _write(text: str, path) -> Path:
+def _write(text: str, path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> Path:
+    """Write atomically; reports hold patient data, so owner and group only by default."""
+    from pipeline.lake import ensure_dir
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    ensure_dir(path.parent, dir_mode)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text, encoding="utf-8")
+    os.chmod(tmp, file_mode)
     os.replace(tmp, path)
     return path
 

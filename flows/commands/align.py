@@ -11,12 +11,12 @@ __all__ = ["add_parser", "config_from_args", "add_model_arguments"]
 def add_model_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model (defaults: the measured default; --paper: the paper's model)")
     g.add_argument("--paper", action="store_true", help="exactly the paper's model: Euler distance, every rotating joint but the root, equal weights, no resampling, sigma^2=5, alpha=1, evidence 1/D, prior from frame 0, no floor")
-    g.add_argument("--distance", choices=["euler", "quaternion"], help="per-joint pose distance (default quaternion)")
-    g.add_argument("--state-velocity", type=float, help="expected template time per exercise time (default 1)")
-    g.add_argument("--sigma2", type=float, help="variance of the Gaussian transition, states^2 (default 5)")
+    g.add_argument("--distance", choices=["euler", "quaternion"], help="per-joint pose distance (default quaternion; --paper: euler)")
+    g.add_argument("--state-velocity", type=float, help="expected template time per exercise time (default 1; the nightly job takes it from the template's .toml)")
+    g.add_argument("--sigma2", type=float, help="variance of the Gaussian transition, states^2 (default 1; --paper: 5)")
     g.add_argument("--joints", help="comma-separated joints to compare (default: every rotating joint but the root)")
-    g.add_argument("--weights", help="'equal', 'motion' (derived from the template) or JOINT=W,JOINT=W")
-    g.add_argument("--analysis-fps", type=float, help="resample both recordings to this rate (default 30; 0 = no resampling)")
+    g.add_argument("--weights", help="'equal', 'motion' (derived from how much each joint moves in the template) or JOINT=W,JOINT=W (default motion; --paper: equal)")
+    g.add_argument("--analysis-fps", type=float, help="resample both recordings to this rate before aligning (default 30; 0 = no resampling, as --paper)")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -49,6 +49,10 @@ def config_from_args(args: argparse.Namespace):
                     raise CommandError(f"--weights {part!r}, expected JOINT=NUMBER") from None
             kw["weights"] = w
     if args.analysis_fps is not None:
+        if args.analysis_fps < 0:
+            from flows.commands._common import CommandError
+
+            raise CommandError(f"--analysis-fps {args.analysis_fps:g}, must be > 0 (or 0 for no resampling)")
         kw["analysis_fps"] = args.analysis_fps or None
     return replace(cfg, **kw).validate()
 
@@ -96,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"path      exercise frame 0 -> template frame {a.viterbi_path[0]}, last -> {a.viterbi_path[-1]}; template frames covered {a.viterbi_path.min()}..{a.viterbi_path.max()}")
     print(f"confident {sure.mean():.0%} of frames (confidence 1/var >= {cfg.confidence_threshold})")
     print(f"cost      {a.path_cost:.1f} degrees summed along the Viterbi path; {np.mean(a.difference):.2f} per frame")
-    agree = np.mean(np.abs(a.viterbi_path - a.filtered_path) <= 3)
-    print(f"filtered  path within 3 frames of the Viterbi path on {agree:.0%} of frames; DTW within 3 frames on {np.mean(np.abs(a.viterbi_path - a.dtw_path) <= 3):.0%}")
+    # paths move in steps of one analysis frame when resampled: compare within one of those
+    tol = max(1, int(np.ceil(template.fps / cfg.analysis_fps))) if cfg.analysis_fps and cfg.analysis_fps < template.fps else 1
+    agree = np.mean(np.abs(a.viterbi_path - a.filtered_path) <= tol)
+    dtw_agree = np.mean(np.abs(a.viterbi_path - a.dtw_path) <= tol)
+    print(f"filtered  path within {tol} template frame(s) of the Viterbi path on {agree:.0%} of frames; DTW on {dtw_agree:.0%}")
     return 0

@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"demo: {len(m['templates'])} templates in {templates}, {len(m['sessions'])} recordings "
               f"in {inbox} ({len(m['bad_files'])} deliberately broken)")  # fmt: skip
     if not args.run:
-        print("demo: now run the nightly job:  vtrainer demo --run   (or: vtrainer nightly)")
+        flag = f" --data {data}" if args.data is not None else ""
+        print(f"demo: now run the nightly job:  vtrainer demo --run{flag}")
         return 0
 
     quiet_prefect()
@@ -135,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"  vtrainer sql --warehouse {wh} \"SELECT * FROM patient_progress WHERE patient_id = '{first}'\"")
     print(f"  vtrainer sql --warehouse {wh} \"SELECT source_path, error FROM ingest_errors\"")
     print(f"  vtrainer progress {first} --warehouse {wh}")
-    print(f"  vtrainer report --patient {first} --warehouse {wh}")
+    print(f"  vtrainer report --patient {first} --warehouse {wh} --out {data / 'reports'}")
+    if report_path:
+        sid = Path(report_path).stem.removeprefix("session-")
+        print(f"  vtrainer report {sid} --warehouse {wh} --lake {params['lake']} --templates {templates} --out {data / 'reports'}")
     ok = summary["library_error"] is None and summary["analysis_failed"] == 0
     return 0 if ok else 1

@@ -25,6 +25,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("exercise", help="exercise BVH")
     p.add_argument("--threshold", type=float, default=10.0, help="smallest deviation reported, degrees (default 10)")
     p.add_argument("--key-joints", help="comma-separated joints whose range of motion matters (default: the joints that move in the template)")
+    p.add_argument("--min-confident", type=float, default=0.2, help="refuse to judge when fewer than this share of frames match the template with confidence (default 0.2)")
     p.add_argument("--json", action="store_true", help="print the messages as JSON")
     add_model_arguments(p)
     p.set_defaults(func=run)
@@ -46,6 +47,12 @@ def run(args: argparse.Namespace) -> int:
         _, _, msgs = compare(exercise, template, a.viterbi_path, a.unsure, exercise="exercise", key_joints=key, threshold_deg=args.threshold)
     except PipelineError as exc:
         return fail(str(exc))
+    confident = float((~a.unsure).mean())
+    if confident < args.min_confident:
+        return fail(
+            f"only {confident:.0%} of {args.exercise}'s frames match {args.template} with confidence "
+            f"(need {args.min_confident:.0%}): is it the same exercise? No feedback given"
+        )
     records = [
         {
             "frame": int(m.frame_start),
@@ -60,11 +67,13 @@ def run(args: argparse.Namespace) -> int:
         for m in msgs.itertuples()
     ]
     if args.json:
-        print(json.dumps({"messages": records, "confident_share": float((~a.unsure).mean())}))
+        print(json.dumps({"messages": records, "confident_share": confident, "model": "paper" if args.paper else "default"}))
         return 0
+    if args.paper:
+        print("note: --paper feedback is the paper's model, for comparison; the default model is the one measured to be right")
     if not records:
-        print(f"No deviation above {args.threshold:g} degrees: well done.")
+        print(f"No deviation above {args.threshold:g} degrees on the {confident:.0%} of frames matched with confidence: well done.")
         return 0
     for r in records:
-        print(f"frames {r['frame']:>5}-{r['frame_end']:<5} ({r['time_s']:6.1f} s)  [{r['kind']}] {r['text']}")
+        print(f"frames {r['frame']:>5}..{r['frame_end']:<5} (from {r['time_s']:6.1f} s)  [{r['kind']}] {r['text']}")
     return 0

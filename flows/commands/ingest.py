@@ -49,6 +49,9 @@ def run(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     lake = args.lake or settings.path("lake")
+    if args.max_bytes is not None and args.max_bytes <= 0:
+        print(f"error: --max-bytes {args.max_bytes}, must be > 0", file=sys.stderr)
+        return 2
     max_bytes = args.max_bytes or settings.max_bytes
     files = expand_inputs(args.paths)
     if not files:

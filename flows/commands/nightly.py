@@ -80,9 +80,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def check_paths(params: dict) -> str | None:
+    """What is wrong with the night's paths before any work starts, or None."""
+    inbox, templates, wh = Path(params["inbox"]), Path(params["templates"]), Path(params["warehouse"])
+    if not inbox.is_dir():
+        return f"inbox {str(inbox)!r} is not a folder (set --inbox or VTRAINER_INBOX; `vtrainer demo` makes one)"
+    if not templates.is_dir():
+        return f"template library {str(templates)!r} is not a folder (set --templates or VTRAINER_TEMPLATES)"
+    if wh.is_dir():
+        return f"warehouse {str(wh)!r} is a folder; give the DuckDB file's path (e.g. {str(wh / 'clinic.duckdb')!r})"
+    if wh.is_file():
+        with open(wh, "rb") as fh:
+            head = fh.read(16)
+        if len(head) >= 12 and head[8:12] != b"DUCK":
+            return f"warehouse {str(wh)!r} is not a DuckDB file"
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     quiet_prefect()
     params = flow_parameters(args)
+    problem = check_paths(params)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
     from flows.nightly import run_nightly
 
     summary = run_nightly(**params)

@@ -33,6 +33,10 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.recognize import RecognitionConfig, recognize
 
     session = read_or_exit(args.session)
+    from pathlib import Path
+
+    if Path(args.templates).is_file():
+        return fail(f"--templates {args.templates} is a file; give the folder that holds the <exercise>.bvh templates")
     try:
         library = load_library(args.templates)
         r = recognize(session, library, RecognitionConfig.paper() if args.paper else RecognitionConfig())
@@ -46,7 +50,10 @@ def run(args: argparse.Namespace) -> int:
     verdict = r.exercise or f"none (best candidate {r.best_candidate}: {r.reason})"
     print(f"{args.session}: {verdict}")
     if r.exercise:
-        print(f"  frames {r.start_frame}..{r.end_frame}, margin {r.margin:.3f} over the runner-up")
+        what = "path share" if args.paper else "score"
+        print(f"  frames {r.start_frame}..{r.end_frame}, margin {r.margin:.3f} ({what}) over the runner-up")
+    if args.paper:
+        print("  rule: the paper's (the exercise holding most of the Viterbi path; 'score' is ours, shown for comparison)")
     print(f"  {'exercise':<24} {'score':>6} {'share':>6} {'cover':>6} {'cost/fr':>8} {'ratio':>6} {'sure':>6}")
     for name, s in sorted(r.scores.items(), key=lambda kv: -kv[1]["score"]):
         print(f"  {name:<24} {s['score']:6.3f} {s['path_share']:6.2f} {s['coverage']:6.2f} {s['cost_per_frame']:8.2f} {s['cost_ratio']:6.2f} {s['confident_share']:6.2f}")

@@ -88,3 +88,49 @@ def test_feedback_json_merges_messages(files, capsys):
     assert rng and rng[0]["text"].startswith("Bend your left elbow") and rng[0]["degrees"] > 30
     assert all(m["frame_end"] >= m["frame"] for m in msgs)
     assert len(msgs) < 20  # one message per fault, not one per frame
+
+
+def test_feedback_refuses_to_judge_another_exercise(files, capsys):
+    """A squat judged against the elbow template matches nowhere: no 'well done'."""
+    s, _ = make_session(EXERCISES["squat"], n_reps=2, seed=2)
+    write_bvh(s, files / "squat_session.bvh")
+    rc = main(["feedback", str(files / "templates" / "elbow_flexion.bvh"), str(files / "squat_session.bvh")])
+    out = capsys.readouterr()
+    assert rc == 1 and "well done" not in out.out and "is it the same exercise" in out.err
+
+
+def test_align_refuses_mismatched_skeletons(files, capsys):
+    from tests.conftest import real_file
+
+    other = real_file("bandai-namco/dataset-2_walk_normal_001.bvh")
+    assert main(["align", str(files / "templates" / "elbow_flexion.bvh"), str(other)]) == 1
+    assert "mismatched skeletons" in capsys.readouterr().err
+
+
+def test_json_is_strict(files, capsys):
+    def no_constants(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    assert main(["recognize", "--templates", str(files / "templates"), str(files / "neck.bvh"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out, parse_constant=no_constants)
+    assert out["scores"]["squat"]["cost_ratio"] is None or isinstance(out["scores"]["squat"]["cost_ratio"], float)
+
+
+def test_nightly_refuses_a_missing_inbox(tmp_path, capsys):
+    rc = main(["nightly", "--inbox", str(tmp_path / "nope"), "--templates", str(tmp_path), "--lake", str(tmp_path / "lake"), "--warehouse", str(tmp_path / "w.duckdb")])
+    assert rc == 2 and "inbox" in capsys.readouterr().err
+    (tmp_path / "inbox").mkdir()
+    (tmp_path / "bad.duckdb").write_text("not a database, just text here\n")
+    rc = main(["nightly", "--inbox", str(tmp_path / "inbox"), "--templates", str(tmp_path), "--lake", str(tmp_path / "lake"), "--warehouse", str(tmp_path / "bad.duckdb")])
+    assert rc == 2 and "not a DuckDB file" in capsys.readouterr().err
+
+
+def test_bad_arguments_are_one_line_errors(files, tmp_path, capsys):
+    assert main(["ingest", str(files / "elbow.bvh"), "--lake", str(tmp_path / "l"), "--max-bytes", "-5"]) == 2
+    assert "--max-bytes -5, must be > 0" in capsys.readouterr().err
+    assert main(["align", str(files / "templates" / "elbow_flexion.bvh"), str(files / "elbow.bvh"), "--analysis-fps", "-3"]) == 1
+    assert "--analysis-fps -3" in capsys.readouterr().err
+    assert main(["recognize", "--templates", str(files / "templates" / "squat.bvh"), str(files / "elbow.bvh")]) == 1
+    assert "is a file" in capsys.readouterr().err
+    (tmp_path / "lakefile").write_text("x")
+    assert main(["ingest", str(files / "elbow.bvh"), "--lake", str(tmp_path / "lakefile")]) == 1

@@ -129,7 +129,7 @@ def test_active_span_of_a_real_take_with_a_static_start():
 
 def test_session_sharing_no_joint_is_an_error(synth_library):
     m = read_bvh(real_file("bandai-namco/dataset-2_walk_normal_001.bvh"))
-    with pytest.raises(PipelineError, match="shares no rotating joint family"):
+    with pytest.raises(PipelineError, match="rotating joints with the templates.*keep one skeleton family"):
         recognize(m, synth_library)
 
 

@@ -291,3 +291,20 @@ def test_range_moment_shows_the_two_peaks_the_feedback_compares(tmp_path):
     m = moments[0]
     assert m.highlight == ("left elbow",) and "flexion peak" in m.label
     assert m.deviation_deg > 30  # template peak ~120 degrees, patient ~70
+
+
+def test_reports_are_private_files(tmp_path):
+    """Reports hold patient data: owner and group only, whatever the umask, folders included."""
+    import os
+    import stat
+
+    from pipeline.report import _write
+
+    old = os.umask(0o022)
+    try:
+        p = _write("<html></html>", tmp_path / "a" / "b" / "r.html")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o660
+    assert stat.S_IMODE((tmp_path / "a").stat().st_mode) == 0o770
+    assert stat.S_IMODE((tmp_path / "a" / "b").stat().st_mode) == 0o770
