@@ -44,9 +44,9 @@ WARPS = {
     "fps30": lambda n, other: Warp(name="fps30", exercise_fps=30),
     "noise3": lambda n, other: Warp(name="noise3", noise_deg=3.0),
 }
-# p90 bound in template frames (120 fps takes, analysed at 30 fps: 4 frames is one analysis frame).
-# A held pose is the weak spot: during a 2 s pause the path drifts through similar template frames.
-P90 = {"speed": 12, "step_back": 12, "corrupt": 16, "flips": 8, "lead_in": 12, "early_stop": 25, "pause": 80, "fps30": 8, "noise3": 8}
+# p90 bound in template frames (120 fps takes, analysed at 30 fps: 4 frames is one analysis
+# frame). Measured: median 0-1 and p90 0-4 for every warp on both pairs.
+P90 = {k: 6 for k in ("speed", "step_back", "corrupt", "flips", "lead_in", "early_stop", "pause", "fps30", "noise3")}
 PAIRS = {
     "cmu-05_20": ("cmu-cgspeed-mb/05_20.bvh", "cmu-cgspeed-mb/walk.bvh"),
     "wave_hello_1": ("animated-drawings-27j/wave_hello_1.bvh", "animated-drawings-27j/jumping.bvh"),
@@ -68,7 +68,7 @@ def test_default_path_stays_near_the_truth(pairs, pair, kind):
     ex, truth = warp_motion(tpl, WARPS[kind](tpl.n_frames, other))
     a = align(tpl, ex)
     med, p90 = _errors(a.viterbi_path, truth)
-    assert med <= (12 if kind == "pause" else 4), f"median error {med} frames"
+    assert med <= 2, f"median error {med} frames"
     assert p90 <= P90[kind], f"p90 error {p90} frames"
 
 
