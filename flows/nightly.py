@@ -238,26 +238,29 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], library_ve
         r = load_batch(warehouse, lake, session_ids[i : i + LOAD_BATCH],
                        library_version=version, mode=file_mode)  # fmt: skip
         analysed += len(r.analysed)
-    n_errors = load_errors(warehouse, lake, mode=file_mode) if Path(lake).is_dir() else 0
+    from pipeline.storage import LakeFS
+
+    n_errors = load_errors(warehouse, lake, mode=file_mode) if LakeFS(lake).is_dir() else 0
     return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors}
 
 
 # -------------------------------------------------------------------- lake and warehouse state
 
 
-def _known_error(lake: Path, source_path: str, sha256: str | None) -> str | None:
+def _known_error(lake, source_path: str, sha256: str | None) -> str | None:
     """The recorded error text when ``errors/`` already holds this failure (same path, same
-    bytes), else None."""
+    bytes), else None. ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
     import hashlib
 
-    import pyarrow.parquet as pq
+    from pipeline.storage import LakeFS
 
+    lake = LakeFS.of(lake)
     key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
-    p = lake / "errors" / f"{key}.parquet"
-    if not p.is_file():
+    p = lake.path("errors", f"{key}.parquet")
+    if not lake.is_file(p):
         return None
     try:
-        rows = pq.read_table(p, columns=["source_path", "sha256", "error"]).to_pylist()
+        rows = lake.read_table(p, columns=["source_path", "sha256", "error"]).to_pylist()
     except Exception:
         return None
     for r in rows:
@@ -266,19 +269,30 @@ def _known_error(lake: Path, source_path: str, sha256: str | None) -> str | None
     return None
 
 
-def _results_in_lake(lake: Path, library_version: str) -> dict[str, str]:
+def _results_in_lake(lake, library_version: str) -> dict[str, str]:
     """``{session_id: model}`` of the complete analyses the lake holds for ``library_version``
-    (the stored version: ``recognitions`` is written last, so its file marks a whole analysis)."""
+    (the stored version: ``recognitions`` is written last, so its file marks a whole analysis).
+    ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
     import duckdb
 
-    folder = lake / "results" / "recognitions" / library_version
-    if not folder.is_dir() or not any(folder.glob("*.parquet")):
-        return {}
+    from pipeline.storage import LakeFS
+
+    lake = LakeFS.of(lake)
+    folder = lake.path("results", "recognitions", library_version)
+    if lake.local:
+        if not folder.is_dir() or not any(folder.glob("*.parquet")):
+            return {}
+        files: object = str(folder / "*.parquet")
+    else:
+        files = [str(p) for p in lake.glob(folder, "*.parquet")]
+        if not files:
+            return {}
     con = duckdb.connect()
     try:
+        lake.register(con)
         rows = con.execute(
             "SELECT session_id, model FROM read_parquet($glob, union_by_name = true)",
-            {"glob": str(folder / "*.parquet")},
+            {"glob": files},
         ).fetchall()
     finally:
         con.close()
@@ -347,7 +361,8 @@ def nightly_flow(
     Parameters
     ----------
     inbox, templates, lake, warehouse : str
-        paths (see :mod:`flows.settings`).
+        paths (see :mod:`flows.settings`); ``lake`` may also be an fsspec URL
+        (``s3://bucket/lake``, ``file:///srv/lake``; see :mod:`pipeline.storage`).
     workers : int
         worker processes of the local Dask cluster (ignored with ``dask_address``).
     dask_address : str, optional
@@ -365,7 +380,11 @@ def nightly_flow(
         raise ValueError(f"model={model!r}, must be one of {sorted(MODELS)}")
     settings = get_settings()
     fmode, dmode = settings.file_mode, settings.dir_mode
-    inbox_p, lake_p, wh_p = Path(inbox), Path(lake), Path(warehouse)
+    from pipeline.storage import LakeFS
+
+    inbox_p, wh_p = Path(inbox), Path(warehouse)
+    lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
+    lake = str(lake_p.root) if lake_p.local else lake
     summary = NightlySummary()
     t_start = time.perf_counter()
     stage = summary.stage_seconds
@@ -417,7 +436,7 @@ def nightly_flow(
             n_chunks = min(len(to_ingest), max(1, summary.n_workers) * 4)
             size = math.ceil(len(to_ingest) / n_chunks)
             futures = [
-                runner.submit(ingest_files, {"items": to_ingest[i : i + size], "lake": str(lake_p),
+                runner.submit(ingest_files, {"items": to_ingest[i : i + size], "lake": lake,
                               "max_bytes": settings.max_bytes, "file_mode": fmode, "dir_mode": dmode})
                 for i in range(0, len(to_ingest), size)
             ]  # fmt: skip
@@ -465,7 +484,7 @@ def nightly_flow(
                 _say(f"nightly: analysing {len(todo)} session(s) with library {library.version} "
                      f"on {summary.n_workers} worker(s)")  # fmt: skip
             futures = [
-                runner.submit(analyse_one, {"session_id": s, "lake": str(lake_p), "templates": str(templates),
+                runner.submit(analyse_one, {"session_id": s, "lake": lake, "templates": str(templates),
                               "library_version": library.version, "model": model,
                               "file_mode": fmode, "dir_mode": dmode})
                 for s in todo
@@ -502,7 +521,7 @@ def nightly_flow(
             s for s in sessions
             if s not in state or (s in done and state[s] != (version, done[s]))
         ]  # fmt: skip
-    result = load_warehouse(str(wh_p), str(lake_p), to_load, version, fmode, dmode)
+    result = load_warehouse(str(wh_p), lake, to_load, version, fmode, dmode)
     summary.loaded_sessions = result["sessions"]
     summary.ingest_errors_in_warehouse = result["n_errors"]
     stage["load"] = time.perf_counter() - t0
@@ -529,7 +548,7 @@ def nightly_flow(
     return summary.to_json()
 
 
-def _write_session_reports(warehouse: Path, lake: Path, templates: Path, folder: Path, session_ids: list[str]) -> int:
+def _write_session_reports(warehouse: Path, lake, templates: Path, folder: Path, session_ids: list[str]) -> int:
     """One HTML session report per session id (flows.commands.report.session_report)."""
     from flows.commands.report import session_report
 

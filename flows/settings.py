@@ -20,7 +20,7 @@ class Settings(BaseSettings):
     data_dir: Path = Field(Path("data"), description="Root of the default inbox, templates, lake and warehouse.")
     inbox: Path | None = Field(None, description="Folder of new recordings: <inbox>/<patient_id>/<YYYY-MM-DD>[_<anything>].bvh.")
     templates: Path | None = Field(None, description="Template library: one <exercise>.bvh per exercise, optional <exercise>.toml sidecar.")
-    lake: Path | None = Field(None, description="Parquet lake root (a local path; see README for object storage).")
+    lake: str | None = Field(None, description="Parquet lake root: a local path or an fsspec URL (file:///srv/lake, s3://bucket/lake; see docs/operations.md).")
     warehouse: Path | None = Field(None, description="DuckDB warehouse file.")
     reports: Path | None = Field(None, description="Folder for HTML reports.")
     workers: int = Field(2, ge=1, description="Dask worker processes on the local cluster.")
@@ -29,10 +29,16 @@ class Settings(BaseSettings):
     file_mode: int = Field(0o660, description="Permission bits of lake and warehouse files (owner and group only by default).")
     dir_mode: int = Field(0o770, description="Permission bits of lake and warehouse folders.")
 
-    def path(self, name: str) -> Path:
-        """The configured path ``name`` (inbox, templates, lake, warehouse, reports) or its default."""
+    def path(self, name: str) -> Path | str:
+        """The configured path ``name`` (inbox, templates, lake, warehouse, reports) or its default.
+
+        A lake given as an fsspec URL (``s3://bucket/lake``) is returned as that string."""
         value = getattr(self, name)
         if value is not None:
+            if name == "lake":
+                from pipeline.storage import lake_root
+
+                return lake_root(value)
             return Path(value)
         default = {"inbox": "inbox", "templates": "templates", "lake": "lake", "warehouse": "clinic.duckdb", "reports": "reports"}[name]
         return self.data_dir / default

@@ -33,6 +33,7 @@ from pipeline.feedback import feedback_messages
 from pipeline.lake import result_path, write_table_atomic
 from pipeline.library import Library, Template
 from pipeline.recognize import Recognition, RecognitionConfig, recognize
+from pipeline.storage import LakeFS
 from schemas import lake as schema
 
 __all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "configs", "stored_version", "summary", "template_config", "compare"]
@@ -236,9 +237,13 @@ def analyse_session(
     return SessionAnalysis(sid, version, model, rec, alignment, template, tables)
 
 
-def write_results(analysis: SessionAnalysis, lake: str | Path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> list[Path]:
+def write_results(analysis: SessionAnalysis, lake: str | Path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> list[Path | str]:
     """Write every result table of ``analysis`` atomically; ``recognitions`` last, so its file
-    marks a complete analysis (see :func:`results_complete`)."""
+    marks a complete analysis (see :func:`results_complete`).
+
+    ``lake`` is a local path or an fsspec URL; the paths returned are Paths on a local lake,
+    URL strings otherwise."""
+    lake = LakeFS.of(lake)
     out = []
     order = [n for n in schema.RESULT_DATASETS if n != "recognitions"] + ["recognitions"]
     for name in order:
@@ -249,7 +254,8 @@ def write_results(analysis: SessionAnalysis, lake: str | Path, *, file_mode: int
 
 def results_complete(lake: str | Path, library_version: str, session_id: str) -> bool:
     """True when the lake holds a complete analysis of ``session_id`` for ``library_version``."""
-    return result_path(lake, "recognitions", library_version, session_id).is_file()
+    lake = LakeFS.of(lake)
+    return lake.is_file(result_path(lake, "recognitions", library_version, session_id))
 
 
 def summary(analysis: SessionAnalysis) -> dict:

@@ -9,13 +9,19 @@ Public API
 - :func:`result_path` : where an analysis result of a session lives.
 - :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
 
-Every file is written to a temporary name in its final folder and renamed into place
-(``os.replace`` is atomic on POSIX), so a killed run never leaves a partial file. A session
+The lake root ``lake`` of every function is a local path or an fsspec URL
+(``file:///srv/lake``, ``s3://bucket/lake``, ``memory://lake``; see :mod:`pipeline.storage`).
+On a local root every file is written to a temporary name in its final folder and renamed
+into place (``os.replace`` is atomic on POSIX), so a killed run never leaves a partial file;
+on object storage each file is one ``fs.open(path, "wb")`` (a single PUT: whole or absent).
+Functions that return a path return a :class:`~pathlib.Path` on a local root and a
+protocol-prefixed URL string otherwise. A session
 is committed when its ``sessions/<session_id>.parquet`` row exists: frames and skeleton are
 written first, the sessions row last, so a rerun after a crash redoes exactly the sessions
 that did not finish. Re-ingesting identical bytes is a no-op (the session id is their hash).
-Files are created with mode ``file_mode`` (default 0o660) and folders with ``dir_mode``
-(default 0o770): patient data is readable by owner and group only.
+Local files are created with mode ``file_mode`` (default 0o660) and folders with ``dir_mode``
+(default 0o770): patient data is readable by owner and group only (object stores: the
+bucket's access policy instead).
 """
 
 from __future__ import annotations
@@ -29,10 +35,11 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
 from pipeline.errors import BvhError, ParameterError
+from pipeline.storage import LakeFS, is_url, write_local_atomic
+from pipeline.storage import _mkdir as _mkdir
 from schemas import lake as schema
 
 __all__ = [
@@ -85,63 +92,50 @@ def ensure_dir(path: str | os.PathLike, dir_mode: int = DIR_MODE) -> Path:
     return Path(path)
 
 
-def _mkdir(path: Path, dir_mode: int) -> None:
-    """Create ``path`` and any missing parents, each with ``dir_mode`` (not the umask's)."""
-    if path.is_dir():
-        return
-    missing = []
-    p = path
-    while not p.exists():
-        missing.append(p)
-        p = p.parent
-    for d in reversed(missing):
-        d.mkdir(exist_ok=True)
-        try:
-            os.chmod(d, dir_mode)
-        except OSError:
-            pass
-
-
 def write_table_atomic(
     table: pa.Table,
     path: str | os.PathLike,
     *,
     file_mode: int = FILE_MODE,
     dir_mode: int = DIR_MODE,
-) -> Path:
-    """Write ``table`` to ``path`` as Parquet via a temporary file and an atomic rename."""
-    path = Path(path)
-    _mkdir(path.parent, dir_mode)
-    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    try:
-        pq.write_table(table, tmp, compression="zstd")
-        os.chmod(tmp, file_mode)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+) -> Path | str:
+    """Write ``table`` to ``path`` as Parquet, whole or not at all.
+
+    A local path (or ``file://`` URL) is written via a temporary file, chmod-ed to
+    ``file_mode`` and renamed into place; any other fsspec URL with one ``fs.open(path, "wb")``
+    (a single PUT on object stores; the modes do not apply). Returns a Path for a local
+    file, the URL otherwise.
+    """
+    if is_url(path):
+        lfs = LakeFS(path)
+        if not lfs.local:
+            return lfs.write_table(table, lfs.root, file_mode=file_mode, dir_mode=dir_mode)
+        path = lfs.root
+    return write_local_atomic(table, Path(path), file_mode=file_mode, dir_mode=dir_mode)
 
 
-def result_path(lake: str | os.PathLike, dataset: str, library_version: str, session_id: str) -> Path:
-    """Path of one session's analysis result ``dataset`` for ``library_version``."""
+def result_path(lake: str | os.PathLike, dataset: str, library_version: str, session_id: str) -> Path | str:
+    """Path of one session's analysis result ``dataset`` for ``library_version`` (a URL string
+    when ``lake`` is a non-local fsspec URL)."""
     if dataset not in schema.RESULT_DATASETS:
         raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
     if not re.fullmatch(r"[0-9a-zA-Z_-][0-9a-zA-Z_.-]{0,63}", library_version or ""):
         raise ParameterError(f"library_version={library_version!r}, must be 1-64 of [0-9a-zA-Z_.-]")
-    return Path(lake) / "results" / dataset / library_version / f"{validate_session_id(session_id)}.parquet"
+    return LakeFS.of(lake).path("results", dataset, library_version, f"{validate_session_id(session_id)}.parquet")
 
 
 def session_exists(lake: str | os.PathLike, session_id: str) -> bool:
-    return (Path(lake) / "sessions" / f"{validate_session_id(session_id)}.parquet").is_file()
+    lfs = LakeFS.of(lake)
+    return lfs.is_file(lfs.path("sessions", f"{validate_session_id(session_id)}.parquet"))
 
 
 def list_sessions(lake: str | os.PathLike) -> list[str]:
     """Session ids committed to the lake, sorted."""
-    d = Path(lake) / "sessions"
-    if not d.is_dir():
+    lfs = LakeFS.of(lake)
+    d = lfs.path("sessions")
+    if not lfs.is_dir(d):
         return []
-    return sorted(p.stem for p in d.glob("*.parquet") if _SESSION_ID.match(p.stem))
+    return sorted(stem for stem in (lfs.stem(p) for p in lfs.glob(d, "*.parquet")) if _SESSION_ID.match(stem))
 
 
 # ------------------------------------------------------------------------- tables
@@ -227,12 +221,12 @@ def write_error(
     sha256: str | None = None,
     file_mode: int = FILE_MODE,
     dir_mode: int = DIR_MODE,
-) -> Path:
+) -> Path | str:
     """Record one failed input in ``errors/`` (keyed by content hash, or path when unreadable)."""
     key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
     row = {"source_path": source_path, "sha256": sha256, "error": error, "seen_at": dt.datetime.now(dt.UTC)}
     table = pa.Table.from_pylist([row], schema=schema.ERRORS)
-    return write_table_atomic(table, Path(lake) / "errors" / f"{key}.parquet", file_mode=file_mode, dir_mode=dir_mode)
+    return write_table_atomic(table, LakeFS.of(lake).path("errors", f"{key}.parquet"), file_mode=file_mode, dir_mode=dir_mode)
 
 
 def ingest_file(
@@ -250,8 +244,8 @@ def ingest_file(
     ----------
     path : path
         A BVH file.
-    lake : path
-        Lake root folder (created if absent).
+    lake : path or URL
+        Lake root folder (created if absent): a local path or an fsspec URL.
     meta : dict, optional
         Extra session columns: ``patient_id``, ``recorded_on`` (date), ``prescribed_exercise``,
         ``notes``.
@@ -262,7 +256,7 @@ def ingest_file(
         ``status="failed"`` with the error text (also written to ``errors/``) for a bad file.
     """
     path = str(path)
-    lake = Path(lake)
+    lake = LakeFS.of(lake)
     kw = dict(file_mode=file_mode, dir_mode=dir_mode)
     try:
         data = Path(path).read_bytes() if os.path.getsize(path) <= max_bytes else None
@@ -283,11 +277,11 @@ def ingest_file(
     result = IngestResult(path=path, status="ok", session_id=sid, n_frames=motion.n_frames, n_joints=motion.n_joints)
     if session_exists(lake, sid):
         return result
-    skel_path = lake / "skeletons" / f"{motion.skeleton.skeleton_id}.parquet"
-    if not skel_path.is_file():
+    skel_path = lake.path("skeletons", f"{motion.skeleton.skeleton_id}.parquet")
+    if not lake.is_file(skel_path):
         write_table_atomic(_skeleton_table(motion.skeleton), skel_path, **kw)
-    write_table_atomic(_frames_table(motion), lake / "frames" / f"{sid}.parquet", **kw)
-    write_table_atomic(_session_table(motion, len(data), meta or {}), lake / "sessions" / f"{sid}.parquet", **kw)
+    write_table_atomic(_frames_table(motion), lake.path("frames", f"{sid}.parquet"), **kw)
+    write_table_atomic(_session_table(motion, len(data), meta or {}), lake.path("sessions", f"{sid}.parquet"), **kw)
     return IngestResult(**{**asdict(result), "new": True})
 
 
@@ -296,10 +290,11 @@ def ingest_file(
 
 def read_session(lake: str | os.PathLike, session_id: str) -> dict:
     """The sessions row of ``session_id`` as a dict."""
-    p = Path(lake) / "sessions" / f"{validate_session_id(session_id)}.parquet"
-    if not p.is_file():
+    lfs = LakeFS.of(lake)
+    p = lfs.path("sessions", f"{validate_session_id(session_id)}.parquet")
+    if not lfs.is_file(p):
         raise ParameterError(f"session_id={session_id!r} is not in the lake at {lake}")
-    return pq.read_table(p).to_pylist()[0]
+    return lfs.read_table(p).to_pylist()[0]
 
 
 def read_motion(lake: str | os.PathLike, session_id: str) -> Motion:
@@ -307,9 +302,9 @@ def read_motion(lake: str | os.PathLike, session_id: str) -> Motion:
 
     The values equal the file's exactly (they are stored as parsed, float64).
     """
-    lake = Path(lake)
+    lake = LakeFS.of(lake)
     sess = read_session(lake, session_id)
-    sk = pq.read_table(lake / "skeletons" / f"{sess['skeleton_id']}.parquet").to_pylist()
+    sk = lake.read_table(lake.path("skeletons", f"{sess['skeleton_id']}.parquet")).to_pylist()
     sk.sort(key=lambda r: r["joint_index"])
     joints = []
     for r in sk:
@@ -325,7 +320,7 @@ def read_motion(lake: str | os.PathLike, session_id: str) -> Motion:
             )
         )
     skeleton = Skeleton(tuple(joints))
-    frames = pq.read_table(lake / "frames" / f"{session_id}.parquet").sort_by([("frame", "ascending"), ("joint_index", "ascending")])
+    frames = lake.read_table(lake.path("frames", f"{session_id}.parquet")).sort_by([("frame", "ascending"), ("joint_index", "ascending")])
     n_f, n_j = sess["n_frames"], len(joints)
     cols = {c: frames.column(c).to_numpy(zero_copy_only=False).astype(np.float64).reshape(n_f, n_j) for c in ("rot_x", "rot_y", "rot_z", "pos_x", "pos_y", "pos_z")}
     values = np.empty((n_f, skeleton.n_channels))

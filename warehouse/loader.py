@@ -30,6 +30,13 @@ inserts them again from exactly that session's files. A session whose warehouse 
 is newer keeps it. Ingest errors are upserted in the same transaction. A process killed
 mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
 transaction back), so a rerun ends equal to a clean run.
+
+The lake
+--------
+``lake_root`` is a local path or an fsspec URL (:mod:`pipeline.storage`). A local lake is
+read with plain paths; for any other filesystem the loader registers it on the DuckDB
+connection (``con.register_filesystem``) and hands ``read_parquet`` protocol-prefixed paths,
+so DuckDB reads the lake through the same filesystem (and credentials) as the writers.
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from pipeline.storage import LakeFS
 from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
 
 __all__ = [
@@ -128,8 +136,8 @@ def validate_library_version(library_version: object) -> str:
     return library_version
 
 
-def _validate_lake_root(lake_root: str | os.PathLike[str]) -> Path:
-    root = Path(lake_root)
+def _validate_lake_root(lake_root: str | os.PathLike[str]) -> LakeFS:
+    root = LakeFS.of(lake_root)
     bad = _GLOB_CHARS.intersection(str(root))
     if bad:
         raise ValueError(f"lake_root={str(root)!r} contains glob characters {sorted(bad)}")
@@ -291,8 +299,8 @@ def _insert_rows(con, table: str, files: list[str]) -> None:
         con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM {_read()}", {"files": files})
 
 
-def _upsert_errors(con, lake_root: Path) -> int:
-    files = sorted(str(p) for p in (lake_root / "errors").glob("*.parquet"))
+def _upsert_errors(con, lake_root: LakeFS) -> int:
+    files = sorted(str(p) for p in lake_root.glob(lake_root.path("errors"), "*.parquet"))
     if files:
         cols = _columns("ingest_errors")
         # one row per (source_path, sha256): the latest error seen, in the lake or already here
@@ -374,8 +382,9 @@ def load_batch(
     path : path-like
         the warehouse; created with permission bits ``mode`` (its new parent folders
         ``dir_mode``) when absent.
-    lake_root : path-like
-        the lake folder holding ``sessions/``, ``errors/`` and ``results/``.
+    lake_root : path-like or URL
+        the lake folder holding ``sessions/``, ``errors/`` and ``results/``: a local path or
+        an fsspec URL (``s3://bucket/lake``; read through ``con.register_filesystem``).
     session_ids : iterable of str
         16 lowercase hex digits each; every one must have ``sessions/<id>.parquet``.
     library_version : str
@@ -402,19 +411,27 @@ def load_batch(
     library_version = validate_library_version(library_version)
     root = _validate_lake_root(lake_root)
 
-    session_files = [root / "sessions" / f"{s}.parquet" for s in ids]
-    missing = [s for s, f in zip(ids, session_files, strict=True) if not f.is_file()]
+    session_files = [root.path("sessions", f"{s}.parquet") for s in ids]
+    if root.local:
+        missing = [s for s, f in zip(ids, session_files, strict=True) if not f.is_file()]
+    else:  # one listing instead of a request per file
+        present = {str(p) for p in root.glob(root.path("sessions"), "*.parquet")}
+        missing = [s for s, f in zip(ids, session_files, strict=True) if str(f) not in present]
     if missing:
-        raise LoadError(f"session_id={missing[0]!r} has no file in {str(root / 'sessions')!r}")
+        raise LoadError(f"session_id={missing[0]!r} has no file in {str(root.path('sessions'))!r}")
 
     def result_files(dataset: str, sids: Iterable[str]) -> list[str]:
-        folder = root / "results" / dataset / library_version
-        return [str(p) for p in (folder / f"{s}.parquet" for s in sids) if p.is_file()]
+        folder = root.path("results", dataset, library_version)
+        if root.local:
+            return [str(p) for p in (folder / f"{s}.parquet" for s in sids) if p.is_file()]
+        present = {str(p) for p in root.glob(folder, "*.parquet")}
+        return [f for f in (f"{folder}/{s}.parquet" for s in sids) if f in present]
 
     rec_files = result_files("recognitions", ids)
-    has_analysis = {Path(f).stem for f in rec_files}
+    has_analysis = {LakeFS.stem(f) for f in rec_files}
 
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
+        root.register(con)
         con.execute("BEGIN TRANSACTION")
         try:
             sessions_files = [str(f) for f in session_files]
@@ -470,6 +487,7 @@ def load_errors(
 
     root = _validate_lake_root(lake_root)
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
+        root.register(con)
         con.execute("BEGIN TRANSACTION")
         try:
             n = _upsert_errors(con, root)

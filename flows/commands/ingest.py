@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from pipeline.storage import lake_root
+
 __all__ = ["add_parser", "expand_inputs"]
 
 
@@ -35,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="BVH files or folders")
-    p.add_argument("--lake", type=Path, default=None, help="lake root (default: $VTRAINER_LAKE or ./data/lake)")
+    p.add_argument("--lake", type=lake_root, default=None, help="lake root, a path or an fsspec URL (default: $VTRAINER_LAKE or ./data/lake)")
     p.add_argument("--json", action="store_true", help="print one JSON object per input per line")
     p.add_argument("--max-bytes", type=int, default=None, help="refuse files larger than this (default 512 MiB)")
     p.set_defaults(func=run)
