@@ -196,6 +196,24 @@ def check_schema(con) -> None:
 
 
 @contextmanager
+def _transaction(con) -> Iterator[None]:
+    """One transaction: COMMIT when the block ends, ROLLBACK on any exception (a kill rolls
+    back by itself: DuckDB never applies an uncommitted transaction)."""
+    import duckdb
+
+    con.execute("BEGIN TRANSACTION")
+    try:
+        yield
+        con.execute("COMMIT")
+    except BaseException:
+        try:
+            con.execute("ROLLBACK")
+        except duckdb.Error:
+            pass
+        raise
+
+
+@contextmanager
 def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
     """The single writer's connection, with the DDL applied and the schema checked."""
     import duckdb
@@ -405,7 +423,6 @@ def load_batch(
     WarehouseError
         the warehouse cannot be opened for writing (e.g. another process holds it).
     """
-    import duckdb
 
     ids = list(dict.fromkeys(validate_session_id(s) for s in session_ids))
     library_version = validate_library_version(library_version)
@@ -432,8 +449,7 @@ def load_batch(
 
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
         root.register(con)
-        con.execute("BEGIN TRANSACTION")
-        try:
+        with _transaction(con):
             sessions_files = [str(f) for f in session_files]
             if ids:
                 _check_files(con, "sessions", sessions_files, None)
@@ -455,13 +471,6 @@ def load_batch(
             for table in SESSION_TABLES:
                 _insert_rows(con, table, dataset_files[table])
             n_errors = _upsert_errors(con, root)
-            con.execute("COMMIT")
-        except BaseException:
-            try:
-                con.execute("ROLLBACK")
-            except duckdb.Error:
-                pass
-            raise
     return LoadResult(
         sessions=tuple(ids),
         analysed=tuple(s for s in ids if s in replace),
@@ -483,19 +492,10 @@ def load_errors(
     Rows are keyed by (source_path, sha256), NULL sha256 included; the latest
     ``seen_at`` wins. Returns the number of rows in ``ingest_errors`` afterwards.
     """
-    import duckdb
 
     root = _validate_lake_root(lake_root)
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
         root.register(con)
-        con.execute("BEGIN TRANSACTION")
-        try:
+        with _transaction(con):
             n = _upsert_errors(con, root)
-            con.execute("COMMIT")
-        except BaseException:
-            try:
-                con.execute("ROLLBACK")
-            except duckdb.Error:
-                pass
-            raise
     return n

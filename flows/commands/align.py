@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-__all__ = ["add_parser", "config_from_args", "add_model_arguments"]
+__all__ = ["add_parser", "config_from_args", "add_model_arguments", "align_pair"]
 
 
 def add_model_arguments(p: argparse.ArgumentParser) -> None:
@@ -75,20 +75,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from flows.commands._common import fail, read_or_exit
+def align_pair(args: argparse.Namespace):
+    """Read ``args.template`` and ``args.exercise`` and align them with the command's model
+    options; returns (template, exercise, config, alignment). Errors are CommandError/
+    PipelineError, which ``vtrainer`` prints as one line."""
+    from flows.commands._common import read_or_exit
     from pipeline.align import align
-    from pipeline.errors import PipelineError
 
     template = read_or_exit(args.template)
     exercise = read_or_exit(args.exercise)
-    try:
-        cfg = config_from_args(args)
-        a = align(template, exercise, cfg)
-    except PipelineError as exc:
-        return fail(str(exc))
+    cfg = config_from_args(args)
+    return template, exercise, cfg, align(template, exercise, cfg)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    template, exercise, cfg, a = align_pair(args)
     if args.json:
         print(json.dumps(a.to_json()))
         return 0

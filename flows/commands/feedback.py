@@ -32,17 +32,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flows.commands._common import fail, read_or_exit
-    from flows.commands.align import config_from_args
-    from pipeline.align import align
+    from flows.commands._common import fail
+    from flows.commands.align import align_pair
     from pipeline.analysis import compare
     from pipeline.errors import PipelineError
 
-    template = read_or_exit(args.template)
-    exercise = read_or_exit(args.exercise)
+    template, exercise, _, a = align_pair(args)
     try:
-        cfg = config_from_args(args)
-        a = align(template, exercise, cfg)
         key = tuple(j.strip() for j in args.key_joints.split(",")) if args.key_joints else None
         _, _, msgs = compare(exercise, template, a.viterbi_path, a.unsure, exercise="exercise", key_joints=key, threshold_deg=args.threshold)
     except PipelineError as exc:
