@@ -749,7 +749,7 @@ def figure_library(data: SessionReportData) -> Figure:
     for name, a, b in data.library_segments:
         if a > 0:
             ax.axhline(a - 0.5, color="#d62728", lw=1.2)
-        names.append(f"{name} \u2713" if name == data.recognised else str(name))
+        names.append(f"{name} (recognised)" if name == data.recognised else str(name))
         centres.append((a + b - 1) / 2)
     ax.set_xlim(-0.5, data.n_frames - 0.5)
     ax.set_ylim(y1, -0.5)
