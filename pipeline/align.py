@@ -362,7 +362,11 @@ CENTERS = frozenset({"rest", "mean"})
 def pose_features(motion: Motion, joints: tuple[str, ...], *, center: str | None = None, smooth_s: float = 0.0) -> PoseFeatures:
     """Euler angles and quaternions of ``joints``; with ``center`` the quaternions are taken
     relative to the recording's mean pose per joint (see ``AlignConfig.center``), with
-    ``smooth_s`` low-passed over that many seconds."""
+    ``smooth_s`` low-passed over that many seconds. Memoised on the Motion (its values never
+    change): a template's features are made once per worker, not once per session."""
+    key = ("pose_features", tuple(joints), center, float(smooth_s))
+    if key in motion._cache:
+        return motion._cache[key]
     idx = [motion.skeleton.index(j) for j in joints]
     euler = np.nan_to_num(motion.euler_xyz()[:, idx, :], nan=0.0)
     quat = motion.quaternions()[:, idx, :]
@@ -374,7 +378,12 @@ def pose_features(motion: Motion, joints: tuple[str, ...], *, center: str | None
         quat = quat_relative(rest_rotation(quat, motion.fps)[None], quat)
     elif center is not None:
         raise ParameterError(f"center={center!r}, must be one of {sorted(CENTERS)} or None")
-    return PoseFeatures(tuple(joints), euler, np.ascontiguousarray(quat), motion.fps)
+    quat = np.ascontiguousarray(quat)
+    euler.setflags(write=False)
+    quat.setflags(write=False)
+    out = PoseFeatures(tuple(joints), euler, quat, motion.fps)
+    motion._cache[key] = out
+    return out
 
 
 def joint_weights(template: PoseFeatures, how="motion") -> np.ndarray:

@@ -162,6 +162,8 @@ def joint_series(motion: Motion, *, positions: np.ndarray | None = None) -> dict
         and shoulder/hip (``"elevation"``) joints. ``"rotation"`` joints are not listed here
         (their measure depends on a reference pose).
     """
+    if positions is None and "joint_series" in motion._cache:
+        return motion._cache["joint_series"]  # a Motion's values never change: compute FK once
     sk = motion.skeleton
     pos = forward_kinematics(motion) if positions is None else positions
     flex = flexion_angles(pos, sk)
@@ -172,6 +174,10 @@ def joint_series(motion: Motion, *, positions: np.ndarray | None = None) -> dict
     for anat, (a, _) in elevation_joints(sk).items():
         if anat in elev:
             out[sk.joints[a].name] = (anat, "elevation", elev[anat])
+    if positions is None:
+        for _, _, values in out.values():
+            values.setflags(write=False)
+        motion._cache["joint_series"] = out
     return out
 
 

@@ -29,6 +29,7 @@ import hashlib
 import json
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -75,9 +76,9 @@ class Template:
     start: int
     stop: int
 
-    @property
+    @cached_property
     def active(self) -> Motion:
-        """The active span as a Motion of its own."""
+        """The active span as a Motion of its own (made once, so its caches persist)."""
         if self.start == 0 and self.stop == self.motion.n_frames:
             return self.motion
         m = self.motion

@@ -207,7 +207,7 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
     return tuple(keep)
 
 
-_diff = difference
+
 
 
 def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str, q: float = 50) -> float:
@@ -215,7 +215,7 @@ def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str, q: float = 50) ->
     (median by default), degrees."""
     step = max(1, t.n_frames // 300)
     sub = t.take(np.arange(0, t.n_frames, step), t.fps)
-    d = _diff(sub, sub, w, distance)
+    d = difference(sub, sub, w, distance)
     off = d[~np.eye(d.shape[0], dtype=bool)]
     return float(np.percentile(off, q)) if off.size else 1.0
 
@@ -279,7 +279,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         shared = np.max(ws, axis=0)
         shared = shared / shared.sum()
         ws = [(w + _SHARED_MIX * shared) / (1 + _SHARED_MIX) for w in ws]
-    blocks = [_diff(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
+    blocks = [difference(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
     scales = [_self_scale(ta, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
     spreads = [_self_scale(ta, w, ac.distance, q=90) for ta, w in zip(feats_list, ws, strict=True)]
     D = np.vstack(blocks)

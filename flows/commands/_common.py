@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-__all__ = ["read_or_exit", "fail", "CommandError"]
+__all__ = ["read_or_exit", "fail", "CommandError", "add_warehouse_argument"]
 
 
 class CommandError(Exception):
@@ -25,3 +25,16 @@ def read_or_exit(path: str):
         return read_bvh(path)
     except BvhError as exc:
         raise CommandError(str(exc)) from None
+
+
+def add_warehouse_argument(parser) -> None:
+    """The ``--warehouse W`` option every warehouse command shares (resolved by flows.settings)."""
+    from pathlib import Path
+
+    parser.add_argument(
+        "--warehouse",
+        metavar="W",
+        type=Path,
+        default=None,
+        help="DuckDB file (default: $VTRAINER_WAREHOUSE, else $VTRAINER_DATA_DIR/clinic.duckdb, else ./data/clinic.duckdb)",
+    )

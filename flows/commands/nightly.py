@@ -13,6 +13,7 @@ import os
 import sys
 from pathlib import Path
 
+from flows.commands._common import add_warehouse_argument
 from pipeline.storage import lake_root
 
 __all__ = ["add_parser", "add_common_options", "flow_parameters", "quiet_prefect", "run"]
@@ -23,7 +24,7 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--inbox", type=Path, default=None, help="inbox folder (default: $VTRAINER_INBOX or ./data/inbox)")
     p.add_argument("--templates", type=Path, default=None, help="template library folder (default: $VTRAINER_TEMPLATES or ./data/templates)")
     p.add_argument("--lake", type=lake_root, default=None, help="Parquet lake root, a path or an fsspec URL such as s3://bucket/lake (default: $VTRAINER_LAKE or ./data/lake)")
-    p.add_argument("--warehouse", type=Path, default=None, help="DuckDB file (default: $VTRAINER_WAREHOUSE or ./data/clinic.duckdb)")
+    add_warehouse_argument(p)
     p.add_argument("--workers", type=int, default=None, help="local Dask worker processes (default: $VTRAINER_WORKERS or 2)")
     p.add_argument("--dask-address", default=None, metavar="ADDR", help="use the Dask scheduler at ADDR (tcp://host:8786) instead of a local cluster")
     p.add_argument("--paper", action="store_true", help="analyse with the paper's model instead of the measured default")

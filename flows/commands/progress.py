@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flows.commands._common import add_warehouse_argument
+
 __all__ = ["add_parser", "run", "weekly"]
 
 
@@ -25,13 +27,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description="Print one patient's progress week by week, per recognised exercise.",
     )
     parser.add_argument("patient_id", metavar="PATIENT_ID", help="as in sessions.patient_id")
-    parser.add_argument(
-        "--warehouse",
-        metavar="W",
-        default=None,
-        help="DuckDB file (default: $VTRAINER_WAREHOUSE, else $VTRAINER_DATA_DIR/clinic.duckdb, "
-        "else ./data/clinic.duckdb)",
-    )
+    add_warehouse_argument(parser)
     parser.add_argument("--exercise", metavar="E", default=None, help="only this exercise")
     parser.set_defaults(func=run)
     return parser

@@ -22,6 +22,7 @@ import re
 import sys
 from pathlib import Path
 
+from flows.commands._common import add_warehouse_argument
 from pipeline.storage import lake_root
 
 __all__ = ["add_parser", "run", "session_report", "progress_report"]
@@ -42,7 +43,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("session_id", nargs="?", metavar="SESSION_ID", help="as in sessions.session_id")
     p.add_argument("--patient", metavar="PATIENT_ID", default=None, help="progress report of this patient instead")
-    p.add_argument("--warehouse", type=Path, default=None, help="DuckDB file (default: $VTRAINER_WAREHOUSE or ./data/clinic.duckdb)")
+    add_warehouse_argument(p)
     p.add_argument("--lake", type=lake_root, default=None, help="lake root, a path or an fsspec URL (default: $VTRAINER_LAKE or ./data/lake)")
     p.add_argument("--templates", type=Path, default=None, help="template library (default: $VTRAINER_TEMPLATES or ./data/templates)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default: $VTRAINER_REPORTS or ./data/reports)")

@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from flows.commands._common import add_warehouse_argument
+
 __all__ = ["add_parser", "run", "FORMATS"]
 
 #: output formats of ``--format``
@@ -32,13 +34,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("query", help="the SQL query, or '-' to read it from stdin")
-    parser.add_argument(
-        "--warehouse",
-        metavar="W",
-        default=None,
-        help="DuckDB file (default: $VTRAINER_WAREHOUSE, else $VTRAINER_DATA_DIR/clinic.duckdb, "
-        "else ./data/clinic.duckdb)",
-    )
+    add_warehouse_argument(parser)
     parser.add_argument(
         "--format", choices=sorted(FORMATS), default="table", help="output format (default table)"
     )
