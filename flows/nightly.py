@@ -592,8 +592,7 @@ def prefect_api():
     if not url:
         from prefect.server.api.server import SubprocessASGIServer
 
-        server = SubprocessASGIServer()
-        server.start()
+        server = _start_local_server(SubprocessASGIServer)
         url = server.api_url
     os.environ["PREFECT_API_URL"] = url
     try:
@@ -608,6 +607,28 @@ def prefect_api():
             os.environ["PREFECT_API_URL"] = prior
         if server is not None:
             server.stop()
+
+
+#: seconds the temporary Prefect API server may take to answer (Prefect's own default is 20 s,
+#: which a fresh database's migrations on a loaded 2-core machine exceed); the environment's
+#: PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS wins when set
+_SERVER_START_S = 180
+
+
+def _start_local_server(factory, attempts: int = 2):
+    """Start a temporary Prefect API server, retrying once on a start-up timeout."""
+    timeout = int(os.environ.get("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS") or _SERVER_START_S)
+    for attempt in range(1, attempts + 1):
+        server = factory()
+        try:
+            server.start(timeout=timeout)
+            return server
+        except RuntimeError as exc:
+            server.stop()
+            if attempt == attempts:
+                raise RuntimeError(f"the temporary Prefect API server did not start in {timeout} s "
+                                   f"({attempts} tries): {str(exc)[:300]}") from None
+    raise AssertionError("unreachable")
 
 
 def _drain_prefect_logs() -> None:
