@@ -5,13 +5,14 @@ Public API
 - :func:`analyse_session` : Motion + Library -> :class:`SessionAnalysis` (with the result tables).
 - :func:`write_results` : store a SessionAnalysis in the lake, one atomic file per dataset.
 - :func:`results_complete` : whether the lake already holds a session's results for a version.
-- :func:`configs` : the (recognition, alignment) configs of a model, ``"default"`` or ``"paper"``.
-- :func:`stored_version` : the library version string results are stored under for a model.
+- :func:`stored_version` : the version results are stored under (library, config and code).
+- :func:`template_config`, :func:`compare`, :func:`summary`.
 - :data:`MODELS`.
 
 The tables conform to :data:`schemas.lake.RESULT_DATASETS`, ``session_id`` and
-``library_version`` filled. Results of the paper's model are stored under
-``<library version>-paper`` so the two models never overwrite each other.
+``library_version`` filled with :func:`pipeline.config.analysis_version` (template library
+content hash, config digest, code version), so the paper's model and every changed setting are
+stored apart and never overwrite each other.
 """
 
 from __future__ import annotations
@@ -25,20 +26,19 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.align import AlignConfig, Alignment, align_features, compared_joints, pose_features
+from pipeline.align import AlignConfig, Alignment, align_features, compared_joints, features
 from pipeline.bvh import Motion
+from pipeline.config import MODELS, AnalysisConfig, CompareConfig, analysis_version
 from pipeline.deviations import joint_deviations, range_of_motion
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.lake import result_path, write_table_atomic
 from pipeline.library import Library, Template
-from pipeline.recognize import Recognition, RecognitionConfig, recognize
+from pipeline.recognize import Recognition, recognize
 from pipeline.storage import LakeFS
 from schemas import lake as schema
 
-__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "configs", "stored_version", "summary", "template_config", "compare"]
-
-MODELS = frozenset({"default", "paper"})
+__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "stored_version", "summary", "template_config", "compare"]
 
 
 @dataclass
@@ -47,7 +47,11 @@ class SessionAnalysis:
 
     Attributes
     ----------
-    session_id, library_version : str
+    session_id : str
+    library_version : str
+        The version the results are stored under (:func:`stored_version`).
+    model : str
+    config : AnalysisConfig
     recognition : Recognition
     alignment : Alignment or None
         Alignment to the recognised exercise's template (None when nothing was recognised).
@@ -62,22 +66,30 @@ class SessionAnalysis:
     alignment: Alignment | None
     template: Template | None
     tables: dict = field(default_factory=dict, repr=False)
+    config: AnalysisConfig = field(default_factory=AnalysisConfig, repr=False)
 
     @property
     def exercise(self) -> str | None:
         return self.recognition.exercise
 
 
-def configs(model: str) -> tuple[RecognitionConfig, AlignConfig]:
-    if model not in MODELS:
+def _config(config: AnalysisConfig | None, model: str | None) -> AnalysisConfig:
+    if config is not None:
+        if not isinstance(config, AnalysisConfig):
+            raise ParameterError(f"config={config!r}, must be an AnalysisConfig")
+        if model is not None and model != config.model:
+            raise ParameterError(f"model={model!r} disagrees with config.model={config.model!r}")
+        return config
+    if model is not None and model not in MODELS:
         raise ParameterError(f"model={model!r}, must be one of {sorted(MODELS)}")
-    if model == "paper":
-        return RecognitionConfig.paper(), AlignConfig.paper()
-    return RecognitionConfig(), AlignConfig()
+    return AnalysisConfig.for_model(model or "default")
 
 
-def stored_version(library: Library, model: str) -> str:
-    return library.version if model == "default" else f"{library.version}-{model}"
+def stored_version(library: Library, config: AnalysisConfig | str = "default") -> str:
+    """The version a session's results are stored under with ``library`` and ``config`` (a
+    config, or a model name for its defaults): :func:`pipeline.config.analysis_version`."""
+    cfg = AnalysisConfig.for_model(config) if isinstance(config, str) else config
+    return analysis_version(library.version, cfg)
 
 
 def template_config(base: AlignConfig, template: Template, session: Motion | None = None) -> AlignConfig:
@@ -104,18 +116,18 @@ def compare(
     *,
     exercise: str,
     key_joints=None,
-    threshold_deg: float = 10.0,
+    config: CompareConfig | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Deviations, range of motion and feedback of an aligned session (sections 7, 8.4).
 
     ``path`` is the matched template frame per session frame (original template frames).
-    Ranges are compared with the template repetition's whole range (``reference="active"``):
-    pose-similarity alignment never reaches a peak the patient does not reach (FINDINGS 7).
-    Messages need a fault to last 0.1 s.
+    ``config`` (default :class:`~pipeline.config.CompareConfig`) holds the range reference, the
+    speaking threshold and the shortest fault (seconds, at the session's frame rate).
     """
+    config = config or CompareConfig()
     dev = joint_deviations(session, template, path, unsure=unsure)
-    rom = range_of_motion(session, template, path, exercise=exercise, key_joints=key_joints, unsure=unsure, reference="active")
-    fb = feedback_messages(dev, rom, threshold_deg=threshold_deg, min_frames=max(2, round(0.1 * session.fps)))
+    rom = range_of_motion(session, template, path, exercise=exercise, key_joints=key_joints, unsure=unsure, config=config)
+    fb = feedback_messages(dev, rom, threshold_deg=config.threshold_deg, min_frames=config.min_fault_frames_at(session.fps))
     return dev, rom, fb
 
 
@@ -133,9 +145,9 @@ def analyse_session(
     library: Library,
     *,
     session_id: str | None = None,
-    model: str = "default",
+    config: AnalysisConfig | None = None,
+    model: str | None = None,
     keep_matrices: bool = False,
-    threshold_deg: float = 10.0,
 ) -> SessionAnalysis:
     """Recognise the exercise of ``motion``, align it to that template and compare.
 
@@ -145,15 +157,24 @@ def analyse_session(
     library : Library
     session_id : str, optional
         Defaults to ``motion.session_id``.
-    model : {"default", "paper"}
+    config : AnalysisConfig, optional
+        Every setting of the analysis (default ``AnalysisConfig()``; ``AnalysisConfig.paper()``
+        is the paper's model). Its ``templates`` part must be the one ``library`` was loaded with.
+    model : {"default", "paper"}, optional
+        Shorthand for ``config=AnalysisConfig.for_model(model)``.
     keep_matrices : bool
         Keep D and posteriors on the recognition and alignment (for reports).
-    threshold_deg : float
-        Feedback threshold.
     """
     sid = session_id or motion.session_id
-    rcfg, acfg = configs(model)
-    version = stored_version(library, model)
+    config = _config(config, model)
+    model = config.model
+    if library.config != config.templates:
+        raise ParameterError(
+            f"the library was loaded with {library.config}, the analysis config says {config.templates}: "
+            "load it with load_library(path, config=config.templates)"
+        )
+    rcfg, acfg = config.recognition, config.alignment
+    version = stored_version(library, config)
     now = dt.datetime.now(dt.UTC)
     rec = recognize(motion, library, rcfg, keep_matrices=keep_matrices)
     n = motion.n_frames
@@ -165,9 +186,7 @@ def analyse_session(
         cfg = template_config(acfg, template, motion)
         active = template.active
         joints = compared_joints(active, motion, cfg.joints)
-        alignment = align_features(
-            pose_features(active, joints, center=cfg.center, smooth_s=cfg.smooth_s), pose_features(motion, joints, center=cfg.center, smooth_s=cfg.smooth_s), cfg, keep_matrices=keep_matrices
-        )
+        alignment = align_features(features(active, joints, cfg), features(motion, joints, cfg), cfg, keep_matrices=keep_matrices)
         path = alignment.viterbi_path + template.start
         frame_paths = pd.DataFrame(
             {
@@ -184,7 +203,7 @@ def analyse_session(
             }
         )
         dev, rom, fb = compare(
-            motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints, threshold_deg=threshold_deg
+            motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints, config=config.compare
         )
     else:  # nothing recognised: no alignment, so every frame is unsure
         frame_paths = pd.DataFrame(
@@ -234,7 +253,7 @@ def analyse_session(
         "range_of_motion": _table(rom if rom is not None else empty["range_of_motion"], "range_of_motion", sid, version),
         "feedback": _table(fb if fb is not None else empty["feedback"], "feedback", sid, version),
     }
-    return SessionAnalysis(sid, version, model, rec, alignment, template, tables)
+    return SessionAnalysis(sid, version, model, rec, alignment, template, tables, config)
 
 
 def write_results(analysis: SessionAnalysis, lake: str | Path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> list[Path | str]:

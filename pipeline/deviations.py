@@ -6,7 +6,6 @@ Public API
   (JOINT_DEVIATIONS columns without ``session_id``/``library_version``).
 - :func:`range_of_motion` : per aligned repetition and key joint, the session's range of the
   joint's measure against the template's (RANGE_OF_MOTION columns without the two ids).
-- :func:`segments` : the aligned repetitions ``[(frame_start, frame_end), ...]`` of a path.
 - :func:`joint_series` : each joint's measure per frame (flexion, elevation or rotation).
 - :data:`DEVIATION_COLUMNS`, :data:`ROM_COLUMNS`, :data:`MEASURES`.
 
@@ -35,7 +34,6 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from scipy.ndimage import median_filter
-from scipy.spatial.transform import Rotation
 
 from pipeline.anatomy import (
     elevation_angles,
@@ -45,8 +43,12 @@ from pipeline.anatomy import (
     joint_measures,
 )
 from pipeline.bvh import Motion
+from pipeline.config import CompareConfig
 from pipeline.errors import ParameterError
+from pipeline.joints import compared_joints, rotating_joints
 from pipeline.kinematics import forward_kinematics
+from pipeline.repetitions import _odd, repetitions
+from pipeline.rotations import quat_angle
 
 __all__ = [
     "DEVIATION_COLUMNS",
@@ -54,7 +56,6 @@ __all__ = [
     "MEASURES",
     "joint_deviations",
     "range_of_motion",
-    "segments",
     "joint_series",
 ]
 
@@ -99,50 +100,8 @@ def _check_inputs(session: Motion, template: Motion, path, unsure) -> tuple[np.n
     return p, u
 
 
-def _body_roots(motion: Motion) -> set[int]:
-    """Roots, plus a static root's only child when that child carries the translation (Bandai)."""
-    sk = motion.skeleton
-    out = set()
-    for i, j in enumerate(sk.joints):
-        if j.parent >= 0:
-            continue
-        out.add(i)
-        kids = [k for k, c in enumerate(sk.joints) if c.parent == i]
-        cols = list(range(j.channel_start, j.channel_start + len(j.channels)))
-        static = not cols or np.ptp(motion.values[:, cols], axis=0).max() < 1e-9
-        if static and len(kids) == 1 and sk.joints[kids[0]].has_position:
-            out.add(kids[0])
-    return out
-
-
 def _compared_joints(session: Motion, template: Motion, joints) -> list[str]:
-    s_names, t_names = session.skeleton.names, set(template.skeleton.names)
-    if joints is not None:
-        joints = [joints] if isinstance(joints, str) else list(joints)
-        for name in joints:
-            if name not in session.skeleton:
-                raise ParameterError(f"joint {name!r} is not in the session's skeleton")
-            if name not in t_names:
-                raise ParameterError(f"joint {name!r} is not in the template's skeleton: mismatched skeletons")
-        return joints
-    roots = _body_roots(session)
-    default = [n for i, n in enumerate(s_names) if i not in roots and session.skeleton.joints[i].has_rotation]
-    shared = [n for n in default if n in t_names]
-    if len(shared) < max(1, len(default) / 2):
-        missing = [n for n in default if n not in t_names]
-        raise ParameterError(
-            f"mismatched skeletons: {len(missing)} of the session's {len(default)} rotating joints are not in "
-            f"the template (e.g. {missing[:5]}); compare recordings of one skeleton family"
-        )
-    return shared
-
-
-def _geodesic(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Angle of ``q2^-1 q1`` in degrees, [0, 180]; atan2 form, exact near 0 (arccos is not)."""
-    shape = np.broadcast_shapes(q1.shape, q2.shape)[:-1]
-    a = Rotation.from_quat(np.broadcast_to(q1, shape + (4,)).reshape(-1, 4))
-    b = Rotation.from_quat(np.broadcast_to(q2, shape + (4,)).reshape(-1, 4))
-    return np.degrees((b.inv() * a).magnitude()).reshape(shape)
+    return list(compared_joints(session, template, joints=joints, roles=("session", "template")))
 
 
 def _wrap(deg: np.ndarray) -> np.ndarray:
@@ -222,7 +181,7 @@ def joint_deviations(
     es = session.euler_xyz()[frames][:, s_idx]
     et = template.euler_xyz()[tf][:, t_idx]
     d = _wrap(es - et)
-    ang = _geodesic(session.quaternions()[frames][:, s_idx], template.quaternions()[tf][:, t_idx])
+    ang = quat_angle(session.quaternions()[frames][:, s_idx], template.quaternions()[tf][:, t_idx])
 
     flex = np.full((n_f, n_j), np.nan)
     s_series = joint_series(session)
@@ -265,221 +224,33 @@ def _active_span(series: list[np.ndarray], n_frames: int, *, tol_deg: float = 5.
     return int(idx[0]), int(idx[-1])
 
 
-def _odd(n: int) -> int:
-    n = max(1, int(n))
-    return n if n % 2 else n + 1
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """``[start, stop)`` of each run of True in ``mask``."""
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return list(zip(d[::2].tolist(), d[1::2].tolist(), strict=False))
-
-
-def _filled(p: np.ndarray, missing: np.ndarray) -> np.ndarray:
-    """``p`` as float with the ``missing`` frames linearly interpolated from their neighbours."""
-    q = p.astype(np.float64)
-    keep = ~missing
-    if keep.all() or not keep.any():
-        return q
-    idx = np.arange(len(p))
-    q[missing] = np.interp(idx[missing], idx[keep], q[keep])
-    return q
-
-
-def _restarts(sm: np.ndarray, back_jump: float) -> list[int]:
-    """Frames where a new pass through the template starts: progress falls > ``back_jump`` below its peak."""
-    cuts = []
-    start = 0
-    peak, at = sm[0], 0
-    for f in range(1, len(sm)):
-        if sm[f] >= peak:
-            peak, at = sm[f], f
-        elif peak - sm[f] > back_jump:
-            # The cut goes where the fall crosses half the jump (the jump itself when it is sudden).
-            c = at + 1 + int(np.argmax(sm[at + 1 : f + 1] < peak - back_jump / 2))
-            cuts.append(c)
-            start = c
-            rel = int(np.argmax(sm[start : f + 1]))
-            peak, at = sm[start + rel], start + rel
-    return cuts
-
-
-def _trim(sm: np.ndarray, s: int, e: int, tol: float, min_park: int) -> tuple[int, int] | None:
-    """``[s, e]`` without its idle lead-in and tail.
-
-    The lead-in is the longest prefix whose smoothed path stays within ``tol`` of its parked
-    level (the median of the first ``min_park`` frames); it is trimmed, up to the last frame at or
-    below that level (where the path leaves it), when at least ``min_park`` frames long. The tail
-    likewise, up to the first frame at or above its level. ``None`` when the piece never advances.
-    """
-    x = sm[s : e + 1]
-    if np.ptp(x) <= tol:
-        return None
-    k0 = min(min_park, len(x))
-    lead = float(np.median(x[:k0]))
-    off = np.flatnonzero(np.abs(x - lead) > tol)
-    prefix = int(off[0]) if off.size else len(x)
-    at = np.flatnonzero(x[:prefix] <= lead)
-    k = int(at[-1]) if at.size else 0
-    s2 = s + k if k >= min_park else s
-    tail = float(np.median(x[len(x) - k0 :]))
-    off = np.flatnonzero(np.abs(x - tail) > tol)
-    suffix = int(off[-1]) + 1 if off.size else 0
-    at = np.flatnonzero(x[suffix:] >= tail)
-    k = suffix + int(at[0]) if at.size else len(x) - 1
-    e2 = s + k if len(x) - 1 - k >= min_park else e
-    return (s2, e2) if e2 > s2 else None
-
-
-def segments(
-    path,
-    *,
-    unsure=None,
-    active: tuple[int, int] | None = None,
-    n_template_frames: int | None = None,
-    back_jump: int | None = None,
-    gap_frames: int = 10,
-    min_frames: int = 10,
-    smooth_frames: int | None = None,
-    min_cover: float = 0.3,
-) -> list[tuple[int, int]]:
-    """Split an alignment path into aligned repetitions.
-
-    A repetition is one pass of the path through the template's active span ``active``: from
-    the start region to the end region, or from one restart to the next. The steps:
-
-    1. short unmatched runs, and unsure frames whose path departs from the trusted path around
-       them by more than 20 % of the span (a capture glitch throws the path about), are bridged
-       (linearly interpolated); the path is clipped to the active span (the template's idle
-       lead-in and tail look alike, so a path walking on through them is parked) and
-       median-filtered over ``smooth_frames`` frames, so glitches, brief backward steps and
-       unsure frames at a hold do not matter;
-    2. a new repetition starts where the smoothed path falls more than ``back_jump`` template
-       frames below the highest point it reached since the last restart (a new repetition, or the
-       wrap of a cyclic template); a run of at least ``gap_frames`` unmatched frames (``path < 0``)
-       also ends one, and those frames belong to no segment;
-    3. each piece loses its idle lead-in and tail: runs of at least ``gap_frames`` frames parked
-       (within 5 % of the active span) before the path starts to advance or after it stops. The
-       frame where the path leaves (reaches) the parked pose stays in the segment. A pause inside
-       a repetition is not at an edge and stays in it;
-    4. pieces whose smoothed path covers less than ``min_cover`` of the active span, or shorter
-       than ``min_frames`` frames, are dropped (idle stretches, fragments).
-
-    Parameters
-    ----------
-    path : ndarray [shape=(n_frames,)], int
-        Matched template frame per session frame, -1 where unmatched.
-    unsure : ndarray [shape=(n_frames,)], bool, optional
-    active : (int, int), optional
-        First and last template frame of the template's active span (default: the whole template).
-    n_template_frames : int, optional
-        Template length (default: the largest frame in ``path`` plus one).
-    back_jump : int, optional
-        Template frames the path must fall back to start a new repetition (default 40 % of the
-        active span).
-    gap_frames : int
-        Shortest unmatched run that ends a segment; shortest parked lead-in/tail that is trimmed.
-    min_frames : int
-        Shortest kept segment, frames.
-    smooth_frames : int, optional
-        Median filter width, frames (made odd; default ``gap_frames``).
-    min_cover : float
-        Smallest fraction of the active span a kept segment's path must cover.
-
-    Returns
-    -------
-    list of (frame_start, frame_end)
-        Inclusive session frame ranges, in order.
-    """
-    p = np.asarray(path, dtype=np.int64)
-    n = len(p)
-    if n == 0 or p.max() < 0:
-        return []
-    u = np.zeros(n, dtype=bool) if unsure is None else np.asarray(unsure, dtype=bool)
-    n_t = int(n_template_frames if n_template_frames is not None else p.max() + 1)
-    a0, a1 = active if active is not None else (0, n_t - 1)
-    span = max(1, a1 - a0 + 1)
-    if back_jump is None:
-        back_jump = max(2, int(0.4 * span))
-    w = _odd(smooth_frames if smooth_frames is not None else gap_frames)
-    tol = max(1.0, 0.05 * span)
-    gap = max(1, int(gap_frames))
-
-    unmatched = p < 0
-    blocks = []  # stretches between long unmatched runs
-    f0 = 0
-    for r0, r1 in _runs(unmatched):
-        if r1 - r0 >= gap:
-            if r0 > f0:
-                blocks.append((f0, r0))
-            f0 = r1
-    if f0 < n:
-        blocks.append((f0, n))
-
-    out: list[tuple[int, int]] = []
-    for b0, b1 in blocks:
-        pb, ub = p[b0:b1], u[b0:b1]
-        # Unmatched frames, and unsure frames whose path departs from the trusted path around
-        # them by a large fraction of the span (a glitch throws the path about), are bridged.
-        missing = (pb < 0) | ub
-        if missing.all():
-            missing = pb < 0
-        bridge = _filled(pb, missing)
-        q = np.where((pb < 0) | (ub & (np.abs(pb - bridge) > 0.2 * span)), bridge, pb.astype(np.float64))
-        # Progress through the active span: the template's idle lead-in and tail look alike, so a
-        # path walking on through them is parked at the span's start / end.
-        q = np.clip(q, a0, a1)
-        sm = median_filter(q, size=w, mode="nearest") if w > 1 and len(q) > 1 else q
-        bounds = [0, *_restarts(sm, back_jump), len(sm)]
-        for s, e in zip(bounds[:-1], bounds[1:], strict=False):
-            seg = _trim(sm, s, e - 1, tol, gap)
-            if seg is None:
-                continue
-            s2, e2 = seg
-            if e2 - s2 + 1 < min_frames or np.ptp(sm[s2 : e2 + 1]) < min_cover * (span - 1):
-                continue
-            out.append((b0 + s2, b0 + e2))
-    return out
-
-
-_SMOOTH_S = 0.3  # median filter of the path before segmentation, seconds
-_MAX_SPEED_DEG_S = 720.0  # faster local joint rotation between two frames is a capture glitch
-
-
-def _pose_spikes(quat: np.ndarray, motion: Motion) -> np.ndarray:
-    """Frames where some non-root joint turns faster than ``_MAX_SPEED_DEG_S`` into or out of them."""
+def _pose_spikes(quat: np.ndarray, motion: Motion, max_speed_deg_s: float) -> np.ndarray:
+    """Frames where some rotating joint turns faster than ``max_speed_deg_s`` into or out of them."""
     n = quat.shape[0]
     out = np.zeros(n, dtype=bool)
-    joints = [i for i, j in enumerate(motion.skeleton.joints) if j.parent >= 0 and j.has_rotation]
+    joints = [motion.skeleton.index(j) for j in rotating_joints(motion)]
     if n < 2 or not joints:
         return out
     q = quat[:, joints, :]
-    d = np.abs(np.sum(q[1:] * q[:-1], axis=-1)).clip(0.0, 1.0)
-    step = np.degrees(2.0 * np.arccos(d)).max(axis=1) > _MAX_SPEED_DEG_S * motion.frame_time
+    step = quat_angle(q[1:], q[:-1]).max(axis=1) > max_speed_deg_s * motion.frame_time
     out[1:] |= step
     out[:-1] |= step
     return out
 
 
-_EDGE_S = 0.3  # the session still moves where a key measure changes over this window ...
-_EDGE_FRACTION = 0.03  # ... by more than this fraction of the template's range (at least 1 degree)
-
-
-def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_time: float) -> np.ndarray:
+def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_time: float, config: CompareConfig) -> np.ndarray:
     """Frames where some key measure, median-filtered over 0.2 s, changes by more than
-    ``_EDGE_FRACTION`` of its template range over ``_EDGE_S`` seconds centred on the frame;
-    never on corrupt frames. ``series``: (session measure, template range) per key joint."""
+    ``config.edge_fraction`` of its template range over ``config.edge_s`` seconds centred on the
+    frame; never on corrupt frames. ``series``: (session measure, template range) per key joint."""
     n = corrupt.shape[0]
     out = np.zeros(n, dtype=bool)
-    h = max(1, int(round(_EDGE_S / frame_time / 2)))
+    h = max(1, int(round(config.edge_s / frame_time / 2)))
     w = _odd(round(0.2 / frame_time))
     idx = np.arange(n)
     hi, lo = np.minimum(idx + h, n - 1), np.maximum(idx - h, 0)
     for x, t_range in series:
         xs = median_filter(np.asarray(x, dtype=np.float64), size=w, mode="nearest")
-        out |= np.abs(xs[hi] - xs[lo]) > max(1.0, _EDGE_FRACTION * t_range)
+        out |= np.abs(xs[hi] - xs[lo]) > max(1.0, config.edge_fraction * t_range)
     return out & ~corrupt
 
 
@@ -504,7 +275,7 @@ def _widen(segs: list[tuple[int, int]], moving: np.ndarray) -> list[tuple[int, i
 
 
 def _rotation_from(quat: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    return _geodesic(quat, ref)
+    return quat_angle(quat, ref)
 
 
 def range_of_motion(
@@ -515,19 +286,16 @@ def range_of_motion(
     exercise: str,
     key_joints=None,
     unsure=None,
-    reference: str = "covered",
-    min_template_range_deg: float = 15.0,
-    gap_s: float = 0.25,
-    min_segment_s: float = 0.3,
+    config: CompareConfig | None = None,
 ) -> pd.DataFrame:
     """Range of motion per aligned repetition and key joint, session against template.
 
     Alignment by pose similarity hides range deficits (FINDINGS 7): a patient who bends the elbow
     to 45 degrees is matched to the template's 45-degree frame. So each aligned segment's range
     of the joint's measure is compared with the template's range over the template frames the
-    segment covered (``reference="covered"``: every template frame between the smallest and the
-    largest matched one, so skipped peak frames count) or over the template's whole active span
-    (``reference="active"``).
+    segment covered (``config.rom_reference="covered"``: every template frame between the smallest
+    and the largest matched one, so skipped peak frames count) or over the template's whole
+    active span (``"active"``, the default).
 
     Parameters
     ----------
@@ -536,13 +304,11 @@ def range_of_motion(
     exercise : str
         Exercise name written to every row.
     key_joints : sequence of str, optional
-        Joint names. Default: joints whose measure moves more than ``min_template_range_deg`` in
-        the template's active span.
-    reference : {"covered", "active"}
-    gap_s, min_segment_s : float
-        Shortest unmatched run that cuts a segment and shortest idle lead-in/tail trimmed from
-        one; shortest kept segment; seconds of the session. See :func:`segments` (the path is
-        median-filtered over 0.3 s).
+        Joint names. Default: joints whose measure moves more than
+        ``config.min_template_range_deg`` in the template's active span.
+    config : CompareConfig, optional
+        The reference range, key-joint and glitch rules, and the repetition cutting
+        (``config.repetitions``: :func:`pipeline.repetitions.repetitions` at the session's rate).
 
     Notes
     -----
@@ -550,7 +316,7 @@ def range_of_motion(
     is still changing (the path crosses the template's idle frames at its own pace, so it may
     mark a repetition's slow first and last frames as idle), and the session range is taken over
     all of the segment's frames except unsure frames where some joint turns faster than
-    720 degrees/s (a capture glitch). Unsure frames otherwise count: a hold at the peak is often
+    ``config.max_speed_deg_s`` (a capture glitch). Unsure frames otherwise count: a hold at the peak is often
     unsure because its frames look alike.
 
     Returns
@@ -559,8 +325,8 @@ def range_of_motion(
         Columns :data:`ROM_COLUMNS`. ``deficit_deg = template_range_deg - session_range_deg``:
         > 0 too little movement, < 0 overshoot. Peaks are the largest value of the measure.
     """
-    if reference not in ("covered", "active"):
-        raise ParameterError(f"reference={reference!r}, must be 'covered' or 'active'")
+    config = config or CompareConfig()
+    reference = config.rom_reference
     if not isinstance(exercise, str) or not exercise:
         raise ParameterError(f"exercise={exercise!r}, must be a non-empty string")
     p, u = _check_inputs(session, template, path, unsure)
@@ -579,28 +345,34 @@ def range_of_motion(
 
     t_all = {n: template_measure(n) for n in candidates}
     active = _active_span([m[2] for m in t_all.values() if m[1] != "rotation"] or [m[2] for m in t_all.values()],
-                          template.n_frames)
+                          template.n_frames, tol_deg=config.key_tol_deg)
     if key_joints is None:
         a0, a1 = active
-        keys = [n for n in candidates if np.ptp(t_all[n][2][a0 : a1 + 1]) > min_template_range_deg]
+        keys = [n for n in candidates if np.ptp(t_all[n][2][a0 : a1 + 1]) > config.min_template_range_deg]
     else:
         keys = candidates
-    segs = segments(
+    rc = config.repetitions
+    segs = repetitions(
         p,
         unsure=u,
         active=active,
         n_template_frames=template.n_frames,
-        gap_frames=max(1, int(round(gap_s / session.frame_time))),
-        min_frames=max(2, int(round(min_segment_s / session.frame_time))),
-        smooth_frames=max(1, int(round(_SMOOTH_S / session.frame_time))),
+        gap_frames=max(1, int(round(rc.gap_s / session.frame_time))),
+        min_frames=max(2, int(round(rc.min_segment_s / session.frame_time))),
+        smooth_frames=max(1, int(round(rc.smooth_s / session.frame_time))),
+        min_cover=rc.min_cover,
+        park=rc.park,
+        bridge=rc.bridge,
+        back_jump_share=rc.back_jump,
     )
-    corrupt = u & _pose_spikes(s_quat, session)
+    corrupt = u & _pose_spikes(s_quat, session, config.max_speed_deg_s)
     a0, a1 = active
     moving = _moving(
         [(s_series[n][2], float(np.ptp(t_all[n][2][a0 : a1 + 1])))
          for n in keys if n in s_series and s_series[n][1] == t_all[n][1]],
         corrupt,
         session.frame_time,
+        config,
     )  # fmt: skip
     rows = []
     for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, _widen(segs, moving), strict=False)):

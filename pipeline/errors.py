@@ -6,11 +6,12 @@ input with ``PipelineError`` and still tell the kinds apart:
 - :class:`PipelineError`: base class.
 - :class:`BvhError`: a BVH file that cannot be read; names the file, the line and the problem.
 - :class:`ParameterError`: a bad argument; names the value and what was expected.
+- :class:`LibraryError`: a template library that cannot be used (folder, template, sidecar).
 """
 
 from __future__ import annotations
 
-__all__ = ["PipelineError", "BvhError", "ParameterError"]
+__all__ = ["PipelineError", "BvhError", "ParameterError", "LibraryError"]
 
 
 class PipelineError(Exception):
@@ -40,3 +41,8 @@ class BvhError(PipelineError, ValueError):
         self.message = message
         where = f"{self.path}:{line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
+
+
+class LibraryError(PipelineError):
+    """A template library cannot be used: a missing or empty folder, a bad template or sidecar,
+    templates of different skeleton families. Names the file and the problem."""

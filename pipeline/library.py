@@ -5,7 +5,10 @@ Public API
 - :func:`load_library` : read a template folder into a :class:`Library`.
 - :class:`Library`, :class:`Template`, :class:`TemplateSettings`.
 - :func:`active_span` : the frames of a recording between its idle lead-in and idle tail.
-- :data:`MODEL_VERSION` : bumps the library version when the analysis code changes meaning.
+
+The library's ``version`` is the content hash of its template files and sidecars (what the
+therapist recorded and wrote); :func:`pipeline.config.analysis_version` adds the settings and
+the code to it.
 
 A sidecar ``<exercise>.toml`` (or ``.json``) may hold::
 
@@ -35,12 +38,13 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.bvh import Motion, read_bvh
-from pipeline.errors import BvhError, PipelineError
+from pipeline.config import TemplateConfig
+from pipeline.errors import BvhError, LibraryError
+from pipeline.joints import rotating_joints
+from pipeline.rotations import mean_rotation, quat_angle
 
-__all__ = ["MODEL_VERSION", "TemplateSettings", "Template", "Library", "load_library", "active_span"]
+__all__ = ["TemplateSettings", "Template", "Library", "load_library", "active_span"]
 
-#: Part of every library version: analysis results made by older code are redone.
-MODEL_VERSION = "1"
 _KEYS = {"description", "key_joints", "joints", "weights", "state_velocity", "cyclic", "trim_idle"}
 
 
@@ -87,9 +91,23 @@ class Template:
 
 @dataclass(frozen=True)
 class Library:
+    """The templates of one folder.
+
+    Attributes
+    ----------
+    templates : tuple of Template
+    version : str
+        12 hex digits of the sha256 over every template's name, bytes and sidecar.
+    path : str
+    config : TemplateConfig
+        How the templates' idle lead-ins and tails were trimmed.
+    names : tuple of str
+    """
+
     templates: tuple[Template, ...]
     version: str
     path: str = ""
+    config: TemplateConfig = field(default_factory=TemplateConfig)
     names: tuple[str, ...] = field(init=False)
 
     def __post_init__(self) -> None:
@@ -106,38 +124,41 @@ class Library:
 
 
 def active_span(
-    motion: Motion, *, threshold_deg: float = 4.0, margin_s: float = 0.25, rest_s: float = 0.5, smooth_s: float = 0.0
+    motion: Motion,
+    *,
+    threshold_deg: float = TemplateConfig.trim_threshold_deg,
+    margin_s: float = TemplateConfig.trim_margin_s,
+    rest_s: float = TemplateConfig.trim_rest_s,
+    smooth_s: float = 0.0,
 ) -> tuple[int, int]:
     """Frames ``[start, stop)`` between the idle lead-in and the idle tail of a recording.
 
-    A frame is active when any rotating non-root joint is more than ``threshold_deg`` (geodesic)
+    A frame is active when any rotating joint (body roots left out) is more than ``threshold_deg`` (geodesic)
     away from its rest pose: the pose in the middle of the first ``rest_s`` seconds (for the
     start) or the last (for the end); with ``smooth_s`` > 0 the rest pose is the mean over those
     seconds and the distance is averaged over ``smooth_s``, so capture jitter on a patient's
     session does not count as movement. The span is widened by ``margin_s`` on each side. A
     recording with no idle time is returned whole. The defaults suit templates (a therapist's
-    clean recording); recognition uses ``threshold_deg=6, smooth_s=0.2`` on sessions.
+    clean recording, :class:`~pipeline.config.TemplateConfig`); recognition uses
+    ``RecognitionConfig.session_activity_deg`` and ``session_activity_s`` on sessions.
     """
     from scipy.ndimage import uniform_filter1d
 
-    q = motion.quaternions()
-    joints = [i for i, j in enumerate(motion.skeleton.joints) if j.parent >= 0 and j.has_rotation]
+    sk = motion.skeleton
+    joints = [sk.index(n) for n in rotating_joints(motion)]
     if not joints or motion.n_frames < 4:
         return 0, motion.n_frames
-    q = q[:, joints, :]
+    q = motion.quaternions()[:, joints, :]
     k = max(1, int(round(rest_s * motion.fps)))
     width = max(1, int(round(smooth_s * motion.fps))) if smooth_s > 0 else 1
 
     def away(ref: np.ndarray) -> np.ndarray:
-        d = np.abs(np.sum(q * ref[None], axis=-1)).clip(0, 1)
-        ang = np.degrees(2 * np.arccos(d))
+        ang = quat_angle(q, ref[None])
         if width > 1:
             ang = uniform_filter1d(ang, size=width, axis=0, mode="nearest")
         return ang.max(axis=1) > threshold_deg
 
     if smooth_s > 0:
-        from pipeline.align import mean_rotation
-
         first = mean_rotation(q[: min(k, motion.n_frames)])
         last = mean_rotation(q[max(motion.n_frames - k, 0) :])
     else:
@@ -159,12 +180,12 @@ def _read_sidecar(path: Path) -> tuple[dict, bytes]:
     try:
         data = tomllib.loads(raw.decode()) if path.suffix == ".toml" else json.loads(raw)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PipelineError(f"{path}: cannot parse sidecar: {exc}") from exc
+        raise LibraryError(f"{path}: cannot parse sidecar: {exc}") from exc
     if not isinstance(data, dict):
-        raise PipelineError(f"{path}: sidecar must be a table/object")
+        raise LibraryError(f"{path}: sidecar must be a table/object")
     unknown = set(data) - _KEYS
     if unknown:
-        raise PipelineError(f"{path}: unknown sidecar keys {sorted(unknown)}; known keys are {sorted(_KEYS)}")
+        raise LibraryError(f"{path}: unknown sidecar keys {sorted(unknown)}; known keys are {sorted(_KEYS)}")
     return data, raw
 
 
@@ -174,62 +195,70 @@ def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
         if v is None:
             return None
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-            raise PipelineError(f"{path}: {key} must be a list of joint names")
+            raise LibraryError(f"{path}: {key} must be a list of joint names")
         missing = [x for x in v if x not in motion.skeleton]
         if missing:
-            raise PipelineError(f"{path}: {key} names joints not in the template: {missing}")
+            raise LibraryError(f"{path}: {key} names joints not in the template: {missing}")
         return tuple(v)
 
     weights = data.get("weights")
     if weights is not None:
         if not isinstance(weights, dict) or not all(isinstance(v, (int, float)) and v >= 0 for v in weights.values()):
-            raise PipelineError(f"{path}: weights must map joint names to numbers >= 0")
+            raise LibraryError(f"{path}: weights must map joint names to numbers >= 0")
         missing = [x for x in weights if x not in motion.skeleton]
         if missing:
-            raise PipelineError(f"{path}: weights name joints not in the template: {missing}")
+            raise LibraryError(f"{path}: weights name joints not in the template: {missing}")
         sk = motion.skeleton
         fixed = [x for x in weights if sk.joints[sk.index(x)].parent < 0 or not sk.joints[sk.index(x)].has_rotation]
         if fixed:
-            raise PipelineError(f"{path}: weights name joints that are never compared (roots or joints without rotation channels): {fixed}")
+            raise LibraryError(f"{path}: weights name joints that are never compared (roots or joints without rotation channels): {fixed}")
     chosen = joints("joints")
     if weights is not None and chosen is not None and set(weights) - set(chosen):
-        raise PipelineError(f"{path}: weights name joints outside 'joints': {sorted(set(weights) - set(chosen))}")
+        raise LibraryError(f"{path}: weights name joints outside 'joints': {sorted(set(weights) - set(chosen))}")
     sv = data.get("state_velocity", 1.0)
-    if not isinstance(sv, (int, float)) or not sv > 0:
-        raise PipelineError(f"{path}: state_velocity={sv!r}, must be a number > 0")
+    if isinstance(sv, bool) or not isinstance(sv, (int, float)) or not 0 < sv <= 100:
+        raise LibraryError(f"{path}: state_velocity={sv!r}, must be a number in (0, 100]")
+    for key in ("cyclic", "trim_idle"):
+        if key in data and not isinstance(data[key], bool):
+            raise LibraryError(f"{path}: {key}={data[key]!r}, must be true or false (not a string or number)")
+    if "description" in data and not isinstance(data["description"], str):
+        raise LibraryError(f"{path}: description={data['description']!r}, must be a string")
     return TemplateSettings(
         description=str(data.get("description", "")),
         key_joints=joints("key_joints"),
         joints=chosen,
         weights=dict(weights) if weights is not None else None,
         state_velocity=float(sv),
-        cyclic=bool(data.get("cyclic", False)),
-        trim_idle=bool(data.get("trim_idle", True)),
+        cyclic=data.get("cyclic", False),
+        trim_idle=data.get("trim_idle", True),
     )
 
 
-def load_library(path: str | Path, *, max_bytes: int | None = None) -> Library:
+def load_library(path: str | Path, *, max_bytes: int | None = None, config: TemplateConfig | None = None) -> Library:
     """Read every ``*.bvh`` in ``path`` (not recursive) as one exercise template.
+
+    ``config`` says how idle lead-ins and tails are trimmed (default :class:`TemplateConfig`).
 
     Raises
     ------
-    PipelineError
+    LibraryError
         Naming the file, for an empty folder, a bad BVH, a bad sidecar or templates of
         different skeleton families (no joint in common).
     """
     root = Path(path)
     if not root.is_dir():
-        raise PipelineError(f"{root}: template folder not found")
+        raise LibraryError(f"{root}: template folder not found")
     files = sorted(p for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".bvh")
     if not files:
-        raise PipelineError(f"{root}: no <exercise>.bvh templates found")
-    h = hashlib.sha256(f"model={MODEL_VERSION}\n".encode())
+        raise LibraryError(f"{root}: no <exercise>.bvh templates found")
+    config = config or TemplateConfig()
+    h = hashlib.sha256()
     templates = []
     for f in files:
         try:
             motion = read_bvh(f) if max_bytes is None else read_bvh(f, max_bytes=max_bytes)
         except BvhError as exc:
-            raise PipelineError(f"template {exc}") from exc
+            raise LibraryError(f"template {exc}") from exc
         data, raw, where = {}, b"", f
         for ext in (".toml", ".json"):
             side = f.with_suffix(ext)
@@ -238,11 +267,12 @@ def load_library(path: str | Path, *, max_bytes: int | None = None) -> Library:
                 where = side
                 break
         settings = _settings(data, where, motion)
-        start, stop = active_span(motion) if settings.trim_idle else (0, motion.n_frames)
+        trim = {"threshold_deg": config.trim_threshold_deg, "margin_s": config.trim_margin_s, "rest_s": config.trim_rest_s}
+        start, stop = active_span(motion, **trim) if settings.trim_idle else (0, motion.n_frames)
         templates.append(Template(f.stem, motion, settings, start, stop))
         h.update(f"{f.stem}\n{motion.sha256}\n".encode() + hashlib.sha256(raw).digest())
     names = [set(t.motion.skeleton.names) for t in templates]
     if not set.intersection(*names):
-        raise PipelineError(f"{root}: templates share no joint; keep one skeleton family per library")
-    return Library(tuple(templates), h.hexdigest()[:12], str(root))
+        raise LibraryError(f"{root}: templates share no joint; keep one skeleton family per library")
+    return Library(tuple(templates), h.hexdigest()[:12], str(root), config)
 

@@ -40,85 +40,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.align import (
-    AlignConfig,
     PoseFeatures,
-    compared_joints,
+    config_weights,
     decode,
     difference,
-    joint_weights,
-    pose_features,
+    features,
     resample_index,
 )
 from pipeline.bvh import Motion
+from pipeline.config import RULES, AlignConfig, RecognitionConfig
 from pipeline.errors import ParameterError
+from pipeline.joints import compared_joints
 from pipeline.library import Library, active_span
 
 __all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_joints"]
-
-RULES = frozenset({"scored", "paper"})
-_BINS = 20
-#: Smallest template spread (degrees) a cost is measured against: an exercise that moves a few
-#: joints by 10 degrees has a spread near the capture noise, which would make every cost look big.
-_COST_FLOOR = 3.0
-#: Weight of the library's shared joint weights mixed into each template's own (see recognize).
-_SHARED_MIX = 1.0
-
-
-@dataclass(frozen=True)
-class RecognitionConfig:
-    """Decision rule and thresholds of :func:`recognize`.
-
-    Attributes
-    ----------
-    align : AlignConfig
-        The HMM over the concatenated library. Recognition compares poses relative to each
-        recording's mean pose (``center="mean"``: two people's rest postures differ, FINDINGS.md
-        item 5) and low-passes them over 0.2 s (jitter summed over 30 joints drowns an exercise
-        that moves three spine joints by 10 degrees). The alignment that follows does neither
-        (a truncated or corrupted session moves its mean: the path error on early stops and
-        corrupt blocks grew from 1-3 to 5-50 frames).
-    rule : {"scored", "paper"}
-    min_score : float
-        Smallest accepted ``score``. Chosen, with the other thresholds, on the real takes of
-        benchmarks/recognition_eval.py and the demo exercises (README, "Recognition on real
-        takes"); there is no held-out set.
-    min_coverage : float
-        Share of the template (20 bins) the path must visit.
-    max_cost_ratio : float
-        Largest accepted mean path difference relative to the template's own frame spread.
-    min_path_share : float
-        Share of session frames that must be in the exercise.
-    min_movement : float
-        How much the session must move where it is matched, against how much the template moves
-        (90th percentile of frame-to-frame differences, same weights). Standing still through a
-        small exercise scores 0.48; a patient reaching 55% of the range 0.58 to 0.64 (demo
-        exercises). A session moving less than this is reported as not recognised, with the
-        reason, for a therapist to look at.
-    """
-
-    align: AlignConfig = field(default_factory=lambda: AlignConfig(center="mean", smooth_s=0.2))
-    rule: str = "scored"
-    min_score: float = 0.12
-    min_coverage: float = 0.1
-    max_cost_ratio: float = 0.8
-    min_path_share: float = 0.3
-    min_movement: float = 0.5
-
-    @classmethod
-    def paper(cls) -> RecognitionConfig:
-        return cls(align=AlignConfig.paper(), rule="paper")
-
-    def validate(self) -> RecognitionConfig:
-        if self.rule not in RULES:
-            raise ParameterError(f"rule={self.rule!r}, must be one of {sorted(RULES)}")
-        for name in ("min_score", "min_coverage", "min_path_share", "min_movement"):
-            v = getattr(self, name)
-            if not 0 <= v <= 1:
-                raise ParameterError(f"{name}={v!r}, must be in [0, 1]")
-        if not self.max_cost_ratio > 0:
-            raise ParameterError(f"max_cost_ratio={self.max_cost_ratio!r}, must be > 0")
-        self.align.validate()
-        return self
 
 
 @dataclass(frozen=True)
@@ -183,31 +118,18 @@ class Recognition:
 
 
 def library_joints(library: Library, session: Motion, config: AlignConfig) -> tuple[str, ...]:
-    """Compared joints for recognition: ``config.joints``, else the rotating non-root joints
-    that every template and the session share, in the first template's order."""
-    if config.joints is not None:
-        for t in library.templates:
-            compared_joints(t.motion, session, config.joints)  # every joint in every recording
-        return tuple(config.joints)
-    first = library.templates[0].motion.skeleton
-    keep = []
-    for j in first.joints:
-        if j.parent < 0 or not j.has_rotation:
-            continue
-        ok = all(j.name in t.motion.skeleton and t.motion.skeleton.joints[t.motion.skeleton.index(j.name)].has_rotation for t in library.templates)
-        ok = ok and j.name in session.skeleton and session.skeleton.joints[session.skeleton.index(j.name)].has_rotation
-        if ok:
-            keep.append(j.name)
-    wanted = sum(1 for j in first.joints if j.parent >= 0 and j.has_rotation)
-    if len(keep) < max(1, wanted // 2):
+    """Compared joints for recognition (:func:`pipeline.joints.compared_joints`): ``config.joints``,
+    else the rotating joints that every template and the session share, in the first template's
+    order."""
+    try:
+        return compared_joints(*(t.motion for t in library.templates), session, joints=config.joints)
+    except ParameterError as exc:
+        if config.joints is not None:
+            raise
         raise ParameterError(
-            f"{session.source} shares {len(keep)} of {wanted} rotating joints with the templates in {library.path}"
-            ": keep one skeleton family per library"
-        )
-    return tuple(keep)
-
-
-
+            f"{session.source} shares too few rotating joints with the templates in {library.path} ({exc}): "
+            "keep one skeleton family per library"
+        ) from None
 
 
 def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str, q: float = 50) -> float:
@@ -236,10 +158,10 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     -------
     Recognition
     """
-    config = (config or RecognitionConfig()).validate()
+    config = config or RecognitionConfig()
     ac = config.align
     joints = library_joints(library, session, ac)
-    ex = pose_features(session, joints, center=ac.center, smooth_s=ac.smooth_s)
+    ex = features(session, joints, ac)
     e_idx = resample_index(ex.n_frames, ex.fps, ac.analysis_fps)
     e_fps = ex.fps if len(e_idx) == ex.n_frames else ac.analysis_fps
     exa = ex.take(e_idx, e_fps)
@@ -252,7 +174,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     feats_list, starts, state_frames, cyclic, ws = [], [], [], [], []
     n = 0
     for t in library.templates:
-        feats = pose_features(t.active, joints, center=ac.center, smooth_s=ac.smooth_s)
+        feats = features(t.active, joints, ac)
         t_idx = resample_index(feats.n_frames, feats.fps, t_rate)
         ta = feats.take(t_idx, feats.fps if len(t_idx) == feats.n_frames else t_rate)
         weights = t.settings.weights if t.settings.weights is not None and ac.weights != "equal" else ac.weights
@@ -262,7 +184,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
             weights = {k: v for k, v in weights.items() if k in joints}
             if sum(weights.values()) <= 0:
                 weights = "motion"
-        w = joint_weights(ta, weights)
+        w = config_weights(ta, ac, weights)
         ws.append(w / w.sum() if ac.weights != "equal" else w)
         feats_list.append(ta)
         starts.append(n)
@@ -278,7 +200,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     if ac.weights != "equal":
         shared = np.max(ws, axis=0)
         shared = shared / shared.sum()
-        ws = [(w + _SHARED_MIX * shared) / (1 + _SHARED_MIX) for w in ws]
+        mix = config.shared_weight_mix
+        ws = [(w + mix * shared) / (1 + mix) for w in ws]
     blocks = [difference(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
     scales = [_self_scale(ta, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
     spreads = [_self_scale(ta, w, ac.distance, q=90) for ta, w in zip(feats_list, ws, strict=True)]
@@ -299,13 +222,14 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         inside = which == k
         share = float(inside.mean())
         if inside.any():
-            bins = np.unique(((vpath[inside] - lo) * _BINS) // max(hi - lo, 1))
-            coverage = len(bins) / _BINS
+            n_bins = config.coverage_bins
+            bins = np.unique(((vpath[inside] - lo) * n_bins) // max(hi - lo, 1))
+            coverage = len(bins) / n_bins
             cost = float(along[inside].mean())
             confident = float((conf[inside] >= ac.confidence_threshold).mean())
         else:
             coverage, cost, confident = 0.0, float("nan"), 0.0
-        ratio = cost / max(scales[k], _COST_FLOOR) if inside.any() else float("inf")
+        ratio = cost / max(scales[k], config.cost_floor_deg) if inside.any() else float("inf")
         # how much the session moves where it is matched to this exercise, against how much the
         # template moves (same weights): standing still through a template is no exercise
         moving = _self_scale(exa.take(np.flatnonzero(inside), exa.fps), ws[k], ac.distance, q=90) / max(spreads[k], 1e-9) if inside.sum() > 2 else 0.0
@@ -324,7 +248,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         order = sorted(names, key=lambda k: -scores[k]["path_share"])
         best = order[0]
         margin = scores[best]["path_share"] - (scores[order[1]]["path_share"] if len(order) > 1 else 0.0)
-        accepted = scores[best]["path_share"] >= 0.5
+        accepted = scores[best]["path_share"] >= config.paper_min_share
         reason = "accepted" if accepted else f"the path jumps between templates (best holds {scores[best]['path_share']:.0%} of it)"
     else:
         order = sorted(names, key=lambda k: (-scores[k]["score"], -scores[k]["path_share"]))
@@ -350,7 +274,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     best_k = names.index(best)
     # the exercise's span: confident frames in the exercise, within the session's active span
     # (idle standing before and after matches the template's rest frames confidently)
-    a0, a1 = active_span(session, threshold_deg=6.0, smooth_s=0.2)
+    a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
     span = np.zeros(session.n_frames, dtype=bool)
     span[a0:a1] = True
     frames_in = np.flatnonzero((which_o == best_k) & (conf_o >= ac.confidence_threshold) & span)

@@ -4,11 +4,15 @@ Public API
 ----------
 - :func:`euler_to_quat` : BVH Euler angles (degrees, intrinsic, written order) to quaternions.
 - :func:`quat_to_euler` : the inverse, for a given order.
-- :func:`quat_angle` : geodesic angle between two rotations, degrees.
+- :func:`quat_angle` : geodesic angle between two rotations, degrees (the one the package uses).
+- :func:`quat_multiply`, :func:`quat_conjugate`, :func:`quat_relative` : quaternion algebra.
+- :func:`mean_rotation`, :func:`median_rotation`, :func:`rest_rotation` : reference poses.
+- :func:`smooth_quaternions` : a centred moving average over time, sign-continuous.
 - :data:`EULER_ORDERS` : the six Tait-Bryan orders.
 
 BVH rotation channels are intrinsic rotations in the written order, so ``"ZYX"`` means
-``R = Rz @ Ry @ Rx``: scipy's uppercase order string. Quaternions are scalar-last ``(x, y, z, w)``.
+``R = Rz @ Ry @ Rx``: scipy's uppercase order string. Quaternions are scalar-last ``(x, y, z, w)``
+and time is axis 0 of every per-frame array.
 """
 
 from __future__ import annotations
@@ -18,7 +22,19 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.errors import ParameterError
 
-__all__ = ["EULER_ORDERS", "euler_to_quat", "quat_to_euler", "quat_angle"]
+__all__ = [
+    "EULER_ORDERS",
+    "euler_to_quat",
+    "quat_to_euler",
+    "quat_angle",
+    "quat_multiply",
+    "quat_conjugate",
+    "quat_relative",
+    "mean_rotation",
+    "median_rotation",
+    "rest_rotation",
+    "smooth_quaternions",
+]
 
 EULER_ORDERS = frozenset({"XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"})
 
@@ -65,6 +81,88 @@ def quat_to_euler(quat: np.ndarray, order: str) -> np.ndarray:
 
 
 def quat_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Geodesic angle between rotations ``q1`` and ``q2`` (``[..., 4]``), degrees in [0, 180]."""
-    d = np.abs(np.sum(np.asarray(q1) * np.asarray(q2), axis=-1))
-    return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
+    """Geodesic angle between rotations ``q1`` and ``q2`` (``[..., 4]``, broadcast), degrees in
+    [0, 180].
+
+    The angle of ``conj(q2) q1`` as ``2 atan2(|v|, |w|)``: exact near 0, where
+    ``2 arccos(|q1 . q2|)`` loses half its digits (an angle of 1e-4 degrees comes out as ~0.03).
+    ``q`` and ``-q`` are one rotation.
+    """
+    r = quat_relative(np.asarray(q2, dtype=np.float64), np.asarray(q1, dtype=np.float64))
+    v = np.sqrt(np.sum(r[..., :3] ** 2, axis=-1))
+    return np.degrees(2.0 * np.arctan2(v, np.abs(r[..., 3])))
+
+
+def quat_conjugate(quat: np.ndarray) -> np.ndarray:
+    """The inverse of unit quaternions ``[..., 4]`` (scalar-last)."""
+    q = np.array(quat, dtype=np.float64, copy=True)
+    q[..., :3] *= -1.0
+    return q
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a b`` of scalar-last quaternions, broadcast: rotation ``b`` then ``a``."""
+    x1, y1, z1, w1 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    x2, y2, z2, w2 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack(
+        [
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        ],
+        axis=-1,
+    )
+
+
+def quat_relative(ref: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """``conj(ref) quat`` (scalar-last), broadcast over frames: rotation relative to ``ref``."""
+    return quat_multiply(quat_conjugate(ref), np.asarray(quat, dtype=np.float64))
+
+
+def _sign_aligned(quat: np.ndarray) -> np.ndarray:
+    """``quat [n, ..., 4]`` with each entry's sign chosen to agree with the middle frame's."""
+    ref = quat[quat.shape[0] // 2]
+    sign = np.sign(np.sum(quat * ref, axis=-1, keepdims=True))
+    sign[sign == 0] = 1
+    return quat * sign
+
+
+def _normalised(q: np.ndarray) -> np.ndarray:
+    return q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+
+
+def mean_rotation(quat: np.ndarray) -> np.ndarray:
+    """Mean rotation over axis 0 of ``quat [n_frames, ..., 4]``: the sign-aligned, renormalised
+    component-wise mean (the chordal mean: close to the geodesic mean for the spread of one
+    joint's poses)."""
+    return _normalised(_sign_aligned(np.asarray(quat, dtype=np.float64)).mean(axis=0))
+
+
+def median_rotation(quat: np.ndarray) -> np.ndarray:
+    """Like :func:`mean_rotation` with the component-wise median: a pose held most of the time
+    wins over a few frames far from it."""
+    return _normalised(np.median(_sign_aligned(np.asarray(quat, dtype=np.float64)), axis=0))
+
+
+def rest_rotation(quat: np.ndarray, fps: float, *, seconds: float = 0.5) -> np.ndarray:
+    """Reference pose: the mean rotation over the first ``seconds`` of ``quat [n_frames, ..., 4]``
+    (frame 0 skipped when there are more than two: CMU takes start with a T-pose)."""
+    n = quat.shape[0]
+    lo = 1 if n > 2 else 0
+    hi = min(n, lo + max(1, int(round(seconds * fps))))
+    return mean_rotation(quat[lo:hi])
+
+
+def smooth_quaternions(quat: np.ndarray, n: int) -> np.ndarray:
+    """Centred moving average of ``n`` frames over axis 0, sign-continuous, renormalised."""
+    if n <= 1 or quat.shape[0] < 2:
+        return quat
+    from scipy.ndimage import uniform_filter1d
+
+    q = np.array(quat, dtype=np.float64, copy=True)
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    sign = np.where(np.cumsum(flip, axis=0) % 2 == 1, -1.0, 1.0)
+    q[1:] *= sign[..., None]
+    q = uniform_filter1d(q, size=n, axis=0, mode="nearest")
+    return _normalised(q)

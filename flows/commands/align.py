@@ -22,7 +22,7 @@ def add_model_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace):
     from dataclasses import replace
 
-    from pipeline.align import AlignConfig
+    from pipeline.config import AlignConfig
 
     cfg = AlignConfig.paper() if args.paper else AlignConfig()
     kw = {}

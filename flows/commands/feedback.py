@@ -35,12 +35,13 @@ def run(args: argparse.Namespace) -> int:
     from flows.commands._common import fail
     from flows.commands.align import align_pair
     from pipeline.analysis import compare
+    from pipeline.config import CompareConfig
     from pipeline.errors import PipelineError
 
     template, exercise, _, a = align_pair(args)
     try:
         key = tuple(j.strip() for j in args.key_joints.split(",")) if args.key_joints else None
-        _, _, msgs = compare(exercise, template, a.viterbi_path, a.unsure, exercise="exercise", key_joints=key, threshold_deg=args.threshold)
+        _, _, msgs = compare(exercise, template, a.viterbi_path, a.unsure, exercise="exercise", key_joints=key, config=CompareConfig(threshold_deg=args.threshold))
     except PipelineError as exc:
         return fail(str(exc))
     confident = float((~a.unsure).mean())

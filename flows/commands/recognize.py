@@ -28,9 +28,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from flows.commands._common import fail, read_or_exit
+    from pipeline.config import RecognitionConfig
     from pipeline.errors import PipelineError
     from pipeline.library import load_library
-    from pipeline.recognize import RecognitionConfig, recognize
+    from pipeline.recognize import recognize
 
     session = read_or_exit(args.session)
     from pathlib import Path

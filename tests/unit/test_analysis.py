@@ -9,6 +9,7 @@ import pytest
 from pipeline.analysis import analyse_session, results_complete, write_results
 from pipeline.bvh import read_bvh
 from pipeline.bvh_write import write_bvh
+from pipeline.config import AnalysisConfig, code_version
 from pipeline.errors import ParameterError
 from pipeline.library import load_library
 from pipeline.synth import EXERCISES, EXTRA_ACTIONS, make_session, make_template
@@ -81,7 +82,10 @@ def test_write_results_atomic_and_complete(library, tmp_path):
 def test_paper_model_results_are_stored_apart(library, tmp_path):
     s, _ = _session(tmp_path, EXERCISES["squat"], n_reps=2, seed=2)
     paper = analyse_session(s, library, model="paper")
-    assert paper.library_version == f"{library.version}-paper"
+    default = analyse_session(s, library)
+    # library content hash, then the config digest: the two models never share a version
+    assert paper.library_version == f"{library.version}-{AnalysisConfig.paper().digest()}-{code_version()}"
+    assert default.library_version.split("-")[1] == AnalysisConfig().digest() != AnalysisConfig.paper().digest()
     assert paper.tables["recognitions"].to_pylist()[0]["model"] == "paper"
     with pytest.raises(ParameterError, match="model='fancy'"):
         analyse_session(s, library, model="fancy")

@@ -9,20 +9,24 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.anatomy import flexion_angles, hinge_joints
 from pipeline.bvh import Motion, read_bvh
+from pipeline.config import CompareConfig
 from pipeline.deviations import (
     DEVIATION_COLUMNS,
     ROM_COLUMNS,
     joint_deviations,
     range_of_motion,
-    segments,
 )
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.kinematics import kinematics
+from pipeline.repetitions import repetitions
 from pipeline.rotations import quat_to_euler
 from schemas.lake import JOINT_DEVIATIONS, RANGE_OF_MOTION
 from tests.conftest import real_file
 from tests.unit.test_anatomy import paper_motion, paper_values
+
+#: the first release's default reference range, which these tests were written against
+COVERED = CompareConfig(rom_reference="covered")
 
 SPAN = (300, 399)
 
@@ -128,7 +132,7 @@ def test_output_fits_the_lake_schemas(dance):
     dev = joint_deviations(dance, dance, path, joints=["LeftForeArm", "Head"])
     ids = {"session_id": "s" * 16, "library_version": "v1"}
     pa.Table.from_pandas(dev.assign(**ids), schema=JOINT_DEVIATIONS, preserve_index=False)
-    rom = range_of_motion(dance, dance, path, exercise="dance")
+    rom = range_of_motion(dance, dance, path, exercise="dance", config=COVERED)
     assert tuple(rom.columns) == ROM_COLUMNS
     assert len(rom) > 0
     pa.Table.from_pandas(rom.assign(**ids), schema=RANGE_OF_MOTION, preserve_index=False)
@@ -161,7 +165,7 @@ def test_rom_deficit_hidden_from_frame_deviations_is_reported():
         path[f] = side[np.argmin(np.abs(t_flex[side] - s_flex[f]))]
     dev = joint_deviations(session, template, path)
     assert np.nanmax(np.abs(dev["flexion_deg"])) < 5
-    rom = range_of_motion(session, template, path, exercise="elbow curl")
+    rom = range_of_motion(session, template, path, exercise="elbow curl", config=COVERED)
     elbow = rom[rom["joint"] == "LeftForeArm"]
     assert elbow["segment"].tolist() == [0, 1, 2]
     assert elbow[["frame_start", "frame_end"]].values.tolist() == [[0, 59], [60, 119], [120, 179]]
@@ -182,7 +186,7 @@ def test_rom_overshoot_says_less():
     template = paper_motion(values=elbow_reps([60.0]))
     session = paper_motion(values=elbow_reps([100.0, 100.0]))
     path = np.tile(np.arange(REP), 2)
-    rom = range_of_motion(session, template, path, exercise="elbow curl", key_joints=["LeftForeArm"])
+    rom = range_of_motion(session, template, path, exercise="elbow curl", key_joints=["LeftForeArm"], config=COVERED)
     np.testing.assert_allclose(rom["deficit_deg"], -40.0, atol=0.3)
     msgs = feedback_messages(joint_deviations(session, template, path, unsure=np.ones(2 * REP, bool)), rom)
     assert msgs["text"].tolist() == ["Bend your left elbow 40 degrees less far at the top of each repetition"]
@@ -190,12 +194,12 @@ def test_rom_overshoot_says_less():
 
 def test_segments_split_on_wraps_and_idle_runs():
     path = np.concatenate([np.arange(50), np.arange(50), np.full(20, 49), np.arange(50)])
-    assert segments(path, n_template_frames=50, gap_frames=10, min_frames=10) == [(0, 49), (50, 99), (120, 169)]
+    assert repetitions(path, n_template_frames=50, gap_frames=10, min_frames=10) == [(0, 49), (50, 99), (120, 169)]
     unsure = np.zeros(len(path), bool)
     unsure[10:15] = True  # a short unsure run stays inside its repetition
-    assert segments(path, unsure=unsure, n_template_frames=50, gap_frames=10, min_frames=10)[0] == (0, 49)
+    assert repetitions(path, unsure=unsure, n_template_frames=50, gap_frames=10, min_frames=10)[0] == (0, 49)
     short = np.concatenate([np.arange(50), np.arange(5)])
-    assert segments(short, n_template_frames=50, gap_frames=10, min_frames=10) == [(0, 49)]
+    assert repetitions(short, n_template_frames=50, gap_frames=10, min_frames=10) == [(0, 49)]
 
 
 # ------------------------------------------------------------------------------- bad inputs
@@ -222,7 +226,7 @@ def test_bad_inputs(dance):
     with pytest.raises(ParameterError, match="not in the session's skeleton"):
         joint_deviations(dance, dance, np.arange(n), joints=["NoSuchJoint"])
     with pytest.raises(ParameterError, match="reference='peak'"):
-        range_of_motion(dance, dance, np.arange(n), exercise="x", reference="peak")
+        range_of_motion(dance, dance, np.arange(n), exercise="x", config=CompareConfig(rom_reference="peak"))
     with pytest.raises(ParameterError, match="exercise=''"):
         range_of_motion(dance, dance, np.arange(n), exercise="")
     with pytest.raises(ParameterError, match="non-integer"):

@@ -64,3 +64,49 @@ def test_bad_order():
         euler_to_quat(np.zeros(2), "ZQ")
     with pytest.raises(ParameterError, match="last axis must be 3"):
         euler_to_quat(np.zeros(2), "ZYX")
+
+
+def test_quat_angle_is_exact_near_zero_where_arccos_is_not(rng):
+    from scipy.spatial.transform import Rotation
+
+    for deg in (1e-7, 1e-4, 0.01, 1.0, 90.0, 179.9):
+        q = Rotation.from_rotvec(np.radians(deg) * np.array([0.0, 0.6, 0.8])).as_quat()
+        assert quat_angle(q, np.array([0.0, 0.0, 0.0, 1.0])) == pytest.approx(deg, rel=1e-9)
+    a, b = Rotation.random(500, random_state=3).as_quat(), Rotation.random(500, random_state=4).as_quat()
+    ref = np.degrees((Rotation.from_quat(b).inv() * Rotation.from_quat(a)).magnitude())
+    np.testing.assert_allclose(quat_angle(a, b), ref, atol=1e-10)
+    np.testing.assert_allclose(quat_angle(a, -a), 0.0, atol=1e-12)  # q and -q are one rotation
+
+
+def test_multiply_and_relative_match_scipy(rng):
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.rotations import quat_multiply, quat_relative
+
+    a, b = Rotation.random(50, random_state=5), Rotation.random(50, random_state=6)
+    np.testing.assert_allclose(
+        quat_angle(quat_multiply(a.as_quat(), b.as_quat()), (a * b).as_quat()), 0.0, atol=1e-9
+    )
+    rel = quat_relative(a.as_quat(), b.as_quat())  # a^-1 b
+    np.testing.assert_allclose(quat_angle(rel, (a.inv() * b).as_quat()), 0.0, atol=1e-9)
+
+
+def test_mean_median_and_rest_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.rotations import mean_rotation, median_rotation, rest_rotation, smooth_quaternions
+
+    base = Rotation.from_euler("ZYX", [30, 10, -20], degrees=True)
+    jitter = Rotation.from_rotvec(np.radians(2.0) * np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]))
+    q = (base * jitter).as_quat()
+    q[1] *= -1  # the sign of a quaternion must not matter
+    assert quat_angle(mean_rotation(q), base.as_quat()) < 0.01
+    outlier = np.vstack([np.repeat(base.as_quat()[None], 5, axis=0), Rotation.from_euler("X", [170], degrees=True).as_quat()])
+    assert quat_angle(median_rotation(outlier), base.as_quat()) < 1e-9  # a glitch does not move the median
+    assert quat_angle(mean_rotation(outlier), base.as_quat()) > 5
+    # rest: frame 0 (a T-pose) is skipped, then the first half second counts
+    t_pose = np.array([[0.0, 0.0, 0.0, 1.0]])
+    series = np.vstack([Rotation.from_euler("X", [90], degrees=True).as_quat(), np.repeat(t_pose, 40, axis=0)])
+    assert quat_angle(rest_rotation(series, fps=30.0), t_pose[0]) < 1e-9
+    sm = smooth_quaternions(np.vstack([q, -q]), 3)
+    np.testing.assert_allclose(np.linalg.norm(sm, axis=-1), 1.0)

@@ -12,7 +12,9 @@ import pytest
 
 from pipeline.align import align
 from pipeline.bvh import Motion, read_bvh
-from pipeline.deviations import joint_series, range_of_motion, segments
+from pipeline.config import CompareConfig
+from pipeline.deviations import joint_series, range_of_motion
+from pipeline.repetitions import repetitions as segments
 from pipeline.synth import EXERCISES, make_session, make_template
 from pipeline.warps import Warp, warp_motion
 from tests.conftest import real_file
@@ -105,7 +107,7 @@ def test_synthetic_repetitions_match_the_truth(elbow_template, case):
     spec = EXERCISES["elbow_flexion"]
     session, truth = make_session(spec, n_reps=4, **case)
     a = align(elbow_template, session)
-    rom = range_of_motion(session, elbow_template, a.viterbi_path, exercise="x", unsure=a.unsure, reference="active")
+    rom = range_of_motion(session, elbow_template, a.viterbi_path, exercise="x", unsure=a.unsure, config=CompareConfig(rom_reference="active"))
     elbow = rom[rom["joint"] == "LeftForeArm"]
     assert len(elbow) == truth.n_reps
     flex = joint_series(session)["LeftForeArm"][2]
@@ -130,7 +132,7 @@ def test_real_take_repeated_three_times_gives_three_repetitions():
     parts.append(np.repeat(take.values[-1:], 30, axis=0))  # and 1 s after
     session = Motion(skeleton=take.skeleton, frame_time=take.frame_time, values=np.concatenate(parts))
     a = align(take, session)
-    rom = range_of_motion(session, take, a.viterbi_path, exercise="raise", unsure=a.unsure, reference="active")
+    rom = range_of_motion(session, take, a.viterbi_path, exercise="raise", unsure=a.unsure, config=CompareConfig(rom_reference="active"))
     series = joint_series(session)
     for joint in ("UpperArm_L", "UpperArm_R"):
         rows = rom[rom["joint"] == joint]

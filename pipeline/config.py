@@ -1,0 +1,653 @@
+"""Every number that changes an analysis result, in one frozen, self-validating config.
+
+Public API
+----------
+- :class:`AnalysisConfig` : the whole analysis (templates, recognition, alignment, comparison);
+  ``AnalysisConfig()`` is our measured default, ``AnalysisConfig.paper()`` the paper's model.
+- :class:`TemplateConfig`, :class:`AlignConfig`, :class:`RecognitionConfig`,
+  :class:`RepetitionConfig`, :class:`CompareConfig` : its parts.
+- :func:`load_config` : an ``AnalysisConfig`` from a TOML file of overrides.
+- :func:`code_version` : digest of the analysis code (the ``pipeline`` package's source);
+  :func:`source_digest` computes it for a folder.
+- :func:`analysis_version` : the version every stored result carries: template library content
+  hash + config digest + code version.
+- :data:`DISTANCES`, :data:`EVIDENCE`, :data:`WEIGHTINGS`, :data:`CENTERS`, :data:`RULES`,
+  :data:`EDGES`, :data:`MODELS`, :data:`ROM_REFERENCES`.
+
+Why one object
+--------------
+A stored result is only worth keeping while the code and the settings that made it are the ones
+in use. Every threshold, window and fraction that the analysis reads lives here, so
+``AnalysisConfig.digest()`` changes whenever any of them does, and the nightly job re-analyses
+exactly the sessions whose stored ``analysis_version`` differs from tonight's. Every config
+validates itself when it is made (``AlignConfig(distance="Euler")`` raises), including through
+:func:`dataclasses.replace`.
+
+Units: angles in degrees, durations in seconds, shares in [0, 1] unless a field says otherwise.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from functools import lru_cache
+from pathlib import Path
+
+from pipeline.errors import ParameterError
+
+__all__ = [
+    "DISTANCES",
+    "EVIDENCE",
+    "WEIGHTINGS",
+    "CENTERS",
+    "EDGES",
+    "RULES",
+    "MODELS",
+    "ROM_REFERENCES",
+    "TemplateConfig",
+    "AlignConfig",
+    "RecognitionConfig",
+    "RepetitionConfig",
+    "CompareConfig",
+    "AnalysisConfig",
+    "load_config",
+    "code_version",
+    "source_digest",
+    "analysis_version",
+]
+
+DISTANCES = frozenset({"euler", "quaternion"})
+EVIDENCE = frozenset({"inverse", "exponential"})
+WEIGHTINGS = frozenset({"equal", "motion"})
+CENTERS = frozenset({"rest", "mean"})
+EDGES = frozenset({"renormalize", "leak"})
+RULES = frozenset({"scored", "paper"})
+MODELS = frozenset({"default", "paper"})
+ROM_REFERENCES = frozenset({"covered", "active"})
+
+#: Largest Gaussian variance accepted, states^2: the band spans ~11 sigma, so 1000 is a band of
+#: ~700 states per column; more buys nothing and costs memory linearly.
+MAX_SIGMA2 = 1000.0
+#: Analysis rates and state velocities outside these are not physical for human movement.
+FPS_RANGE = (1.0, 1000.0)
+MAX_STATE_VELOCITY = 100.0
+
+
+# ------------------------------------------------------------------------------ validation helpers
+
+
+def _finite(name: str, value, *, lo=None, hi=None, lo_open=False, hi_open=False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and lo is not None:
+        ok = value > lo if lo_open else value >= lo
+    if ok and hi is not None:
+        ok = value < hi if hi_open else value <= hi
+    if not ok:
+        lo_s = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
+        hi_s = "" if hi is None else f"{'<' if hi_open else '<='} {hi:g}"
+        rng = " and ".join(s for s in (lo_s, hi_s) if s) or "finite"
+        raise ParameterError(f"{name}={value!r}, must be a finite number {rng}")
+
+
+def _choice(name: str, value, options: frozenset) -> None:
+    if value not in options:
+        raise ParameterError(f"{name}={value!r}, must be one of {sorted(options)}")
+
+
+def _share(name: str, value) -> None:
+    _finite(name, value, lo=0.0, hi=1.0)
+
+
+class _Config:
+    """Validation on construction, dict round trip, digest: shared by every config part."""
+
+    def __post_init__(self) -> None:
+        self._check()
+
+    def _check(self) -> None:  # pragma: no cover - each part overrides
+        pass
+
+    def validate(self):
+        """Kept for callers of the first release: configs validate when made; returns self."""
+        self._check()
+        return self
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, _Config):
+                v = v.to_dict()
+            elif isinstance(v, tuple):
+                v = list(v)
+            elif isinstance(v, dict):
+                v = {k: v[k] for k in sorted(v)}
+            out[f.name] = v
+        return out
+
+    @classmethod
+    def from_dict(cls, data: dict, *, where: str = "config"):
+        """A config from a mapping of overrides of the defaults (see :meth:`updated`)."""
+        return cls().updated(data, where=where)
+
+    def updated(self, data: dict, *, where: str = "config"):
+        """A copy with the settings in ``data`` replaced; nested tables update nested parts.
+        Unknown keys are errors that name them."""
+        if not isinstance(data, dict):
+            raise ParameterError(f"{where}: expected a table of settings, got {type(data).__name__}")
+        known = {f.name for f in fields(self)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ParameterError(f"{where}: unknown setting(s) {unknown}; known: {sorted(known)}")
+        kw = {}
+        for name, value in data.items():
+            current = getattr(self, name)
+            if isinstance(current, _Config):
+                kw[name] = current.updated(value, where=f"{where}.{name}")
+            elif value == "none":  # TOML has no null: "none" clears an optional setting
+                kw[name] = None
+            elif name == "joints" and isinstance(value, list):
+                kw[name] = tuple(value)
+            else:
+                kw[name] = value
+        return replace(self, **kw)
+
+
+# ------------------------------------------------------------------------------------- the parts
+
+
+@dataclass(frozen=True)
+class TemplateConfig(_Config):
+    """How a template's idle lead-in and tail are found (:func:`pipeline.library.active_span`).
+
+    Attributes
+    ----------
+    trim_threshold_deg : float
+        A frame is active when some rotating joint is further than this from the rest pose.
+    trim_margin_s : float
+        The active span is widened by this on each side.
+    trim_rest_s : float
+        The rest pose is taken in the middle of the first (last) this many seconds.
+    """
+
+    trim_threshold_deg: float = 4.0
+    trim_margin_s: float = 0.25
+    trim_rest_s: float = 0.5
+
+    def _check(self) -> None:
+        _finite("trim_threshold_deg", self.trim_threshold_deg, lo=0.0, hi=180.0, lo_open=True)
+        _finite("trim_margin_s", self.trim_margin_s, lo=0.0, hi=60.0)
+        _finite("trim_rest_s", self.trim_rest_s, lo=0.0, hi=60.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class AlignConfig(_Config):
+    """Options of the alignment model (:func:`pipeline.align.align`).
+
+    Attributes
+    ----------
+    distance : {"euler", "quaternion"}
+        Per-joint pose distance: 2-norm of Euler angle differences (eq. 3) or quaternion
+        geodesic angle (eq. 6). Quaternions are immune to Euler flips and +-180 wraps.
+    joints : tuple of str or None
+        Compared joints; ``None`` = every rotating joint but the body roots
+        (:func:`pipeline.joints.compared_joints`).
+    weights : {"equal", "motion"} or dict
+        Per-joint weights W (eq. 7): all ones, derived from how much each joint moves in the
+        template (:func:`pipeline.align.joint_weights`), or an explicit ``{joint: weight}``
+        mapping (joints not named get weight 0).
+    weight_noise_deg, weight_floor : float
+        ``"motion"`` weights are ``max(activity - weight_noise_deg, 0) + weight_floor``: motion
+        below capture noise does not count, and still joints keep a little weight.
+    sigma2 : float, states^2
+        Variance of the Gaussian transition (paper: 5), in (0, 1000].
+    state_velocity : float
+        Expected template time per exercise time (paper: 1).
+    rate_aware : bool
+        Convert ``state_velocity`` to frames with the two frame rates (False: the paper).
+    evidence : {"inverse", "exponential"}
+        ``1/D`` (paper eq. 11) or ``exp(-D / tau)``.
+    tau : float or None, degrees
+        Temperature of the exponential evidence; ``None`` picks it from the data:
+        ``max(tau_fraction * median D, tau_min_deg)``.
+    tau_fraction, tau_min_deg : float
+    eps : float, degrees
+        Floor on D for the inverse evidence, so identical frames do not divide by zero.
+    floor : float
+        Uniform transition floor (any state can reach any other, section 6.2.4).
+    edge : {"renormalize", "leak"}
+        Transition columns cut at the template end: rescaled to 1 (the paper) or left
+        sub-stochastic (no trap at the last frame, FINDINGS.md item 1).
+    cyclic : bool
+        The template loops (last frame leads to the first).
+    analysis_fps : float or None
+        Resample both recordings to this rate before aligning (``None``: no resampling).
+    confidence_threshold : float, 1/states^2
+        Frames with confidence ``1/var`` below this are marked unsure (Fig. 25).
+    center : {"rest", "mean"} or None
+        Compare quaternions relative to each recording's own reference pose per joint, so a
+        constant posture offset between two people (FINDINGS.md item 5) does not count as a
+        pose difference. ``"rest"``: the mean pose over the first ``rest_s`` seconds (frame 0
+        skipped: CMU takes start with a T-pose); ``"mean"``: the recording's mean pose.
+        ``None`` (the default for alignment, and the paper): raw rotations.
+    rest_s : float
+        Length of the rest pose window for ``center="rest"``.
+    smooth_s : float, seconds
+        Low-pass the quaternions with a centred moving average this long (0: off).
+    """
+
+    distance: str = "quaternion"
+    joints: tuple[str, ...] | None = None
+    weights: str | dict = "motion"
+    weight_noise_deg: float = 2.0
+    weight_floor: float = 0.5
+    sigma2: float = 1.0
+    state_velocity: float = 1.0
+    rate_aware: bool = True
+    evidence: str = "exponential"
+    tau: float | None = None
+    tau_fraction: float = 0.1
+    tau_min_deg: float = 0.5
+    eps: float = 1e-6
+    floor: float = 1e-4
+    edge: str = "leak"
+    cyclic: bool = False
+    analysis_fps: float | None = 30.0
+    confidence_threshold: float = 0.01
+    center: str | None = None
+    rest_s: float = 0.5
+    smooth_s: float = 0.0
+
+    @classmethod
+    def paper(cls, **overrides) -> AlignConfig:
+        """Exactly the paper's model: Euler distance, every rotating joint but the root, equal
+        weights, no resampling, sigma^2 = 5, alpha = 1 frame per frame, evidence 1/D, prior from
+        frame 0, no floor, columns renormalised at the edges."""
+        base = cls(
+            distance="euler",
+            joints=None,
+            weights="equal",
+            sigma2=5.0,
+            state_velocity=1.0,
+            rate_aware=False,
+            evidence="inverse",
+            tau=None,
+            eps=1e-6,
+            floor=0.0,
+            edge="renormalize",
+            cyclic=False,
+            analysis_fps=None,
+            center=None,
+            smooth_s=0.0,
+        )
+        return replace(base, **overrides)
+
+    def _check(self) -> None:
+        _choice("distance", self.distance, DISTANCES)
+        _choice("evidence", self.evidence, EVIDENCE)
+        _choice("edge", self.edge, EDGES)
+        if isinstance(self.weights, str):
+            _choice("weights", self.weights, WEIGHTINGS)
+        elif isinstance(self.weights, dict):
+            for k, v in self.weights.items():
+                if not isinstance(k, str):
+                    raise ParameterError(f"weights key {k!r}, must be a joint name")
+                _finite(f"weights[{k!r}]", v, lo=0.0)
+            if not sum(self.weights.values()) > 0:
+                raise ParameterError(f"weights={self.weights!r}, must not all be zero")
+        else:
+            raise ParameterError(f"weights={self.weights!r}, must be one of {sorted(WEIGHTINGS)} or a mapping")
+        if self.joints is not None:
+            if isinstance(self.joints, str) or not all(isinstance(j, str) for j in self.joints):
+                raise ParameterError(f"joints={self.joints!r}, must be a tuple of joint names or None")
+            if not self.joints:
+                raise ParameterError("joints=(), must name at least one joint")
+        _finite("sigma2", self.sigma2, lo=0.0, hi=MAX_SIGMA2, lo_open=True)
+        _finite("state_velocity", self.state_velocity, lo=0.0, hi=MAX_STATE_VELOCITY)
+        if self.tau is not None:
+            _finite("tau", self.tau, lo=0.0, hi=1e6, lo_open=True)
+        _finite("tau_fraction", self.tau_fraction, lo=0.0, hi=10.0, lo_open=True)
+        _finite("tau_min_deg", self.tau_min_deg, lo=0.0, hi=180.0, lo_open=True)
+        _finite("eps", self.eps, lo=0.0, hi=180.0, lo_open=True)
+        _finite("floor", self.floor, lo=0.0, hi=1.0, hi_open=True)
+        if self.analysis_fps is not None:
+            _finite("analysis_fps", self.analysis_fps, lo=FPS_RANGE[0], hi=FPS_RANGE[1])
+        _finite("confidence_threshold", self.confidence_threshold, lo=0.0, lo_open=True)
+        if self.center is not None:
+            _choice("center", self.center, CENTERS)
+        _finite("rest_s", self.rest_s, lo=0.0, hi=60.0, lo_open=True)
+        _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
+        _finite("weight_noise_deg", self.weight_noise_deg, lo=0.0, hi=180.0)
+        _finite("weight_floor", self.weight_floor, lo=0.0, hi=1e3)
+        for name in ("rate_aware", "cyclic"):
+            if not isinstance(getattr(self, name), bool):
+                raise ParameterError(f"{name}={getattr(self, name)!r}, must be true or false")
+
+
+@dataclass(frozen=True)
+class RecognitionConfig(_Config):
+    """Decision rule and thresholds of :func:`pipeline.recognize.recognize`.
+
+    Attributes
+    ----------
+    align : AlignConfig
+        The HMM over the concatenated library. Recognition compares poses relative to each
+        recording's mean pose (``center="mean"``: two people's rest postures differ, FINDINGS.md
+        item 5) and low-passes them over 0.2 s.
+    rule : {"scored", "paper"}
+    min_score, min_coverage, min_path_share, min_movement : float in [0, 1]
+    max_cost_ratio : float
+        See :func:`pipeline.recognize.recognize` for what each measures.
+    coverage_bins : int
+        The template is cut into this many equal bins to measure the share the path visits.
+    cost_floor_deg : float
+        Smallest template spread a path cost is measured against (capture noise).
+    shared_weight_mix : float
+        Weight of the library's shared joint weights mixed into each template's own.
+    session_activity_deg, session_activity_s : float
+        A session frame is active when some joint is further than this from the rest pose,
+        averaged over this many seconds (the recognised span stays inside the active frames).
+    paper_min_share : float
+        The paper's rule rejects a session when no template holds this share of the path.
+    """
+
+    align: AlignConfig = field(default_factory=lambda: AlignConfig(center="mean", smooth_s=0.2))
+    rule: str = "scored"
+    min_score: float = 0.12
+    min_coverage: float = 0.1
+    max_cost_ratio: float = 0.8
+    min_path_share: float = 0.3
+    min_movement: float = 0.5
+    coverage_bins: int = 20
+    cost_floor_deg: float = 3.0
+    shared_weight_mix: float = 1.0
+    session_activity_deg: float = 6.0
+    session_activity_s: float = 0.2
+    paper_min_share: float = 0.5
+
+    @classmethod
+    def paper(cls) -> RecognitionConfig:
+        return cls(align=AlignConfig.paper(), rule="paper")
+
+    def _check(self) -> None:
+        if not isinstance(self.align, AlignConfig):
+            raise ParameterError(f"align={self.align!r}, must be an AlignConfig")
+        _choice("rule", self.rule, RULES)
+        for name in ("min_score", "min_coverage", "min_path_share", "min_movement", "paper_min_share"):
+            _share(name, getattr(self, name))
+        _finite("max_cost_ratio", self.max_cost_ratio, lo=0.0, lo_open=True)
+        if not isinstance(self.coverage_bins, int) or not 1 <= self.coverage_bins <= 1000:
+            raise ParameterError(f"coverage_bins={self.coverage_bins!r}, must be an integer in [1, 1000]")
+        _finite("cost_floor_deg", self.cost_floor_deg, lo=0.0, hi=180.0)
+        _finite("shared_weight_mix", self.shared_weight_mix, lo=0.0, hi=100.0)
+        _finite("session_activity_deg", self.session_activity_deg, lo=0.0, hi=180.0, lo_open=True)
+        _finite("session_activity_s", self.session_activity_s, lo=0.0, hi=10.0)
+
+
+@dataclass(frozen=True)
+class RepetitionConfig(_Config):
+    """How an alignment path is cut into repetitions (:func:`pipeline.repetitions.repetitions`).
+
+    Attributes
+    ----------
+    smooth_s : float
+        The path is median-filtered over this long before it is cut.
+    gap_s : float
+        Shortest unmatched run that ends a repetition; shortest parked lead-in/tail trimmed.
+    min_segment_s : float
+        Shortest repetition kept.
+    back_jump : float
+        Share of the template's active span the path must fall back to start a new repetition.
+    park : float
+        Share of the span within which the path counts as parked (idle lead-in and tail).
+    bridge : float
+        Unsure frames whose path departs from the trusted path around them by more than this
+        share of the span are bridged (a capture glitch throws the path about).
+    min_cover : float
+        Smallest share of the span a kept repetition's path must cover.
+    """
+
+    smooth_s: float = 0.3
+    gap_s: float = 0.25
+    min_segment_s: float = 0.3
+    back_jump: float = 0.4
+    park: float = 0.05
+    bridge: float = 0.2
+    min_cover: float = 0.3
+
+    def _check(self) -> None:
+        for name in ("smooth_s", "gap_s", "min_segment_s"):
+            _finite(name, getattr(self, name), lo=0.0, hi=60.0)
+        for name in ("back_jump", "park", "bridge", "min_cover"):
+            _share(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class CompareConfig(_Config):
+    """Deviations, range of motion and feedback of an aligned session.
+
+    Attributes
+    ----------
+    threshold_deg : float
+        Smallest fault put into words, degrees.
+    min_fault_s : float
+        Shortest run of faulty frames a pose message needs (at least ``min_fault_frames``).
+    min_fault_frames : int
+    rom_reference : {"covered", "active"}
+        The template range a repetition is compared with: the frames its path covered, or the
+        template's whole active span (pose-similarity alignment never reaches a peak the patient
+        does not reach: FINDINGS 7).
+    min_template_range_deg : float
+        Default key joints: those whose measure moves more than this in the template.
+    key_tol_deg : float
+        The template's active span for range of motion: frames where a measure is more than
+        this from its first frame.
+    max_speed_deg_s : float
+        A local joint rotation faster than this between two unsure frames is a capture glitch.
+    edge_s, edge_fraction : float
+        A repetition's edges grow while a key measure changes by more than ``edge_fraction`` of
+        the template's range (at least 1 degree) over ``edge_s`` seconds.
+    repetitions : RepetitionConfig
+    """
+
+    threshold_deg: float = 10.0
+    min_fault_s: float = 0.1
+    min_fault_frames: int = 2
+    rom_reference: str = "active"
+    min_template_range_deg: float = 15.0
+    key_tol_deg: float = 5.0
+    max_speed_deg_s: float = 720.0
+    edge_s: float = 0.3
+    edge_fraction: float = 0.03
+    repetitions: RepetitionConfig = field(default_factory=RepetitionConfig)
+
+    def _check(self) -> None:
+        _finite("threshold_deg", self.threshold_deg, lo=0.0, hi=180.0, lo_open=True)
+        _finite("min_fault_s", self.min_fault_s, lo=0.0, hi=60.0)
+        if not isinstance(self.min_fault_frames, int) or self.min_fault_frames < 1:
+            raise ParameterError(f"min_fault_frames={self.min_fault_frames!r}, must be an integer >= 1")
+        _choice("rom_reference", self.rom_reference, ROM_REFERENCES)
+        _finite("min_template_range_deg", self.min_template_range_deg, lo=0.0, hi=360.0)
+        _finite("key_tol_deg", self.key_tol_deg, lo=0.0, hi=180.0)
+        _finite("max_speed_deg_s", self.max_speed_deg_s, lo=0.0, lo_open=True)
+        _finite("edge_s", self.edge_s, lo=0.0, hi=10.0, lo_open=True)
+        _share("edge_fraction", self.edge_fraction)
+        if not isinstance(self.repetitions, RepetitionConfig):
+            raise ParameterError(f"repetitions={self.repetitions!r}, must be a RepetitionConfig")
+
+    def min_fault_frames_at(self, fps: float) -> int:
+        """The shortest pose fault in frames at ``fps``."""
+        return max(self.min_fault_frames, round(self.min_fault_s * fps))
+
+
+@dataclass(frozen=True)
+class AnalysisConfig(_Config):
+    """The whole analysis of a session: what judged it, exactly.
+
+    Attributes
+    ----------
+    model : {"default", "paper"}
+        Which model this config starts from (stored in ``recognitions.model``).
+    templates : TemplateConfig
+    recognition : RecognitionConfig
+    alignment : AlignConfig
+    compare : CompareConfig
+    """
+
+    model: str = "default"
+    templates: TemplateConfig = field(default_factory=TemplateConfig)
+    recognition: RecognitionConfig = field(default_factory=RecognitionConfig)
+    alignment: AlignConfig = field(default_factory=AlignConfig)
+    compare: CompareConfig = field(default_factory=CompareConfig)
+
+    @classmethod
+    def paper(cls) -> AnalysisConfig:
+        """The paper's model and recognition rule (``--paper``); comparison as the default."""
+        return cls(model="paper", recognition=RecognitionConfig.paper(), alignment=AlignConfig.paper())
+
+    @classmethod
+    def for_model(cls, model: str) -> AnalysisConfig:
+        _choice("model", model, MODELS)
+        return cls.paper() if model == "paper" else cls()
+
+    def _check(self) -> None:
+        _choice("model", self.model, MODELS)
+        for name, kind in (("templates", TemplateConfig), ("recognition", RecognitionConfig),
+                           ("alignment", AlignConfig), ("compare", CompareConfig)):  # fmt: skip
+            if not isinstance(getattr(self, name), kind):
+                raise ParameterError(f"{name}={getattr(self, name)!r}, must be a {kind.__name__}")
+
+    def canonical_json(self) -> str:
+        """The config as sorted, compact JSON: what :meth:`digest` hashes."""
+        return json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+    def digest(self) -> str:
+        """First 8 hex digits of the sha256 of :meth:`canonical_json`."""
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()[:8]
+
+    def to_toml(self) -> str:
+        """The config as a TOML file :func:`load_config` reads back (``"none"`` for None)."""
+        lines = [f'model = "{self.model}"']
+
+        def emit(prefix: str, cfg: _Config) -> None:
+            scalars, tables = [], []
+            for f in fields(cfg):
+                v = getattr(cfg, f.name)
+                if isinstance(v, _Config):
+                    tables.append((f"{prefix}.{f.name}", v))
+                elif v is None:
+                    scalars.append(f'{f.name} = "none"')
+                else:
+                    scalars.append(f"{f.name} = {_toml_value(v)}")
+            lines.append("")
+            lines.append(f"[{prefix}]")
+            lines.extend(scalars)
+            for p, sub in tables:
+                emit(p, sub)
+
+        for name in ("templates", "recognition", "alignment", "compare"):
+            emit(name, getattr(self, name))
+        return "\n".join(lines) + "\n"
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x)}" for k, x in sorted(v.items())) + " }"
+    raise ParameterError(f"cannot write {v!r} as TOML")
+
+
+def load_config(path: str | Path | None = None, *, model: str = "default") -> AnalysisConfig:
+    """The config of ``model`` with the overrides of a TOML file (``None``: no file).
+
+    The file holds tables ``[templates]``, ``[recognition]`` (with ``[recognition.align]``),
+    ``[alignment]`` and ``[compare]`` (with ``[compare.repetitions]``), each with any of that
+    part's fields, and optionally ``model = "paper"``. Unknown keys and bad values are errors
+    that name the file and the setting.
+    """
+    if path is None:
+        return AnalysisConfig.for_model(model)
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"{p}: config file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{p}: cannot parse config: {exc}") from None
+    model = data.pop("model", model)
+    try:
+        return AnalysisConfig.for_model(model).updated(data, where=str(p))
+    except ParameterError as exc:
+        raise ParameterError(str(exc) if str(exc).startswith(str(p)) else f"{p}: {exc}") from None
+
+
+# ------------------------------------------------------------------------------------ versions
+
+#: The pipeline modules whose source does not change a stored result (figures and the demo
+#: data generator); every other module of the package counts towards :func:`code_version`.
+_NOT_ANALYSIS = frozenset({"report", "synth", "warps", "bvh_write"})
+
+
+def _strip_docstrings(tree: ast.AST) -> ast.AST:
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
+                    and isinstance(body[0].value.value, str):  # fmt: skip
+                node.body = body[1:] or [ast.Pass()]
+    return tree
+
+
+def source_digest(root: Path, *, skip: frozenset = frozenset()) -> str:
+    """sha256 (hex) over the syntax trees of every ``*.py`` below ``root`` in path order, with
+    docstrings and comments left out; top-level names in ``skip`` (modules or packages) are
+    not read."""
+    h = hashlib.sha256()
+    for f in sorted(Path(root).rglob("*.py")):
+        rel = f.relative_to(root)
+        if rel.parts[0].removesuffix(".py") in skip:
+            continue
+        tree = _strip_docstrings(ast.parse(f.read_text(encoding="utf-8"), filename=str(f)))
+        h.update(rel.as_posix().encode() + b"\0" + ast.dump(tree, annotate_fields=False).encode() + b"\0")
+    return h.hexdigest()
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """8 hex digits that change when the analysis code does.
+
+    The sha256 of the package's release version and :func:`source_digest` of every module of
+    the ``pipeline`` package that can change a result (all but the report figures, the demo
+    generators and the BVH writer). Docstrings and comments do not count, so documentation
+    edits do not re-analyse a clinic's history; any change to the code does.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    import pipeline
+
+    try:
+        release = version("virtual-trainer")
+    except PackageNotFoundError:  # a plain checkout on sys.path: the source decides alone
+        release = ""
+    src = source_digest(Path(pipeline.__file__).resolve().parent, skip=_NOT_ANALYSIS)
+    return hashlib.sha256(f"{release}\n{src}".encode()).hexdigest()[:8]
+
+
+def analysis_version(library_version: str, config: AnalysisConfig) -> str:
+    """``<library content hash>-<config digest>-<code version>``: what every result row carries.
+
+    Two analyses with the same version were made from the same template files and sidecars,
+    with the same settings, by the same analysis code.
+    """
+    return f"{library_version}-{config.digest()}-{code_version()}"
