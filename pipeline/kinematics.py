@@ -21,8 +21,11 @@ Conventions
   joint whose position channels would put it more than ``3 x |offset| + 1`` length units from its
   parent in most frames holds world positions, not local ones (animated-drawings-cmu-asf
   ``thorax``/``head``); those channels are ignored and the offset is used.
-- By default the root's translation and rotation are removed (``include_root_motion=False``): each
-  root sits at its OFFSET with identity orientation, so positions are in the body frame.
+- By default the body roots' translation and rotation are removed (``include_root_motion=False``):
+  each body root (:func:`pipeline.joints.body_roots`: the roots, and the translating only child
+  of a static root, Bandai's ``Hips`` under ``joint_Root``) sits at its OFFSET with identity
+  orientation, so positions are in the body frame. A body root below a root always takes its
+  position channels (they are where the body is), however far from the origin.
 - Time is axis 0; lengths are in the file's unit.
 """
 
@@ -35,6 +38,7 @@ from scipy.spatial.transform import Rotation
 
 from pipeline.bvh import Motion
 from pipeline.errors import ParameterError
+from pipeline.joints import body_roots
 
 __all__ = ["Kinematics", "forward_kinematics", "kinematics", "local_rotations"]
 
@@ -99,6 +103,7 @@ def _local_translations(motion: Motion, idx: np.ndarray) -> np.ndarray:
     """``[n_frames, n_joints, 3]`` local translations (offset, or position channels replacing it)."""
     n = len(idx)
     sk = motion.skeleton
+    roots = body_roots(motion)
     out = np.empty((n, sk.n_joints, 3))
     for j, joint in enumerate(sk.joints):
         t = np.broadcast_to(np.asarray(joint.offset, dtype=np.float64), (n, 3)).copy()
@@ -109,7 +114,9 @@ def _local_translations(motion: Motion, idx: np.ndarray) -> np.ndarray:
                 chan[:, _AXIS[ch[0]]] = motion.values[idx, joint.channel_start + k]
             limit = 3.0 * float(np.linalg.norm(joint.offset)) + 1.0
             far = np.linalg.norm(chan, axis=1) > limit
-            if n == 0 or far.mean() <= 0.5:  # local translations; else world positions: ignore
+            # local translations; else world positions of a joint deep in the body: ignore them,
+            # except on a body root, whose channels are where the whole body is
+            if n == 0 or far.mean() <= 0.5 or joint.name in roots:
                 t = chan
         out[:, j] = t
     return out
@@ -124,7 +131,8 @@ def kinematics(motion: Motion, *, frames=None, include_root_motion: bool = False
     frames : None, slice or ndarray [shape=(n,)] of int
         MOTION rows to compute (default all).
     include_root_motion : bool
-        Keep the roots' position and rotation channels (world frame). Default ``False``: body frame.
+        Keep the body roots' position and rotation channels (world frame). Default ``False``: body
+        frame.
 
     Returns
     -------
@@ -137,8 +145,14 @@ def kinematics(motion: Motion, *, frames=None, include_root_motion: bool = False
     t_local = _local_translations(motion, idx)
     world_r = np.empty_like(r_local)
     world_p = np.empty((n, sk.n_joints, 3))
+    roots = body_roots(motion)
     for j, joint in enumerate(sk.joints):
         p = joint.parent
+        if p >= 0 and joint.name in roots and not include_root_motion:
+            # a body root below a static root (Bandai Hips): the body frame removes its motion too
+            world_r[:, j] = np.eye(3)
+            world_p[:, j] = world_p[:, p] + np.asarray(joint.offset, dtype=np.float64)
+            continue
         if p < 0:
             if include_root_motion:
                 world_r[:, j] = r_local[:, j]

@@ -102,8 +102,25 @@ Frame Time: 0.1
 0 0 0 1 0 0 0 0 0
 0 0 0 2 0 0 0 0 0
 """
-    pos = forward_kinematics(read_bvh(text.encode()))
+    m = read_bvh(text.encode())
+    pos = forward_kinematics(m, include_root_motion=True)
     np.testing.assert_allclose(pos[:, 1], [[1, 0, 0], [2, 0, 0]], atol=1e-12)
+    # R never moves and A is its only, translating child: A is a body root, pinned in the body frame
+    np.testing.assert_allclose(forward_kinematics(m)[:, 1], [[1, 0, 0], [1, 0, 0]], atol=1e-12)
+
+
+def test_a_bandai_walk_travels_in_the_world_and_stays_put_in_the_body_frame():
+    walk = read_bvh(real_file("bandai-namco/dataset-2_walk_normal_001.bvh"))
+    hips = walk.skeleton.index("Hips")
+    world = forward_kinematics(walk, include_root_motion=True)[:, hips]
+    cols = walk.skeleton.joints[hips].channel_start + np.arange(3)
+    # the Hips' position channels are where the actor is, even 5 m from the origin
+    np.testing.assert_allclose(world, walk.values[:, cols], atol=1e-9)
+    assert np.ptp(world, axis=0).max() > 500
+    body = forward_kinematics(walk)
+    assert np.ptp(body[:, hips], axis=0).max() < 1e-9
+    head = walk.skeleton.index("Head")
+    assert np.ptp(body[:, head], axis=0).max() < 60  # the head moves with the gait, not 10 m
 
 
 def test_frames_subset_matches_full():
