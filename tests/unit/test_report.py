@@ -298,7 +298,7 @@ def test_reports_are_private_files(tmp_path):
     import os
     import stat
 
-    from pipeline.report import _write
+    from pipeline.report.html import _write
 
     old = os.umask(0o022)
     try:

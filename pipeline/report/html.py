@@ -1,0 +1,180 @@
+"""Report pages: one self-contained HTML file per session or patient, written atomically.
+
+Public API
+----------
+- :func:`render_session_report` / :func:`write_session_report` : the session page.
+- :func:`render_progress_report` / :func:`write_progress_report` : the progress page.
+
+Every figure is embedded as a base64 PNG in an ``<img>`` inside ``<figure data-figure=ID>``, so
+the page needs no other file; every text is HTML-escaped. Pages are written to a temporary name
+and renamed into place, owner and group only (they hold patient data).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import html
+import os
+from pathlib import Path
+
+import pandas as pd
+from matplotlib.figure import Figure
+
+from pipeline.report._canvas import figure_png
+from pipeline.report.data import ProgressReportData, SessionReportData
+from pipeline.report.progress import progress_figures
+from pipeline.report.session import session_figures
+
+__all__ = [
+    "render_progress_report",
+    "render_session_report",
+    "write_progress_report",
+    "write_session_report",
+]
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1100px;margin:2em auto;
+padding:0 1em;color:#222;line-height:1.4}
+h1{font-size:1.5em;margin-bottom:.2em}h2{font-size:1.15em;margin-top:1.8em;border-bottom:1px solid #ccc}
+table{border-collapse:collapse;font-size:.9em;margin:.5em 0}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top}
+th{background:#f2f2f2}td.num{text-align:right;font-variant-numeric:tabular-nums}
+figure{margin:1em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
+figcaption{font-size:.85em;color:#555;margin-top:.3em}.meta td:first-child{font-weight:600}
+"""
+
+
+def _img(fig_id: str, title: str, caption: str, fig: Figure) -> str:
+    b64 = base64.b64encode(figure_png(fig)).decode("ascii")
+    e = html.escape
+    return (
+        f'<figure data-figure="{e(fig_id)}" id="fig-{e(fig_id)}">\n'
+        f'<img alt="{e(title)}" data-figure="{e(fig_id)}" src="data:image/png;base64,{b64}">\n'
+        f"<figcaption>{e(caption)}</figcaption>\n</figure>"
+    )
+
+
+def _meta_table(rows: dict) -> str:
+    e = html.escape
+    body = "".join(f"<tr><td>{e(str(k))}</td><td>{e(str(v))}</td></tr>" for k, v in rows.items() if v is not None)
+    return f'<table class="meta">{body}</table>'
+
+
+def _feedback_html(data: SessionReportData) -> str:
+    fb = data.feedback
+    if fb is None or len(fb) == 0:
+        return '<p data-feedback="none">No corrective messages for this session.</p>'
+    e = html.escape
+    rows = []
+    for r in fb.sort_values(["frame_start", "frame_end"]).itertuples(index=False):
+        d = r._asdict()
+        a, b = int(d["frame_start"]), int(d["frame_end"])
+        rows.append(
+            "<tr>"
+            f'<td class="num">{a}–{b}</td>'
+            f'<td class="num">{a / data.fps:.2f}–{b / data.fps:.2f}</td>'
+            f"<td>{e(str(d.get('joint', '')))}</td>"
+            f'<td class="num">{float(d.get("degrees", float("nan"))):.1f}</td>'
+            f"<td>{e(str(d.get('kind', '')))}</td>"
+            f"<td>{e(str(d.get('text', '')))}</td>"
+            "</tr>"
+        )
+    head = "<tr><th>frames</th><th>time (s)</th><th>joint</th><th>degrees</th><th>kind</th><th>message</th></tr>"
+    return f'<table data-feedback="{len(rows)}">{head}{"".join(rows)}</table>'
+
+
+def _page(title: str, body: str) -> str:
+    return (
+        "<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+        f"<title>{html.escape(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n{body}\n</body>\n</html>\n"
+    )
+
+
+def render_session_report(data: SessionReportData) -> str:
+    """The session report as one self-contained HTML page (figures as base64 PNG)."""
+    unsure = int(data.unsure.sum())
+    meta = {
+        "session": data.session_id,
+        **{k: v for k, v in data.meta.items()},
+        "aligned to template": data.template_name,
+        "recognised exercise": data.recognised if data.recognised else "none",
+        "frames": f"{data.n_frames} at {data.fps:g} fps ({data.n_frames / data.fps:.1f} s)",
+        "unsure frames": f"{unsure} ({unsure / max(data.n_frames, 1):.0%}) below confidence {data.confidence_threshold:g}",
+    }
+    parts = [f"<h1>Session report: {html.escape(data.session_id)}</h1>", _meta_table(meta)]
+    figs = session_figures(data)
+    sections = [
+        ("Recognition", ["scores", "library"]),
+        ("Alignment to the template", ["difference", "posterior", "confidence"]),
+        ("How the patient differs from the template", ["deviation", "poses"]),
+    ]
+    for heading, ids in sections:
+        parts.append(f"<h2>{html.escape(heading)}</h2>")
+        for i in ids:
+            t, c, f = figs[i]
+            parts.append(_img(i, t, c, f))
+    parts.append("<h2>Feedback</h2>")
+    parts.append(_feedback_html(data))
+    parts.append(f"<p><small>Generated {_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M} UTC by vtrainer report.</small></p>")
+    return _page(f"Session report {data.session_id}", "\n".join(parts))
+
+
+def _write(text: str, path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> Path:
+    """Write atomically; reports hold patient data, so owner and group only by default."""
+    from pipeline.lake import ensure_dir
+
+    path = Path(path)
+    ensure_dir(path.parent, dir_mode)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.chmod(tmp, file_mode)
+    os.replace(tmp, path)
+    return path
+
+
+def write_session_report(data: SessionReportData, path) -> Path:
+    """Write :func:`render_session_report` to ``path`` (temp name, then renamed). Returns the path."""
+    return _write(render_session_report(data), path)
+
+
+def render_progress_report(data: ProgressReportData) -> str:
+    """One patient's progress report as a self-contained HTML page."""
+    e = html.escape
+    s = data.sessions if data.sessions is not None else pd.DataFrame()
+    parts = [f"<h1>Progress report: patient {e(data.patient_id)}</h1>"]
+    dates = s["recorded_on"].dropna() if "recorded_on" in s else pd.Series([], dtype=object)
+    parts.append(_meta_table({
+        "patient": data.patient_id,
+        "sessions": len(s),
+        "period": f"{dates.min()} to {dates.max()}" if len(dates) else "no dates",
+        "exercises": ", ".join(sorted(map(str, s["exercise"].dropna().unique()))) if "exercise" in s else "",
+    }))
+    figs = progress_figures(data)
+    for fid, (t, c, f) in figs.items():
+        parts.append(f"<h2>{e(t)}</h2>")
+        parts.append(_img(fid, t, c, f))
+    if not figs:
+        parts.append("<p>No recognised sessions to plot.</p>")
+    if len(s):
+        cols = [c for c in ("recorded_on", "session_id", "exercise", "coverage", "mean_confidence",
+                            "unsure_share", "mean_deviation_deg", "mean_session_range_deg", "n_feedback") if c in s]
+        head = "".join(f"<th>{e(c)}</th>" for c in cols)
+        body = []
+        for r in s[cols].itertuples(index=False):
+            cells = []
+            for v in r:
+                if isinstance(v, float):
+                    cells.append(f'<td class="num">{"–" if v != v else f"{v:.3g}"}</td>')
+                else:
+                    cells.append(f"<td>{e('–' if v is None or v is pd.NaT else str(v))}</td>")
+            body.append("<tr>" + "".join(cells) + "</tr>")
+        parts.append("<h2>Sessions</h2>")
+        parts.append(f"<table>{'<tr>' + head + '</tr>'}{''.join(body)}</table>")
+    return _page(f"Progress report {data.patient_id}", "\n".join(parts))
+
+
+def write_progress_report(data: ProgressReportData, path) -> Path:
+    """Write :func:`render_progress_report` to ``path``. Returns the path."""
+    return _write(render_progress_report(data), path)
