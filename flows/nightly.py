@@ -550,7 +550,7 @@ def nightly_flow(
 
 def _write_session_reports(warehouse: Path, lake, templates: Path, folder: Path, session_ids: list[str]) -> int:
     """One HTML session report per session id (flows.commands.report.session_report)."""
-    from flows.commands.report import session_report
+    from flows.reports import session_report
 
     for sid in session_ids:
         session_report(sid, warehouse=warehouse, lake=lake, templates=templates, out=folder)

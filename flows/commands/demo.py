@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     first = run_sql(wh, "SELECT min(patient_id) AS p FROM sessions")["p"].iloc[0]
     report_path = progress_path = None
     try:  # one session report and one progress report, named below
-        from flows.commands.report import progress_report, session_report
+        from flows.reports import progress_report, session_report
 
         latest = run_sql(wh, LATEST_SQL, [first])
         out = data / "reports"
