@@ -29,8 +29,9 @@ def make_night(root: Path, n_sessions: int, n_frames: int, seed: int = 7) -> int
     """Templates (five exercises) and ``n_sessions`` inbox sessions; returns total frames."""
     import numpy as np
 
+    from flows.demo_clinic import make_demo_clinic
     from pipeline.bvh_write import write_bvh
-    from pipeline.synth import EXERCISES, make_demo_clinic, make_session, rep_frames
+    from pipeline.synth import EXERCISES, make_session, rep_frames
 
     make_demo_clinic(root, n_patients=1, n_weeks=1, seed=seed)  # templates + sidecars
     shutil.rmtree(root / "inbox")

@@ -1,7 +1,7 @@
 """``vtrainer demo [--run] [--data DIR]``: a demo clinic, and (``--run``) a night over it.
 
 When ``DIR/inbox`` holds no recordings, writes the synthetic demo clinic there
-(:func:`pipeline.synth.make_demo_clinic`: five exercise templates with sidecars, patients'
+(:func:`flows.demo_clinic.make_demo_clinic`: five exercise templates with sidecars, patients'
 sessions for some weeks, one truncated file and one session sidecar). With ``--run`` it then
 runs the nightly flow and prints what was recognised, each patient's progress per week, and
 how to query the warehouse. ``make run`` is ``vtrainer demo --run``.
@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     if _has_recordings(inbox):
         print(f"demo: {inbox} already holds recordings; using them as they are")
     else:
-        from pipeline.synth import make_demo_clinic
+        from flows.demo_clinic import make_demo_clinic
 
         if inbox != data / "inbox" or templates != data / "templates":
             print(f"error: the demo clinic is written to {data}/inbox and {data}/templates; "

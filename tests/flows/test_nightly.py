@@ -123,7 +123,7 @@ def prefect_server():
 
 @pytest.fixture(scope="module")
 def clinic(tmp_path_factory):
-    from pipeline.synth import make_demo_clinic
+    from flows.demo_clinic import make_demo_clinic
 
     root = tmp_path_factory.mktemp("clinic")
     manifest = make_demo_clinic(root, n_patients=2, n_weeks=1, seed=3)

@@ -192,8 +192,8 @@ def test_warehouse_from_memory_lake_equals_local_lake(tmp_path, mem_lake):
 def test_nightly_with_file_url_lake_equals_plain_path(tmp_path):
     from prefect.testing.utilities import prefect_test_harness
 
+    from flows.demo_clinic import make_demo_clinic
     from flows.nightly import run_nightly
-    from pipeline.synth import make_demo_clinic
     from tests.flows.test_nightly import assert_same as same_warehouse
     from tests.flows.test_nightly import snapshot as wh_snapshot
 
