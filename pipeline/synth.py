@@ -38,12 +38,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from pipeline.bvh import Joint, Motion, Skeleton
 from pipeline.errors import ParameterError
+from pipeline.kinematics import kinematics
 
 __all__ = [
     "AXES",
@@ -334,77 +335,50 @@ def rep_frames(spec: ExerciseSpec | str, fps: float = 30.0) -> int:
 # --------------------------------------------------------------------------- kinematics
 
 
-def _axis_matrices(axis: str, deg: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``[n, 3, 3]`` about one axis by ``deg`` degrees."""
-    t = np.radians(deg)
-    c, s = np.cos(t), np.sin(t)
-    m = np.zeros(t.shape + (3, 3))
-    i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
-    k = 3 - i - j
-    m[..., k, k] = 1.0
-    m[..., i, i] = c
-    m[..., j, j] = c
-    m[..., i, j] = -s
-    m[..., j, i] = s
-    return m
-
-
 def _forward_kinematics(
     skeleton: Skeleton, values: np.ndarray, only: tuple[int, ...] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """World positions and rotations of every joint.
+    """World positions of the joints and End Sites for MOTION rows on ``skeleton``.
+
+    :func:`pipeline.kinematics.kinematics` with the root's motion kept, on a bare
+    :class:`~pipeline.bvh.Motion` of ``values`` (degrees, intrinsic rotations in written order).
+    Its root position channels replace the root OFFSET on their axes; on :func:`cmu_skeleton` the
+    root OFFSET is zero, so they are the root's world position.
 
     Parameters
     ----------
     skeleton : Skeleton
     values : ndarray [shape=(n_frames, n_channels)]
-        MOTION rows (degrees, intrinsic rotations in written order; root position = offset +
-        position channels).
     only : tuple of int, optional
-        Compute just these joints and their ancestors (the others are left 0).
+        Compute just these joints and their ancestors (the other positions are left 0): the
+        hierarchy is cut down to them first, so the rotations of the rest are never formed.
 
     Returns
     -------
     positions : ndarray [shape=(n_frames, n_joints, 3)]
-    rotations : ndarray [shape=(n_frames, n_joints, 3, 3)]
-        World rotation of each joint's local frame.
+    end_sites : ndarray [shape=(n_frames, n_end_sites, 3)]
+        End Sites of the computed joints, in joint order.
     """
-    n = values.shape[0]
-    pos = np.zeros((n, skeleton.n_joints, 3))
-    rot = np.zeros((n, skeleton.n_joints, 3, 3))
-    needed = None
-    if only is not None:
-        needed = set()
-        for j in only:
-            while j >= 0 and j not in needed:
-                needed.add(j)
-                j = skeleton.joints[j].parent
-    for j, joint in enumerate(skeleton.joints):
-        if needed is not None and j not in needed:
-            continue
-        local = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-        trans = np.zeros((n, 3))
-        for k, ch in enumerate(joint.channels):
-            col = values[:, joint.channel_start + k]
-            if ch.endswith("rotation"):
-                local = local @ _axis_matrices(ch[0], col)
-            else:
-                trans[:, _AX[ch[0]]] = col
-        off = np.asarray(joint.offset)
-        if joint.parent < 0:
-            pos[:, j] = off + trans
-            rot[:, j] = local
-        else:
-            p = joint.parent
-            pos[:, j] = pos[:, p] + rot[:, p] @ off + np.einsum("nij,nj->ni", rot[:, p], trans)
-            rot[:, j] = rot[:, p] @ local
-    return pos, rot
-
-
-def _end_sites(skeleton: Skeleton, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """World positions ``[n_frames, n_end_sites, 3]`` of every End Site, in joint order."""
-    out = [pos[:, j] + rot[:, j] @ np.asarray(e) for j, joint in enumerate(skeleton.joints) for e in joint.end_sites]
-    return np.stack(out, axis=1) if out else np.zeros((pos.shape[0], 0, 3))
+    if only is None:
+        k = kinematics(Motion(skeleton=skeleton, frame_time=1.0, values=values), include_root_motion=True)
+        return k.positions, k.end_sites
+    keep: set[int] = set()
+    for j in only:
+        while j >= 0 and j not in keep:
+            keep.add(j)
+            j = skeleton.joints[j].parent
+    order = sorted(keep)  # file order: every parent before its children
+    new_index = {j: i for i, j in enumerate(order)}
+    joints, cols = [], []
+    for j in order:
+        joint = skeleton.joints[j]
+        joints.append(replace(joint, parent=new_index.get(joint.parent, -1), channel_start=len(cols)))
+        cols += range(joint.channel_start, joint.channel_start + len(joint.channels))
+    sub = Motion(skeleton=Skeleton(tuple(joints)), frame_time=1.0, values=values[:, cols])
+    k = kinematics(sub, include_root_motion=True)
+    pos = np.zeros((values.shape[0], skeleton.n_joints, 3))
+    pos[:, order] = k.positions
+    return pos, k.end_sites
 
 
 # --------------------------------------------------------------------------- rendering
@@ -464,9 +438,9 @@ def _plant(skeleton: Skeleton, vals: np.ndarray, planted: tuple[str, ...]) -> No
     pcols = [root.column(c) for c in ("Xposition", "Yposition", "Zposition")]
     rest_ang = _pose_angles(skeleton, _IDLE_SPEC, np.full(1, np.nan), np.ones(1))
     rest = _values_from_angles(skeleton, rest_ang)
-    pos0, rot0 = _forward_kinematics(skeleton, rest)
+    pos0, ends0 = _forward_kinematics(skeleton, rest)
     feet = [skeleton.index(n) for n in ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase")]
-    low = min(pos0[0, feet, 1].min(), _end_sites(skeleton, pos0, rot0)[0, :, 1].min())
+    low = min(pos0[0, feet, 1].min(), ends0[0, :, 1].min())
     idx = [skeleton.index(n) for n in planted]
     target = pos0[0, idx].mean(axis=0) - np.array([0.0, low, 0.0])
     vals[:, pcols] = 0.0
