@@ -52,6 +52,10 @@ Cost
     slots) with -1 for a floor jump, plus one jump source per frame. The
     per-step kernels are serial by default (``threads=True`` to fork/join
     each step over numba threads; identical results).
+Kernels
+    The numba kernels are private, in :mod:`pipeline._hmm_kernels`; the
+    public functions here validate every input and hand them contiguous
+    arrays of the right dtype.
 """
 
 from __future__ import annotations
@@ -60,8 +64,18 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
 
+from pipeline._hmm_kernels import (
+    _MONOTONE,
+    _NO_SOURCE,
+    _UNIFORM,
+    VAR_FLOOR,
+    _band_matvec,
+    _evidence_kernel,
+    _ff_finish,
+    _ff_run,
+    _viterbi_run,
+)
 from pipeline.errors import ParameterError
 
 __all__ = [
@@ -86,71 +100,20 @@ __all__ = [
 EDGE_MODES = frozenset({"renormalize", "leak"})
 #: Evidence kinds of :class:`OnlineTracker`.
 EVIDENCE_KINDS = frozenset({"inverse", "exponential"})
-#: Floor on the state-index variance (states^2) in the confidence ``1 / var``:
-#: a delta distribution gets confidence ``1 / VAR_FLOOR = 1e6``.
-VAR_FLOOR = 1e-6
+# VAR_FLOOR (public, imported above) is defined beside the kernel that applies it, in
+# pipeline._hmm_kernels: the floor on the state-index variance (states^2) in the confidence
+# 1 / var, so a delta distribution gets confidence 1 / VAR_FLOOR = 1e6. So are the tile flags
+# _UNIFORM and _MONOTONE and _NO_SOURCE, which transition_gaussian writes and the kernels read.
 #: Dropped Gaussian mass at the default band radius, relative: exp(-62) ~ 1.2e-27.
 _TAIL_EXPONENT = 62.0
 _TILE = 512
-_UNIFORM = 1
 #: Band cells per step (n_states * width) from which the step kernels use threads.
 _PARALLEL_CELLS = 1 << 17
-_MONOTONE = 2
-_NO_SOURCE = np.iinfo(np.int32).max
-_BLOCK = 64  # exercise frames transposed at a time from [N, T] inputs
 
 _DTYPES = frozenset({np.dtype(np.float32), np.dtype(np.float64)})
 
 
 # --------------------------------------------------------------------------- evidence
-
-
-@njit(cache=True, parallel=True)
-def _evidence_kernel(D, kind, eps, tau, log, out):
-    """Column-normalised evidence of D [N, T] into out [N, T].
-
-    kind 0: 1 / max(D, eps); kind 1: exp(-(D - colmin) / tau). Column sums are
-    float64 accumulated in row order, the same for any number of columns.
-    """
-    n, m = D.shape
-    n_blocks = (m + _BLOCK - 1) // _BLOCK
-    for b in prange(n_blocks):
-        t0 = b * _BLOCK
-        t1 = min(m, t0 + _BLOCK)
-        w = t1 - t0
-        cmin = np.zeros(w)
-        if kind == 1:
-            for t in range(w):
-                cmin[t] = np.inf
-            for r in range(n):
-                for t in range(w):
-                    v = np.float64(D[r, t0 + t])
-                    if v < cmin[t]:
-                        cmin[t] = v
-        s = np.zeros(w)
-        for r in range(n):
-            for t in range(w):
-                v = np.float64(D[r, t0 + t])
-                if kind == 0:
-                    s[t] += 1.0 / max(v, eps)
-                else:
-                    s[t] += np.exp(-(v - cmin[t]) / tau)
-        for t in range(w):
-            s[t] = np.log(s[t]) if log else 1.0 / s[t]
-        for r in range(n):
-            for t in range(w):
-                v = np.float64(D[r, t0 + t])
-                if kind == 0:
-                    if log:
-                        out[r, t0 + t] = -np.log(max(v, eps)) - s[t]
-                    else:
-                        out[r, t0 + t] = (1.0 / max(v, eps)) * s[t]
-                else:
-                    x = -(v - cmin[t]) / tau
-                    if log:
-                        out[r, t0 + t] = x - s[t]
-                    else:
-                        out[r, t0 + t] = np.exp(x) * s[t]
 
 
 def _check_dtype(dtype):
@@ -524,317 +487,6 @@ def transition_dense(band):
     jj, rr = np.nonzero(valid)
     T[rr, band.src[jj, rr]] = np.exp(band.log_weight[jj, rr])
     return T
-
-
-# --------------------------------------------------------------------------- kernels
-
-
-@njit(cache=True)
-def _load_block(X, t0, buf):
-    """buf[tt, r] = X[r, t0 + tt] for tt < buf.shape[0] (within X), as float64."""
-    n = X.shape[0]
-    nb = min(buf.shape[0], X.shape[1] - t0)
-    for r in range(n):
-        for tt in range(nb):
-            buf[tt, r] = X[r, t0 + tt]
-
-
-@njit(cache=True)
-def _matvec_tile(weight, tiles, ext, out, ti):
-    r0 = tiles[ti, 0]
-    r1 = tiles[ti, 1]
-    base = tiles[ti, 2] + r0
-    nt = r1 - r0
-    uniform = (tiles[ti, 3] & _UNIFORM) != 0
-    acc = out[r0:r1]
-    acc[:] = 0.0
-    for j in range(weight.shape[0]):
-        e = ext[base + j: base + j + nt]
-        if uniform:
-            w = weight[j, r0]
-            if w != 0.0:
-                for i in range(nt):
-                    acc[i] += e[i] * w
-        else:
-            wj = weight[j, r0:r1]
-            for i in range(nt):
-                acc[i] += e[i] * wj[i]
-
-
-@njit(cache=True, parallel=True)
-def _matvec_parallel(weight, tiles, ext, out):
-    for ti in prange(tiles.shape[0]):
-        _matvec_tile(weight, tiles, ext, out, ti)
-
-
-@njit(cache=True)
-def _band_matvec(weight, ext_src, tiles, p, ext, out, parallel):
-    """out = (1 - floor) * B @ p, the band part of T @ p (floor added by the caller).
-
-    Tiles are independent; ``parallel`` spreads them over threads (worth it only
-    for large bands: every step is one fork/join).
-    """
-    for i in range(ext_src.shape[0]):
-        s = ext_src[i]
-        ext[i] = p[s] if s >= 0 else 0.0
-    if parallel:
-        _matvec_parallel(weight, tiles, ext, out)
-    else:
-        for ti in range(tiles.shape[0]):
-            _matvec_tile(weight, tiles, ext, out, ti)
-
-
-@njit(cache=True)
-def _ff_finish(pred, floor_n, e_col, p_out):
-    """p_out = normalise((pred + floor/n) * e); returns (argmax, max, confidence).
-
-    Frame 0 passes pred = ones and floor 0, so p_out = normalise(e).
-
-    A zero total (all evidence zero where the prediction lives) restarts from the
-    normalised evidence, or uniform if the evidence column is all zero.
-    """
-    n = pred.shape[0]
-    total = 0.0
-    for r in range(n):
-        v = (pred[r] + floor_n) * np.float64(e_col[r])
-        p_out[r] = v
-        total += v
-    if not (total > 0.0) or not np.isfinite(total):
-        total = 0.0
-        for r in range(n):
-            v = np.float64(e_col[r])
-            p_out[r] = v
-            total += v
-        if not (total > 0.0) or not np.isfinite(total):
-            for r in range(n):
-                p_out[r] = 1.0
-            total = float(n)
-    inv = 1.0 / total
-    best = -1.0
-    arg = 0
-    mean = 0.0
-    for r in range(n):
-        v = p_out[r] * inv
-        p_out[r] = v
-        mean += v * r
-        if v > best:
-            best = v
-            arg = r
-    var = 0.0
-    for r in range(n):
-        d = r - mean
-        var += p_out[r] * d * d
-    return arg, best, 1.0 / max(var, VAR_FLOOR)
-
-
-@njit(cache=True)
-def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
-            path, pmax, conf, post, parallel):
-    n, m = evidence.shape
-    p = np.empty(n)
-    pred = np.zeros(n)
-    ext = np.empty(ext_src.shape[0])
-    buf = np.empty((_BLOCK, n))
-    one = np.ones(n)
-    for t in range(m):
-        tt = t % _BLOCK
-        if tt == 0:
-            _load_block(evidence, t, buf)
-        if t == 0:
-            if use_prior:
-                a, b, c = _ff_finish(one, 0.0, prior, p)
-            else:
-                a, b, c = _ff_finish(one, 0.0, buf[0], p)
-        else:
-            _band_matvec(weight, ext_src, tiles, p, ext, pred, parallel)
-            a, b, c = _ff_finish(pred, floor_n, buf[tt], p)
-        path[t] = a
-        pmax[t] = b
-        conf[t] = c
-        if keep:
-            for r in range(n):
-                post[t, r] = p[r]
-
-
-# The kernels below slice views so that inner loops run from 0 over a known
-# length: LLVM then vectorises them (indexing ext[o + i] directly does not).
-
-
-@njit(cache=True)
-def _maxplus_uniform(ext, base, w, nt, best, bj):
-    """best[i] = max_j ext[base + i + j] + w[j]; bj[i] = first j reaching it (strict >)."""
-    b = best[:nt]
-    k = bj[:nt]
-    e = ext[base: base + nt]
-    w0 = w[0]
-    for i in range(nt):
-        b[i] = e[i] + w0
-        k[i] = 0
-    for j in range(1, w.shape[0]):
-        wj = w[j]
-        e = ext[base + j: base + j + nt]
-        for i in range(nt):
-            c = e[i] + wj
-            take = c > b[i]
-            b[i] = c if take else b[i]
-            k[i] = j if take else k[i]
-
-
-@njit(cache=True)
-def _maxplus_rows(ext, base, log_weight, r0, nt, best, bj):
-    """As _maxplus_uniform with per-row weights log_weight[j, r0 + i]."""
-    b = best[:nt]
-    k = bj[:nt]
-    e = ext[base: base + nt]
-    lw = log_weight[0, r0: r0 + nt]
-    for i in range(nt):
-        b[i] = e[i] + lw[i]
-        k[i] = 0
-    for j in range(1, log_weight.shape[0]):
-        e = ext[base + j: base + j + nt]
-        lw = log_weight[j, r0: r0 + nt]
-        for i in range(nt):
-            c = e[i] + lw[i]
-            take = c > b[i]
-            b[i] = c if take else b[i]
-            k[i] = j if take else k[i]
-
-
-@njit(cache=True)
-def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
-    """Max-plus over slots for a tile whose sources rise with the slot.
-
-    Slots run in ascending source order and only a strictly better candidate
-    replaces the incumbent, so ties keep the lowest source.
-    """
-    nt = r1 - r0
-    if uniform:
-        w = np.ascontiguousarray(log_weight[:, r0])
-        _maxplus_uniform(ext, off + r0, w, nt, best, bj)
-    else:
-        _maxplus_rows(ext, off + r0, log_weight, r0, nt, best, bj)
-    for i in range(nt):
-        if best[i] == -np.inf:  # every candidate was -inf: keep the first real slot
-            bj[i] = 0
-            for j in range(log_weight.shape[0]):
-                if log_weight[j, r0 + i] > -np.inf:
-                    bj[i] = j
-                    break
-
-
-@njit(cache=True)
-def _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj):
-    """Max-plus over slots with an explicit lowest-source tie-break (wrapping tiles)."""
-    width = log_weight.shape[0]
-    nt = r1 - r0
-    bsrc = np.full(nt, _NO_SOURCE, dtype=np.int32)
-    for i in range(nt):
-        best[i] = -np.inf
-        bj[i] = 0
-    for j in range(width):
-        lw = log_weight[j]
-        sj = src[j]
-        o = off + j
-        for i in range(nt):
-            r = r0 + i
-            c = ext[o + r] + lw[r]
-            s = sj[r]
-            if (c > best[i]) or (c == best[i] and s < bsrc[i]):
-                best[i] = c
-                bsrc[i] = s
-                bj[i] = j
-
-
-@njit(cache=True)
-def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
-    r0 = tiles[ti, 0]
-    r1 = tiles[ti, 1]
-    off = tiles[ti, 2]
-    flags = tiles[ti, 3]
-    nt = r1 - r0
-    best = np.empty(nt)
-    bj = np.empty(nt, dtype=np.int32)
-    if (flags & _MONOTONE) != 0:
-        _vit_tile_fast(log_weight, ext, r0, r1, off, (flags & _UNIFORM) != 0, best, bj)
-    else:
-        _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj)
-    ob = out[r0:r1]
-    lc = le_col[r0:r1]
-    bpr = bp_row[r0:r1]
-    for i in range(nt):  # the floor candidate, shared by every target
-        b = best[i]
-        take = fv > b
-        ob[i] = (fv if take else b) + np.float64(lc[i])
-        bpr[i] = -1 if take else bj[i]
-    if fv > -np.inf:  # exact ties with it: lowest source wins
-        for i in range(nt):
-            if best[i] == fv and garg < src[bj[i], r0 + i]:
-                bpr[i] = -1
-
-
-@njit(cache=True, parallel=True)
-def _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row):
-    for ti in prange(tiles.shape[0]):
-        _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
-
-
-@njit(cache=True)
-def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col,
-                  out, bp_row, parallel):
-    """One max-plus step into out and bp_row. Returns the floor-jump source.
-
-    The jump source is the lowest argmax of delta; bp_row holds the winning
-    slot, or -1 where the floor candidate wins (ties: lowest source).
-    """
-    n = delta.shape[0]
-    gmax = -np.inf
-    garg = 0
-    for s in range(n):
-        if delta[s] > gmax:
-            gmax = delta[s]
-            garg = s
-    for i in range(ext_src.shape[0]):
-        s = ext_src[i]
-        ext[i] = delta[s] if s >= 0 else 0.0
-    fv = gmax + log_floor
-    if parallel:
-        _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row)
-    else:
-        for ti in range(tiles.shape[0]):
-            _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
-    return garg
-
-
-@njit(cache=True)
-def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
-                 log_floor, bp, jump, path, parallel):
-    n, m = log_evidence.shape
-    delta = np.empty(n)
-    new = np.empty(n)
-    ext = np.empty(ext_src.shape[0])
-    buf = np.empty((_BLOCK, n))
-    for t in range(m):
-        tt = t % _BLOCK
-        if tt == 0:
-            _load_block(log_evidence, t, buf)
-        if t == 0:
-            for r in range(n):
-                delta[r] = log_prior[r] if use_prior else buf[0, r]
-        else:
-            jump[t] = _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor,
-                                    buf[tt], new, bp[t], parallel)
-            delta, new = new, delta
-    best = -np.inf
-    arg = 0
-    for r in range(n):
-        if delta[r] > best:
-            best = delta[r]
-            arg = r
-    path[m - 1] = arg
-    for t in range(m - 1, 0, -1):
-        j = bp[t, path[t]]
-        path[t - 1] = jump[t] if j < 0 else src[j, path[t]]
-    return best
 
 
 # --------------------------------------------------------------------------- filter

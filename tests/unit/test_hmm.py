@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.special import logsumexp
 
-from pipeline import hmm
+from pipeline import _hmm_kernels, hmm
 from pipeline.distance import difference_euler
 from pipeline.errors import ParameterError
 from pipeline.hmm import (
@@ -398,25 +398,25 @@ def test_band_matvec_equals_dense_product(rng):
         for parallel in (False, True):
             out = np.empty(45)
             ext = np.empty(band.ext_src.shape[0])
-            hmm._band_matvec(band.weight, band.ext_src, band.tiles, p, ext, out, parallel)
+            _hmm_kernels._band_matvec(band.weight, band.ext_src, band.tiles, p, ext, out, parallel)
             np.testing.assert_allclose(out + band.floor / 45, T @ p, rtol=1e-12, atol=1e-15)
 
 
 def test_band_tiles_flags():
     band = transition_gaussian(3000)
     flags = band.tiles[:, 3]
-    assert np.all(flags & hmm._MONOTONE)
-    assert np.any(flags & hmm._UNIFORM)
+    assert np.all(flags & _hmm_kernels._MONOTONE)
+    assert np.any(flags & _hmm_kernels._UNIFORM)
     assert band.tiles[0, 0] == 0 and band.tiles[-1, 1] == 3000
     cyc = transition_gaussian(10, cyclic=True)  # shorter than the band: wraps everywhere
-    assert not np.any(cyc.tiles[:, 3] & hmm._MONOTONE)
+    assert not np.any(cyc.tiles[:, 3] & _hmm_kernels._MONOTONE)
 
 
 def test_evidence_kernel_matches_numpy_twin(rng):
     D = rng.uniform(0, 10, size=(17, 130))
     for kind, log in itertools.product((0, 1), (False, True)):
         out = np.empty_like(D)
-        hmm._evidence_kernel(D, kind, 1e-6, 2.0, log, out)
+        _hmm_kernels._evidence_kernel(D, kind, 1e-6, 2.0, log, out)
         x = 1 / np.maximum(D, 1e-6) if kind == 0 else np.exp(-(D - D.min(axis=0)) / 2.0)
         ref = x / x.sum(axis=0)
         np.testing.assert_allclose(out, np.log(ref) if log else ref, rtol=1e-10, atol=1e-12)
