@@ -9,9 +9,11 @@ Public API
 - :func:`make_template` : the therapist's template recording of an exercise.
 - :func:`make_session` : a patient's session (several repetitions, speed and range-of-motion
   variation, idle, pause, glitch, Euler flips, noise, root drift) and its :class:`SessionTruth`.
-- :func:`make_demo_clinic` : a small clinic on disk (templates, sidecars, inbox of sessions) and
-  its manifest.
 - :func:`rep_frames` : frames in one repetition of a template.
+
+Generators only: they return :class:`~pipeline.bvh.Motion` and arrays and write no file
+(:func:`pipeline.bvh_write.write_bvh` writes a motion; :mod:`flows.demo_clinic` writes the demo
+clinic from these).
 
 Conventions
 -----------
@@ -34,18 +36,15 @@ Conventions
 
 from __future__ import annotations
 
-import datetime as _dt
-import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from pipeline.bvh import Joint, Motion, Skeleton
-from pipeline.bvh_write import _write_atomic, format_bvh, write_bvh
 from pipeline.errors import ParameterError
+from pipeline.kinematics import kinematics
 
 __all__ = [
     "AXES",
@@ -60,7 +59,6 @@ __all__ = [
     "rep_frames",
     "make_template",
     "make_session",
-    "make_demo_clinic",
 ]
 
 AXES = frozenset({"X", "Y", "Z"})
@@ -337,77 +335,50 @@ def rep_frames(spec: ExerciseSpec | str, fps: float = 30.0) -> int:
 # --------------------------------------------------------------------------- kinematics
 
 
-def _axis_matrices(axis: str, deg: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``[n, 3, 3]`` about one axis by ``deg`` degrees."""
-    t = np.radians(deg)
-    c, s = np.cos(t), np.sin(t)
-    m = np.zeros(t.shape + (3, 3))
-    i, j = {"X": (1, 2), "Y": (2, 0), "Z": (0, 1)}[axis]
-    k = 3 - i - j
-    m[..., k, k] = 1.0
-    m[..., i, i] = c
-    m[..., j, j] = c
-    m[..., i, j] = -s
-    m[..., j, i] = s
-    return m
-
-
 def _forward_kinematics(
     skeleton: Skeleton, values: np.ndarray, only: tuple[int, ...] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """World positions and rotations of every joint.
+    """World positions of the joints and End Sites for MOTION rows on ``skeleton``.
+
+    :func:`pipeline.kinematics.kinematics` with the root's motion kept, on a bare
+    :class:`~pipeline.bvh.Motion` of ``values`` (degrees, intrinsic rotations in written order).
+    Its root position channels replace the root OFFSET on their axes; on :func:`cmu_skeleton` the
+    root OFFSET is zero, so they are the root's world position.
 
     Parameters
     ----------
     skeleton : Skeleton
     values : ndarray [shape=(n_frames, n_channels)]
-        MOTION rows (degrees, intrinsic rotations in written order; root position = offset +
-        position channels).
     only : tuple of int, optional
-        Compute just these joints and their ancestors (the others are left 0).
+        Compute just these joints and their ancestors (the other positions are left 0): the
+        hierarchy is cut down to them first, so the rotations of the rest are never formed.
 
     Returns
     -------
     positions : ndarray [shape=(n_frames, n_joints, 3)]
-    rotations : ndarray [shape=(n_frames, n_joints, 3, 3)]
-        World rotation of each joint's local frame.
+    end_sites : ndarray [shape=(n_frames, n_end_sites, 3)]
+        End Sites of the computed joints, in joint order.
     """
-    n = values.shape[0]
-    pos = np.zeros((n, skeleton.n_joints, 3))
-    rot = np.zeros((n, skeleton.n_joints, 3, 3))
-    needed = None
-    if only is not None:
-        needed = set()
-        for j in only:
-            while j >= 0 and j not in needed:
-                needed.add(j)
-                j = skeleton.joints[j].parent
-    for j, joint in enumerate(skeleton.joints):
-        if needed is not None and j not in needed:
-            continue
-        local = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-        trans = np.zeros((n, 3))
-        for k, ch in enumerate(joint.channels):
-            col = values[:, joint.channel_start + k]
-            if ch.endswith("rotation"):
-                local = local @ _axis_matrices(ch[0], col)
-            else:
-                trans[:, _AX[ch[0]]] = col
-        off = np.asarray(joint.offset)
-        if joint.parent < 0:
-            pos[:, j] = off + trans
-            rot[:, j] = local
-        else:
-            p = joint.parent
-            pos[:, j] = pos[:, p] + rot[:, p] @ off + np.einsum("nij,nj->ni", rot[:, p], trans)
-            rot[:, j] = rot[:, p] @ local
-    return pos, rot
-
-
-def _end_sites(skeleton: Skeleton, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """World positions ``[n_frames, n_end_sites, 3]`` of every End Site, in joint order."""
-    out = [pos[:, j] + rot[:, j] @ np.asarray(e) for j, joint in enumerate(skeleton.joints) for e in joint.end_sites]
-    return np.stack(out, axis=1) if out else np.zeros((pos.shape[0], 0, 3))
+    if only is None:
+        k = kinematics(Motion(skeleton=skeleton, frame_time=1.0, values=values), include_root_motion=True)
+        return k.positions, k.end_sites
+    keep: set[int] = set()
+    for j in only:
+        while j >= 0 and j not in keep:
+            keep.add(j)
+            j = skeleton.joints[j].parent
+    order = sorted(keep)  # file order: every parent before its children
+    new_index = {j: i for i, j in enumerate(order)}
+    joints, cols = [], []
+    for j in order:
+        joint = skeleton.joints[j]
+        joints.append(replace(joint, parent=new_index.get(joint.parent, -1), channel_start=len(cols)))
+        cols += range(joint.channel_start, joint.channel_start + len(joint.channels))
+    sub = Motion(skeleton=Skeleton(tuple(joints)), frame_time=1.0, values=values[:, cols])
+    k = kinematics(sub, include_root_motion=True)
+    pos = np.zeros((values.shape[0], skeleton.n_joints, 3))
+    pos[:, order] = k.positions
+    return pos, k.end_sites
 
 
 # --------------------------------------------------------------------------- rendering
@@ -467,9 +438,9 @@ def _plant(skeleton: Skeleton, vals: np.ndarray, planted: tuple[str, ...]) -> No
     pcols = [root.column(c) for c in ("Xposition", "Yposition", "Zposition")]
     rest_ang = _pose_angles(skeleton, _IDLE_SPEC, np.full(1, np.nan), np.ones(1))
     rest = _values_from_angles(skeleton, rest_ang)
-    pos0, rot0 = _forward_kinematics(skeleton, rest)
+    pos0, ends0 = _forward_kinematics(skeleton, rest)
     feet = [skeleton.index(n) for n in ("LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase")]
-    low = min(pos0[0, feet, 1].min(), _end_sites(skeleton, pos0, rot0)[0, :, 1].min())
+    low = min(pos0[0, feet, 1].min(), ends0[0, :, 1].min())
     idx = [skeleton.index(n) for n in planted]
     target = pos0[0, idx].mean(axis=0) - np.array([0.0, low, 0.0])
     vals[:, pcols] = 0.0
@@ -859,190 +830,3 @@ def make_session(
         euler_flip=bool(euler_flip), template_fps=template_fps, template_idle_s=template_idle_s,
         seed=seed,
     )  # fmt: skip
-
-
-# --------------------------------------------------------------------------- demo clinic
-
-_DEMO_START = _dt.date(2025, 3, 3)  # a Monday
-_DEMO_PLANS = (
-    # (first exercise, second exercise or None, starting rom_scale)
-    ("elbow_flexion", None, 0.55),
-    ("squat", "hip_abduction", 0.58),
-    ("shoulder_abduction", None, 0.52),
-    ("trunk_side_bend", "squat", 0.6),
-    ("hip_abduction", None, 0.56),
-)
-_TEMPLATE_PRECISION = 6
-_SESSION_PRECISION = 4
-
-
-def _toml_sidecar(spec: ExerciseSpec) -> str:
-    lines = [
-        "# Template sidecar written by pipeline.synth.make_demo_clinic",
-        f"description = {json.dumps(spec.description)}",
-        "key_joints = [" + ", ".join(json.dumps(j) for j in spec.key_joints) + "]",
-        "cyclic = false",
-        "state_velocity = 1.0",
-    ]
-    if spec.weights:
-        lines.append("")
-        lines.append("[weights]")
-        lines += [f"{name} = {float(w)!r}" for name, w in spec.weights]
-    return "\n".join(lines) + "\n"
-
-
-def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6, seed: int = 0) -> dict:
-    """Write a small demo clinic: templates with sidecars and an inbox of patient sessions.
-
-    Layout (under ``root``)::
-
-        templates/<exercise>.bvh       one per exercise in EXERCISES (30 fps, 1 s idle, 1 rep)
-        templates/<exercise>.toml      description, key_joints, cyclic, state_velocity, [weights]
-        inbox/<patient_id>/<YYYY-MM-DD>.bvh   2 to 3 sessions a week per patient
-        inbox/p001/<first date>.json   one optional session sidecar {prescribed_exercise, notes}
-        demo_manifest.json             the returned manifest
-
-    Sessions: each patient has a prescribed exercise and sometimes a second (alternating
-    sessions); 4 to 6 repetitions, 2 to 5 s idle start, speed 0.8 to 1.15, range of motion
-    improving from about 0.55 to 0.95 over the weeks; about one session in eight has a glitch,
-    a few have a mid-session pause or Euler flips; exactly one session is at 60 fps, one is an
-    action with no template (``"neck_rotation"``: arm circles sweep through every shoulder-abduction pose, so they are not a clean "no match"), and exactly one file is truncated (its
-    ``Frames:`` count exceeds its rows, so ``read_bvh`` raises ``BvhError``).
-
-    Parameters
-    ----------
-    root : path
-        Folder to write into (created; existing demo files are overwritten).
-    n_patients, n_weeks : int
-        At least 1 each.
-    seed : int
-
-    Returns
-    -------
-    manifest : dict
-        ``{"root", "seed", "n_patients", "n_weeks", "templates": {exercise: {...}},
-        "patients": {pid: {"exercises": [...]}}, "sessions": [{...}], "bad_files": [path]}``; paths
-        are relative to ``root`` (POSIX). Each session entry holds ``path``, ``patient_id``,
-        ``date``, ``exercise``, ``in_library``, ``rom_scale``, ``fps``, ``n_frames``, ``n_reps``,
-        ``rep_bounds``, ``speed``, ``glitch_frames``, ``euler_flip``, ``pause_frames``,
-        ``idle_start_frames``, ``bad``, ``error`` (the expected problem or null), ``sidecar``.
-    """
-    for name, v in (("n_patients", n_patients), ("n_weeks", n_weeks)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (1 <= v <= 999):
-            raise ParameterError(f"{name}={v!r}, must be an integer in [1, 999]")
-    root = Path(root)
-    (root / "templates").mkdir(parents=True, exist_ok=True)
-    (root / "inbox").mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-
-    manifest: dict = {
-        "root": str(root.resolve()),
-        "seed": int(seed),
-        "n_patients": int(n_patients),
-        "n_weeks": int(n_weeks),
-        "templates": {},
-        "patients": {},
-        "sessions": [],
-        "bad_files": [],
-    }
-    for k, (name, spec) in enumerate(EXERCISES.items()):
-        motion = make_template(spec, fps=30.0, n_reps=1, idle_s=1.0, seed=int(seed) * 1000 + k)
-        rel = f"templates/{name}.bvh"
-        write_bvh(motion, root / rel, precision=_TEMPLATE_PRECISION)
-        _write_atomic(root / f"templates/{name}.toml", _toml_sidecar(spec).encode())
-        manifest["templates"][name] = {
-            "bvh": rel,
-            "toml": f"templates/{name}.toml",
-            "fps": 30.0,
-            "n_frames": motion.n_frames,
-            "idle_frames": 30,
-            "rep_frames": rep_frames(spec, 30.0),
-            "key_joints": list(spec.key_joints),
-        }
-
-    # The schedule: (patient, date, exercise, week).
-    plan = []
-    for p in range(n_patients):
-        pid = f"p{p + 1:03d}"
-        first, second, rom0 = _DEMO_PLANS[p % len(_DEMO_PLANS)]
-        exercises = [first] if second is None else [first, second]
-        manifest["patients"][pid] = {"exercises": exercises}
-        pdir = root / "inbox" / pid
-        pdir.mkdir(parents=True, exist_ok=True)
-        k = 0
-        for w in range(n_weeks):
-            n_sess = int(rng.integers(2, 4))
-            days = sorted(rng.choice(6, size=n_sess, replace=False).tolist())
-            for d in days:
-                date = _DEMO_START + _dt.timedelta(days=7 * w + d)
-                progress = w / max(1, n_weeks - 1)
-                rom = float(np.clip(rom0 + (0.95 - rom0) * progress + rng.normal(0, 0.02), 0.3, 1.0))
-                plan.append(dict(pid=pid, date=date.isoformat(), exercise=exercises[k % len(exercises)], week=w, rom=rom))
-                k += 1
-
-    n = len(plan)
-    special: dict[int, str] = {}
-    for want, kind in ((1, "fps60"), (n // 2, "unknown"), (n - 2, "bad")):
-        i = min(max(want, 0), n - 1)
-        while i in special and len(special) < n:
-            i = (i + 1) % n
-        if i not in special:
-            special[i] = kind
-    sidecar_at = 0
-
-    for i, item in enumerate(plan):
-        kind = special.get(i)
-        sseed = int(rng.integers(0, 2**31 - 1))
-        exercise = "neck_rotation" if kind == "unknown" else item["exercise"]
-        fps = 60.0 if kind == "fps60" else 30.0
-        n_reps = int(rng.integers(4, 7))
-        idle0 = float(rng.uniform(2.0, 5.0))
-        glitch = None
-        if kind is None and (rng.random() < 0.12 or i == 3):
-            glitch = (float(idle0 + rng.uniform(1.0, 6.0)), float(rng.uniform(0.2, 0.6)))
-        euler_flip = kind is None and (rng.random() < 0.06 or i == 5)
-        pause = float(rng.uniform(2.0, 5.0)) if rng.random() < 0.25 else 0.0
-        speed = float(rng.uniform(0.8, 1.15))
-        motion, truth = make_session(
-            exercise, fps=fps, n_reps=n_reps, speed=speed, rom_scale=item["rom"],
-            idle_start_s=idle0, idle_end_s=float(rng.uniform(2.0, 4.0)), pause_s=pause,
-            glitch=glitch, euler_flip=euler_flip, seed=sseed,
-        )  # fmt: skip
-        rel = f"inbox/{item['pid']}/{item['date']}.bvh"
-        entry = {
-            "path": rel,
-            "patient_id": item["pid"],
-            "date": item["date"],
-            "week": item["week"],
-            "prescribed": manifest["patients"][item["pid"]]["exercises"],
-            "in_library": exercise in EXERCISES,
-            "speed": round(speed, 4),
-            "seed": sseed,
-            **truth.summary(),
-            "bad": False,
-            "error": None,
-            "sidecar": None,
-        }
-        if kind == "bad":
-            text = format_bvh(motion, precision=_SESSION_PRECISION)
-            rows = text.split("\n")
-            keep = len(rows) - 1 - max(1, motion.n_frames // 3)
-            data = "\n".join(rows[:keep]) + "\n"
-            _write_atomic(root / rel, data.encode("latin-1"))
-            n_rows = motion.n_frames - (len(rows) - 1 - keep)
-            entry.update(bad=True, error=f"truncated: Frames: {motion.n_frames} declared, {n_rows} rows written")
-            manifest["bad_files"].append(rel)
-        else:
-            write_bvh(motion, root / rel, precision=_SESSION_PRECISION)
-        if i == sidecar_at and kind is None:
-            side = f"inbox/{item['pid']}/{item['date']}.json"
-            body = {
-                "prescribed_exercise": exercise,
-                "notes": "First session after discharge; patient reports stiffness in the morning.",
-            }
-            _write_atomic(root / side, (json.dumps(body, indent=2) + "\n").encode())
-            entry["sidecar"] = side
-        manifest["sessions"].append(entry)
-
-    _write_atomic(root / "demo_manifest.json", (json.dumps(manifest, indent=2) + "\n").encode())
-    return manifest
