@@ -5,10 +5,15 @@ Public API
 - :func:`nightly_flow` : the Prefect flow (``vtrainer nightly`` and ``vtrainer serve`` run it).
 - :func:`run_nightly` : run the flow from plain Python: makes sure a Prefect API exists
   (a temporary local one when ``PREFECT_API_URL`` is unset) that the Dask workers share.
-- :func:`prefect_api` : that context manager on its own.
+- :func:`prefect_api` : that context manager on its own (from :mod:`flows.runtime`).
 - :class:`NightlySummary` : what one night did (printed at the end, returned by the flow).
 - Tasks :func:`ingest_files`, :func:`analyse_one`, :func:`load_warehouse`: each a few
   lines around :mod:`pipeline.lake`, :mod:`pipeline.analysis` and :mod:`warehouse.loader`.
+- Steps of the flow, plain functions testable without Prefect: :func:`hash_inbox`,
+  :func:`plan_ingest` (-> :class:`IngestPlan`), :func:`ingest_chunks`, :func:`tally_ingest`,
+  :func:`plan_analysis`, :func:`tally_analysis`, :func:`plan_load`. What the lake and the
+  warehouse hold comes from :mod:`flows.state`; the Prefect API and the Dask task runner
+  from :mod:`flows.runtime`.
 
 Steps
 -----
@@ -40,7 +45,6 @@ workers on other machines; see docs/operations.md).
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import sys
@@ -48,28 +52,37 @@ import threading
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
-# Quiet defaults, set before prefect and distributed are imported (env wins when set).
-os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
-os.environ.setdefault("DASK_DISTRIBUTED__WORKER__DAEMON", "false")
+from flows.runtime import prefect_api, quiet_defaults, task_runner
+
+quiet_defaults()  # before prefect and distributed are imported (the environment wins when set)
 
 from prefect import flow, task  # noqa: E402
 from prefect.cache_policies import NO_CACHE  # noqa: E402
 from prefect.futures import as_completed  # noqa: E402
 
 from flows.inbox import InboxFile, discover, file_sha256  # noqa: E402
+from flows.state import known_error, results_in_lake, warehouse_state  # noqa: E402
 
 __all__ = [
     "MODELS",
+    "IngestPlan",
     "NightlySummary",
     "analyse_one",
+    "hash_inbox",
+    "ingest_chunks",
     "ingest_files",
     "load_warehouse",
     "nightly_flow",
+    "plan_analysis",
+    "plan_ingest",
+    "plan_load",
     "prefect_api",
     "run_nightly",
+    "tally_analysis",
+    "tally_ingest",
 ]
 
 #: analysis models ``--paper`` picks between
@@ -244,103 +257,237 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], library_ve
     return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors}
 
 
-# -------------------------------------------------------------------- lake and warehouse state
+# ------------------------------------------------------------------------------ steps
+#
+# The flow is these steps in order. The plan_* and tally_* steps are pure functions of their
+# arguments (the lake's and warehouse's answers come in as values or lookups), so they are
+# unit-tested without Prefect; the _run_* steps are the few lines that submit tasks to Dask.
 
 
-def _known_error(lake, source_path: str, sha256: str | None) -> str | None:
-    """The recorded error text when ``errors/`` already holds this failure (same path, same
-    bytes), else None. ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
-    import hashlib
+@dataclass
+class IngestPlan:
+    """What the night does with the inbox before anything is parsed (see :func:`plan_ingest`).
 
-    from pipeline.storage import LakeFS
+    Attributes
+    ----------
+    to_ingest : list of dict
+        ``{"path": str, "meta": dict}`` per file to parse tonight (:func:`ingest_files` items).
+    new_errors : list of (str, str)
+        ``(source_path, error)`` of files that do not fit the inbox layout and whose error
+        ``errors/`` does not hold yet: recorded by :func:`record_errors`.
+    already_known : int
+        files whose bytes the lake holds already, or that repeat a file seen earlier tonight.
+    failed : int
+        files refused tonight: layout problems, and failures recorded before with the same
+        bytes at the same path.
+    problems : list of str
+        one line per refused file, in inbox order.
+    """
 
-    lake = LakeFS.of(lake)
-    key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
-    p = lake.path("errors", f"{key}.parquet")
-    if not lake.is_file(p):
-        return None
+    to_ingest: list[dict] = field(default_factory=list)
+    new_errors: list[tuple[str, str]] = field(default_factory=list)
+    already_known: int = 0
+    failed: int = 0
+    problems: list[str] = field(default_factory=list)
+
+
+def hash_inbox(found: list[InboxFile]) -> dict[str, str | None]:
+    """``{path: sha256}`` of every file that fits the inbox layout (the session id is the
+    hash's first 16 digits); None for a file that cannot be read (its ingest records why)."""
+    hashes: dict[str, str | None] = {}
+    for f in found:
+        if f.ok:
+            try:
+                hashes[str(f.path)] = file_sha256(f.path)
+            except OSError:
+                hashes[str(f.path)] = None
+    return hashes
+
+
+def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lake, known_error) -> IngestPlan:
+    """Which inbox files to ingest tonight; nothing is read or written here.
+
+    Parameters
+    ----------
+    found : list of InboxFile
+        :func:`flows.inbox.discover`'s answer, sorted by path.
+    hashes : dict
+        :func:`hash_inbox`'s answer.
+    in_lake : callable
+        ``in_lake(session_id) -> bool``: whether the lake holds that session.
+    known_error : callable
+        ``known_error(source_path, sha256 or None) -> str or None``: the error ``errors/``
+        records for that path and those bytes (:func:`flows.state.known_error`).
+
+    Returns
+    -------
+    IngestPlan
+        A file that does not fit the layout is failed (its error recorded unless it is known
+        already); an unreadable file is ingested (``ingest_file`` records the error); bytes the
+        lake holds, or seen earlier tonight, are already known (first path in sorted order
+        wins); a failure recorded with the same bytes at the same path is failed again without
+        parsing; the rest is ingested.
+    """
+    plan = IngestPlan()
+    seen: set[str] = set()
+    for f in found:
+        src = str(f.path)
+        if not f.ok:
+            plan.failed += 1
+            plan.problems.append(f.error)
+            if known_error(src, None) != f.error:
+                plan.new_errors.append((src, f.error))
+            continue
+        sha = hashes.get(src)
+        if sha is None:
+            plan.to_ingest.append({"path": src, "meta": f.meta})
+            continue
+        if sha in seen or in_lake(sha[:16]):
+            plan.already_known += 1
+            seen.add(sha)
+            continue
+        seen.add(sha)
+        known = known_error(src, sha)
+        if known is not None:
+            plan.failed += 1
+            plan.problems.append(f"{known} (known)")
+            continue
+        plan.to_ingest.append({"path": src, "meta": f.meta})
+    return plan
+
+
+def record_errors(lake, errors: list[tuple[str, str]], *, file_mode: int, dir_mode: int) -> None:
+    """Write one ``errors/`` row per ``(source_path, error)`` (:func:`pipeline.lake.write_error`)."""
+    from pipeline.lake import write_error
+
+    for src, error in errors:
+        write_error(lake, src, error, file_mode=file_mode, dir_mode=dir_mode)
+
+
+def tally_plan(summary: NightlySummary, plan: IngestPlan) -> None:
+    """Count an :class:`IngestPlan` into the summary (its new errors are recorded tonight)."""
+    summary.failed += plan.failed
+    summary.failed_new += len(plan.new_errors)
+    summary.already_known += plan.already_known
+    summary.problems.extend(plan.problems)
+
+
+def ingest_chunks(items: list[dict], n_workers: int) -> list[list[dict]]:
+    """``items`` split into consecutive chunks, about four per worker: one ingest task each."""
+    if not items:
+        return []
+    n_chunks = min(len(items), max(1, n_workers) * 4)
+    size = math.ceil(len(items) / n_chunks)
+    return [items[i : i + size] for i in range(0, len(items), size)]
+
+
+def tally_ingest(summary: NightlySummary, results: list[dict], tasks: Counter) -> None:
+    """Count one :func:`ingest_files` task's results into the summary and the task seconds."""
+    for r in results:
+        tasks["ingest"] += r["seconds"]
+        if r["status"] == "ok":
+            if r["new"]:
+                summary.ingested_new += 1
+            else:
+                summary.already_known += 1
+        else:
+            summary.failed += 1
+            summary.failed_new += 1
+            summary.problems.append(r["error"])
+
+
+def _run_ingest(runner, plan: IngestPlan, params: dict, summary: NightlySummary, tasks: Counter) -> None:
+    """Ingest ``plan.to_ingest`` in parallel, a few files per task."""
+    futures = [
+        runner.submit(ingest_files, {"items": chunk, **params})
+        for chunk in ingest_chunks(plan.to_ingest, summary.n_workers)
+    ]
+    for fut in as_completed(futures):
+        tally_ingest(summary, fut.result(), tasks)
+
+
+def open_library(templates: str, summary: NightlySummary):
+    """The template library, loaded once in the flow process; None (and the reason in the
+    summary) when it cannot be loaded."""
+    from pipeline.library import load_library
+
     try:
-        rows = lake.read_table(p, columns=["source_path", "sha256", "error"]).to_pylist()
-    except Exception:
+        library = load_library(templates)
+    except Exception as exc:
+        summary.library_error = f"{type(exc).__name__}: {exc}"
+        summary.problems.append(f"template library not loaded, nothing analysed: {exc}")
         return None
-    for r in rows:
-        if r["source_path"] == source_path and r["sha256"] == sha256:
-            return r["error"]
-    return None
+    summary.library_version = library.version
+    return library
 
 
-def _results_in_lake(lake, library_version: str) -> dict[str, str]:
-    """``{session_id: model}`` of the complete analyses the lake holds for ``library_version``
-    (the stored version: ``recognitions`` is written last, so its file marks a whole analysis).
-    ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
-    import duckdb
+def plan_analysis(sessions: list[str], done: dict[str, str], model: str) -> list[str]:
+    """The sessions to analyse: those without complete results of ``model`` for this stored
+    version in the lake (``done``: :func:`flows.state.results_in_lake`)."""
+    return [s for s in sessions if done.get(s) != model]
 
-    from pipeline.storage import LakeFS
 
-    lake = LakeFS.of(lake)
-    folder = lake.path("results", "recognitions", library_version)
-    if lake.local:
-        if not folder.is_dir() or not any(folder.glob("*.parquet")):
-            return {}
-        files: object = str(folder / "*.parquet")
+def tally_analysis(summary: NightlySummary, result: dict, done: dict[str, str], model: str, tasks: Counter) -> None:
+    """Count one :func:`analyse_one` result into the summary, the task seconds and ``done``."""
+    for name, sec in result["seconds"].items():
+        tasks[name] += sec
+    if result["error"]:
+        summary.analysis_failed += 1
+        summary.problems.append(f"session {result['session_id']}: analysis failed: {result['error']}")
     else:
-        files = [str(p) for p in lake.glob(folder, "*.parquet")]
-        if not files:
-            return {}
-    con = duckdb.connect()
-    try:
-        lake.register(con)
-        rows = con.execute(
-            "SELECT session_id, model FROM read_parquet($glob, union_by_name = true)",
-            {"glob": files},
-        ).fetchall()
-    finally:
-        con.close()
-    return {sid: model for sid, model in rows}
-
-
-def _warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]] | None:
-    """``{session_id: (library_version, model)}`` in the warehouse; None when it is absent."""
-    if not warehouse.is_file():
-        return None
-    from warehouse.query import connect_readonly
-
-    try:
-        con = connect_readonly(warehouse)
-    except Exception:
-        return None  # busy or unreadable: load everything (the loader is idempotent)
-    try:
-        rows = con.execute(
-            "SELECT s.session_id, r.library_version, r.model "
-            "FROM sessions AS s LEFT JOIN recognitions AS r USING (session_id)"
-        ).fetchall()
-    except Exception:
-        return None
-    finally:
-        con.close()
-    return {sid: (v, m) for sid, v, m in rows}
-
-
-# ------------------------------------------------------------------------------- the flow
-
-
-def _task_runner(workers: int, dask_address: str | None):
-    from prefect_dask import DaskTaskRunner
-
-    if dask_address:
-        return DaskTaskRunner(address=dask_address)
-    return DaskTaskRunner(
-        cluster_kwargs={
-            "n_workers": int(workers),
-            "threads_per_worker": 1,
-            "processes": True,
-            "dashboard_address": ":0",  # a free port: never collides with another cluster
-        }
-    )
+        summary.analysed += 1
+        done[result["session_id"]] = model
+        summary.analysed_sessions.append({"session_id": result["session_id"], "exercise": result["exercise"]})
 
 
 def _progress_every(n: int) -> int:
     return max(1, min(50, math.ceil(n / 10)))
+
+
+def _run_analysis(runner, todo: list[str], params: dict, summary: NightlySummary, done: dict[str, str],
+                  model: str, tasks: Counter, t0: float) -> None:  # fmt: skip
+    """Analyse ``todo`` in parallel, one task per session, with a progress line now and then
+    (rates counted from ``t0``, the stage's start)."""
+    futures = [runner.submit(analyse_one, {"session_id": s, **params}) for s in todo]
+    every = _progress_every(len(futures))
+    for k, fut in enumerate(as_completed(futures), start=1):
+        tally_analysis(summary, fut.result(), done, model, tasks)
+        if k % every == 0 or k == len(futures):
+            el = time.perf_counter() - t0
+            rate = k / el * 60 if el > 0 else float("nan")
+            eta = (len(futures) - k) / (k / el) if k and el > 0 else 0.0
+            _say(f"nightly: analysed {k}/{len(futures)} ({rate:.1f} sessions/min, "
+                 f"about {eta:.0f} s left)")  # fmt: skip
+
+
+def plan_load(sessions: list[str], state: dict | None, done: dict[str, str], version: str | None) -> list[str]:
+    """The sessions whose warehouse rows differ from the lake: every session when the warehouse
+    cannot be asked (``state`` None), else new sessions and those whose analysis in ``done``
+    (``{session_id: model}`` at ``version``, tonight's included) the warehouse does not hold."""
+    if state is None:
+        return list(sessions)
+    return [s for s in sessions if s not in state or (s in done and state[s] != (version, done[s]))]
+
+
+def tally_recognised(summary: NightlySummary) -> None:
+    """The recognitions of tonight's analyses, by exercise."""
+    rec = Counter(a["exercise"] for a in summary.analysed_sessions if a["exercise"])
+    summary.recognised = dict(sorted(rec.items()))
+    summary.not_recognised = sum(1 for a in summary.analysed_sessions if not a["exercise"])
+
+
+def write_night_reports(warehouse: Path, lake, templates: Path, folder: Path, summary: NightlySummary) -> None:
+    """Progress reports of every patient and session reports of tonight's analyses; a failure
+    becomes a problem line of the summary."""
+    try:
+        n = _write_reports(warehouse, folder)
+        m = _write_session_reports(warehouse, lake, templates, folder, [a["session_id"] for a in summary.analysed_sessions])
+        _say(f"nightly: wrote {n} progress report(s) and {m} session report(s) to {folder}")
+    except Exception as exc:
+        summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
+
+
+# ------------------------------------------------------------------------------- the flow
 
 
 @flow(name="vtrainer-nightly", log_prints=False, validate_parameters=True)
@@ -375,12 +522,14 @@ def nightly_flow(
         the analysis model.
     """
     from flows.settings import get_settings
+    from pipeline.lake import list_sessions, session_exists
+    from pipeline.storage import LakeFS
 
     if model not in MODELS:
         raise ValueError(f"model={model!r}, must be one of {sorted(MODELS)}")
     settings = get_settings()
     fmode, dmode = settings.file_mode, settings.dir_mode
-    from pipeline.storage import LakeFS
+    modes = {"file_mode": fmode, "dir_mode": dmode}
 
     inbox_p, wh_p = Path(inbox), Path(warehouse)
     lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
@@ -390,82 +539,28 @@ def nightly_flow(
     stage = summary.stage_seconds
     tasks = Counter()
 
-    # 1-2. discover and hash
+    # 1-2. discover and hash, then plan the ingest
     t0 = time.perf_counter()
-    found: list[InboxFile] = discover(inbox_p)
+    found = discover(inbox_p)
     summary.files_seen = len(found)
-    from pipeline.lake import session_exists, write_error
-
-    to_ingest: list[dict] = []
-    seen_sha: dict[str, str] = {}
-    for f in found:
-        src = str(f.path)
-        if not f.ok:
-            summary.failed += 1
-            summary.problems.append(f.error)
-            if _known_error(lake_p, src, None) != f.error:
-                write_error(lake_p, src, f.error, file_mode=fmode, dir_mode=dmode)
-                summary.failed_new += 1
-            continue
-        try:
-            sha = file_sha256(f.path)
-        except OSError as exc:
-            to_ingest.append({"path": src, "meta": f.meta})  # ingest_file records the error
-            del exc
-            continue
-        if sha in seen_sha or session_exists(lake_p, sha[:16]):
-            summary.already_known += 1
-            seen_sha.setdefault(sha, src)
-            continue
-        seen_sha[sha] = src
-        known = _known_error(lake_p, src, sha)
-        if known is not None:
-            summary.failed += 1
-            summary.problems.append(f"{known} (known)")
-            continue
-        to_ingest.append({"path": src, "meta": f.meta})
+    plan = plan_ingest(found, hash_inbox(found), in_lake=partial(session_exists, lake_p),
+                       known_error=partial(known_error, lake_p))  # fmt: skip
+    record_errors(lake_p, plan.new_errors, **modes)
+    tally_plan(summary, plan)
     stage["discover"] = time.perf_counter() - t0
-    _say(f"nightly: {len(found)} files in {inbox_p}, {len(to_ingest)} to ingest")
+    _say(f"nightly: {len(found)} files in {inbox_p}, {len(plan.to_ingest)} to ingest")
 
-    with _task_runner(workers, dask_address) as runner:
+    with task_runner(workers, dask_address) as runner:
         summary.n_workers = len(runner.client.nthreads()) if dask_address else int(workers)
 
         # 3. ingest in parallel, a few files per task
         t0 = time.perf_counter()
-        if to_ingest:
-            n_chunks = min(len(to_ingest), max(1, summary.n_workers) * 4)
-            size = math.ceil(len(to_ingest) / n_chunks)
-            futures = [
-                runner.submit(ingest_files, {"items": to_ingest[i : i + size], "lake": lake,
-                              "max_bytes": settings.max_bytes, "file_mode": fmode, "dir_mode": dmode})
-                for i in range(0, len(to_ingest), size)
-            ]  # fmt: skip
-            for fut in as_completed(futures):
-                for r in fut.result():
-                    tasks["ingest"] += r["seconds"]
-                    if r["status"] == "ok":
-                        if r["new"]:
-                            summary.ingested_new += 1
-                        else:
-                            summary.already_known += 1
-                    else:
-                        summary.failed += 1
-                        summary.failed_new += 1
-                        summary.problems.append(r["error"])
+        _run_ingest(runner, plan, {"lake": lake, "max_bytes": settings.max_bytes, **modes}, summary, tasks)
         stage["ingest"] = time.perf_counter() - t0
 
         # 4. the library, once
         t0 = time.perf_counter()
-        from pipeline.lake import list_sessions
-        from pipeline.library import load_library
-
-        library = None
-        try:
-            library = load_library(templates)
-            summary.library_version = library.version
-        except Exception as exc:
-            summary.library_error = f"{type(exc).__name__}: {exc}"
-            summary.problems.append(f"template library not loaded, nothing analysed: {exc}")
+        library = open_library(templates, summary)
         stage["library"] = time.perf_counter() - t0
 
         # 5. analyse what this library version (and model) has not seen
@@ -478,68 +573,28 @@ def nightly_flow(
 
             version = stored_version(library, model)
             summary.library_version = version
-            done = _results_in_lake(lake_p, version)
-            todo = [s for s in sessions if done.get(s) != model]
+            done = results_in_lake(lake_p, version)
+            todo = plan_analysis(sessions, done, model)
             if todo:
                 _say(f"nightly: analysing {len(todo)} session(s) with library {library.version} "
                      f"on {summary.n_workers} worker(s)")  # fmt: skip
-            futures = [
-                runner.submit(analyse_one, {"session_id": s, "lake": lake, "templates": str(templates),
-                              "library_version": library.version, "model": model,
-                              "file_mode": fmode, "dir_mode": dmode})
-                for s in todo
-            ]  # fmt: skip
-            every = _progress_every(len(futures))
-            for k, fut in enumerate(as_completed(futures), start=1):
-                r = fut.result()
-                for name, sec in r["seconds"].items():
-                    tasks[name] += sec
-                if r["error"]:
-                    summary.analysis_failed += 1
-                    summary.problems.append(f"session {r['session_id']}: analysis failed: {r['error']}")
-                else:
-                    summary.analysed += 1
-                    done[r["session_id"]] = model
-                    summary.analysed_sessions.append(
-                        {"session_id": r["session_id"], "exercise": r["exercise"]}
-                    )
-                if k % every == 0 or k == len(futures):
-                    el = time.perf_counter() - t0
-                    rate = k / el * 60 if el > 0 else float("nan")
-                    eta = (len(futures) - k) / (k / el) if k and el > 0 else 0.0
-                    _say(f"nightly: analysed {k}/{len(futures)} ({rate:.1f} sessions/min, "
-                         f"about {eta:.0f} s left)")  # fmt: skip
+            params = {"lake": lake, "templates": str(templates), "library_version": library.version,
+                      "model": model, **modes}  # fmt: skip
+            _run_analysis(runner, todo, params, summary, done, model, tasks, t0)
         stage["analyse"] = time.perf_counter() - t0
 
     # 6. one writer: load what differs from the lake
     t0 = time.perf_counter()
-    state = _warehouse_state(wh_p)
-    if state is None:
-        to_load = list(sessions)
-    else:
-        to_load = [
-            s for s in sessions
-            if s not in state or (s in done and state[s] != (version, done[s]))
-        ]  # fmt: skip
+    to_load = plan_load(sessions, warehouse_state(wh_p), done, version)
     result = load_warehouse(str(wh_p), lake, to_load, version, fmode, dmode)
     summary.loaded_sessions = result["sessions"]
     summary.ingest_errors_in_warehouse = result["n_errors"]
     stage["load"] = time.perf_counter() - t0
 
-    # recognitions of tonight's analyses
-    rec = Counter(a["exercise"] for a in summary.analysed_sessions if a["exercise"])
-    summary.recognised = dict(sorted(rec.items()))
-    summary.not_recognised = sum(1 for a in summary.analysed_sessions if not a["exercise"])
-
+    tally_recognised(summary)
     if reports:
         t0 = time.perf_counter()
-        try:
-            folder = Path(reports_dir or settings.path("reports"))
-            n = _write_reports(wh_p, folder)
-            m = _write_session_reports(wh_p, lake_p, Path(templates), folder, [a["session_id"] for a in summary.analysed_sessions])
-            _say(f"nightly: wrote {n} progress report(s) and {m} session report(s) to {folder}")
-        except Exception as exc:
-            summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
+        write_night_reports(wh_p, lake_p, Path(templates), Path(reports_dir or settings.path("reports")), summary)
         stage["reports"] = time.perf_counter() - t0
 
     summary.task_seconds = dict(sorted(tasks.items()))
@@ -570,77 +625,6 @@ def _write_reports(warehouse: Path, folder: Path) -> int:
         report.write_progress_report(data, folder / f"progress_{pid}.html")
         n += 1
     return n
-
-
-# -------------------------------------------------------------------------- Prefect API
-
-
-@contextlib.contextmanager
-def prefect_api():
-    """A Prefect API for the flow and its Dask workers; yields its URL.
-
-    With ``PREFECT_API_URL`` set (a real server, e.g. ``scripts/prefect-server.sh``) that one
-    is used. Otherwise one temporary local server is started for the whole run (Prefect's
-    ephemeral mode, database under ``PREFECT_HOME``) and its URL is exported, so the worker
-    processes report to it instead of each starting a server of their own.
-    """
-    from prefect.settings import PREFECT_API_URL, temporary_settings
-
-    url = PREFECT_API_URL.value()
-    prior = os.environ.get("PREFECT_API_URL")
-    server = None
-    if not url:
-        from prefect.server.api.server import SubprocessASGIServer
-
-        server = _start_local_server(SubprocessASGIServer)
-        url = server.api_url
-    os.environ["PREFECT_API_URL"] = url
-    try:
-        with temporary_settings(updates={PREFECT_API_URL: url}):
-            yield url
-            if server is not None:
-                _drain_prefect_logs()
-    finally:
-        if prior is None:
-            os.environ.pop("PREFECT_API_URL", None)
-        else:
-            os.environ["PREFECT_API_URL"] = prior
-        if server is not None:
-            server.stop()
-
-
-#: seconds the temporary Prefect API server may take to answer (Prefect's own default is 20 s,
-#: which a fresh database's migrations on a loaded 2-core machine exceed); the environment's
-#: PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS wins when set
-_SERVER_START_S = 180
-
-
-def _start_local_server(factory, attempts: int = 2):
-    """Start a temporary Prefect API server, retrying once on a start-up timeout."""
-    timeout = int(os.environ.get("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS") or _SERVER_START_S)
-    for attempt in range(1, attempts + 1):
-        server = factory()
-        try:
-            server.start(timeout=timeout)
-            return server
-        except RuntimeError as exc:
-            server.stop()
-            if attempt == attempts:
-                raise RuntimeError(f"the temporary Prefect API server did not start in {timeout} s "
-                                   f"({attempts} tries): {str(exc)[:300]}") from None
-    raise AssertionError("unreachable")
-
-
-def _drain_prefect_logs() -> None:
-    """Send queued run logs and events before a temporary server stops."""
-    try:
-        from prefect.events.worker import EventsWorker
-        from prefect.logging.handlers import APILogWorker
-
-        APILogWorker.drain_all(timeout=5)
-        EventsWorker.drain_all(timeout=5)
-    except Exception:
-        pass
 
 
 def run_nightly(inbox, templates, lake, warehouse, **options) -> dict:

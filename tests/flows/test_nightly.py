@@ -1,13 +1,20 @@
 """The nightly flow end to end on a small synthetic clinic (real Prefect, real Dask, real DuckDB).
 
-One module-scoped Prefect test server and one small demo clinic. Runs, in file order:
+One module-scoped Prefect test server and one small demo clinic. Runs:
 
-- P: a clean run on a LocalCluster -> the reference lake and warehouse;
+- P (fixture ``reference``): a clean run on a LocalCluster -> the reference lake and warehouse,
+  their snapshots taken at once;
 - P again: nothing parsed, nothing analysed, warehouse contents identical (timestamps too);
 - D: the same inbox against ``dask scheduler`` + two ``dask worker`` processes -> equal to P;
 - K: ``vtrainer nightly`` in a subprocess, SIGKILLed mid-analysis, rerun -> equal to P;
-- one new file -> only it is ingested and analysed;
-- a changed template -> every session re-analysed under the new library_version.
+- one new file (fixture ``extended``: P plus one recording) -> only it is ingested and analysed;
+- a changed template on top of that -> every session re-analysed under the new library_version.
+
+What one test needs from another run comes from a fixture that returns it (the runs' results
+and snapshots are frozen when the fixture ends), never from a shared dict, so any test runs on
+its own (``-k changed_template`` builds P and the extended run first). ``extended`` adds a
+recording to the clinic's inbox and runs on P's folders: it is requested by the last two tests
+only, which come after every test that runs over P's inbox, lake or warehouse.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -27,7 +35,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 TABLES = ("sessions", "recognitions", "recognition_scores", "frame_paths", "joint_deviations",
           "range_of_motion", "feedback", "ingest_errors")  # fmt: skip
-TIMESTAMPS = {"ingested_at", "decided_at", "seen_at"}
+TIMESTAMPS = frozenset({"ingested_at", "decided_at", "seen_at"})
 
 pytestmark = [
     pytest.mark.slow,
@@ -131,11 +139,6 @@ def clinic(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def state():
-    return {}
-
-
-@pytest.fixture(scope="module")
 def dask_cluster(tmp_path_factory):
     """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1, torn down always."""
     tmp = tmp_path_factory.mktemp("dask")
@@ -176,14 +179,62 @@ def run(prefect_server, clinic_root: Path, out: Path, *, inbox=None, templates=N
                        out / "lake", out / "clinic.duckdb", **kw)  # fmt: skip
 
 
+@dataclass(frozen=True)
+class Night:
+    """One finished run: its output folder, summary and the warehouse's snapshots right after."""
+
+    out: Path
+    summary: dict
+    snapshot: dict  # timestamps included
+    plain: dict  # timestamps left out
+
+
+def finished(out: Path, summary: dict) -> Night:
+    wh = out / "clinic.duckdb"
+    return Night(out, summary, snapshot(wh), snapshot(wh, timestamps=False))
+
+
+@pytest.fixture(scope="module")
+def reference(prefect_server, clinic, tmp_path_factory) -> Night:
+    """P: the clean run every other run is compared with."""
+    root, _ = clinic
+    out = tmp_path_factory.mktemp("P")
+    return finished(out, run(prefect_server, root, out, workers=2))
+
+
+@dataclass(frozen=True)
+class Extended:
+    """P after one new recording: the file, its motion, the run and the snapshot before it."""
+
+    new: Path
+    motion: object
+    before: dict
+    night: Night
+
+
+@pytest.fixture(scope="module")
+def extended(prefect_server, clinic, reference, dask_cluster) -> Extended:
+    """One new recording in the clinic's inbox, then a run over P's lake and warehouse."""
+    from pipeline.bvh_write import write_bvh
+    from pipeline.synth import make_session
+
+    root, _ = clinic
+    out = reference.out
+    motion, _ = make_session("squat", n_reps=2, seed=99)
+    new = root / "inbox" / "p003" / "2025-04-01_extra.bvh"
+    new.parent.mkdir()
+    write_bvh(motion, new)
+    before = snapshot(out / "clinic.duckdb")
+    s = run(prefect_server, root, out, dask_address=dask_cluster)
+    return Extended(new, motion, before, finished(out, s))
+
+
 # ------------------------------------------------------------------------------- tests
 
 
-def test_full_run(prefect_server, clinic, tmp_path_factory, state):
+def test_full_run(clinic, reference):
     root, manifest = clinic
-    out = tmp_path_factory.mktemp("P")
-    s = run(prefect_server, root, out, workers=2)
-    state["P"] = out
+    out, s = reference.out, reference.summary
     good = [e for e in manifest["sessions"] if not e["bad"]]
     bad = [e for e in manifest["sessions"] if e["bad"]]
     assert len(bad) == 1 and len(good) >= 2
@@ -205,30 +256,28 @@ def test_full_run(prefect_server, clinic, tmp_path_factory, state):
     side = [e for e in manifest["sessions"] if e["sidecar"]]
     notes = count(wh, "SELECT notes, prescribed_exercise FROM sessions WHERE notes IS NOT NULL")
     assert len(notes) == len(side) == 1 and notes[0][1] == json.loads((root / side[0]["sidecar"]).read_text())["prescribed_exercise"]
-    state["P_snapshot"] = snapshot(wh)
 
 
-def test_second_run_changes_nothing(prefect_server, clinic, state):
+def test_second_run_changes_nothing(prefect_server, clinic, reference):
     root, _ = clinic
-    out = state["P"]
+    out = reference.out
     lake_files = sorted((p, p.stat().st_mtime_ns) for p in (out / "lake").rglob("*.parquet"))
     s = run(prefect_server, root, out, workers=2)
     assert s["ingested_new"] == 0 and s["analysed"] == 0 and s["loaded_sessions"] == 0
     assert s["failed_new"] == 0 and s["failed"] == 1
-    assert_same(snapshot(out / "clinic.duckdb"), state["P_snapshot"])  # timestamps included
+    assert_same(snapshot(out / "clinic.duckdb"), reference.snapshot)  # timestamps included
     assert sorted((p, p.stat().st_mtime_ns) for p in (out / "lake").rglob("*.parquet")) == lake_files
 
 
-def test_dask_address_equals_local_run(prefect_server, clinic, dask_cluster, tmp_path_factory, state):
+def test_dask_address_equals_local_run(prefect_server, clinic, dask_cluster, tmp_path_factory, reference):
     root, _ = clinic
     out = tmp_path_factory.mktemp("D")
     s = run(prefect_server, root, out, dask_address=dask_cluster)
     assert s["n_workers"] == 2 and s["analysis_failed"] == 0
-    assert_same(snapshot(out / "clinic.duckdb", timestamps=False),
-                snapshot(state["P"] / "clinic.duckdb", timestamps=False))  # fmt: skip
+    assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
 
 
-def test_sigkill_mid_analysis_then_rerun_equals_clean_run(prefect_server, clinic, tmp_path_factory, state):
+def test_sigkill_mid_analysis_then_rerun_equals_clean_run(prefect_server, clinic, tmp_path_factory, reference):
     root, manifest = clinic
     out = tmp_path_factory.mktemp("K")
     marker = out / "hang"
@@ -260,24 +309,14 @@ def test_sigkill_mid_analysis_then_rerun_equals_clean_run(prefect_server, clinic
 
     s = run(prefect_server, root, out, workers=2)
     assert s["analysed"] == n_good - len(done) and s["analysis_failed"] == 0
-    assert_same(snapshot(out / "clinic.duckdb", timestamps=False),
-                snapshot(state["P"] / "clinic.duckdb", timestamps=False))  # fmt: skip
+    assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
 
 
-def test_new_file_is_processed_alone(prefect_server, clinic, dask_cluster, state):
-    from pipeline.bvh_write import write_bvh
-    from pipeline.synth import make_session
-
-    root, _ = clinic
-    out = state["P"]
-    motion, _ = make_session("squat", n_reps=2, seed=99)
-    new = root / "inbox" / "p003" / "2025-04-01_extra.bvh"
-    new.parent.mkdir()
-    write_bvh(motion, new)
-    before = snapshot(out / "clinic.duckdb")
-    s = run(prefect_server, root, out, dask_address=dask_cluster)
+def test_new_file_is_processed_alone(extended):
+    new, motion, before = extended.new, extended.motion, extended.before
+    out, s = extended.night.out, extended.night.summary
     assert s["ingested_new"] == 1 and s["analysed"] == 1 and s["loaded_sessions"] == 1
-    after = snapshot(out / "clinic.duckdb")
+    after = extended.night.snapshot
     from flows.inbox import file_sha256
 
     sid = file_sha256(new)[:16]  # the lake's session id: the written file's content hash
@@ -289,19 +328,18 @@ def test_new_file_is_processed_alone(prefect_server, clinic, dask_cluster, state
         pd.testing.assert_frame_equal(old, before[t], obj=t)
     assert count(out / "clinic.duckdb", f"SELECT patient_id, recorded_on::VARCHAR FROM sessions WHERE session_id = '{sid}'") == [("p003", "2025-04-01")]
     assert len(after["frame_paths"][after["frame_paths"]["session_id"] == sid]) == motion.n_frames
-    state["P_snapshot"] = after
 
 
-def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, dask_cluster, tmp_path_factory, state):
+def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, dask_cluster, tmp_path_factory, extended):
     root, _ = clinic
-    out = state["P"]
+    out = extended.night.out
     templates = tmp_path_factory.mktemp("templates2")
     for f in (root / "templates").iterdir():
         shutil.copy2(f, templates / f.name)
     toml = templates / "squat.toml"
     toml.write_text(toml.read_text().replace('description = "', 'description = "(revised) ', 1))
-    old_version = state["P_snapshot"]["recognitions"]["library_version"].unique().tolist()
-    n = len(state["P_snapshot"]["sessions"])
+    old_version = extended.night.snapshot["recognitions"]["library_version"].unique().tolist()
+    n = len(extended.night.snapshot["sessions"])
     s = run(prefect_server, root, out, templates=templates, dask_address=dask_cluster)
     assert s["library_version"] not in old_version
     assert s["analysed"] == n and s["loaded_sessions"] == n

@@ -1,0 +1,91 @@
+"""What the lake and the warehouse already hold: the nightly flow's state queries.
+
+Public API
+----------
+- :func:`known_error` : the error ``errors/`` records for one inbox file (same path, same
+  bytes), or None.
+- :func:`results_in_lake` : ``{session_id: model}`` of the complete analyses the lake holds
+  for one stored library version.
+- :func:`warehouse_state` : ``{session_id: (library_version, model)}`` of the warehouse, or
+  None when there is no warehouse to ask.
+
+Each takes the lake as a path, URL or :class:`pipeline.storage.LakeFS` and only reads. No
+prefect and no dask here: the flow's planning steps get these answers as plain values.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from pipeline.storage import LakeFS
+
+__all__ = ["known_error", "results_in_lake", "warehouse_state"]
+
+
+def known_error(lake, source_path: str, sha256: str | None) -> str | None:
+    """The recorded error text when ``errors/`` already holds this failure (same path, same
+    bytes), else None. ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
+    lake = LakeFS.of(lake)
+    key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
+    p = lake.path("errors", f"{key}.parquet")
+    if not lake.is_file(p):
+        return None
+    try:
+        rows = lake.read_table(p, columns=["source_path", "sha256", "error"]).to_pylist()
+    except Exception:
+        return None
+    for r in rows:
+        if r["source_path"] == source_path and r["sha256"] == sha256:
+            return r["error"]
+    return None
+
+
+def results_in_lake(lake, library_version: str) -> dict[str, str]:
+    """``{session_id: model}`` of the complete analyses the lake holds for ``library_version``
+    (the stored version: ``recognitions`` is written last, so its file marks a whole analysis).
+    ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
+    import duckdb
+
+    lake = LakeFS.of(lake)
+    folder = lake.path("results", "recognitions", library_version)
+    if lake.local:
+        if not folder.is_dir() or not any(folder.glob("*.parquet")):
+            return {}
+        files: object = str(folder / "*.parquet")
+    else:
+        files = [str(p) for p in lake.glob(folder, "*.parquet")]
+        if not files:
+            return {}
+    con = duckdb.connect()
+    try:
+        lake.register(con)
+        rows = con.execute(
+            "SELECT session_id, model FROM read_parquet($glob, union_by_name = true)",
+            {"glob": files},
+        ).fetchall()
+    finally:
+        con.close()
+    return {sid: model for sid, model in rows}
+
+
+def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]] | None:
+    """``{session_id: (library_version, model)}`` in the warehouse; None when it is absent."""
+    if not warehouse.is_file():
+        return None
+    from warehouse.query import connect_readonly
+
+    try:
+        con = connect_readonly(warehouse)
+    except Exception:
+        return None  # busy or unreadable: load everything (the loader is idempotent)
+    try:
+        rows = con.execute(
+            "SELECT s.session_id, r.library_version, r.model "
+            "FROM sessions AS s LEFT JOIN recognitions AS r USING (session_id)"
+        ).fetchall()
+    except Exception:
+        return None
+    finally:
+        con.close()
+    return {sid: (v, m) for sid, v, m in rows}

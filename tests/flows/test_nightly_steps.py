@@ -1,0 +1,213 @@
+"""The nightly flow's planning steps (flows.nightly): pure functions, no Prefect server, no Dask.
+
+The lake's and the warehouse's answers are passed in as values or small lookups, so every case
+of the night's bookkeeping is checked here in milliseconds; tests/flows/test_nightly.py runs
+the same steps end to end.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from flows.inbox import InboxFile
+from flows.nightly import (
+    IngestPlan,
+    NightlySummary,
+    hash_inbox,
+    ingest_chunks,
+    plan_analysis,
+    plan_ingest,
+    plan_load,
+    tally_analysis,
+    tally_ingest,
+    tally_plan,
+    tally_recognised,
+)
+
+META = {"patient_id": "p1", "recorded_on": dt.date(2025, 3, 4), "prescribed_exercise": None, "notes": None}
+
+
+def good(name: str) -> InboxFile:
+    return InboxFile(Path("/inbox/p1") / name, meta=dict(META))
+
+
+def bad(name: str, error: str) -> InboxFile:
+    return InboxFile(Path("/inbox") / name, error=error)
+
+
+def sha(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def never_in_lake(session_id: str) -> bool:
+    return False
+
+
+def nothing_known(source_path: str, sha256: str | None) -> str | None:
+    return None
+
+
+# ------------------------------------------------------------------------------ hashing
+
+
+def test_hash_inbox_hashes_files_that_fit_and_marks_unreadable_ones(tmp_path):
+    a = tmp_path / "p1" / "2025-03-04.bvh"
+    a.parent.mkdir()
+    a.write_bytes(b"HIERARCHY")
+    found = [InboxFile(a, meta=dict(META)), InboxFile(tmp_path / "p1" / "2025-03-05.bvh", meta=dict(META)),
+             InboxFile(tmp_path / "top.bvh", error="top level")]  # fmt: skip
+    got = hash_inbox(found)
+    assert got == {str(a): hashlib.sha256(b"HIERARCHY").hexdigest(), str(tmp_path / "p1" / "2025-03-05.bvh"): None}
+
+
+# ------------------------------------------------------------------------------ plan ingest
+
+
+def test_plan_ingest_new_files_are_ingested_in_order():
+    found = [good("2025-03-04.bvh"), good("2025-03-05.bvh")]
+    hashes = {str(f.path): sha(f.path.name) for f in found}
+    plan = plan_ingest(found, hashes, in_lake=never_in_lake, known_error=nothing_known)
+    assert plan == IngestPlan(to_ingest=[{"path": str(f.path), "meta": META} for f in found])
+
+
+def test_plan_ingest_layout_error_is_recorded_once():
+    found = [bad("top.bvh", "/inbox/top.bvh: recording at the inbox top level")]
+    plan = plan_ingest(found, {}, in_lake=never_in_lake, known_error=nothing_known)
+    assert plan.failed == 1 and plan.problems == [found[0].error]
+    assert plan.new_errors == [("/inbox/top.bvh", found[0].error)] and plan.to_ingest == []
+    # the same error already in errors/ (keyed by path, no bytes): failed, not recorded again
+    asked = []
+
+    def known(src, sha256):
+        asked.append((src, sha256))
+        return found[0].error
+
+    again = plan_ingest(found, {}, in_lake=never_in_lake, known_error=known)
+    assert asked == [("/inbox/top.bvh", None)]
+    assert again.failed == 1 and again.new_errors == [] and again.problems == [found[0].error]
+    # a different error recorded earlier for that path: the new one is recorded
+    changed = plan_ingest(found, {}, in_lake=never_in_lake, known_error=lambda s, h: "older error")
+    assert changed.new_errors == [("/inbox/top.bvh", found[0].error)]
+
+
+def test_plan_ingest_known_bytes_and_duplicates_are_not_parsed():
+    a, b, c = good("2025-03-04.bvh"), good("2025-03-05.bvh"), good("2025-03-06.bvh")
+    hashes = {str(a.path): sha("x"), str(b.path): sha("x"), str(c.path): sha("in lake")}
+    plan = plan_ingest([a, b, c], hashes, in_lake=lambda sid: sid == sha("in lake")[:16], known_error=nothing_known)
+    assert plan.to_ingest == [{"path": str(a.path), "meta": META}]  # first path in sorted order wins
+    assert plan.already_known == 2 and plan.failed == 0 and plan.new_errors == []
+
+
+def test_plan_ingest_lake_asked_by_session_id():
+    a = good("2025-03-04.bvh")
+    asked = []
+    plan_ingest([a], {str(a.path): sha("a")}, in_lake=lambda sid: asked.append(sid) or False, known_error=nothing_known)
+    assert asked == [sha("a")[:16]]
+
+
+def test_plan_ingest_known_failure_with_same_bytes_is_not_parsed_again():
+    a = good("2025-03-04.bvh")
+    h = sha("broken")
+    errors = {(str(a.path), h): "/inbox/p1/2025-03-04.bvh:7: bad channel count"}
+    plan = plan_ingest([a], {str(a.path): h}, in_lake=never_in_lake, known_error=lambda s, x: errors.get((s, x)))
+    assert plan.to_ingest == [] and plan.failed == 1 and plan.new_errors == []
+    assert plan.problems == ["/inbox/p1/2025-03-04.bvh:7: bad channel count (known)"]
+    # other bytes at that path: parsed again
+    other = plan_ingest([a], {str(a.path): sha("fixed")}, in_lake=never_in_lake, known_error=lambda s, x: errors.get((s, x)))
+    assert other.to_ingest == [{"path": str(a.path), "meta": META}] and other.failed == 0
+
+
+def test_plan_ingest_unreadable_file_goes_to_ingest_which_records_why():
+    a = good("2025-03-04.bvh")
+    plan = plan_ingest([a], {str(a.path): None}, in_lake=pytest.fail, known_error=pytest.fail)
+    assert plan.to_ingest == [{"path": str(a.path), "meta": META}]
+
+
+def test_tally_plan_counts_new_errors_as_failed_new():
+    s = NightlySummary(files_seen=4)
+    tally_plan(s, IngestPlan(new_errors=[("a", "e")], already_known=2, failed=3, problems=["p"]))
+    assert (s.failed, s.failed_new, s.already_known, s.problems) == (3, 1, 2, ["p"])
+
+
+# ------------------------------------------------------------------------------ ingest
+
+
+@pytest.mark.parametrize("n_items, n_workers, sizes", [
+    (0, 2, []),
+    (1, 2, [1]),
+    (8, 2, [1] * 8),
+    (9, 2, [2, 2, 2, 2, 1]),
+    (100, 2, [13] * 7 + [9]),
+    (5, 0, [2, 2, 1]),  # no worker count yet: as if one
+])  # fmt: skip
+def test_ingest_chunks_about_four_per_worker(n_items, n_workers, sizes):
+    items = [{"path": str(i)} for i in range(n_items)]
+    chunks = ingest_chunks(items, n_workers)
+    assert [len(c) for c in chunks] == sizes
+    assert [x for c in chunks for x in c] == items  # every file once, in order
+
+
+def test_tally_ingest():
+    s, tasks = NightlySummary(), Counter()
+    tally_ingest(s, [
+        {"status": "ok", "new": True, "error": None, "seconds": 1.0},
+        {"status": "ok", "new": False, "error": None, "seconds": 0.5},
+        {"status": "failed", "new": False, "error": "x.bvh:3: bad", "seconds": 0.25},
+    ], tasks)  # fmt: skip
+    assert (s.ingested_new, s.already_known, s.failed, s.failed_new) == (1, 1, 1, 1)
+    assert s.problems == ["x.bvh:3: bad"] and tasks == {"ingest": 1.75}
+
+
+# ------------------------------------------------------------------------------ analysis
+
+
+def test_plan_analysis_skips_sessions_analysed_with_this_model():
+    sessions = ["a" * 16, "b" * 16, "c" * 16]
+    done = {"a" * 16: "default", "b" * 16: "paper"}
+    assert plan_analysis(sessions, done, "default") == ["b" * 16, "c" * 16]
+    assert plan_analysis(sessions, done, "paper") == ["a" * 16, "c" * 16]
+    assert plan_analysis([], done, "default") == []
+
+
+def test_tally_analysis_records_successes_and_failures():
+    s, tasks, done = NightlySummary(), Counter(), {}
+    tally_analysis(s, {"session_id": "a" * 16, "exercise": "squat", "n_frames": 9, "error": None,
+                       "seconds": {"read": 1.0, "analyse": 2.0}}, done, "default", tasks)  # fmt: skip
+    tally_analysis(s, {"session_id": "b" * 16, "exercise": None, "n_frames": 9, "error": None,
+                       "seconds": {"read": 0.5}}, done, "default", tasks)  # fmt: skip
+    tally_analysis(s, {"session_id": "c" * 16, "error": "ValueError: no", "seconds": {}}, done, "default", tasks)
+    assert s.analysed == 2 and s.analysis_failed == 1
+    assert done == {"a" * 16: "default", "b" * 16: "default"}
+    assert s.problems == [f"session {'c' * 16}: analysis failed: ValueError: no"]
+    assert tasks == {"read": 1.5, "analyse": 2.0}
+    tally_recognised(s)
+    assert s.recognised == {"squat": 1} and s.not_recognised == 1
+
+
+# ------------------------------------------------------------------------------ load
+
+
+def test_plan_load_everything_when_the_warehouse_cannot_be_asked():
+    assert plan_load(["a", "b"], None, {}, "v1") == ["a", "b"]
+
+
+def test_plan_load_new_and_changed_sessions_only():
+    sessions = ["new", "same", "tonight", "killed", "other_model", "unanalysed"]
+    state = {
+        "same": ("v1", "default"),
+        "tonight": ("v0", "default"),  # analysed tonight with v1
+        "killed": (None, None),  # analysed by a killed run, never loaded
+        "other_model": ("v1", "paper"),
+        "unanalysed": (None, None),  # no results in the lake: nothing to load
+    }
+    done = {"same": "default", "tonight": "default", "killed": "default", "other_model": "default"}
+    assert plan_load(sessions, state, done, "v1") == ["new", "tonight", "killed", "other_model"]
+
+
+def test_plan_load_without_a_library_loads_only_new_sessions():
+    assert plan_load(["a", "b"], {"a": (None, None)}, {}, None) == ["b"]
