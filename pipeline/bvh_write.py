@@ -4,8 +4,8 @@ Public API
 ----------
 - :func:`format_bvh` : a :class:`~pipeline.bvh.Motion` (or a Skeleton, values and a frame time)
   as BVH text.
-- :func:`write_bvh` : the same, written to a path (atomically: temp file in the same folder, then
-  ``os.replace``) or to an open file.
+- :func:`write_bvh` : the same, written to a path (atomically, mode 0o660:
+  :func:`pipeline.files.write_bytes_atomic`) or to an open file.
 
 Conventions
 -----------
@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from pathlib import Path
 from typing import IO
 
@@ -33,6 +32,7 @@ import numpy as np
 
 from pipeline.bvh import CHANNEL_NAMES, Motion, Skeleton
 from pipeline.errors import ParameterError
+from pipeline.files import DIR_MODE, FILE_MODE, write_bytes_atomic
 
 __all__ = ["format_bvh", "write_bvh"]
 
@@ -229,6 +229,8 @@ def write_bvh(
     values: np.ndarray | None = None,
     frame_time: float | None = None,
     precision: int = 6,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
 ) -> Path | None:
     """Write a recording as a BVH file.
 
@@ -242,6 +244,9 @@ def write_bvh(
         file (text or binary) is written to at its position and not closed.
     values, frame_time, precision
         As for :func:`format_bvh`.
+    file_mode, dir_mode : int
+        Permission bits of a written path and of the missing folders created for it: owner and
+        group only by default (recordings are patient data), whatever the umask.
 
     Returns
     -------
@@ -257,21 +262,5 @@ def write_bvh(
             f.write(text.encode("latin-1"))
         return None
     path = Path(path_or_file)
-    _write_atomic(path, text.encode("latin-1"))
+    write_bytes_atomic(path, text.encode("latin-1"), file_mode=file_mode, dir_mode=dir_mode)
     return path
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path``, then rename it into place."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise

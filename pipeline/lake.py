@@ -38,8 +38,8 @@ import pyarrow as pa
 
 from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
 from pipeline.errors import BvhError, ParameterError
+from pipeline.files import DIR_MODE, FILE_MODE, make_dirs
 from pipeline.storage import LakeFS, is_url, write_local_atomic
-from pipeline.storage import _mkdir as _mkdir
 from schemas import lake as schema
 
 __all__ = [
@@ -57,8 +57,6 @@ __all__ = [
     "ensure_dir",
 ]
 
-FILE_MODE = 0o660
-DIR_MODE = 0o770
 _SESSION_ID = re.compile(r"^[0-9a-f]{16}$")
 
 
@@ -88,8 +86,7 @@ def validate_session_id(session_id: str) -> str:
 
 def ensure_dir(path: str | os.PathLike, dir_mode: int = DIR_MODE) -> Path:
     """Create folder ``path`` and its missing parents with ``dir_mode``; returns it."""
-    _mkdir(Path(path), dir_mode)
-    return Path(path)
+    return make_dirs(path, dir_mode)
 
 
 def write_table_atomic(

@@ -31,7 +31,6 @@ import base64
 import datetime as _dt
 import html
 import io
-import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -943,15 +942,9 @@ def render_session_report(data: SessionReportData) -> str:
 
 def _write(text: str, path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> Path:
     """Write atomically; reports hold patient data, so owner and group only by default."""
-    from pipeline.lake import ensure_dir
+    from pipeline.files import write_bytes_atomic
 
-    path = Path(path)
-    ensure_dir(path.parent, dir_mode)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.chmod(tmp, file_mode)
-    os.replace(tmp, path)
-    return path
+    return write_bytes_atomic(path, text.encode("utf-8"), file_mode=file_mode, dir_mode=dir_mode)
 
 
 def write_session_report(data: SessionReportData, path) -> Path:

@@ -11,9 +11,9 @@ Public API
   for a path, the string itself for a URL (``Path`` would fold ``s3://`` into ``s3:/``).
 
 Local roots (a plain path or a ``file://`` URL) keep the original code path exactly: every
-file is written to a temporary name in its final folder, chmod-ed, and renamed into place
-with ``os.replace``; folders are created with ``dir_mode``. Paths on a local root are
-:class:`~pathlib.Path` objects.
+file is written to a temporary name in its final folder, fsync-ed, chmod-ed, and renamed into
+place with ``os.replace``; folders are created with ``dir_mode`` (:mod:`pipeline.files`).
+Paths on a local root are :class:`~pathlib.Path` objects.
 
 Other roots (``s3://bucket/lake``, ``gs://...``, ``memory://lake`` ...) are resolved with
 :func:`fsspec.core.url_to_fs`; each Parquet file is written with one ``fs.open(path, "wb")``,
@@ -28,6 +28,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+from pipeline.files import write_atomic
 
 if TYPE_CHECKING:  # pyarrow is imported when a table is read or written (light CLI start)
     import pyarrow as pa
@@ -49,38 +51,13 @@ def lake_root(value: str | os.PathLike) -> Path | str:
     return s if is_url(s) else Path(s)
 
 
-def _mkdir(path: Path, dir_mode: int) -> None:
-    """Create ``path`` and any missing parents, each with ``dir_mode`` (not the umask's)."""
-    if path.is_dir():
-        return
-    missing = []
-    p = path
-    while not p.exists():
-        missing.append(p)
-        p = p.parent
-    for d in reversed(missing):
-        d.mkdir(exist_ok=True)
-        try:
-            os.chmod(d, dir_mode)
-        except OSError:
-            pass
-
-
 def write_local_atomic(table: pa.Table, path: Path, *, file_mode: int, dir_mode: int) -> Path:
-    """Write ``table`` to local ``path`` via a temporary file and an atomic rename."""
+    """Write ``table`` to local ``path`` as Parquet via a temporary file and an atomic rename
+    (:func:`pipeline.files.write_atomic`)."""
     import pyarrow.parquet as pq
 
-    path = Path(path)
-    _mkdir(path.parent, dir_mode)
-    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    try:
-        pq.write_table(table, tmp, compression="zstd")
-        os.chmod(tmp, file_mode)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return path
+    return write_atomic(path, lambda f: pq.write_table(table, f, compression="zstd"),
+                        file_mode=file_mode, dir_mode=dir_mode)  # fmt: skip
 
 
 class LakeFS:

@@ -44,8 +44,9 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.bvh import Joint, Motion, Skeleton
-from pipeline.bvh_write import _write_atomic, format_bvh, write_bvh
+from pipeline.bvh_write import format_bvh, write_bvh
 from pipeline.errors import ParameterError
+from pipeline.files import make_dirs, write_bytes_atomic
 
 __all__ = [
     "AXES",
@@ -931,8 +932,8 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (1 <= v <= 999):
             raise ParameterError(f"{name}={v!r}, must be an integer in [1, 999]")
     root = Path(root)
-    (root / "templates").mkdir(parents=True, exist_ok=True)
-    (root / "inbox").mkdir(parents=True, exist_ok=True)
+    make_dirs(root / "templates")
+    make_dirs(root / "inbox")
     rng = np.random.default_rng(seed)
 
     manifest: dict = {
@@ -949,7 +950,7 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
         motion = make_template(spec, fps=30.0, n_reps=1, idle_s=1.0, seed=int(seed) * 1000 + k)
         rel = f"templates/{name}.bvh"
         write_bvh(motion, root / rel, precision=_TEMPLATE_PRECISION)
-        _write_atomic(root / f"templates/{name}.toml", _toml_sidecar(spec).encode())
+        write_bytes_atomic(root / f"templates/{name}.toml", _toml_sidecar(spec).encode())
         manifest["templates"][name] = {
             "bvh": rel,
             "toml": f"templates/{name}.toml",
@@ -968,7 +969,7 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
         exercises = [first] if second is None else [first, second]
         manifest["patients"][pid] = {"exercises": exercises}
         pdir = root / "inbox" / pid
-        pdir.mkdir(parents=True, exist_ok=True)
+        make_dirs(pdir)
         k = 0
         for w in range(n_weeks):
             n_sess = int(rng.integers(2, 4))
@@ -1028,7 +1029,7 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
             rows = text.split("\n")
             keep = len(rows) - 1 - max(1, motion.n_frames // 3)
             data = "\n".join(rows[:keep]) + "\n"
-            _write_atomic(root / rel, data.encode("latin-1"))
+            write_bytes_atomic(root / rel, data.encode("latin-1"))
             n_rows = motion.n_frames - (len(rows) - 1 - keep)
             entry.update(bad=True, error=f"truncated: Frames: {motion.n_frames} declared, {n_rows} rows written")
             manifest["bad_files"].append(rel)
@@ -1040,9 +1041,9 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
                 "prescribed_exercise": exercise,
                 "notes": "First session after discharge; patient reports stiffness in the morning.",
             }
-            _write_atomic(root / side, (json.dumps(body, indent=2) + "\n").encode())
+            write_bytes_atomic(root / side, (json.dumps(body, indent=2) + "\n").encode())
             entry["sidecar"] = side
         manifest["sessions"].append(entry)
 
-    _write_atomic(root / "demo_manifest.json", (json.dumps(manifest, indent=2) + "\n").encode())
+    write_bytes_atomic(root / "demo_manifest.json", (json.dumps(manifest, indent=2) + "\n").encode())
     return manifest

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -50,6 +51,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from pipeline.files import make_dirs, set_mode
 from pipeline.storage import LakeFS
 from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
 
@@ -155,16 +157,6 @@ def _ddl() -> Iterator[tuple[str, str]]:
         yield name, (folder / name).read_text(encoding="utf-8")
 
 
-def _make_dirs(folder: Path, dir_mode: int) -> None:
-    missing = []
-    while not folder.exists():
-        missing.append(folder)
-        folder = folder.parent
-    for d in reversed(missing):
-        d.mkdir(exist_ok=True)
-        os.chmod(d, dir_mode)  # mkdir's mode is filtered by the umask; chmod is not
-
-
 def check_schema(con) -> None:
     """Raise :class:`SchemaMismatchError` when a table lacks a column or types differ.
 
@@ -219,7 +211,7 @@ def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
     import duckdb
 
     path = Path(path)
-    _make_dirs(path.parent, dir_mode)
+    make_dirs(path.parent, dir_mode)
     created = not path.exists()
     try:
         con = duckdb.connect(str(path))
@@ -237,6 +229,10 @@ def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
         yield con
     finally:
         con.close()
+        # DuckDB makes its write-ahead log with the umask's mode; when closing leaves one, it
+        # holds the same rows as the warehouse: give it the warehouse file's mode
+        if path.exists():
+            set_mode(path.with_name(path.name + ".wal"), stat.S_IMODE(path.stat().st_mode))
 
 
 def init_warehouse(

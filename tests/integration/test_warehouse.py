@@ -646,6 +646,30 @@ def test_file_permissions(tmp_path, lake_root, ids):
     assert nested.parent.stat().st_mode & 0o777 == 0o750
 
 
+def test_write_ahead_log_left_by_the_writer_gets_the_file_mode(tmp_path, lake_root, ids, monkeypatch):
+    """DuckDB creates ``.wal`` with the umask's mode; one the writer leaves behind is chmod-ed."""
+    connect = duckdb.connect
+
+    def no_checkpoint(*args, **kw):  # keep the log after close, as a skipped checkpoint would
+        con = connect(*args, **kw)
+        con.execute("PRAGMA disable_checkpoint_on_shutdown")
+        con.execute("SET wal_autocheckpoint = '1GB'")
+        return con
+
+    path = tmp_path / "clinic.duckdb"
+    wal = tmp_path / "clinic.duckdb.wal"
+    monkeypatch.setattr(duckdb, "connect", no_checkpoint)
+    old = os.umask(0o022)
+    try:
+        load_batch(path, lake_root, ids[:1], library_version=LIB1)
+    finally:
+        os.umask(old)
+    assert wal.is_file(), "the test needs DuckDB to leave its log"
+    assert path.stat().st_mode & 0o777 == 0o660 and wal.stat().st_mode & 0o777 == 0o660
+    monkeypatch.undo()
+    assert run_sql(path, "SELECT count(*) AS n FROM sessions")["n"].tolist() == [1]
+
+
 # ------------------------------------------------------------------ reading
 
 
