@@ -206,8 +206,8 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
     ``library_version`` is the template library's content hash (checked against the library
     this worker loads), not the stored version (``-paper`` suffix), which the analysis adds.
     """
-    from pipeline.analysis import analyse_session, write_results
-    from pipeline.lake import read_motion
+    from pipeline.analysis import analyse_session
+    from pipeline.lake import read_motion, write_results
 
     t = {}
     try:

@@ -47,6 +47,8 @@ def results_in_lake(lake, library_version: str) -> dict[str, str]:
     ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
     import duckdb
 
+    from warehouse.lakefs import register_lake
+
     lake = LakeFS.of(lake)
     folder = lake.path("results", "recognitions", library_version)
     if lake.local:
@@ -59,7 +61,7 @@ def results_in_lake(lake, library_version: str) -> dict[str, str]:
             return {}
     con = duckdb.connect()
     try:
-        lake.register(con)
+        register_lake(con, lake)
         rows = con.execute(
             "SELECT session_id, model FROM read_parquet($glob, union_by_name = true)",
             {"glob": files},

@@ -3,8 +3,6 @@
 Public API
 ----------
 - :func:`analyse_session` : Motion + Library -> :class:`SessionAnalysis` (with the result tables).
-- :func:`write_results` : store a SessionAnalysis in the lake, one atomic file per dataset.
-- :func:`results_complete` : whether the lake already holds a session's results for a version.
 - :func:`configs` : the (recognition, alignment) configs of a model, ``"default"`` or ``"paper"``.
 - :func:`stored_version` : the library version string results are stored under for a model.
 - :data:`MODELS`.
@@ -19,7 +17,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -30,13 +27,11 @@ from pipeline.bvh import Motion
 from pipeline.deviations import joint_deviations, range_of_motion
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
-from pipeline.lake import result_path, write_table_atomic
 from pipeline.library import Library, Template
 from pipeline.recognize import Recognition, RecognitionConfig, recognize
-from pipeline.storage import LakeFS
 from schemas import lake as schema
 
-__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "write_results", "results_complete", "configs", "stored_version", "summary", "template_config", "compare"]
+__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "configs", "stored_version", "summary", "template_config", "compare"]
 
 MODELS = frozenset({"default", "paper"})
 
@@ -235,27 +230,6 @@ def analyse_session(
         "feedback": _table(fb if fb is not None else empty["feedback"], "feedback", sid, version),
     }
     return SessionAnalysis(sid, version, model, rec, alignment, template, tables)
-
-
-def write_results(analysis: SessionAnalysis, lake: str | Path, *, file_mode: int = 0o660, dir_mode: int = 0o770) -> list[Path | str]:
-    """Write every result table of ``analysis`` atomically; ``recognitions`` last, so its file
-    marks a complete analysis (see :func:`results_complete`).
-
-    ``lake`` is a local path or an fsspec URL; the paths returned are Paths on a local lake,
-    URL strings otherwise."""
-    lake = LakeFS.of(lake)
-    out = []
-    order = [n for n in schema.RESULT_DATASETS if n != "recognitions"] + ["recognitions"]
-    for name in order:
-        p = result_path(lake, name, analysis.library_version, analysis.session_id)
-        out.append(write_table_atomic(analysis.tables[name], p, file_mode=file_mode, dir_mode=dir_mode))
-    return out
-
-
-def results_complete(lake: str | Path, library_version: str, session_id: str) -> bool:
-    """True when the lake holds a complete analysis of ``session_id`` for ``library_version``."""
-    lake = LakeFS.of(lake)
-    return lake.is_file(result_path(lake, "recognitions", library_version, session_id))
 
 
 def summary(analysis: SessionAnalysis) -> dict:

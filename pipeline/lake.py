@@ -7,6 +7,9 @@ Public API
 - :func:`session_exists`, :func:`list_sessions` : what the lake holds.
 - :func:`write_table_atomic` : the one writer every dataset goes through.
 - :func:`result_path` : where an analysis result of a session lives.
+- :func:`write_results` : store a session's analysis (its result tables), one atomic file per
+  dataset, ``recognitions`` last.
+- :func:`results_complete` : whether the lake already holds a session's results for a version.
 - :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
 
 The lake root ``lake`` of every function is a local path or an fsspec URL
@@ -32,6 +35,7 @@ import os
 import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -41,6 +45,9 @@ from pipeline.errors import BvhError, ParameterError
 from pipeline.files import DIR_MODE, FILE_MODE, make_dirs
 from pipeline.storage import LakeFS, is_url, write_local_atomic
 from schemas import lake as schema
+
+if TYPE_CHECKING:  # annotations only: the lake never imports the analysis
+    from pipeline.analysis import SessionAnalysis
 
 __all__ = [
     "IngestResult",
@@ -53,6 +60,8 @@ __all__ = [
     "list_sessions",
     "write_table_atomic",
     "result_path",
+    "write_results",
+    "results_complete",
     "validate_session_id",
     "ensure_dir",
 ]
@@ -119,6 +128,34 @@ def result_path(lake: str | os.PathLike, dataset: str, library_version: str, ses
     if not re.fullmatch(r"[0-9a-zA-Z_-][0-9a-zA-Z_.-]{0,63}", library_version or ""):
         raise ParameterError(f"library_version={library_version!r}, must be 1-64 of [0-9a-zA-Z_.-]")
     return LakeFS.of(lake).path("results", dataset, library_version, f"{validate_session_id(session_id)}.parquet")
+
+
+def write_results(
+    analysis: SessionAnalysis,
+    lake: str | os.PathLike,
+    *,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> list[Path | str]:
+    """Write every result table of ``analysis`` atomically; ``recognitions`` last, so its file
+    marks a complete analysis (see :func:`results_complete`).
+
+    ``analysis`` is a :class:`pipeline.analysis.SessionAnalysis` (its ``session_id``,
+    ``library_version`` and ``tables`` are used). ``lake`` is a local path or an fsspec URL;
+    the paths returned are Paths on a local lake, URL strings otherwise."""
+    lake = LakeFS.of(lake)
+    out = []
+    order = [n for n in schema.RESULT_DATASETS if n != "recognitions"] + ["recognitions"]
+    for name in order:
+        p = result_path(lake, name, analysis.library_version, analysis.session_id)
+        out.append(write_table_atomic(analysis.tables[name], p, file_mode=file_mode, dir_mode=dir_mode))
+    return out
+
+
+def results_complete(lake: str | os.PathLike, library_version: str, session_id: str) -> bool:
+    """True when the lake holds a complete analysis of ``session_id`` for ``library_version``."""
+    lake = LakeFS.of(lake)
+    return lake.is_file(result_path(lake, "recognitions", library_version, session_id))
 
 
 def session_exists(lake: str | os.PathLike, session_id: str) -> bool:

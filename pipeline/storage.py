@@ -4,8 +4,9 @@ Public API
 ----------
 - :class:`LakeFS` : a lake root resolved once to ``(filesystem, root)``, with the few
   operations the lake needs: :meth:`~LakeFS.path`, :meth:`~LakeFS.is_file`,
-  :meth:`~LakeFS.is_dir`, :meth:`~LakeFS.glob`, :meth:`~LakeFS.write_table`,
-  :meth:`~LakeFS.read_table` and :meth:`~LakeFS.register` (for DuckDB).
+  :meth:`~LakeFS.is_dir`, :meth:`~LakeFS.glob`, :meth:`~LakeFS.write_table` and
+  :meth:`~LakeFS.read_table`. (DuckDB reads a lake through
+  :func:`warehouse.lakefs.register_lake`: nothing here knows DuckDB.)
 - :func:`is_url` : whether a lake root names a URL (``scheme://...``) rather than a path.
 - :func:`lake_root` : a ``--lake`` / ``VTRAINER_LAKE`` value as a root: a :class:`~pathlib.Path`
   for a path, the string itself for a URL (``Path`` would fold ``s3://`` into ``s3:/``).
@@ -188,10 +189,3 @@ class LakeFS:
             return pq.read_table(path, columns=columns)
         with self.fs.open(os.fspath(path), "rb") as f:
             return pq.read_table(f, columns=columns)
-
-    # ------------------------------------------------------------------ DuckDB
-
-    def register(self, con) -> None:
-        """Let DuckDB connection ``con`` read this lake's URLs (a no-op for a local lake)."""
-        if not self.local:
-            con.register_filesystem(self.fs)

@@ -35,8 +35,9 @@ The lake
 --------
 ``lake_root`` is a local path or an fsspec URL (:mod:`pipeline.storage`). A local lake is
 read with plain paths; for any other filesystem the loader registers it on the DuckDB
-connection (``con.register_filesystem``) and hands ``read_parquet`` protocol-prefixed paths,
-so DuckDB reads the lake through the same filesystem (and credentials) as the writers.
+connection (:func:`warehouse.lakefs.register_lake`) and hands ``read_parquet``
+protocol-prefixed paths, so DuckDB reads the lake through the same filesystem (and
+credentials) as the writers.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ from pathlib import Path
 from pipeline.files import make_dirs, set_mode
 from pipeline.storage import LakeFS
 from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
+from warehouse.lakefs import register_lake
 
 __all__ = [
     "DDL_FILES",
@@ -444,7 +446,7 @@ def load_batch(
     has_analysis = {LakeFS.stem(f) for f in rec_files}
 
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
-        root.register(con)
+        register_lake(con, root)
         with _transaction(con):
             sessions_files = [str(f) for f in session_files]
             if ids:
@@ -491,7 +493,7 @@ def load_errors(
 
     root = _validate_lake_root(lake_root)
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
-        root.register(con)
+        register_lake(con, root)
         with _transaction(con):
             n = _upsert_errors(con, root)
     return n

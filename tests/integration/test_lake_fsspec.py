@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.analysis import analyse_session, results_complete, write_results
+from pipeline.analysis import analyse_session
 from pipeline.bvh import read_bvh
 from pipeline.bvh_write import write_bvh
 from pipeline.lake import (
@@ -25,8 +25,10 @@ from pipeline.lake import (
     read_motion,
     read_session,
     result_path,
+    results_complete,
     session_exists,
     write_error,
+    write_results,
     write_table_atomic,
 )
 from pipeline.library import load_library

@@ -23,8 +23,8 @@ def clinic(tmp_path_factory):
     """Templates wave_hello (wave_hello_1) and jumping; two sessions of patient p01."""
     if not (TAKES / "wave_hello_2.bvh").is_file():
         pytest.skip(NO_SHARED)
-    from pipeline.analysis import analyse_session, write_results
-    from pipeline.lake import ingest_file, read_motion
+    from pipeline.analysis import analyse_session
+    from pipeline.lake import ingest_file, read_motion, write_results
     from pipeline.library import load_library
     from warehouse import load_batch
 

@@ -6,10 +6,11 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.analysis import analyse_session, results_complete, write_results
+from pipeline.analysis import analyse_session
 from pipeline.bvh import read_bvh
 from pipeline.bvh_write import write_bvh
 from pipeline.errors import ParameterError
+from pipeline.lake import results_complete, write_results
 from pipeline.library import load_library
 from pipeline.synth import EXERCISES, EXTRA_ACTIONS, make_session, make_template
 from schemas import lake as schema
