@@ -58,12 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from flows.commands._common import CommandError
     from pipeline.errors import PipelineError
 
     try:
         return int(args.func(args) or 0)
-    except (CommandError, PipelineError) as exc:
+    except PipelineError as exc:  # CommandError, WarehouseError, InboxError included
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:  # e.g. `vtrainer align ... --json | head`

@@ -36,6 +36,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pipeline.errors import PipelineError
+
 __all__ = [
     "PATIENT_ID",
     "SIDECAR_KEYS",
@@ -60,8 +62,9 @@ _MAX_TEXT = {"prescribed_exercise": 128, "notes": 8192}
 _STEM = re.compile(r"(\d{4}-\d{2}-\d{2})(?:_.*)?", re.DOTALL)
 
 
-class InboxError(ValueError):
-    """A recording's place in the inbox, or its sidecar, does not fit the layout."""
+class InboxError(PipelineError, ValueError):
+    """A recording's place in the inbox, or its sidecar, does not fit the layout (a
+    :class:`pipeline.errors.PipelineError`, and a ``ValueError`` as before)."""
 
 
 @dataclass(frozen=True)

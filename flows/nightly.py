@@ -522,11 +522,12 @@ def nightly_flow(
         the analysis model.
     """
     from flows.settings import get_settings
+    from pipeline.errors import ParameterError
     from pipeline.lake import list_sessions, session_exists
     from pipeline.storage import LakeFS
 
     if model not in MODELS:
-        raise ValueError(f"model={model!r}, must be one of {sorted(MODELS)}")
+        raise ParameterError(f"model={model!r}, must be one of {sorted(MODELS)}")
     settings = get_settings()
     fmode, dmode = settings.file_mode, settings.dir_mode
     modes = {"file_mode": fmode, "dir_mode": dmode}

@@ -6,6 +6,12 @@ input with ``PipelineError`` and still tell the kinds apart:
 - :class:`PipelineError`: base class.
 - :class:`BvhError`: a BVH file that cannot be read; names the file, the line and the problem.
 - :class:`ParameterError`: a bad argument; names the value and what was expected.
+
+The other packages' errors derive from it too, so ``except PipelineError`` (what ``vtrainer``
+turns into ``error: <message>``, exit status 1) catches every error of the project's own:
+``warehouse.loader.WarehouseError`` (with ``LoadError``, ``SchemaMismatchError`` and
+warehouse.query's ``WarehouseNotFoundError``, ``ReadOnlyError``, ``QueryError``),
+``flows.inbox.InboxError`` and ``flows.commands._common.CommandError``.
 """
 
 from __future__ import annotations

@@ -32,7 +32,6 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import os
-import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -43,6 +42,7 @@ import pyarrow as pa
 from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
 from pipeline.errors import BvhError, ParameterError
 from pipeline.files import DIR_MODE, FILE_MODE, make_dirs
+from pipeline.ids import is_session_id, validate_session_id, validate_version
 from pipeline.storage import LakeFS, is_url, write_local_atomic
 from schemas import lake as schema
 
@@ -66,9 +66,6 @@ __all__ = [
     "ensure_dir",
 ]
 
-_SESSION_ID = re.compile(r"^[0-9a-f]{16}$")
-
-
 @dataclass(frozen=True)
 class IngestResult:
     """Outcome of ingesting one file (the JSON line ``vtrainer ingest --json`` prints)."""
@@ -84,13 +81,6 @@ class IngestResult:
     def to_json(self) -> dict:
         d = asdict(self)
         return d
-
-
-def validate_session_id(session_id: str) -> str:
-    """Return ``session_id`` if it is 16 lowercase hex digits, else raise ``ParameterError``."""
-    if not isinstance(session_id, str) or not _SESSION_ID.match(session_id):
-        raise ParameterError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
-    return session_id
 
 
 def ensure_dir(path: str | os.PathLike, dir_mode: int = DIR_MODE) -> Path:
@@ -125,8 +115,7 @@ def result_path(lake: str | os.PathLike, dataset: str, library_version: str, ses
     when ``lake`` is a non-local fsspec URL)."""
     if dataset not in schema.RESULT_DATASETS:
         raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
-    if not re.fullmatch(r"[0-9a-zA-Z_-][0-9a-zA-Z_.-]{0,63}", library_version or ""):
-        raise ParameterError(f"library_version={library_version!r}, must be 1-64 of [0-9a-zA-Z_.-]")
+    validate_version(library_version)
     return LakeFS.of(lake).path("results", dataset, library_version, f"{validate_session_id(session_id)}.parquet")
 
 
@@ -169,7 +158,7 @@ def list_sessions(lake: str | os.PathLike) -> list[str]:
     d = lfs.path("sessions")
     if not lfs.is_dir(d):
         return []
-    return sorted(stem for stem in (lfs.stem(p) for p in lfs.glob(d, "*.parquet")) if _SESSION_ID.match(stem))
+    return sorted(stem for stem in (lfs.stem(p) for p in lfs.glob(d, "*.parquet")) if is_session_id(stem))
 
 
 # ------------------------------------------------------------------------- tables

@@ -12,12 +12,14 @@ load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
     upsert the lake's ingest errors, keyed by (source_path, sha256).
 validate_session_id(session_id) -> str
 validate_library_version(library_version) -> str
+    the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
 check_schema(con)
     raise :class:`SchemaMismatchError` when a warehouse disagrees with ``schemas.warehouse``.
 LoadResult
     what one batch did.
 WarehouseError, LoadError, SchemaMismatchError
-    the errors this package raises (``ValueError`` for bad ids).
+    the errors this package raises, under :class:`pipeline.errors.PipelineError`
+    (:class:`~pipeline.errors.ParameterError`, also a ``ValueError``, for bad ids).
 
 Batches
 -------
@@ -43,7 +45,6 @@ credentials) as the writers.
 from __future__ import annotations
 
 import os
-import re
 import stat
 import time
 from collections.abc import Iterable, Iterator
@@ -52,7 +53,9 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from pipeline.errors import ParameterError, PipelineError
 from pipeline.files import make_dirs, set_mode
+from pipeline.ids import validate_session_id, validate_version
 from pipeline.storage import LakeFS
 from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
 from warehouse.lakefs import register_lake
@@ -78,13 +81,11 @@ DDL_FILES = ("tables.sql", "views.sql")
 #: batch's rows and then sleeps, so a test can kill it inside the transaction
 _PAUSE_HOOK_ENV = "VTRAINER_TEST_PAUSE_AFTER_DELETE"
 
-_SESSION_ID = re.compile(r"[0-9a-f]{16}")
-_LIBRARY_VERSION = re.compile(r"[0-9A-Za-z_+-][0-9A-Za-z_.+-]{0,127}")  # never "." or ".."
 _GLOB_CHARS = frozenset("*?[]{}")
 
 
-class WarehouseError(Exception):
-    """Base class of the warehouse's errors."""
+class WarehouseError(PipelineError):
+    """Base class of the warehouse's errors (a :class:`pipeline.errors.PipelineError`)."""
 
 
 class LoadError(WarehouseError):
@@ -123,30 +124,17 @@ class LoadResult:
 # ------------------------------------------------------------------ validation
 
 
-def validate_session_id(session_id: object) -> str:
-    """Return ``session_id`` when it is 16 lowercase hex digits, else raise ``ValueError``."""
-    if not isinstance(session_id, str) or not _SESSION_ID.fullmatch(session_id):
-        raise ValueError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
-    return session_id
-
-
-def validate_library_version(library_version: object) -> str:
-    """Return ``library_version`` when it is safe as one path component, else raise."""
-    if not isinstance(library_version, str) or not _LIBRARY_VERSION.fullmatch(library_version):
-        raise ValueError(
-            f"library_version={library_version!r}, must be 1-128 of [0-9A-Za-z_.+-], "
-            "not starting with '.'"
-        )
-    return library_version
+#: the loader's name for :func:`pipeline.ids.validate_version` (kept: it is public API)
+validate_library_version = validate_version
 
 
 def _validate_lake_root(lake_root: str | os.PathLike[str]) -> LakeFS:
     root = LakeFS.of(lake_root)
     bad = _GLOB_CHARS.intersection(str(root))
     if bad:
-        raise ValueError(f"lake_root={str(root)!r} contains glob characters {sorted(bad)}")
+        raise ParameterError(f"lake_root={str(root)!r} contains glob characters {sorted(bad)}")
     if not root.is_dir():
-        raise ValueError(f"lake_root={str(root)!r} is not a folder")
+        raise ParameterError(f"lake_root={str(root)!r} is not a folder")
     return root
 
 
@@ -413,8 +401,8 @@ def load_batch(
 
     Raises
     ------
-    ValueError
-        a session id, the library version or the lake root is malformed.
+    ParameterError
+        (a ``ValueError``) a session id, the library version or the lake root is malformed.
     LoadError
         a session has no sessions file, or a file holds rows of another session or
         version; nothing was changed.

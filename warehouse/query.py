@@ -26,6 +26,7 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from pipeline.errors import ParameterError
 from warehouse.loader import WarehouseError
 
 __all__ = [
@@ -205,7 +206,7 @@ def progress(
         the view's columns, one row per session.
     """
     if not isinstance(patient_id, str) or not patient_id:
-        raise ValueError(f"patient_id={patient_id!r}, must be a non-empty string")
+        raise ParameterError(f"patient_id={patient_id!r}, must be a non-empty string")
     return run_sql(
         path,
         _PROGRESS_SQL,

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import sys
 
+from pipeline.errors import PipelineError
+
 __all__ = ["read_or_exit", "fail", "CommandError", "add_warehouse_argument"]
 
 
-class CommandError(Exception):
-    """A user-facing error: ``vtrainer`` prints ``error: <message>`` and exits with status 1."""
+class CommandError(PipelineError):
+    """A user-facing error: ``vtrainer`` prints ``error: <message>`` and exits with status 1
+    (as for every :class:`pipeline.errors.PipelineError`)."""
 
 
 def fail(message: str) -> int:

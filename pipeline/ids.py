@@ -1,0 +1,49 @@
+"""The identifiers that name lake files and warehouse rows, and their one validator each.
+
+Public API
+----------
+- :func:`validate_session_id` : 16 lowercase hex digits (the first 16 of the recording's sha256).
+- :func:`is_session_id` : the same as a test, for filtering listings.
+- :func:`validate_version` : a library version (or any id used as one path component):
+  1-128 of ``[0-9A-Za-z_.+-]``, not starting with ``.`` (so never ``.`` or ``..``).
+- :data:`SESSION_ID`, :data:`VERSION` : the patterns (match them with ``fullmatch``).
+
+Both validators return the value unchanged and raise :class:`~pipeline.errors.ParameterError`
+(a ``ValueError``) naming the value and the rule. pipeline.lake (file names) and
+warehouse.loader (rows) use these and no other rule.
+"""
+
+from __future__ import annotations
+
+import re
+
+from pipeline.errors import ParameterError
+
+__all__ = ["SESSION_ID", "VERSION", "is_session_id", "validate_session_id", "validate_version"]
+
+#: a session id: the first 16 lowercase hex digits of the recording's sha256
+SESSION_ID = re.compile(r"[0-9a-f]{16}")
+#: a library version: safe as one path component, never "." or ".."
+VERSION = re.compile(r"[0-9A-Za-z_+-][0-9A-Za-z_.+-]{0,127}")
+
+
+def is_session_id(value: object) -> bool:
+    """True when ``value`` is a str of 16 lowercase hex digits."""
+    return isinstance(value, str) and SESSION_ID.fullmatch(value) is not None
+
+
+def validate_session_id(session_id: object) -> str:
+    """Return ``session_id`` when it is 16 lowercase hex digits, else raise ``ParameterError``."""
+    if not is_session_id(session_id):
+        raise ParameterError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
+    return session_id
+
+
+def validate_version(version: object, *, name: str = "library_version") -> str:
+    """Return ``version`` when it is safe as one path component, else raise ``ParameterError``
+    (the message names it ``name``)."""
+    if not isinstance(version, str) or not VERSION.fullmatch(version):
+        raise ParameterError(
+            f"{name}={version!r}, must be 1-128 of [0-9A-Za-z_.+-], not starting with '.'"
+        )
+    return version
