@@ -76,13 +76,18 @@ __all__ = [
     "ingest_files",
     "load_warehouse",
     "nightly_flow",
+    "open_library",
     "plan_analysis",
     "plan_ingest",
     "plan_load",
     "prefect_api",
+    "record_errors",
     "run_nightly",
     "tally_analysis",
     "tally_ingest",
+    "tally_plan",
+    "tally_recognised",
+    "write_night_reports",
 ]
 
 #: analysis models ``--paper`` picks between
@@ -221,9 +226,10 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
         write_results(analysis, lake, file_mode=file_mode, dir_mode=dir_mode)
         t4 = time.perf_counter()
         t = {"library": t1 - t0, "read": t2 - t1, "analyse": t3 - t2, "write": t4 - t3}
-        for k, v in (getattr(analysis, "timings", None) or {}).items():
-            t[f"analyse.{k}"] = float(v)
-    except Exception as exc:  # one bad session never stops the night
+    except Exception as exc:
+        # Deliberately broad: one bad session must never stop the night. Whatever goes wrong
+        # in one session's analysis (bad data, a numerical corner, a bug) becomes a problem
+        # line of the summary and exit status 1; the other sessions are analysed and loaded.
         return {"session_id": session_id, "error": f"{type(exc).__name__}: {exc}", "seconds": t}
     hook = os.environ.get(_HANG_HOOK_ENV)
     if hook:
@@ -281,7 +287,7 @@ class IngestPlan:
         files refused tonight: layout problems, and failures recorded before with the same
         bytes at the same path.
     problems : list of str
-        one line per refused file, in inbox order.
+        one line per refused file (and per errors file that cannot be read), in inbox order.
     """
 
     to_ingest: list[dict] = field(default_factory=list)
@@ -317,7 +323,9 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
         ``in_lake(session_id) -> bool``: whether the lake holds that session.
     known_error : callable
         ``known_error(source_path, sha256 or None) -> str or None``: the error ``errors/``
-        records for that path and those bytes (:func:`flows.state.known_error`).
+        records for that path and those bytes (:func:`flows.state.known_error`). One that
+        raises a :class:`~pipeline.errors.PipelineError` (an unreadable errors file) adds its
+        message to the problems and counts as "not recorded": the file is handled as new.
 
     Returns
     -------
@@ -328,14 +336,24 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
         wins); a failure recorded with the same bytes at the same path is failed again without
         parsing; the rest is ingested.
     """
+    from pipeline.errors import PipelineError
+
     plan = IngestPlan()
     seen: set[str] = set()
+
+    def recorded(src: str, sha: str | None) -> str | None:
+        try:
+            return known_error(src, sha)
+        except PipelineError as exc:  # e.g. an unreadable errors file: say so, treat as unknown
+            plan.problems.append(str(exc))
+            return None
+
     for f in found:
         src = str(f.path)
         if not f.ok:
             plan.failed += 1
             plan.problems.append(f.error)
-            if known_error(src, None) != f.error:
+            if recorded(src, None) != f.error:
                 plan.new_errors.append((src, f.error))
             continue
         sha = hashes.get(src)
@@ -347,7 +365,7 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
             seen.add(sha)
             continue
         seen.add(sha)
-        known = known_error(src, sha)
+        known = recorded(src, sha)
         if known is not None:
             plan.failed += 1
             plan.problems.append(f"{known} (known)")
@@ -409,11 +427,12 @@ def _run_ingest(runner, plan: IngestPlan, params: dict, summary: NightlySummary,
 def open_library(templates: str, summary: NightlySummary):
     """The template library, loaded once in the flow process; None (and the reason in the
     summary) when it cannot be loaded."""
+    from pipeline.errors import PipelineError
     from pipeline.library import load_library
 
     try:
         library = load_library(templates)
-    except Exception as exc:
+    except (PipelineError, OSError) as exc:  # a bad template, sidecar or folder; bugs propagate
         summary.library_error = f"{type(exc).__name__}: {exc}"
         summary.problems.append(f"template library not loaded, nothing analysed: {exc}")
         return None
@@ -484,6 +503,9 @@ def write_night_reports(warehouse: Path, lake, templates: Path, folder: Path, su
         m = _write_session_reports(warehouse, lake, templates, folder, [a["session_id"] for a in summary.analysed_sessions])
         _say(f"nightly: wrote {n} progress report(s) and {m} session report(s) to {folder}")
     except Exception as exc:
+        # Deliberately broad: the reports come after the warehouse is loaded and committed; a
+        # report that cannot be drawn (a figure, a query, a full disk) must not turn a
+        # finished night into a crash. It is reported as a problem of the night instead.
         summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
 
 

@@ -114,5 +114,5 @@ def _drain_prefect_logs() -> None:
 
         APILogWorker.drain_all(timeout=5)
         EventsWorker.drain_all(timeout=5)
-    except Exception:
+    except Exception:  # best effort on the way out (Prefect internals): the night is done
         pass

@@ -41,7 +41,7 @@ import pyarrow as pa
 
 from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
 from pipeline.errors import BvhError, ParameterError
-from pipeline.files import DIR_MODE, FILE_MODE, make_dirs
+from pipeline.files import DIR_MODE, FILE_MODE
 from pipeline.ids import is_session_id, validate_session_id, validate_version
 from pipeline.storage import LakeFS, is_url, write_local_atomic
 from schemas import lake as schema
@@ -63,7 +63,6 @@ __all__ = [
     "write_results",
     "results_complete",
     "validate_session_id",
-    "ensure_dir",
 ]
 
 @dataclass(frozen=True)
@@ -81,11 +80,6 @@ class IngestResult:
     def to_json(self) -> dict:
         d = asdict(self)
         return d
-
-
-def ensure_dir(path: str | os.PathLike, dir_mode: int = DIR_MODE) -> Path:
-    """Create folder ``path`` and its missing parents with ``dir_mode``; returns it."""
-    return make_dirs(path, dir_mode)
 
 
 def write_table_atomic(

@@ -110,13 +110,6 @@ class LakeFS:
     def __str__(self) -> str:
         return str(self.root)
 
-    @property
-    def protocol(self) -> str | None:
-        if self.fs is None:
-            return None
-        p = self.fs.protocol
-        return p if isinstance(p, str) else p[0]
-
     # ------------------------------------------------------------------ paths
 
     def path(self, *parts: str) -> Path | str:

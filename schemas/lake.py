@@ -27,7 +27,6 @@ __all__ = [
     "JOINT_DEVIATIONS",
     "RANGE_OF_MOTION",
     "FEEDBACK",
-    "DATASETS",
     "RESULT_DATASETS",
 ]
 
@@ -195,13 +194,6 @@ FEEDBACK = _schema(
     pa.field("kind", pa.string(), nullable=False),  # "range" or "pose"
     doc="one row per corrective message",
 )
-
-DATASETS: dict[str, pa.Schema] = {
-    "sessions": SESSIONS,
-    "skeletons": SKELETONS,
-    "frames": FRAMES,
-    "errors": ERRORS,
-}
 
 RESULT_DATASETS: dict[str, pa.Schema] = {
     "recognitions": RECOGNITIONS,

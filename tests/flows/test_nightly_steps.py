@@ -211,3 +211,44 @@ def test_plan_load_new_and_changed_sessions_only():
 
 def test_plan_load_without_a_library_loads_only_new_sessions():
     assert plan_load(["a", "b"], {"a": (None, None)}, {}, None) == ["b"]
+
+
+# ------------------------------------------------------------------------------ state and library
+
+
+def test_plan_ingest_reports_an_unreadable_errors_file_and_handles_the_file_as_new():
+    from pipeline.errors import PipelineError
+
+    a, b = good("2025-03-04.bvh"), bad("top.bvh", "/inbox/top.bvh: top level")
+
+    def corrupt(src, sha256):
+        raise PipelineError(f"errors file of {src} cannot be read")
+
+    plan = plan_ingest([a, b], {str(a.path): sha("a")}, in_lake=never_in_lake, known_error=corrupt)
+    assert plan.to_ingest == [{"path": str(a.path), "meta": META}]
+    assert plan.new_errors == [("/inbox/top.bvh", b.error)] and plan.failed == 1
+    assert plan.problems == [f"errors file of {a.path} cannot be read", b.error, "errors file of /inbox/top.bvh cannot be read"]
+
+
+def test_known_error_reads_errors_and_raises_for_a_corrupt_file(tmp_path):
+    from flows.state import UnreadableFileError, known_error
+    from pipeline.lake import write_error
+
+    lake = tmp_path / "lake"
+    assert known_error(lake, "/inbox/x.bvh", None) is None  # no lake yet
+    p = write_error(lake, "/inbox/x.bvh", "x: broken", sha256=sha("x"))
+    assert known_error(lake, "/inbox/x.bvh", sha("x")) == "x: broken"
+    assert known_error(lake, "/inbox/y.bvh", sha("x")) is None  # same bytes, other path
+    p.write_bytes(b"not parquet")
+    with pytest.raises(UnreadableFileError, match="errors file cannot be read"):
+        known_error(lake, "/inbox/x.bvh", sha("x"))
+
+
+def test_open_library_records_why_it_cannot_load(tmp_path):
+    from flows.nightly import open_library
+
+    s = NightlySummary()
+    assert open_library(str(tmp_path), s) is None
+    assert s.library_error.startswith("PipelineError: ") and "no <exercise>.bvh templates" in s.library_error
+    assert s.problems == [f"template library not loaded, nothing analysed: {tmp_path}: no <exercise>.bvh templates found"]
+    assert not s.ok
