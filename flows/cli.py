@@ -42,13 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"flows.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"flows.commands.{name}":
-                continue  # command not built yet
-            raise
-        module.add_parser(sub)
+        importlib.import_module(f"flows.commands.{name}").add_parser(sub)
     return parser
 
 
@@ -58,12 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from flows.commands._common import CommandError
     from pipeline.errors import PipelineError
 
     try:
         return int(args.func(args) or 0)
-    except (CommandError, PipelineError) as exc:
+    except PipelineError as exc:  # CommandError, WarehouseError, InboxError included
         print(f"error: {exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:  # e.g. `vtrainer align ... --json | head`

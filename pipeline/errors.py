@@ -7,6 +7,12 @@ input with ``PipelineError`` and still tell the kinds apart:
 - :class:`BvhError`: a BVH file that cannot be read; names the file, the line and the problem.
 - :class:`ParameterError`: a bad argument; names the value and what was expected.
 - :class:`LibraryError`: a template library that cannot be used (folder, template, sidecar).
+
+The other packages' errors derive from it too, so ``except PipelineError`` (what ``vtrainer``
+turns into ``error: <message>``, exit status 1) catches every error of the project's own:
+``warehouse.loader.WarehouseError`` (with ``LoadError``, ``SchemaMismatchError`` and
+warehouse.query's ``WarehouseNotFoundError``, ``ReadOnlyError``, ``QueryError``),
+``flows.inbox.InboxError`` and ``flows.commands._common.CommandError``.
 """
 
 from __future__ import annotations

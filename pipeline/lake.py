@@ -7,6 +7,9 @@ Public API
 - :func:`session_exists`, :func:`list_sessions` : what the lake holds.
 - :func:`write_table_atomic` : the one writer every dataset goes through.
 - :func:`result_path` : where an analysis result of a session lives.
+- :func:`write_results` : store a session's analysis (its result tables), one atomic file per
+  dataset, ``recognitions`` last.
+- :func:`results_complete` : whether the lake already holds a session's results for a version.
 - :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
 
 The lake root ``lake`` of every function is a local path or an fsspec URL
@@ -29,18 +32,22 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import os
-import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
 
 from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
 from pipeline.errors import BvhError, ParameterError
+from pipeline.files import DIR_MODE, FILE_MODE
+from pipeline.ids import is_session_id, validate_session_id, validate_version
 from pipeline.storage import LakeFS, is_url, write_local_atomic
-from pipeline.storage import _mkdir as _mkdir
 from schemas import lake as schema
+
+if TYPE_CHECKING:  # annotations only: the lake never imports the analysis
+    from pipeline.analysis import SessionAnalysis
 
 __all__ = [
     "IngestResult",
@@ -53,14 +60,10 @@ __all__ = [
     "list_sessions",
     "write_table_atomic",
     "result_path",
+    "write_results",
+    "results_complete",
     "validate_session_id",
-    "ensure_dir",
 ]
-
-FILE_MODE = 0o660
-DIR_MODE = 0o770
-_SESSION_ID = re.compile(r"^[0-9a-f]{16}$")
-
 
 @dataclass(frozen=True)
 class IngestResult:
@@ -77,19 +80,6 @@ class IngestResult:
     def to_json(self) -> dict:
         d = asdict(self)
         return d
-
-
-def validate_session_id(session_id: str) -> str:
-    """Return ``session_id`` if it is 16 lowercase hex digits, else raise ``ParameterError``."""
-    if not isinstance(session_id, str) or not _SESSION_ID.match(session_id):
-        raise ParameterError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
-    return session_id
-
-
-def ensure_dir(path: str | os.PathLike, dir_mode: int = DIR_MODE) -> Path:
-    """Create folder ``path`` and its missing parents with ``dir_mode``; returns it."""
-    _mkdir(Path(path), dir_mode)
-    return Path(path)
 
 
 def write_table_atomic(
@@ -119,9 +109,36 @@ def result_path(lake: str | os.PathLike, dataset: str, library_version: str, ses
     when ``lake`` is a non-local fsspec URL)."""
     if dataset not in schema.RESULT_DATASETS:
         raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
-    if not re.fullmatch(r"[0-9a-zA-Z_-][0-9a-zA-Z_.-]{0,63}", library_version or ""):
-        raise ParameterError(f"library_version={library_version!r}, must be 1-64 of [0-9a-zA-Z_.-]")
+    validate_version(library_version)
     return LakeFS.of(lake).path("results", dataset, library_version, f"{validate_session_id(session_id)}.parquet")
+
+
+def write_results(
+    analysis: SessionAnalysis,
+    lake: str | os.PathLike,
+    *,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> list[Path | str]:
+    """Write every result table of ``analysis`` atomically; ``recognitions`` last, so its file
+    marks a complete analysis (see :func:`results_complete`).
+
+    ``analysis`` is a :class:`pipeline.analysis.SessionAnalysis` (its ``session_id``,
+    ``library_version`` and ``tables`` are used). ``lake`` is a local path or an fsspec URL;
+    the paths returned are Paths on a local lake, URL strings otherwise."""
+    lake = LakeFS.of(lake)
+    out = []
+    order = [n for n in schema.RESULT_DATASETS if n != "recognitions"] + ["recognitions"]
+    for name in order:
+        p = result_path(lake, name, analysis.library_version, analysis.session_id)
+        out.append(write_table_atomic(analysis.tables[name], p, file_mode=file_mode, dir_mode=dir_mode))
+    return out
+
+
+def results_complete(lake: str | os.PathLike, library_version: str, session_id: str) -> bool:
+    """True when the lake holds a complete analysis of ``session_id`` for ``library_version``."""
+    lake = LakeFS.of(lake)
+    return lake.is_file(result_path(lake, "recognitions", library_version, session_id))
 
 
 def session_exists(lake: str | os.PathLike, session_id: str) -> bool:
@@ -135,7 +152,7 @@ def list_sessions(lake: str | os.PathLike) -> list[str]:
     d = lfs.path("sessions")
     if not lfs.is_dir(d):
         return []
-    return sorted(stem for stem in (lfs.stem(p) for p in lfs.glob(d, "*.parquet")) if _SESSION_ID.match(stem))
+    return sorted(stem for stem in (lfs.stem(p) for p in lfs.glob(d, "*.parquet")) if is_session_id(stem))
 
 
 # ------------------------------------------------------------------------- tables

@@ -12,12 +12,14 @@ load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
     upsert the lake's ingest errors, keyed by (source_path, sha256).
 validate_session_id(session_id) -> str
 validate_library_version(library_version) -> str
+    the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
 check_schema(con)
     raise :class:`SchemaMismatchError` when a warehouse disagrees with ``schemas.warehouse``.
 LoadResult
     what one batch did.
 WarehouseError, LoadError, SchemaMismatchError
-    the errors this package raises (``ValueError`` for bad ids).
+    the errors this package raises, under :class:`pipeline.errors.PipelineError`
+    (:class:`~pipeline.errors.ParameterError`, also a ``ValueError``, for bad ids).
 
 Batches
 -------
@@ -35,14 +37,15 @@ The lake
 --------
 ``lake_root`` is a local path or an fsspec URL (:mod:`pipeline.storage`). A local lake is
 read with plain paths; for any other filesystem the loader registers it on the DuckDB
-connection (``con.register_filesystem``) and hands ``read_parquet`` protocol-prefixed paths,
-so DuckDB reads the lake through the same filesystem (and credentials) as the writers.
+connection (:func:`warehouse.lakefs.register_lake`) and hands ``read_parquet``
+protocol-prefixed paths, so DuckDB reads the lake through the same filesystem (and
+credentials) as the writers.
 """
 
 from __future__ import annotations
 
 import os
-import re
+import stat
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -50,8 +53,12 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
+from pipeline.errors import ParameterError, PipelineError
+from pipeline.files import make_dirs, set_mode
+from pipeline.ids import validate_session_id, validate_version
 from pipeline.storage import LakeFS
 from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
+from warehouse.lakefs import register_lake
 
 __all__ = [
     "DDL_FILES",
@@ -74,13 +81,11 @@ DDL_FILES = ("tables.sql", "views.sql")
 #: batch's rows and then sleeps, so a test can kill it inside the transaction
 _PAUSE_HOOK_ENV = "VTRAINER_TEST_PAUSE_AFTER_DELETE"
 
-_SESSION_ID = re.compile(r"[0-9a-f]{16}")
-_LIBRARY_VERSION = re.compile(r"[0-9A-Za-z_+-][0-9A-Za-z_.+-]{0,127}")  # never "." or ".."
 _GLOB_CHARS = frozenset("*?[]{}")
 
 
-class WarehouseError(Exception):
-    """Base class of the warehouse's errors."""
+class WarehouseError(PipelineError):
+    """Base class of the warehouse's errors (a :class:`pipeline.errors.PipelineError`)."""
 
 
 class LoadError(WarehouseError):
@@ -119,30 +124,17 @@ class LoadResult:
 # ------------------------------------------------------------------ validation
 
 
-def validate_session_id(session_id: object) -> str:
-    """Return ``session_id`` when it is 16 lowercase hex digits, else raise ``ValueError``."""
-    if not isinstance(session_id, str) or not _SESSION_ID.fullmatch(session_id):
-        raise ValueError(f"session_id={session_id!r}, must be 16 lowercase hex digits")
-    return session_id
-
-
-def validate_library_version(library_version: object) -> str:
-    """Return ``library_version`` when it is safe as one path component, else raise."""
-    if not isinstance(library_version, str) or not _LIBRARY_VERSION.fullmatch(library_version):
-        raise ValueError(
-            f"library_version={library_version!r}, must be 1-128 of [0-9A-Za-z_.+-], "
-            "not starting with '.'"
-        )
-    return library_version
+#: the loader's name for :func:`pipeline.ids.validate_version` (kept: it is public API)
+validate_library_version = validate_version
 
 
 def _validate_lake_root(lake_root: str | os.PathLike[str]) -> LakeFS:
     root = LakeFS.of(lake_root)
     bad = _GLOB_CHARS.intersection(str(root))
     if bad:
-        raise ValueError(f"lake_root={str(root)!r} contains glob characters {sorted(bad)}")
+        raise ParameterError(f"lake_root={str(root)!r} contains glob characters {sorted(bad)}")
     if not root.is_dir():
-        raise ValueError(f"lake_root={str(root)!r} is not a folder")
+        raise ParameterError(f"lake_root={str(root)!r} is not a folder")
     return root
 
 
@@ -153,16 +145,6 @@ def _ddl() -> Iterator[tuple[str, str]]:
     folder = resources.files("warehouse") / "sql"
     for name in DDL_FILES:
         yield name, (folder / name).read_text(encoding="utf-8")
-
-
-def _make_dirs(folder: Path, dir_mode: int) -> None:
-    missing = []
-    while not folder.exists():
-        missing.append(folder)
-        folder = folder.parent
-    for d in reversed(missing):
-        d.mkdir(exist_ok=True)
-        os.chmod(d, dir_mode)  # mkdir's mode is filtered by the umask; chmod is not
 
 
 def check_schema(con) -> None:
@@ -219,7 +201,7 @@ def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
     import duckdb
 
     path = Path(path)
-    _make_dirs(path.parent, dir_mode)
+    make_dirs(path.parent, dir_mode)
     created = not path.exists()
     try:
         con = duckdb.connect(str(path))
@@ -237,6 +219,10 @@ def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
         yield con
     finally:
         con.close()
+        # DuckDB makes its write-ahead log with the umask's mode; when closing leaves one, it
+        # holds the same rows as the warehouse: give it the warehouse file's mode
+        if path.exists():
+            set_mode(path.with_name(path.name + ".wal"), stat.S_IMODE(path.stat().st_mode))
 
 
 def init_warehouse(
@@ -415,8 +401,8 @@ def load_batch(
 
     Raises
     ------
-    ValueError
-        a session id, the library version or the lake root is malformed.
+    ParameterError
+        (a ``ValueError``) a session id, the library version or the lake root is malformed.
     LoadError
         a session has no sessions file, or a file holds rows of another session or
         version; nothing was changed.
@@ -448,7 +434,7 @@ def load_batch(
     has_analysis = {LakeFS.stem(f) for f in rec_files}
 
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
-        root.register(con)
+        register_lake(con, root)
         with _transaction(con):
             sessions_files = [str(f) for f in session_files]
             if ids:
@@ -495,7 +481,7 @@ def load_errors(
 
     root = _validate_lake_root(lake_root)
     with _writer(path, mode=mode, dir_mode=dir_mode) as con:
-        root.register(con)
+        register_lake(con, root)
         with _transaction(con):
             n = _upsert_errors(con, root)
     return n
