@@ -75,7 +75,7 @@ def test_written_bvh_is_private(tmp_path, umask_022):
 
 
 def test_demo_inbox_is_private(tmp_path, umask_022):
-    from pipeline.synth import make_demo_clinic
+    from flows.demo_clinic import make_demo_clinic
 
     manifest = make_demo_clinic(tmp_path / "clinic", n_patients=1, n_weeks=1, seed=3)
     files = [tmp_path / "clinic" / e["path"] for e in manifest["sessions"]]
