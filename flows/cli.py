@@ -27,6 +27,7 @@ COMMANDS = (
     "progress",
     "report",
     "demo",
+    "config",
 )
 
 

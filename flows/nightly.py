@@ -65,6 +65,7 @@ from prefect.futures import as_completed  # noqa: E402
 
 from flows.inbox import InboxFile, discover, file_sha256  # noqa: E402
 from flows.state import known_error, results_in_lake, warehouse_state  # noqa: E402
+from pipeline.config import MODELS  # noqa: E402  (the analysis models --paper picks between)
 
 __all__ = [
     "MODELS",
@@ -90,8 +91,6 @@ __all__ = [
     "write_night_reports",
 ]
 
-#: analysis models ``--paper`` picks between
-MODELS = frozenset({"default", "paper"})
 #: sessions per warehouse transaction
 LOAD_BATCH = 500
 #: test hook: when set to a folder, every analysis task writes ``<sid>.done`` there after its
@@ -113,6 +112,8 @@ class NightlySummary:
     failed: int = 0
     failed_new: int = 0
     library_version: str | None = None
+    analysis_version: str | None = None
+    config_digest: str | None = None
     library_error: str | None = None
     analysed: int = 0
     analysis_failed: int = 0
@@ -143,6 +144,7 @@ class NightlySummary:
             f"  already known     {self.already_known}",
             f"  failed            {self.failed} ({self.failed_new} new tonight)",
             f"  library version   {self.library_version or 'NONE: ' + str(self.library_error)}",
+            f"  analysis version  {self.analysis_version or '-'}",
             f"  analysed          {self.analysed}"
             + (f" ({self.analysis_failed} failed)" if self.analysis_failed else ""),
             f"  recognised        {sum(self.recognised.values())}: {rec}",
@@ -180,19 +182,21 @@ def ingest_files(items: list[dict], lake: str, max_bytes: int, file_mode: int, d
     return out
 
 
-_LIBRARY_CACHE: dict[tuple[str, str], object] = {}
+_LIBRARY_CACHE: dict[tuple, object] = {}
 _LIBRARY_LOCK = threading.Lock()
 
 
-def _library(templates: str, version: str):
+def _library(templates: str, version: str, template_config=None):
     """The template library, loaded once per worker process; its version must match."""
+    from pipeline.config import TemplateConfig
     from pipeline.library import load_library
 
-    key = (str(templates), version)
+    template_config = template_config or TemplateConfig()
+    key = (str(templates), version, template_config)
     with _LIBRARY_LOCK:
         lib = _LIBRARY_CACHE.get(key)
         if lib is None:
-            lib = load_library(templates)
+            lib = load_library(templates, config=template_config)
             if lib.version != version:
                 raise RuntimeError(
                     f"template library at {templates} changed during the run: version "
@@ -204,24 +208,28 @@ def _library(templates: str, version: str):
 
 
 @task(name="analyse-session", cache_policy=NO_CACHE, retries=0)
-def analyse_one(session_id: str, lake: str, templates: str, library_version: str, model: str,
+def analyse_one(session_id: str, lake: str, templates: str, library_version: str, config: dict,
                 file_mode: int = 0o660, dir_mode: int = 0o770) -> dict:  # fmt: skip
     """Analyse one lake session and write its results; returns a small summary dict.
 
     ``library_version`` is the template library's content hash (checked against the library
-    this worker loads), not the stored version (``-paper`` suffix), which the analysis adds.
+    this worker loads); ``config`` is the :class:`~pipeline.config.AnalysisConfig` as
+    ``to_dict()`` (plain data travels to any worker); the results are stored under
+    :func:`pipeline.config.analysis_version` of the two.
     """
     from pipeline.analysis import analyse_session
+    from pipeline.config import AnalysisConfig
     from pipeline.lake import read_motion, write_results
 
     t = {}
     try:
         t0 = time.perf_counter()
-        library = _library(templates, library_version)
+        cfg = AnalysisConfig.from_dict(config)
+        library = _library(templates, library_version, cfg.templates)
         t1 = time.perf_counter()
         motion = read_motion(lake, session_id)
         t2 = time.perf_counter()
-        analysis = analyse_session(motion, library, session_id=session_id, model=model)
+        analysis = analyse_session(motion, library, session_id=session_id, config=cfg)
         t3 = time.perf_counter()
         write_results(analysis, lake, file_mode=file_mode, dir_mode=dir_mode)
         t4 = time.perf_counter()
@@ -245,17 +253,20 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
 
 
 @task(name="load-warehouse", cache_policy=NO_CACHE, retries=0)
-def load_warehouse(warehouse: str, lake: str, session_ids: list[str], library_version: str | None,
+def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
                    file_mode: int, dir_mode: int) -> dict:  # fmt: skip
     """The single writer: load sessions in batches (one transaction each), then errors."""
-    from warehouse.loader import init_warehouse, load_batch, load_errors
+    from warehouse.loader import init_warehouse, load_batch, load_errors, set_aside_outdated
 
+    moved = set_aside_outdated(warehouse)
+    if moved is not None:
+        _say(f"nightly: the warehouse was made by an older release; kept it as {moved} and rebuild it from the lake")
     init_warehouse(warehouse, mode=file_mode, dir_mode=dir_mode)
     analysed = 0
-    version = library_version or "none"
+    version = analysis_version or "none"
     for i in range(0, len(session_ids), LOAD_BATCH):
         r = load_batch(warehouse, lake, session_ids[i : i + LOAD_BATCH],
-                       library_version=version, mode=file_mode)  # fmt: skip
+                       analysis_version=version, mode=file_mode)  # fmt: skip
         analysed += len(r.analysed)
     from pipeline.storage import LakeFS
 
@@ -424,14 +435,14 @@ def _run_ingest(runner, plan: IngestPlan, params: dict, summary: NightlySummary,
         tally_ingest(summary, fut.result(), tasks)
 
 
-def open_library(templates: str, summary: NightlySummary):
+def open_library(templates: str, summary: NightlySummary, template_config=None):
     """The template library, loaded once in the flow process; None (and the reason in the
     summary) when it cannot be loaded."""
     from pipeline.errors import PipelineError
     from pipeline.library import load_library
 
     try:
-        library = load_library(templates)
+        library = load_library(templates, config=template_config)
     except (PipelineError, OSError) as exc:  # a bad template, sidecar or folder; bugs propagate
         summary.library_error = f"{type(exc).__name__}: {exc}"
         summary.problems.append(f"template library not loaded, nothing analysed: {exc}")
@@ -524,6 +535,7 @@ def nightly_flow(
     reports: bool = False,
     model: str = "default",
     reports_dir: str | None = None,
+    config: str | None = None,
 ) -> dict:
     """Ingest the inbox, analyse what is new, load the warehouse; returns the summary dict.
 
@@ -541,15 +553,23 @@ def nightly_flow(
         analysed tonight into ``reports_dir`` (a session report re-runs its analysis with the
         matrices and draws seven figures: a few seconds each).
     model : {"default", "paper"}
-        the analysis model.
+        the analysis model whose settings a ``config`` file overrides.
+    config : str, optional
+        a TOML file of :class:`~pipeline.config.AnalysisConfig` settings
+        (:func:`pipeline.config.load_config`). A session is analysed again exactly when its
+        stored analysis version (template library, these settings, the analysis code) differs
+        from tonight's.
     """
     from flows.settings import get_settings
+    from pipeline.config import load_config
     from pipeline.errors import ParameterError
     from pipeline.lake import list_sessions, session_exists
     from pipeline.storage import LakeFS
 
     if model not in MODELS:
         raise ParameterError(f"model={model!r}, must be one of {sorted(MODELS)}")
+    cfg = load_config(config, model=model)
+    model = cfg.model
     settings = get_settings()
     fmode, dmode = settings.file_mode, settings.dir_mode
     modes = {"file_mode": fmode, "dir_mode": dmode}
@@ -583,7 +603,7 @@ def nightly_flow(
 
         # 4. the library, once
         t0 = time.perf_counter()
-        library = open_library(templates, summary)
+        library = open_library(templates, summary, cfg.templates)
         stage["library"] = time.perf_counter() - t0
 
         # 5. analyse what this library version (and model) has not seen
@@ -594,15 +614,16 @@ def nightly_flow(
         if library is not None:
             from pipeline.analysis import stored_version
 
-            version = stored_version(library, model)
-            summary.library_version = version
+            version = stored_version(library, cfg)
+            summary.analysis_version = version
+            summary.config_digest = cfg.digest()
             done = results_in_lake(lake_p, version)
             todo = plan_analysis(sessions, done, model)
             if todo:
-                _say(f"nightly: analysing {len(todo)} session(s) with library {library.version} "
+                _say(f"nightly: analysing {len(todo)} session(s) with analysis version {version} "
                      f"on {summary.n_workers} worker(s)")  # fmt: skip
             params = {"lake": lake, "templates": str(templates), "library_version": library.version,
-                      "model": model, **modes}  # fmt: skip
+                      "config": cfg.to_dict(), **modes}  # fmt: skip
             _run_analysis(runner, todo, params, summary, done, model, tasks, t0)
         stage["analyse"] = time.perf_counter() - t0
 

@@ -49,7 +49,7 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
             raise LookupError(f"session {session_id!r} is not in the warehouse {str(warehouse)!r}")
         rec = _rows(con, "SELECT * FROM recognitions WHERE session_id = ?", [session_id])
         stored_model = str(rec["model"].iloc[0]) if len(rec) and rec["model"].notna().iloc[0] else "default"
-        stored_lib = str(rec["library_version"].iloc[0]) if len(rec) else None
+        stored_lib = str(rec["analysis_version"].iloc[0]) if len(rec) else None
         model = model or stored_model
         templates = Path(templates)
         if not templates.is_dir():
@@ -59,8 +59,8 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         fb = dev = None
         if stored_lib == version:  # the stored results are of this very library and model
             args = [session_id, version]
-            fb = _rows(con, "SELECT * FROM feedback WHERE session_id = ? AND library_version = ? ORDER BY frame_start", args)
-            dev = _rows(con, "SELECT * FROM joint_deviations WHERE session_id = ? AND library_version = ? ORDER BY frame, joint", args)
+            fb = _rows(con, "SELECT * FROM feedback WHERE session_id = ? AND analysis_version = ? ORDER BY frame_start", args)
+            dev = _rows(con, "SELECT * FROM joint_deviations WHERE session_id = ? AND analysis_version = ? ORDER BY frame, joint", args)
     finally:
         con.close()
 
@@ -115,7 +115,7 @@ FROM range_of_motion AS rom
 JOIN sessions AS s USING (session_id)
 JOIN recognitions AS rec
   ON rec.session_id = rom.session_id
- AND rec.library_version = rom.library_version
+ AND rec.analysis_version = rom.analysis_version
  AND rec.exercise = rom.exercise
 WHERE s.patient_id = ?
 GROUP BY rom.session_id, s.recorded_on, rom.exercise, rom.joint

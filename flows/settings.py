@@ -23,6 +23,7 @@ class Settings(BaseSettings):
     lake: str | None = Field(None, description="Parquet lake root: a local path or an fsspec URL (file:///srv/lake, s3://bucket/lake; see docs/operations.md).")
     warehouse: Path | None = Field(None, description="DuckDB warehouse file.")
     reports: Path | None = Field(None, description="Folder for HTML reports.")
+    analysis_config: Path | None = Field(None, description="TOML file of analysis settings overriding the model's (pipeline.config.load_config); `vtrainer config` prints the current ones.")
     workers: int = Field(2, ge=1, description="Dask worker processes on the local cluster.")
     dask_address: str | None = Field(None, description="Address of an existing Dask scheduler (tcp://host:8786) to use instead of a local cluster.")
     max_bytes: int = Field(512 * 1024 * 1024, gt=0, description="BVH files larger than this are refused before they are read.")

@@ -6,7 +6,7 @@ Public API
   bytes), or None; :class:`UnreadableFileError` when that file is corrupt.
 - :func:`results_in_lake` : ``{session_id: model}`` of the complete analyses the lake holds
   for one stored library version.
-- :func:`warehouse_state` : ``{session_id: (library_version, model)}`` of the warehouse, or
+- :func:`warehouse_state` : ``{session_id: (analysis_version, model)}`` of the warehouse, or
   None when there is no warehouse to ask.
 
 Each takes the lake as a path, URL or :class:`pipeline.storage.LakeFS` and only reads. No
@@ -54,8 +54,8 @@ def known_error(lake, source_path: str, sha256: str | None) -> str | None:
     return None
 
 
-def results_in_lake(lake, library_version: str) -> dict[str, str]:
-    """``{session_id: model}`` of the complete analyses the lake holds for ``library_version``
+def results_in_lake(lake, analysis_version: str) -> dict[str, str]:
+    """``{session_id: model}`` of the complete analyses the lake holds for ``analysis_version``
     (the stored version: ``recognitions`` is written last, so its file marks a whole analysis).
     ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
     import duckdb
@@ -63,7 +63,7 @@ def results_in_lake(lake, library_version: str) -> dict[str, str]:
     from warehouse.lakefs import register_lake
 
     lake = LakeFS.of(lake)
-    folder = lake.path("results", "recognitions", library_version)
+    folder = lake.path("results", "recognitions", analysis_version)
     if lake.local:
         if not folder.is_dir() or not any(folder.glob("*.parquet")):
             return {}
@@ -85,7 +85,7 @@ def results_in_lake(lake, library_version: str) -> dict[str, str]:
 
 
 def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]] | None:
-    """``{session_id: (library_version, model)}`` in the warehouse; None when it is absent."""
+    """``{session_id: (analysis_version, model)}`` in the warehouse; None when it is absent."""
     if not warehouse.is_file():
         return None
     import duckdb
@@ -98,7 +98,7 @@ def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]]
         return None  # busy or unreadable: load everything (the loader is idempotent)
     try:
         rows = con.execute(
-            "SELECT s.session_id, r.library_version, r.model "
+            "SELECT s.session_id, r.analysis_version, r.model "
             "FROM sessions AS s LEFT JOIN recognitions AS r USING (session_id)"
         ).fetchall()
     except duckdb.Error:

@@ -3,12 +3,13 @@
 Public API
 ----------
 - :func:`analyse_session` : Motion + Library -> :class:`SessionAnalysis` (with the result tables).
-- :func:`stored_version` : the version results are stored under (library, config and code).
+- :func:`stored_version` : the version results are stored under (library, config and code;
+  ``recognitions`` also holds the three parts and the config itself).
 - :func:`template_config`, :func:`compare`, :func:`summary`.
 - :data:`MODELS`.
 
 The tables conform to :data:`schemas.lake.RESULT_DATASETS`, ``session_id`` and
-``library_version`` filled with :func:`pipeline.config.analysis_version` (template library
+``analysis_version`` filled with :func:`pipeline.config.analysis_version` (template library
 content hash, config digest, code version), so the paper's model and every changed setting are
 stored apart and never overwrite each other.
 """
@@ -25,7 +26,7 @@ import pyarrow as pa
 
 from pipeline.align import AlignConfig, Alignment, align_features, compared_joints, features
 from pipeline.bvh import Motion
-from pipeline.config import MODELS, AnalysisConfig, CompareConfig, analysis_version
+from pipeline.config import MODELS, AnalysisConfig, CompareConfig, analysis_version, code_version
 from pipeline.deviations import joint_deviations, range_of_motion
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
@@ -43,7 +44,7 @@ class SessionAnalysis:
     Attributes
     ----------
     session_id : str
-    library_version : str
+    analysis_version : str
         The version the results are stored under (:func:`stored_version`).
     model : str
     config : AnalysisConfig
@@ -55,7 +56,7 @@ class SessionAnalysis:
     """
 
     session_id: str
-    library_version: str
+    analysis_version: str
     model: str
     recognition: Recognition
     alignment: Alignment | None
@@ -130,7 +131,7 @@ def _table(df: pd.DataFrame, name: str, session_id: str, version: str) -> pa.Tab
     sch = schema.RESULT_DATASETS[name]
     df = df.copy()
     df["session_id"] = session_id
-    df["library_version"] = version
+    df["analysis_version"] = version
     df = df[[f.name for f in sch]]
     return pa.Table.from_pandas(df, schema=sch, preserve_index=False)
 
@@ -229,6 +230,10 @@ def analyse_session(
                 "start_frame": rec.start_frame,
                 "end_frame": rec.end_frame,
                 "reason": rec.reason,
+                "library_version": library.version,
+                "config_digest": config.digest(),
+                "code_version": code_version(),
+                "config": config.canonical_json(),
                 "model": model,
                 "decided_at": now,
             }
@@ -257,7 +262,7 @@ def summary(analysis: SessionAnalysis) -> dict:
     fb = analysis.tables["feedback"]
     return {
         "session_id": analysis.session_id,
-        "library_version": analysis.library_version,
+        "analysis_version": analysis.analysis_version,
         "exercise": rec.exercise,
         "best_candidate": rec.best_candidate,
         "reason": rec.reason,

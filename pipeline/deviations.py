@@ -3,7 +3,7 @@
 Public API
 ----------
 - :func:`joint_deviations` : per matched frame and joint, session minus template
-  (JOINT_DEVIATIONS columns without ``session_id``/``library_version``).
+  (JOINT_DEVIATIONS columns without ``session_id``/``analysis_version``).
 - :func:`range_of_motion` : per aligned repetition and key joint, the session's range of the
   joint's measure against the template's (RANGE_OF_MOTION columns without the two ids).
 - :func:`joint_series` : each joint's measure per frame (flexion, elevation or rotation).

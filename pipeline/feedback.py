@@ -3,7 +3,7 @@
 Public API
 ----------
 - :func:`feedback_messages` : one message per fault (FEEDBACK columns without ``session_id`` and
-  ``library_version``): ``"Bend your left elbow 45 degrees more"``, ``"Straighten your right knee
+  ``analysis_version``): ``"Bend your left elbow 45 degrees more"``, ``"Straighten your right knee
   by 25 degrees"``, ``"Raise your left arm 30 degrees higher"``, ``"Bend your left elbow 40
   degrees further at the top of each repetition"``, ...
 - :func:`summarise` : a short list of strings for the CLI.

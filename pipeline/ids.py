@@ -39,7 +39,7 @@ def validate_session_id(session_id: object) -> str:
     return session_id
 
 
-def validate_version(version: object, *, name: str = "library_version") -> str:
+def validate_version(version: object, *, name: str = "analysis_version") -> str:
     """Return ``version`` when it is safe as one path component, else raise ``ParameterError``
     (the message names it ``name``)."""
     if not isinstance(version, str) or not VERSION.fullmatch(version):

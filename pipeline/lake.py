@@ -104,13 +104,13 @@ def write_table_atomic(
     return write_local_atomic(table, Path(path), file_mode=file_mode, dir_mode=dir_mode)
 
 
-def result_path(lake: str | os.PathLike, dataset: str, library_version: str, session_id: str) -> Path | str:
-    """Path of one session's analysis result ``dataset`` for ``library_version`` (a URL string
+def result_path(lake: str | os.PathLike, dataset: str, analysis_version: str, session_id: str) -> Path | str:
+    """Path of one session's analysis result ``dataset`` for ``analysis_version`` (a URL string
     when ``lake`` is a non-local fsspec URL)."""
     if dataset not in schema.RESULT_DATASETS:
         raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
-    validate_version(library_version)
-    return LakeFS.of(lake).path("results", dataset, library_version, f"{validate_session_id(session_id)}.parquet")
+    validate_version(analysis_version)
+    return LakeFS.of(lake).path("results", dataset, analysis_version, f"{validate_session_id(session_id)}.parquet")
 
 
 def write_results(
@@ -124,21 +124,21 @@ def write_results(
     marks a complete analysis (see :func:`results_complete`).
 
     ``analysis`` is a :class:`pipeline.analysis.SessionAnalysis` (its ``session_id``,
-    ``library_version`` and ``tables`` are used). ``lake`` is a local path or an fsspec URL;
+    ``analysis_version`` and ``tables`` are used). ``lake`` is a local path or an fsspec URL;
     the paths returned are Paths on a local lake, URL strings otherwise."""
     lake = LakeFS.of(lake)
     out = []
     order = [n for n in schema.RESULT_DATASETS if n != "recognitions"] + ["recognitions"]
     for name in order:
-        p = result_path(lake, name, analysis.library_version, analysis.session_id)
+        p = result_path(lake, name, analysis.analysis_version, analysis.session_id)
         out.append(write_table_atomic(analysis.tables[name], p, file_mode=file_mode, dir_mode=dir_mode))
     return out
 
 
-def results_complete(lake: str | os.PathLike, library_version: str, session_id: str) -> bool:
-    """True when the lake holds a complete analysis of ``session_id`` for ``library_version``."""
+def results_complete(lake: str | os.PathLike, analysis_version: str, session_id: str) -> bool:
+    """True when the lake holds a complete analysis of ``session_id`` for ``analysis_version``."""
     lake = LakeFS.of(lake)
-    return lake.is_file(result_path(lake, "recognitions", library_version, session_id))
+    return lake.is_file(result_path(lake, "recognitions", analysis_version, session_id))
 
 
 def session_exists(lake: str | os.PathLike, session_id: str) -> bool:

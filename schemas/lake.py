@@ -6,7 +6,7 @@ Layout under the lake root ``DIR`` (one file per session, written atomically)::
     DIR/skeletons/<skeleton_id>.parquet      one row per joint of a hierarchy
     DIR/frames/<session_id>.parquet          one row per frame and joint
     DIR/errors/<sha16>.parquet               one row per file that failed to ingest
-    DIR/results/<dataset>/<library_version>/<session_id>.parquet   analysis output
+    DIR/results/<dataset>/<analysis_version>/<session_id>.parquet  analysis output
 
 DuckDB reads each with ``read_parquet('DIR/<dataset>/**/*.parquet')``.
 Angles are degrees, times seconds, frames 0-based MOTION rows.
@@ -104,7 +104,12 @@ ERRORS = _schema(
 
 RECOGNITIONS = _schema(
     pa.field("session_id", pa.string(), nullable=False),
-    pa.field("library_version", pa.string(), nullable=False),
+    # library content hash - config digest - code version (pipeline.config.analysis_version)
+    pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),  # sha256 of the template files and sidecars
+    pa.field("config_digest", pa.string(), nullable=False),  # AnalysisConfig.digest()
+    pa.field("code_version", pa.string(), nullable=False),  # digest of the analysis code
+    pa.field("config", pa.string(), nullable=False),  # the AnalysisConfig as canonical JSON
     pa.field("exercise", pa.string()),  # NULL when no template matches
     pa.field("best_candidate", pa.string()),  # best-scoring template even when rejected
     pa.field("score", pa.float64()),
@@ -117,24 +122,24 @@ RECOGNITIONS = _schema(
     pa.field("reason", pa.string()),  # why rejected, or "accepted"
     pa.field("model", pa.string(), nullable=False),  # "default" or "paper"
     pa.field("decided_at", _ts, nullable=False),
-    doc="one row per session and library version",
+    doc="one row per session and analysis version",
 )
 
 RECOGNITION_SCORES = _schema(
     pa.field("session_id", pa.string(), nullable=False),
-    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
     pa.field("exercise", pa.string(), nullable=False),
     pa.field("score", pa.float64()),
     pa.field("coverage", pa.float64()),
     pa.field("confident_share", pa.float64()),
     pa.field("path_share", pa.float64()),  # share of session frames whose path is in this template
     pa.field("cost_per_frame", pa.float64()),
-    doc="one row per session, library version and candidate exercise",
+    doc="one row per session, analysis version and candidate exercise",
 )
 
 FRAME_PATHS = _schema(
     pa.field("session_id", pa.string(), nullable=False),
-    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
     pa.field("frame", pa.int32(), nullable=False),
     pa.field("time_s", pa.float64(), nullable=False),
     pa.field("exercise", pa.string()),
@@ -150,7 +155,7 @@ FRAME_PATHS = _schema(
 
 JOINT_DEVIATIONS = _schema(
     pa.field("session_id", pa.string(), nullable=False),
-    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
     pa.field("frame", pa.int32(), nullable=False),
     pa.field("template_frame", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),
@@ -166,7 +171,7 @@ JOINT_DEVIATIONS = _schema(
 
 RANGE_OF_MOTION = _schema(
     pa.field("session_id", pa.string(), nullable=False),
-    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
     pa.field("exercise", pa.string(), nullable=False),
     pa.field("segment", pa.int32(), nullable=False),  # repetition / aligned segment, 0-based
     pa.field("frame_start", pa.int32(), nullable=False),
@@ -184,7 +189,7 @@ RANGE_OF_MOTION = _schema(
 
 FEEDBACK = _schema(
     pa.field("session_id", pa.string(), nullable=False),
-    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
     pa.field("frame_start", pa.int32(), nullable=False),
     pa.field("frame_end", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),  # anatomical name

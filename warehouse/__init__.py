@@ -10,7 +10,7 @@ file). Views: ``patient_progress`` (session, week by week) and
 Public API
 ----------
 init_warehouse(path, *, mode=0o660, dir_mode=0o770) -> Path
-load_batch(path, lake_root, session_ids, *, library_version, mode=0o660, dir_mode=0o770)
+load_batch(path, lake_root, session_ids, *, analysis_version, mode=0o660, dir_mode=0o770)
     -> LoadResult
 load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
 connect_readonly(path) -> duckdb.DuckDBPyConnection

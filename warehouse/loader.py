@@ -5,13 +5,16 @@ Public API
 init_warehouse(path, *, mode=0o660, dir_mode=0o770) -> Path
     create the warehouse file (and missing parent folders) and apply the DDL in
     ``warehouse/sql/`` idempotently.
-load_batch(path, lake_root, session_ids, *, library_version, mode=0o660, dir_mode=0o770)
+set_aside_outdated(path) -> Path | None
+    rename a warehouse made by an older release (its tables disagree with
+    ``schemas.warehouse``), so the next load rebuilds it from the lake.
+load_batch(path, lake_root, session_ids, *, analysis_version, mode=0o660, dir_mode=0o770)
     -> LoadResult
     load a batch of sessions and their analysis in one transaction; idempotent.
 load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
     upsert the lake's ingest errors, keyed by (source_path, sha256).
 validate_session_id(session_id) -> str
-validate_library_version(library_version) -> str
+validate_analysis_version(analysis_version) -> str
     the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
 check_schema(con)
     raise :class:`SchemaMismatchError` when a warehouse disagrees with ``schemas.warehouse``.
@@ -24,9 +27,9 @@ WarehouseError, LoadError, SchemaMismatchError
 Batches
 -------
 One connection, one transaction. For each session of the batch the loader replaces its
-``sessions`` row, then, when ``results/recognitions/<library_version>/<id>.parquet``
+``sessions`` row, then, when ``results/recognitions/<analysis_version>/<id>.parquet``
 exists and that analysis is at least as new as the one in the warehouse ("newer" =
-later ``decided_at``, then the greater ``library_version``; reloading the warehouse's own
+later ``decided_at``, then the greater ``analysis_version``; reloading the warehouse's own
 version always replaces it), deletes the session's rows from every result table and
 inserts them again from exactly that session's files. A session whose warehouse analysis
 is newer keeps it. Ingest errors are upserted in the same transaction. A process killed
@@ -68,9 +71,10 @@ __all__ = [
     "WarehouseError",
     "check_schema",
     "init_warehouse",
+    "set_aside_outdated",
     "load_batch",
     "load_errors",
-    "validate_library_version",
+    "validate_analysis_version",
     "validate_session_id",
 ]
 
@@ -105,11 +109,11 @@ class LoadResult:
     sessions : tuple of str
         session ids whose ``sessions`` row was (re)loaded: the whole batch.
     analysed : tuple of str
-        sessions whose analysis at ``library_version`` replaced their result rows.
+        sessions whose analysis at ``analysis_version`` replaced their result rows.
     not_analysed : tuple of str
-        sessions with no recognition file at ``library_version``.
+        sessions with no recognition file at ``analysis_version``.
     kept_newer : tuple of str
-        sessions whose warehouse analysis is newer than ``library_version``'s, left as is.
+        sessions whose warehouse analysis is newer than ``analysis_version``'s, left as is.
     n_errors : int
         rows in ``ingest_errors`` after the batch.
     """
@@ -125,7 +129,7 @@ class LoadResult:
 
 
 #: the loader's name for :func:`pipeline.ids.validate_version` (kept: it is public API)
-validate_library_version = validate_version
+validate_analysis_version = validate_version
 
 
 def _validate_lake_root(lake_root: str | os.PathLike[str]) -> LakeFS:
@@ -249,6 +253,45 @@ def init_warehouse(
     return Path(path)
 
 
+def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
+    """Move a warehouse whose tables predate ``schemas.warehouse`` out of the way.
+
+    The warehouse holds nothing the lake does not (every table is loaded from it), so a file
+    made by an older release is renamed to ``<name>.outdated-<UTC time><suffix>`` (its
+    ``.wal`` with it) and the next load rebuilds the warehouse from the lake. Returns the new
+    path of the old file, or None when there is no warehouse or it is current.
+    """
+    import datetime as dt
+
+    import duckdb
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        con = duckdb.connect(str(path), read_only=True)
+    except duckdb.Error as exc:
+        raise WarehouseError(f"cannot open warehouse {str(path)!r} to check its tables: {exc}") from exc
+    try:
+        have = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables WHERE table_schema = 'main'").fetchall()}
+        if not have & set(WAREHOUSE_TABLES):
+            return None  # empty or new: the DDL makes it
+        try:
+            check_schema(con)
+            return None
+        except SchemaMismatchError:
+            pass
+    finally:
+        con.close()
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
+    moved = path.with_name(f"{path.stem}.outdated-{stamp}{path.suffix}")
+    os.replace(path, moved)
+    wal = path.with_name(path.name + ".wal")
+    if wal.exists():
+        os.replace(wal, moved.with_name(moved.name + ".wal"))
+    return moved
+
+
 # ------------------------------------------------------------------ loading
 
 
@@ -264,17 +307,17 @@ def _read(files_param: str = "$files") -> str:
     return f"read_parquet({files_param}, union_by_name = true)"
 
 
-def _check_files(con, table: str, files: list[str], library_version: str | None) -> None:
-    """Raise LoadError when a file holds rows of another session or library version."""
+def _check_files(con, table: str, files: list[str], analysis_version: str | None) -> None:
+    """Raise LoadError when a file holds rows of another session or analysis version."""
     version_check = (
-        "OR library_version IS DISTINCT FROM $version" if library_version is not None else ""
+        "OR analysis_version IS DISTINCT FROM $version" if analysis_version is not None else ""
     )
     params: dict[str, object] = {"files": files}
-    if library_version is not None:
-        params["version"] = library_version
+    if analysis_version is not None:
+        params["version"] = analysis_version
     bad = con.execute(
         f"""
-        SELECT filename, session_id{", library_version" if library_version else ""}
+        SELECT filename, session_id{", analysis_version" if analysis_version else ""}
         FROM read_parquet($files, union_by_name = true, filename = true)
         WHERE session_id IS DISTINCT FROM parse_filename(filename, true) {version_check}
         LIMIT 1
@@ -285,9 +328,9 @@ def _check_files(con, table: str, files: list[str], library_version: str | None)
         bad = bad[0]
         raise LoadError(
             f"{table}: file {bad[0]!r} holds a row of session_id={bad[1]!r}"
-            + (f", library_version={bad[2]!r}" if library_version else "")
+            + (f", analysis_version={bad[2]!r}" if analysis_version else "")
             + ", expected the session its name gives"
-            + (f" and library_version={library_version!r}" if library_version else "")
+            + (f" and analysis_version={analysis_version!r}" if analysis_version else "")
         )
 
 
@@ -340,7 +383,7 @@ def _pause_hook() -> None:
         time.sleep(600)
 
 
-def _current_analyses(con, rec_files: list[str], library_version: str) -> tuple[set, set]:
+def _current_analyses(con, rec_files: list[str], analysis_version: str) -> tuple[set, set]:
     """Split sessions with a recognition file into (replace, keep newer)."""
     if not rec_files:
         return set(), set()
@@ -349,9 +392,9 @@ def _current_analyses(con, rec_files: list[str], library_version: str) -> tuple[
         SELECT
             i.session_id,
             c.session_id IS NULL                                    -- first analysis
-            OR c.library_version = i.library_version                -- same version again
+            OR c.analysis_version = i.analysis_version                -- same version again
             OR i.decided_at > c.decided_at                          -- newer decision
-            OR (i.decided_at = c.decided_at AND i.library_version > c.library_version)
+            OR (i.decided_at = c.decided_at AND i.analysis_version > c.analysis_version)
                 AS replace
         FROM {_read()} AS i
         LEFT JOIN recognitions AS c USING (session_id)
@@ -364,7 +407,7 @@ def _current_analyses(con, rec_files: list[str], library_version: str) -> tuple[
     many = sorted(s for s, n in counts.items() if n != 1)
     if many:
         raise LoadError(
-            f"recognitions at library_version={library_version!r} hold {counts[many[0]]} rows "
+            f"recognitions at analysis_version={analysis_version!r} hold {counts[many[0]]} rows "
             f"for session_id={many[0]!r}, expected 1"
         )
     return {s for s, r in rows if r}, {s for s, r in rows if not r}
@@ -375,11 +418,11 @@ def load_batch(
     lake_root: str | os.PathLike[str],
     session_ids: Iterable[str],
     *,
-    library_version: str,
+    analysis_version: str,
     mode: int = 0o660,
     dir_mode: int = 0o770,
 ) -> LoadResult:
-    """Load sessions and their analysis at one library version, in one transaction.
+    """Load sessions and their analysis at one analysis version, in one transaction.
 
     Parameters
     ----------
@@ -391,8 +434,9 @@ def load_batch(
         an fsspec URL (``s3://bucket/lake``; read through ``con.register_filesystem``).
     session_ids : iterable of str
         16 lowercase hex digits each; every one must have ``sessions/<id>.parquet``.
-    library_version : str
-        the template library version whose ``results/<dataset>/<library_version>/``
+    analysis_version : str
+        the analysis version (template library, config and code:
+        :func:`pipeline.config.analysis_version`) whose ``results/<dataset>/<analysis_version>/``
         files to load.
 
     Returns
@@ -402,7 +446,7 @@ def load_batch(
     Raises
     ------
     ParameterError
-        (a ``ValueError``) a session id, the library version or the lake root is malformed.
+        (a ``ValueError``) a session id, the analysis version or the lake root is malformed.
     LoadError
         a session has no sessions file, or a file holds rows of another session or
         version; nothing was changed.
@@ -411,7 +455,7 @@ def load_batch(
     """
 
     ids = list(dict.fromkeys(validate_session_id(s) for s in session_ids))
-    library_version = validate_library_version(library_version)
+    analysis_version = validate_analysis_version(analysis_version)
     root = _validate_lake_root(lake_root)
 
     session_files = [root.path("sessions", f"{s}.parquet") for s in ids]
@@ -424,7 +468,7 @@ def load_batch(
         raise LoadError(f"session_id={missing[0]!r} has no file in {str(root.path('sessions'))!r}")
 
     def result_files(dataset: str, sids: Iterable[str]) -> list[str]:
-        folder = root.path("results", dataset, library_version)
+        folder = root.path("results", dataset, analysis_version)
         if root.local:
             return [str(p) for p in (folder / f"{s}.parquet" for s in sids) if p.is_file()]
         present = {str(p) for p in root.glob(folder, "*.parquet")}
@@ -439,12 +483,12 @@ def load_batch(
             sessions_files = [str(f) for f in session_files]
             if ids:
                 _check_files(con, "sessions", sessions_files, None)
-            replace, keep = _current_analyses(con, rec_files, library_version)
+            replace, keep = _current_analyses(con, rec_files, analysis_version)
             winners = sorted(replace)
             dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES}
             for table, files in dataset_files.items():
                 if files:
-                    _check_files(con, table, files, library_version)
+                    _check_files(con, table, files, analysis_version)
             # replace: delete the batch's rows, then insert them again from the lake
             if ids:
                 _delete_rows(con, "sessions", ids)

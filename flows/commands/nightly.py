@@ -28,6 +28,9 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None, help="local Dask worker processes (default: $VTRAINER_WORKERS or 2)")
     p.add_argument("--dask-address", default=None, metavar="ADDR", help="use the Dask scheduler at ADDR (tcp://host:8786) instead of a local cluster")
     p.add_argument("--paper", action="store_true", help="analyse with the paper's model instead of the measured default")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
+                   help="analysis settings overriding the model's (see `vtrainer config`; default: $VTRAINER_ANALYSIS_CONFIG); "
+                        "a changed setting re-analyses every session once")
     p.add_argument("--reports", action="store_true", help="also write one HTML progress report per patient (to $VTRAINER_REPORTS or ./data/reports)")
 
 
@@ -56,6 +59,7 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "reports": bool(args.reports),
         "model": "paper" if args.paper else "default",
         "reports_dir": str(s.path("reports")),
+        "config": str(cfg) if (cfg := getattr(args, "config", None) or s.analysis_config) is not None else None,
     }
 
 
@@ -90,6 +94,14 @@ def check_paths(params: dict) -> str | None:
         return f"inbox {str(inbox)!r} is not a folder (set --inbox or VTRAINER_INBOX; `vtrainer demo` makes one)"
     if not templates.is_dir():
         return f"template library {str(templates)!r} is not a folder (set --templates or VTRAINER_TEMPLATES)"
+    if params.get("config") is not None:
+        from pipeline.config import load_config
+        from pipeline.errors import ParameterError
+
+        try:
+            load_config(params["config"], model=params["model"])
+        except ParameterError as exc:
+            return str(exc)
     if wh.is_dir():
         return f"warehouse {str(wh)!r} is a folder; give the DuckDB file's path (e.g. {str(wh / 'clinic.duckdb')!r})"
     if wh.is_file():

@@ -8,7 +8,8 @@ One module-scoped Prefect test server and one small demo clinic. Runs:
 - D: the same inbox against ``dask scheduler`` + two ``dask worker`` processes -> equal to P;
 - K: ``vtrainer nightly`` in a subprocess, SIGKILLed mid-analysis, rerun -> equal to P;
 - one new file (fixture ``extended``: P plus one recording) -> only it is ingested and analysed;
-- a changed template on top of that -> every session re-analysed under the new library_version.
+- a changed template on top of that -> every session re-analysed under the new analysis_version;
+- one changed threshold in a --config file -> every session re-analysed once, then nothing.
 
 What one test needs from another run comes from a fixture that returns it (the runs' results
 and snapshots are frozen when the fixture ends), never from a shared dict, so any test runs on
@@ -248,7 +249,7 @@ def test_full_run(clinic, reference):
     want = sorted((e["patient_id"], e["date"], e["n_frames"]) for e in good)
     assert rows == want
     assert count(wh, "SELECT count(*) FROM recognitions")[0][0] == len(good)
-    assert count(wh, "SELECT count(DISTINCT library_version) FROM recognitions")[0][0] == 1
+    assert count(wh, "SELECT count(DISTINCT analysis_version) FROM recognitions")[0][0] == 1
     assert count(wh, "SELECT sum(n_frames) FROM sessions")[0] == count(wh, "SELECT count(*) FROM frame_paths")[0]
     errors = count(wh, "SELECT source_path, error FROM ingest_errors")
     assert [Path(p).relative_to(root).as_posix() for p, _ in errors] == manifest["bad_files"]
@@ -338,19 +339,45 @@ def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, da
         shutil.copy2(f, templates / f.name)
     toml = templates / "squat.toml"
     toml.write_text(toml.read_text().replace('description = "', 'description = "(revised) ', 1))
-    old_version = extended.night.snapshot["recognitions"]["library_version"].unique().tolist()
+    old_version = extended.night.snapshot["recognitions"]["analysis_version"].unique().tolist()
     n = len(extended.night.snapshot["sessions"])
     s = run(prefect_server, root, out, templates=templates, dask_address=dask_cluster)
-    assert s["library_version"] not in old_version
+    assert s["analysis_version"] not in old_version
     assert s["analysed"] == n and s["loaded_sessions"] == n
-    versions = count(out / "clinic.duckdb", "SELECT DISTINCT library_version FROM recognitions")
-    assert versions == [(s["library_version"],)]
+    versions = count(out / "clinic.duckdb", "SELECT DISTINCT analysis_version FROM recognitions")
+    assert versions == [(s["analysis_version"],)]
     for t in ("recognition_scores", "frame_paths", "joint_deviations", "range_of_motion", "feedback"):
-        got = count(out / "clinic.duckdb", f"SELECT DISTINCT library_version FROM {t}")
-        assert got in ([(s["library_version"],)], []), t
+        got = count(out / "clinic.duckdb", f"SELECT DISTINCT analysis_version FROM {t}")
+        assert got in ([(s["analysis_version"],)], []), t
     # the old version's results stay in the lake; only the warehouse moved on
     assert (out / "lake" / "results" / "recognitions" / old_version[0]).is_dir()
     again = run(prefect_server, root, out, templates=templates, dask_address=dask_cluster)
+    assert again["analysed"] == 0 and again["loaded_sessions"] == 0
+
+
+def test_one_changed_threshold_reanalyses_every_session_once(prefect_server, clinic, dask_cluster, tmp_path_factory, extended):
+    """A setting is part of the analysis version: changing one re-analyses each session once."""
+    from pipeline.config import AnalysisConfig, load_config
+    from pipeline.library import load_library
+
+    root, _ = clinic
+    out = extended.night.out
+    cfg_file = tmp_path_factory.mktemp("cfg") / "analysis.toml"
+    cfg_file.write_text("[compare]\nthreshold_deg = 12.0\n")
+    cfg = load_config(cfg_file)
+    assert cfg.digest() != AnalysisConfig().digest()
+    n = len(extended.night.snapshot["sessions"])
+    s = run(prefect_server, root, out, dask_address=dask_cluster, config=str(cfg_file))
+    lib = load_library(root / "templates")
+    assert s["analysis_version"].split("-")[:2] == [lib.version, cfg.digest()]
+    assert s["analysed"] == n and s["loaded_sessions"] == n and s["analysis_failed"] == 0
+    wh = out / "clinic.duckdb"
+    assert count(wh, "SELECT DISTINCT analysis_version, library_version, config_digest FROM recognitions") == [
+        (s["analysis_version"], lib.version, cfg.digest())
+    ]
+    assert count(wh, "SELECT DISTINCT json_extract(config, '$.compare.threshold_deg')::DOUBLE FROM recognitions") == [(12.0,)]
+    assert count(wh, "SELECT count(*) FROM patient_progress WHERE config_digest = ?".replace("?", f"'{cfg.digest()}'"))[0][0] == n
+    again = run(prefect_server, root, out, dask_address=dask_cluster, config=str(cfg_file))
     assert again["analysed"] == 0 and again["loaded_sessions"] == 0
 
 

@@ -144,14 +144,14 @@ def test_memory_lake_analysis_results(tmp_path, mem_lake, library):
     r = ingest_file(_bvh(tmp_path, "a.bvh", m), mem_lake)
     motion = read_motion(mem_lake, r.session_id)
     a = analyse_session(motion, library, session_id=r.session_id)
-    assert not results_complete(mem_lake, a.library_version, r.session_id)
+    assert not results_complete(mem_lake, a.analysis_version, r.session_id)
     paths = write_results(a, mem_lake)
     assert all(isinstance(p, str) and p.startswith("memory://") for p in paths)
     assert "/results/recognitions/" in paths[-1]  # written last: the completion marker
-    assert results_complete(mem_lake, a.library_version, r.session_id)
+    assert results_complete(mem_lake, a.analysis_version, r.session_id)
     fs = LakeFS(mem_lake)
     for name, table in a.tables.items():
-        p = result_path(mem_lake, name, a.library_version, r.session_id)
+        p = result_path(mem_lake, name, a.analysis_version, r.session_id)
         assert fs.read_table(p).equals(table), name
 
 
@@ -177,13 +177,13 @@ def test_warehouse_from_memory_lake_equals_local_lake(tmp_path, mem_lake):
         with fs.open(root.path(*p.relative_to(local).parts), "wb") as f:
             f.write(p.read_bytes())
     ids = [s["session_id"] for s in _specs()]
-    a = load_batch(tmp_path / "local.duckdb", local, ids, library_version=LIB1)
-    b = load_batch(tmp_path / "memory.duckdb", mem_lake, ids, library_version=LIB1)
+    a = load_batch(tmp_path / "local.duckdb", local, ids, analysis_version=LIB1)
+    b = load_batch(tmp_path / "memory.duckdb", mem_lake, ids, analysis_version=LIB1)
     assert a == b and a.analysed and a.n_errors > 0
     assert load_errors(tmp_path / "memory.duckdb", mem_lake) == a.n_errors
     assert_same(snapshot(tmp_path / "local.duckdb"), snapshot(tmp_path / "memory.duckdb"))
     with pytest.raises(ValueError, match="not a folder"):
-        load_batch(tmp_path / "x.duckdb", mem_lake + "-absent", [], library_version=LIB1)
+        load_batch(tmp_path / "x.duckdb", mem_lake + "-absent", [], analysis_version=LIB1)
 
 
 # ------------------------------------------------------------------------ file:// nightly

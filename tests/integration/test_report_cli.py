@@ -42,7 +42,7 @@ def clinic(tmp_path_factory):
         analysis = analyse_session(read_motion(lake, r.session_id), library, session_id=r.session_id)
         write_results(analysis, lake)
         sids.append(r.session_id)
-    load_batch(wh, lake, sids, library_version=analysis.library_version)
+    load_batch(wh, lake, sids, analysis_version=analysis.analysis_version)
     return {"root": root, "templates": templates, "lake": lake, "warehouse": wh, "sessions": sids}
 
 

@@ -110,7 +110,7 @@ def write_session(root: Path, spec: dict) -> None:
     )
     if not spec.get("analysed", True):
         return
-    write_results(root, spec, spec.get("library_version", LIB1))
+    write_results(root, spec, spec.get("analysis_version", LIB1))
 
 
 def write_results(root: Path, spec: dict, version: str) -> None:
@@ -125,7 +125,11 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         [
             {
                 "session_id": sid,
-                "library_version": version,
+                "analysis_version": version,
+                "library_version": version.split("-")[0],
+                "config_digest": "0123abcd",
+                "code_version": "89ab4567",
+                "config": '{"model":"default"}',
                 "exercise": ex,
                 "best_candidate": cand,
                 "score": float(rng.uniform(0, 1)),
@@ -149,7 +153,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         [
             {
                 "session_id": sid,
-                "library_version": version,
+                "analysis_version": version,
                 "exercise": e,
                 "score": float(rng.uniform()),
                 "coverage": 0.5,
@@ -171,7 +175,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         [
             {
                 "session_id": sid,
-                "library_version": version,
+                "analysis_version": version,
                 "frame": f,
                 "time_s": f / 30,
                 "exercise": ex,
@@ -195,7 +199,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         [
             {
                 "session_id": sid,
-                "library_version": version,
+                "analysis_version": version,
                 "frame": f,
                 "template_frame": f // 2,
                 "joint": j,
@@ -221,7 +225,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
             rom.append(
                 {
                     "session_id": sid,
-                    "library_version": version,
+                    "analysis_version": version,
                     "exercise": ex,
                     "segment": seg,
                     "frame_start": seg * 10,
@@ -244,7 +248,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         [
             {
                 "session_id": sid,
-                "library_version": version,
+                "analysis_version": version,
                 "frame_start": 10 * i,
                 "frame_end": 10 * i + 9,
                 "joint": KEY_JOINTS[ex][0][1],
@@ -338,7 +342,7 @@ def base_lake(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def base_warehouse(base_lake) -> Path:
     path = base_lake.parent / "wh" / "clinic.duckdb"
-    load_batch(path, base_lake, [s["session_id"] for s in _specs()], library_version=LIB1)
+    load_batch(path, base_lake, [s["session_id"] for s in _specs()], analysis_version=LIB1)
     return path
 
 
@@ -517,7 +521,7 @@ def test_range_of_motion_progress_per_joint(loaded, lake_root):
 
 def test_loading_twice_changes_nothing(loaded, lake_root, ids):
     before = snapshot(loaded)
-    result = load_batch(loaded, lake_root, ids, library_version=LIB1)
+    result = load_batch(loaded, lake_root, ids, analysis_version=LIB1)
     assert_same(before, snapshot(loaded))
     assert len(result.analysed) == len(ids) - 1 and len(result.not_analysed) == 1
     assert result.kept_newer == () and result.n_errors == 2
@@ -528,7 +532,7 @@ def test_reload_replaces_only_that_session(loaded, lake_root, specs):
     spec = dict(specs[1], n_frames=40, rom=71.0, n_segments=4, n_feedback=5, seed=7)
     write_session(lake_root, spec)
     sid = spec["session_id"]
-    load_batch(loaded, lake_root, [sid], library_version=LIB1)
+    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
     after = snapshot(loaded)
     for table in WAREHOUSE_TABLES:
         if table == "ingest_errors":
@@ -548,28 +552,28 @@ def test_reload_replaces_only_that_session(loaded, lake_root, specs):
     assert (after["frame_paths"].session_id == sid).sum() == 40
 
 
-def test_newer_library_version_replaces_the_recognition(loaded, lake_root, specs):
+def test_newer_analysis_version_replaces_the_recognition(loaded, lake_root, specs):
     spec = dict(specs[2], exercise="squat", rom=40.0, decided_at=T0 + dt.timedelta(days=30), seed=3)
     sid = spec["session_id"]
     write_results(lake_root, spec, LIB2)
-    result = load_batch(loaded, lake_root, [sid], library_version=LIB2)
+    result = load_batch(loaded, lake_root, [sid], analysis_version=LIB2)
     assert result.analysed == (sid,)
     rec = run_sql(
-        loaded, "SELECT library_version, exercise FROM recognitions WHERE session_id = ?", [sid]
+        loaded, "SELECT analysis_version, exercise FROM recognitions WHERE session_id = ?", [sid]
     )
-    assert rec.to_dict("records") == [{"library_version": LIB2, "exercise": "squat"}]
+    assert rec.to_dict("records") == [{"analysis_version": LIB2, "exercise": "squat"}]
     versions = run_sql(
         loaded,
-        "SELECT DISTINCT library_version FROM frame_paths WHERE session_id = $s "
-        "UNION SELECT DISTINCT library_version FROM range_of_motion WHERE session_id = $s",
+        "SELECT DISTINCT analysis_version FROM frame_paths WHERE session_id = $s "
+        "UNION SELECT DISTINCT analysis_version FROM range_of_motion WHERE session_id = $s",
         {"s": sid},
     )
-    assert versions.library_version.tolist() == [LIB2]  # no table mixes two analyses
+    assert versions.analysis_version.tolist() == [LIB2]  # no table mixes two analyses
     assert progress(loaded, "P001", exercise="squat").session_id.tolist() == [sid]
 
     # the older version, loaded again, does not take over
     before = snapshot(loaded)
-    result = load_batch(loaded, lake_root, [sid], library_version=LIB1)
+    result = load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
     assert result.kept_newer == (sid,) and result.analysed == ()
     assert_same(before, snapshot(loaded))
 
@@ -608,22 +612,22 @@ def test_bad_session_ids_are_rejected(tmp_path, lake_root, ids):
         12345,
     ]:
         with pytest.raises(ValueError, match=re.escape(repr(bad))):
-            load_batch(path, lake_root, [ids[0], bad], library_version=LIB1)
+            load_batch(path, lake_root, [ids[0], bad], analysis_version=LIB1)
     for bad in ["../x", "..", ".", "a/b", ""]:
-        with pytest.raises(ValueError, match=re.escape(f"library_version={bad!r}")):
-            load_batch(path, lake_root, ids, library_version=bad)
+        with pytest.raises(ValueError, match=re.escape(f"analysis_version={bad!r}")):
+            load_batch(path, lake_root, ids, analysis_version=bad)
     assert not path.exists()  # rejected before anything was opened
 
 
 def test_lake_inconsistencies_change_nothing(loaded, lake_root, ids):
     before = snapshot(loaded)
     with pytest.raises(LoadError, match="has no file"):
-        load_batch(loaded, lake_root, [ids[0], "0123456789abcdef"], library_version=LIB1)
+        load_batch(loaded, lake_root, [ids[0], "0123456789abcdef"], analysis_version=LIB1)
     # a file named for one session holding another's rows
     src = lake_root / f"results/feedback/{LIB1}/{ids[0]}.parquet"
     src.write_bytes((lake_root / f"results/feedback/{LIB1}/{ids[1]}.parquet").read_bytes())
     with pytest.raises(LoadError, match=f"session_id='{ids[1]}'"):
-        load_batch(loaded, lake_root, ids[:2], library_version=LIB1)
+        load_batch(loaded, lake_root, ids[:2], analysis_version=LIB1)
     assert_same(before, snapshot(loaded))
 
 
@@ -634,14 +638,14 @@ def test_file_permissions(tmp_path, lake_root, ids):
     assert (tmp_path / "new").stat().st_mode & 0o777 == 0o770
     assert (tmp_path / "new" / "dir").stat().st_mode & 0o777 == 0o770
     init_warehouse(path)  # idempotent
-    load_batch(path, lake_root, ids, library_version=LIB1)
+    load_batch(path, lake_root, ids, analysis_version=LIB1)
     assert path.stat().st_mode & 0o777 == 0o660
 
     other = tmp_path / "private.duckdb"
-    load_batch(other, lake_root, ids[:1], library_version=LIB1, mode=0o600)
+    load_batch(other, lake_root, ids[:1], analysis_version=LIB1, mode=0o600)
     assert other.stat().st_mode & 0o777 == 0o600
     nested = tmp_path / "team" / "clinic.duckdb"
-    load_batch(nested, lake_root, ids[:1], library_version=LIB1, mode=0o640, dir_mode=0o750)
+    load_batch(nested, lake_root, ids[:1], analysis_version=LIB1, mode=0o640, dir_mode=0o750)
     assert nested.stat().st_mode & 0o777 == 0o640
     assert nested.parent.stat().st_mode & 0o777 == 0o750
 
@@ -661,7 +665,7 @@ def test_write_ahead_log_left_by_the_writer_gets_the_file_mode(tmp_path, lake_ro
     monkeypatch.setattr(duckdb, "connect", no_checkpoint)
     old = os.umask(0o022)
     try:
-        load_batch(path, lake_root, ids[:1], library_version=LIB1)
+        load_batch(path, lake_root, ids[:1], analysis_version=LIB1)
     finally:
         os.umask(old)
     assert wal.is_file(), "the test needs DuckDB to leave its log"
@@ -863,7 +867,7 @@ def test_doc_examples_return_what_they_claim(loaded, specs):
 def _load_in_subprocess(path, root, ids, env_extra=None) -> subprocess.Popen:
     code = (
         "import sys; from warehouse.loader import load_batch; "
-        "load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(','), library_version=sys.argv[4])"
+        "load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(','), analysis_version=sys.argv[4])"
     )
     env = {**os.environ, **(env_extra or {}), "PYTHONPATH": str(REPO)}
     return subprocess.Popen(
@@ -895,8 +899,34 @@ def test_killed_load_rolls_back_and_rerun_equals_clean_run(tmp_path, loaded, lak
     assert proc.returncode == -signal.SIGKILL
     assert_same(before, snapshot(loaded))  # the half-done batch was rolled back
 
-    load_batch(loaded, lake_root, ids, library_version=LIB1)
+    load_batch(loaded, lake_root, ids, analysis_version=LIB1)
     clean = tmp_path / "clean.duckdb"
-    load_batch(clean, lake_root, ids, library_version=LIB1)
+    load_batch(clean, lake_root, ids, analysis_version=LIB1)
     assert_same(snapshot(clean), snapshot(loaded))
     assert snapshot(loaded)["sessions"].set_index("session_id").loc[ids[0], "n_frames"] == 50
+
+
+def test_an_outdated_warehouse_is_set_aside_and_rebuilt(tmp_path):
+    """A warehouse of the first release (results keyed by library_version) is renamed, not
+    patched: everything in it can be loaded again from the lake."""
+    import duckdb
+
+    from warehouse.loader import init_warehouse, set_aside_outdated
+
+    wh = tmp_path / "clinic.duckdb"
+    assert set_aside_outdated(wh) is None  # nothing there yet
+    init_warehouse(wh)
+    assert set_aside_outdated(wh) is None  # current: left alone
+    wh.unlink()
+    con = duckdb.connect(str(wh))
+    con.execute("CREATE TABLE recognitions (session_id VARCHAR PRIMARY KEY, library_version VARCHAR NOT NULL)")
+    con.execute("INSERT INTO recognitions VALUES ('0123456789abcdef', 'abc-paper')")
+    con.close()
+    moved = set_aside_outdated(wh)
+    assert moved is not None and moved.name.startswith("clinic.outdated-") and moved.suffix == ".duckdb"
+    assert not wh.exists() and moved.is_file()
+    init_warehouse(wh)
+    con = duckdb.connect(str(wh), read_only=True)
+    cols = {r[0] for r in con.execute("DESCRIBE recognitions").fetchall()}
+    con.close()
+    assert {"analysis_version", "library_version", "config_digest", "code_version", "config"} <= cols

@@ -71,10 +71,10 @@ def test_write_results_atomic_and_complete(library, tmp_path):
     s, _ = _session(tmp_path, EXERCISES["squat"], n_reps=2, seed=2)
     a = analyse_session(s, library)
     lake = tmp_path / "lake"
-    assert not results_complete(lake, a.library_version, s.session_id)
+    assert not results_complete(lake, a.analysis_version, s.session_id)
     paths = write_results(a, lake)
     assert paths[-1].parent.parent.name == "recognitions"  # written last: the completion marker
-    assert results_complete(lake, a.library_version, s.session_id)
+    assert results_complete(lake, a.analysis_version, s.session_id)
     back = pq.read_table(paths[0])
     assert back.num_rows == a.tables[paths[0].parent.parent.name].num_rows
     assert not any(".tmp-" in p.name for p in lake.rglob("*"))
@@ -85,8 +85,8 @@ def test_paper_model_results_are_stored_apart(library, tmp_path):
     paper = analyse_session(s, library, model="paper")
     default = analyse_session(s, library)
     # library content hash, then the config digest: the two models never share a version
-    assert paper.library_version == f"{library.version}-{AnalysisConfig.paper().digest()}-{code_version()}"
-    assert default.library_version.split("-")[1] == AnalysisConfig().digest() != AnalysisConfig.paper().digest()
+    assert paper.analysis_version == f"{library.version}-{AnalysisConfig.paper().digest()}-{code_version()}"
+    assert default.analysis_version.split("-")[1] == AnalysisConfig().digest() != AnalysisConfig.paper().digest()
     assert paper.tables["recognitions"].to_pylist()[0]["model"] == "paper"
     with pytest.raises(ParameterError, match="model='fancy'"):
         analyse_session(s, library, model="fancy")

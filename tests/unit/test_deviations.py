@@ -130,7 +130,7 @@ def test_unmatched_frames_give_no_rows_and_unsure_is_copied(dance):
 def test_output_fits_the_lake_schemas(dance):
     path = np.arange(dance.n_frames)
     dev = joint_deviations(dance, dance, path, joints=["LeftForeArm", "Head"])
-    ids = {"session_id": "s" * 16, "library_version": "v1"}
+    ids = {"session_id": "s" * 16, "analysis_version": "v1"}
     pa.Table.from_pandas(dev.assign(**ids), schema=JOINT_DEVIATIONS, preserve_index=False)
     rom = range_of_motion(dance, dance, path, exercise="dance", config=COVERED)
     assert tuple(rom.columns) == ROM_COLUMNS

@@ -149,7 +149,7 @@ def test_rounding_and_schema():
     flex = np.full(10, -47.6)
     msgs = feedback_messages(frame_rows(flex), None)
     assert msgs["degrees"].iloc[0] == pytest.approx(47.6)
-    pa.Table.from_pandas(msgs.assign(session_id="s" * 16, library_version="v1"), schema=FEEDBACK, preserve_index=False)
+    pa.Table.from_pandas(msgs.assign(session_id="s" * 16, analysis_version="v1"), schema=FEEDBACK, preserve_index=False)
 
 
 def test_range_wording():

@@ -31,7 +31,7 @@ def test_good_versions(version):
 
 @pytest.mark.parametrize("version", BAD_VERSIONS)
 def test_bad_versions(version):
-    with pytest.raises(ParameterError, match=re.escape(f"library_version={version!r}, must be 1-128")):
+    with pytest.raises(ParameterError, match=re.escape(f"analysis_version={version!r}, must be 1-128")):
         validate_version(version)
 
 
@@ -40,11 +40,11 @@ def test_lake_and_warehouse_share_the_rules(tmp_path):
     from warehouse import loader
 
     assert lake.validate_session_id is validate_session_id is loader.validate_session_id
-    assert loader.validate_library_version is validate_version
+    assert loader.validate_analysis_version is validate_version
     for v in GOOD_VERSIONS:
         assert lake.result_path(tmp_path, "recognitions", v, SID) == tmp_path / "results" / "recognitions" / v / f"{SID}.parquet"
     for v in BAD_VERSIONS:
-        with pytest.raises(ParameterError, match="library_version="):
+        with pytest.raises(ParameterError, match="analysis_version="):
             lake.result_path(tmp_path, "recognitions", v, SID)
     with pytest.raises(ValueError, match="must be 16 lowercase hex digits"):  # ValueError as before
         lake.session_exists(tmp_path, SID + "\n")

@@ -40,7 +40,7 @@ def test_library_reads_sidecars_and_trims_idle(synth_library):
     assert len(lib.version) == 12
 
 
-def test_library_version_follows_content(tmp_path):
+def test_analysis_version_follows_content(tmp_path):
     for name in ("elbow_flexion", "squat"):
         write_bvh(make_template(SPECS[name], seed=1), tmp_path / f"{name}.bvh")
     v1 = load_library(tmp_path).version

@@ -28,11 +28,15 @@ CREATE TABLE IF NOT EXISTS sessions (
     ingested_at         TIMESTAMPTZ NOT NULL
 );
 
--- one row per session: the analysis with the newest library version
--- ("newest" = latest decided_at, then the greater library_version string)
+-- one row per session: its newest analysis
+-- ("newest" = latest decided_at, then the greater analysis_version string)
 CREATE TABLE IF NOT EXISTS recognitions (
     session_id      VARCHAR PRIMARY KEY,
-    library_version VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,         -- library_version-config_digest-code_version
+    library_version VARCHAR NOT NULL,          -- content hash of the template files and sidecars
+    config_digest   VARCHAR NOT NULL,          -- digest of every setting that changes a result
+    code_version    VARCHAR NOT NULL,          -- digest of the analysis code
+    config          VARCHAR NOT NULL,          -- those settings, as JSON (json_extract works on it)
     exercise        VARCHAR,                   -- NULL when no template matches
     best_candidate  VARCHAR,                   -- best-scoring template even when rejected
     score           DOUBLE,
@@ -47,10 +51,10 @@ CREATE TABLE IF NOT EXISTS recognitions (
     decided_at      TIMESTAMPTZ NOT NULL
 );
 
--- one row per session and candidate exercise (library version as in recognitions)
+-- one row per session and candidate exercise (analysis version as in recognitions)
 CREATE TABLE IF NOT EXISTS recognition_scores (
     session_id      VARCHAR NOT NULL,
-    library_version VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,
     exercise        VARCHAR NOT NULL,
     score           DOUBLE,
     coverage        DOUBLE,                    -- share [0, 1]
@@ -62,7 +66,7 @@ CREATE TABLE IF NOT EXISTS recognition_scores (
 -- one row per session frame: where in the template the patient was
 CREATE TABLE IF NOT EXISTS frame_paths (
     session_id              VARCHAR NOT NULL,
-    library_version         VARCHAR NOT NULL,
+    analysis_version         VARCHAR NOT NULL,
     frame                   INTEGER NOT NULL,  -- 0-based session frame
     time_s                  DOUBLE  NOT NULL,  -- seconds from the first frame
     exercise                VARCHAR,
@@ -78,7 +82,7 @@ CREATE TABLE IF NOT EXISTS frame_paths (
 -- one row per matched frame and compared joint
 CREATE TABLE IF NOT EXISTS joint_deviations (
     session_id      VARCHAR NOT NULL,
-    library_version VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,
     frame           INTEGER NOT NULL,
     template_frame  INTEGER NOT NULL,
     joint           VARCHAR NOT NULL,          -- skeleton joint name
@@ -94,7 +98,7 @@ CREATE TABLE IF NOT EXISTS joint_deviations (
 -- one row per session, aligned segment (repetition) and key joint
 CREATE TABLE IF NOT EXISTS range_of_motion (
     session_id         VARCHAR NOT NULL,
-    library_version    VARCHAR NOT NULL,
+    analysis_version    VARCHAR NOT NULL,
     exercise           VARCHAR NOT NULL,
     segment            INTEGER NOT NULL,       -- repetition / aligned segment, 0-based
     frame_start        INTEGER NOT NULL,
@@ -112,7 +116,7 @@ CREATE TABLE IF NOT EXISTS range_of_motion (
 -- one row per corrective message
 CREATE TABLE IF NOT EXISTS feedback (
     session_id      VARCHAR NOT NULL,
-    library_version VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,
     frame_start     INTEGER NOT NULL,
     frame_end       INTEGER NOT NULL,
     joint           VARCHAR NOT NULL,          -- anatomical name

@@ -1,7 +1,8 @@
 -- Views for therapists: progress per patient, exercise and week.
 --
 -- Both views read only the current analysis of each session: the detail rows whose
--- library_version matches the session's row in recognitions.
+-- analysis_version (template library, settings and code) matches the session's row in
+-- recognitions.
 -- Units: degrees for angles and ranges, shares in [0, 1], weeks start on Monday (ISO).
 -- CREATE OR REPLACE makes this file idempotent.
 
@@ -14,12 +15,12 @@ current_rom AS (                                   -- ROM rows of the current an
     FROM range_of_motion AS rom
     JOIN recognitions AS rec
       ON rec.session_id = rom.session_id
-     AND rec.library_version = rom.library_version
+     AND rec.analysis_version = rom.analysis_version
 ),
 per_joint AS (                                     -- mean over repetitions, degrees
     SELECT
         session_id,
-        library_version,
+        analysis_version,
         exercise,
         joint,
         anatomical,
@@ -30,7 +31,7 @@ per_joint AS (                                     -- mean over repetitions, deg
         avg(deficit_deg)        AS deficit_deg,         -- > 0: the patient moved too little
         max(session_range_deg)  AS best_session_range_deg
     FROM current_rom
-    GROUP BY session_id, library_version, exercise, joint, anatomical, measure
+    GROUP BY session_id, analysis_version, exercise, joint, anatomical, measure
 )
 SELECT
     s.patient_id,
@@ -46,7 +47,7 @@ SELECT
     pj.template_range_deg,
     pj.deficit_deg,
     pj.best_session_range_deg,
-    pj.library_version
+    pj.analysis_version
 FROM per_joint AS pj
 JOIN sessions AS s USING (session_id);
 
@@ -56,20 +57,20 @@ WITH
 paths AS (                                         -- alignment quality per session
     SELECT
         session_id,
-        library_version,
+        analysis_version,
         count(*)                                          AS n_path_frames,
         avg(confidence) FILTER (WHERE isfinite(confidence)) AS mean_confidence,  -- frames^-2
         avg(CAST(unsure AS INTEGER))                      AS unsure_share        -- [0, 1]
     FROM frame_paths
-    GROUP BY session_id, library_version
+    GROUP BY session_id, analysis_version
 ),
 deviations AS (                                    -- pose error on frames the alignment is sure of
     SELECT
         session_id,
-        library_version,
+        analysis_version,
         avg(angle_deg) FILTER (WHERE NOT unsure)          AS mean_deviation_deg  -- degrees
     FROM joint_deviations
-    GROUP BY session_id, library_version
+    GROUP BY session_id, analysis_version
 ),
 rom_joint AS (                                     -- key joints of the recognised exercise
     SELECT
@@ -82,7 +83,7 @@ rom_joint AS (                                     -- key joints of the recognis
     FROM range_of_motion AS rom
     JOIN recognitions AS rec
       ON rec.session_id = rom.session_id
-     AND rec.library_version = rom.library_version
+     AND rec.analysis_version = rom.analysis_version
      AND rec.exercise = rom.exercise
     GROUP BY rom.session_id, rom.joint
 ),
@@ -98,9 +99,9 @@ rom AS (                                           -- each key joint weighs the 
     GROUP BY session_id
 ),
 messages AS (                                      -- corrective messages per session
-    SELECT session_id, library_version, count(*) AS n_feedback
+    SELECT session_id, analysis_version, count(*) AS n_feedback
     FROM feedback
-    GROUP BY session_id, library_version
+    GROUP BY session_id, analysis_version
 )
 SELECT
     s.patient_id,
@@ -125,14 +126,18 @@ SELECT
     r.mean_template_range_deg,                      -- degrees
     r.mean_deficit_deg,                             -- degrees, > 0: too little range
     coalesce(m.n_feedback, 0)                       AS n_feedback,
-    rec.library_version
+    rec.model,                                      -- 'default' or 'paper'
+    rec.analysis_version,                           -- which analysis judged the session:
+    rec.library_version,                            --   its templates,
+    rec.config_digest,                              --   its settings (recognitions.config),
+    rec.code_version                                --   and its code
 FROM sessions AS s
 LEFT JOIN recognitions AS rec USING (session_id)
 LEFT JOIN paths AS p
-       ON p.session_id = s.session_id AND p.library_version = rec.library_version
+       ON p.session_id = s.session_id AND p.analysis_version = rec.analysis_version
 LEFT JOIN deviations AS d
-       ON d.session_id = s.session_id AND d.library_version = rec.library_version
+       ON d.session_id = s.session_id AND d.analysis_version = rec.analysis_version
 LEFT JOIN rom AS r
        ON r.session_id = s.session_id
 LEFT JOIN messages AS m
-       ON m.session_id = s.session_id AND m.library_version = rec.library_version;
+       ON m.session_id = s.session_id AND m.analysis_version = rec.analysis_version;
