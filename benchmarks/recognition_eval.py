@@ -1,4 +1,4 @@
-"""Recognition on real takes: confusion of our scored rule against the paper's rule.
+"""Recognition on real takes: our motion rule against the paper's rule.
 
     python benchmarks/recognition_eval.py [--out benchmarks/results/recognition.md]
 
@@ -20,8 +20,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pipeline.bvh import read_bvh  # noqa: E402
+from pipeline.config import RecognitionConfig  # noqa: E402
 from pipeline.library import load_library  # noqa: E402
-from pipeline.recognize import RecognitionConfig, recognize  # noqa: E402
+from pipeline.recognize import recognize  # noqa: E402
 
 BVH = ROOT.parent / "shared" / "data" / "bvh"
 
@@ -69,7 +70,9 @@ def run(out: Path | None) -> str:
                     totals[label][0] += ok
                     totals[label][1] += 1
                     sc = r.scores[r.best_candidate]
-                    cells.append(f"{r.exercise or '(none)'} {'ok' if ok else 'WRONG'} (cov {sc['coverage']:.2f}, ratio {sc['cost_ratio']:.2f}, share {sc['path_share']:.2f}, moves {sc['movement_ratio']:.2f}; {dt:.1f}s)")
+                    why = (f"share {sc['path_share']:.2f}" if label == "paper"
+                           else ("" if ok and r.exercise else (r.reason if len(r.reason) < 90 else r.reason[:87] + "...")))  # fmt: skip
+                    cells.append(f"{r.exercise or '(none)'} {'ok' if ok else 'WRONG'}" + (f" ({why})" if why else "") + f" {dt:.1f}s")
                 rows.append(cells)
     lines = [
         "| family | session | truth | ours (default) | paper's model and rule |",

@@ -178,7 +178,7 @@ def analyse_session(
     alignment = template = None
     dev = rom = fb = None
     if rec.exercise is not None:
-        template = library[rec.exercise]
+        template = library[rec.template]
         cfg = template_config(acfg, template, motion)
         active = template.active
         joints = compared_joints(active, motion, cfg.joints)
@@ -222,6 +222,8 @@ def analyse_session(
             {
                 "exercise": rec.exercise,
                 "best_candidate": rec.best_candidate,
+                "template": rec.template,
+                "structure": rec.structure,
                 "score": best["score"],
                 "margin": rec.margin,
                 "coverage": best["coverage"],
@@ -242,7 +244,7 @@ def analyse_session(
     recog["start_frame"] = recog["start_frame"].astype("Int32")
     recog["end_frame"] = recog["end_frame"].astype("Int32")
     scores = pd.DataFrame(
-        [{"exercise": k, **{m: v for m, v in s.items() if m in ("score", "coverage", "confident_share", "path_share", "cost_per_frame")}} for k, s in rec.scores.items()]
+        [{"exercise": k, **{m: v for m, v in s.items() if m in ("score", "distance", "compatible", "coverage", "confident_share", "path_share", "cost_per_frame")}} for k, s in rec.scores.items()]
     )
     empty = {name: pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.RESULT_DATASETS[name]}) for name in ("joint_deviations", "range_of_motion", "feedback")}
     tables = {

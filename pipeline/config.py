@@ -4,8 +4,8 @@ Public API
 ----------
 - :class:`AnalysisConfig` : the whole analysis (templates, recognition, alignment, comparison);
   ``AnalysisConfig()`` is our measured default, ``AnalysisConfig.paper()`` the paper's model.
-- :class:`TemplateConfig`, :class:`AlignConfig`, :class:`RecognitionConfig`,
-  :class:`RepetitionConfig`, :class:`CompareConfig` : its parts.
+- :class:`TemplateConfig`, :class:`AlignConfig`, :class:`RecognitionConfig` (with
+  :class:`MotionConfig`), :class:`RepetitionConfig`, :class:`CompareConfig` : its parts.
 - :func:`load_config` : an ``AnalysisConfig`` from a TOML file of overrides.
 - :func:`code_version` : digest of the analysis code (the ``pipeline`` package's source);
   :func:`source_digest` computes it for a folder.
@@ -51,6 +51,7 @@ __all__ = [
     "TemplateConfig",
     "AlignConfig",
     "RecognitionConfig",
+    "MotionConfig",
     "RepetitionConfig",
     "CompareConfig",
     "AnalysisConfig",
@@ -65,7 +66,7 @@ EVIDENCE = frozenset({"inverse", "exponential"})
 WEIGHTINGS = frozenset({"equal", "motion"})
 CENTERS = frozenset({"rest", "mean"})
 EDGES = frozenset({"renormalize", "leak"})
-RULES = frozenset({"scored", "paper"})
+RULES = frozenset({"motion", "paper"})
 MODELS = frozenset({"default", "paper"})
 ROM_REFERENCES = frozenset({"covered", "active"})
 
@@ -329,41 +330,121 @@ class AlignConfig(_Config):
 
 
 @dataclass(frozen=True)
+class MotionConfig(_Config):
+    """How a session's movement is summarised and compared (:mod:`pipeline.motion`).
+
+    Attributes
+    ----------
+    smooth_s : float
+        Key-point positions are averaged over this window (capture jitter).
+    reversal_deg : float
+        A limb joint changes direction once it undoes this much rotation (hysteresis).
+    repetition_share : float
+        A repetition's turning point undoes this share of the main joint's range; signatures
+        count durations and changes of direction per repetition.
+    still_deg_s, still_s : float
+        A freeze between repetitions: every joint slower than ``still_deg_s`` degrees per second
+        (over 0.2 s) for at least ``still_s``; the session is compared bout by bout between
+        freezes.
+    min_bout_s : float
+        Shorter stretches between freezes are not bouts.
+    active_share : float
+        A limb is active when its elbow/wrist (knee/ankle) moves at least this share of the most
+        active key point's excursion.
+    min_excursion : float, body sizes
+        Shares are of the largest excursion but never of less than this: when nothing moves
+        further than 5 % of the body size, no limb is active (standing still, turning the head).
+    travel_speed : float, body sizes per second
+        The body travels when its pelvis moves faster (a walk is 0.4 and up, standing 0.05).
+    turn_deg : float
+        The body turns when its heading changes by more than this.
+    scale_floors : dict of str -> float
+        Each signature feature is divided by its spread over the library's templates, but never
+        by less than this floor of its group (units: body sizes for ``excursion`` and ``height``,
+        a share for ``pattern``, log counts for ``reversals`` and ``reversal_rate``, body sizes
+        per second for ``speed``, body sizes for ``bounce``, radians for ``turn``, log seconds for
+        ``duration``): where every
+        template agrees (all stand in place) capture noise must not weigh like an exercise.
+    max_distance_ratio : float
+        A structurally matching exercise is still refused when the session's signature distance
+        to it exceeds this many times the exercise's spread: its distance to the nearest
+        exercise of the same structure in the library, but never less than ``min_spread`` (and
+        ``min_spread`` when it has no such neighbour).
+    min_spread : float
+        The least spread: how far two people doing one exercise already lie apart (90 % of the
+        right matches of the Bandai dev split lie within 5.1-5.3). Two exercises of a library
+        may differ in one joint and lie much closer; a patient is not refused for that.
+    """
+
+    smooth_s: float = 0.2
+    reversal_deg: float = 5.0
+    repetition_share: float = 0.8
+    still_deg_s: float = 5.0
+    still_s: float = 0.3
+    min_bout_s: float = 0.6
+    active_share: float = 0.3
+    min_excursion: float = 0.05
+    travel_speed: float = 0.25
+    turn_deg: float = 45.0
+    scale_floors: dict = field(default_factory=lambda: {
+        "excursion": 0.02, "height": 0.02, "pattern": 0.05, "reversals": 0.1, "reversal_rate": 0.1,
+        "speed": 0.05, "bounce": 0.02, "turn": 0.1, "duration": 0.1,
+    })  # fmt: skip
+    max_distance_ratio: float = 2.0
+    min_spread: float = 5.0
+
+    def _check(self) -> None:
+        _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
+        _finite("reversal_deg", self.reversal_deg, lo=0.0, hi=180.0, lo_open=True)
+        _share("repetition_share", self.repetition_share)
+        _finite("still_deg_s", self.still_deg_s, lo=0.0, hi=360.0)
+        _finite("still_s", self.still_s, lo=0.0, hi=60.0, lo_open=True)
+        _finite("min_bout_s", self.min_bout_s, lo=0.0, hi=600.0)
+        _share("active_share", self.active_share)
+        _finite("min_excursion", self.min_excursion, lo=0.0, hi=10.0, lo_open=True)
+        _finite("travel_speed", self.travel_speed, lo=0.0, hi=100.0)
+        _finite("turn_deg", self.turn_deg, lo=0.0, hi=360.0)
+        _finite("max_distance_ratio", self.max_distance_ratio, lo=0.0, lo_open=True)
+        _finite("min_spread", self.min_spread, lo=0.0, lo_open=True)
+        groups = ("excursion", "height", "pattern", "reversals", "reversal_rate", "speed", "bounce", "turn", "duration")
+        if not isinstance(self.scale_floors, dict) or sorted(self.scale_floors) != sorted(groups):
+            raise ParameterError(f"scale_floors={self.scale_floors!r}, must give a floor for each of {list(groups)}")
+        for k, v in self.scale_floors.items():
+            _finite(f"scale_floors[{k!r}]", v, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
 class RecognitionConfig(_Config):
     """Decision rule and thresholds of :func:`pipeline.recognize.recognize`.
 
     Attributes
     ----------
     align : AlignConfig
-        The HMM over the concatenated library. Recognition compares poses relative to each
-        recording's mean pose (``center="mean"``: two people's rest postures differ, FINDINGS.md
-        item 5) and low-passes them over 0.2 s.
-    rule : {"scored", "paper"}
-    min_score, min_coverage, min_path_share, min_movement : float in [0, 1]
-    max_cost_ratio : float
-        See :func:`pipeline.recognize.recognize` for what each measures.
+        The HMM over the concatenated library (its path, confidences and per-exercise shares
+        are stored and drawn). Recognition compares poses relative to each recording's mean pose
+        (``center="mean"``: two people's rest postures differ, FINDINGS.md item 5) and low-passes
+        them over 0.2 s.
+    rule : {"motion", "paper"}
+        ``"motion"``: the exercise whose takes move the same limbs, travel and turn the same way
+        as the session (:func:`pipeline.motion.structure`) and whose motion signature is the
+        nearest, in units of the library's own spread; ``"paper"``: the template holding most
+        of the Viterbi path.
+    motion : MotionConfig
     coverage_bins : int
         The template is cut into this many equal bins to measure the share the path visits.
-    cost_floor_deg : float
-        Smallest template spread a path cost is measured against (capture noise).
     shared_weight_mix : float
-        Weight of the library's shared joint weights mixed into each template's own.
+        Weight of the library's shared joint weights mixed into each template's own (decode).
     session_activity_deg, session_activity_s : float
-        A session frame is active when some joint is further than this from the rest pose,
-        averaged over this many seconds (the recognised span stays inside the active frames).
+        A frame is active when some joint is further than this from the rest pose, averaged over
+        this many seconds; signatures and the recognised span cover the active frames only.
     paper_min_share : float
         The paper's rule rejects a session when no template holds this share of the path.
     """
 
     align: AlignConfig = field(default_factory=lambda: AlignConfig(center="mean", smooth_s=0.2))
-    rule: str = "scored"
-    min_score: float = 0.12
-    min_coverage: float = 0.1
-    max_cost_ratio: float = 0.8
-    min_path_share: float = 0.3
-    min_movement: float = 0.5
+    rule: str = "motion"
+    motion: MotionConfig = field(default_factory=MotionConfig)
     coverage_bins: int = 20
-    cost_floor_deg: float = 3.0
     shared_weight_mix: float = 1.0
     session_activity_deg: float = 6.0
     session_activity_s: float = 0.2
@@ -376,13 +457,12 @@ class RecognitionConfig(_Config):
     def _check(self) -> None:
         if not isinstance(self.align, AlignConfig):
             raise ParameterError(f"align={self.align!r}, must be an AlignConfig")
+        if not isinstance(self.motion, MotionConfig):
+            raise ParameterError(f"motion={self.motion!r}, must be a MotionConfig")
         _choice("rule", self.rule, RULES)
-        for name in ("min_score", "min_coverage", "min_path_share", "min_movement", "paper_min_share"):
-            _share(name, getattr(self, name))
-        _finite("max_cost_ratio", self.max_cost_ratio, lo=0.0, lo_open=True)
+        _share("paper_min_share", self.paper_min_share)
         if not isinstance(self.coverage_bins, int) or not 1 <= self.coverage_bins <= 1000:
             raise ParameterError(f"coverage_bins={self.coverage_bins!r}, must be an integer in [1, 1000]")
-        _finite("cost_floor_deg", self.cost_floor_deg, lo=0.0, hi=180.0)
         _finite("shared_weight_mix", self.shared_weight_mix, lo=0.0, hi=100.0)
         _finite("session_activity_deg", self.session_activity_deg, lo=0.0, hi=180.0, lo_open=True)
         _finite("session_activity_s", self.session_activity_s, lo=0.0, hi=10.0)

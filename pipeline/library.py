@@ -1,4 +1,4 @@
-"""The clinic's template library: one ``<exercise>.bvh`` per exercise, optional sidecars.
+"""The clinic's template library: ``<exercise>.bvh`` or ``<exercise>/*.bvh`` takes, optional sidecars.
 
 Public API
 ----------
@@ -9,6 +9,12 @@ Public API
 The library's ``version`` is the content hash of its template files and sidecars (what the
 therapist recorded and wrote); :func:`pipeline.config.analysis_version` adds the settings and
 the code to it.
+
+An exercise may have several takes (a therapist records two or three): ``<exercise>/*.bvh``
+in a folder of its own; each take is a template of that exercise, recognition compares a
+session with all of them, and the library version covers them all. A take uses its own
+sidecar (``<exercise>/<take>.toml``) or, without one, the exercise's (``<exercise>.toml``
+beside the folder).
 
 A sidecar ``<exercise>.toml`` (or ``.json``) may hold::
 
@@ -61,12 +67,12 @@ class TemplateSettings:
 
 @dataclass(frozen=True)
 class Template:
-    """One exercise of the library.
+    """One take of an exercise of the library.
 
     Attributes
     ----------
     name : str
-        The file stem: the exercise's name.
+        The take's name: the file stem for ``<exercise>.bvh``, ``<exercise>/<stem>`` in a folder.
     motion : Motion
         The whole recording.
     settings : TemplateSettings
@@ -79,6 +85,11 @@ class Template:
     settings: TemplateSettings
     start: int
     stop: int
+    exercise: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.exercise:
+            object.__setattr__(self, "exercise", self.name)
 
     @cached_property
     def active(self) -> Motion:
@@ -102,6 +113,9 @@ class Library:
     config : TemplateConfig
         How the templates' idle lead-ins and tails were trimmed.
     names : tuple of str
+        The templates' (takes') names, in order.
+    exercises : tuple of str
+        The exercises, in order of their first take.
     """
 
     templates: tuple[Template, ...]
@@ -109,15 +123,28 @@ class Library:
     path: str = ""
     config: TemplateConfig = field(default_factory=TemplateConfig)
     names: tuple[str, ...] = field(init=False)
+    exercises: tuple[str, ...] = field(init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "names", tuple(t.name for t in self.templates))
+        object.__setattr__(self, "exercises", tuple(dict.fromkeys(t.exercise for t in self.templates)))
 
     def __getitem__(self, name: str) -> Template:
+        """The template called ``name``, or the first take of the exercise ``name``."""
         for t in self.templates:
             if t.name == name:
                 return t
-        raise KeyError(f"no exercise {name!r} in the library; exercises are {list(self.names)}")
+        for t in self.templates:
+            if t.exercise == name:
+                return t
+        raise KeyError(f"no exercise {name!r} in the library; exercises are {list(self.exercises)}")
+
+    def takes(self, exercise: str) -> tuple[Template, ...]:
+        """Every template of ``exercise``."""
+        out = tuple(t for t in self.templates if t.exercise == exercise)
+        if not out:
+            raise KeyError(f"no exercise {exercise!r} in the library; exercises are {list(self.exercises)}")
+        return out
 
     def __len__(self) -> int:
         return len(self.templates)
@@ -235,9 +262,10 @@ def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
 
 
 def load_library(path: str | Path, *, max_bytes: int | None = None, config: TemplateConfig | None = None) -> Library:
-    """Read every ``*.bvh`` in ``path`` (not recursive) as one exercise template.
+    """Read every ``<exercise>.bvh`` and ``<exercise>/*.bvh`` in ``path`` as the library.
 
     ``config`` says how idle lead-ins and tails are trimmed (default :class:`TemplateConfig`).
+    Hidden files and folders (``.name``) are ignored.
 
     Raises
     ------
@@ -248,20 +276,31 @@ def load_library(path: str | Path, *, max_bytes: int | None = None, config: Temp
     root = Path(path)
     if not root.is_dir():
         raise LibraryError(f"{root}: template folder not found")
-    files = sorted(p for p in root.iterdir() if p.is_file() and p.suffix.lower() == ".bvh")
+
+    def bvh(folder: Path) -> list[Path]:
+        return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".bvh" and not p.name.startswith("."))
+
+    files = [(f, f.stem, f.stem) for f in bvh(root)]
+    for sub in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if sub.name in {stem for _, stem, _ in files}:
+            raise LibraryError(f"{root}: exercise {sub.name!r} is both {sub.name}.bvh and a folder of takes; keep one")
+        files += [(f, f"{sub.name}/{f.stem}", sub.name) for f in bvh(sub)]
+    files.sort(key=lambda x: x[1])  # exercises and their takes by name, files and folders alike
     if not files:
-        raise LibraryError(f"{root}: no <exercise>.bvh templates found")
+        raise LibraryError(f"{root}: no <exercise>.bvh templates (or <exercise>/*.bvh takes) found")
     config = config or TemplateConfig()
     h = hashlib.sha256()
     templates = []
-    for f in files:
+    for f, name, exercise in files:
         try:
             motion = read_bvh(f) if max_bytes is None else read_bvh(f, max_bytes=max_bytes)
         except BvhError as exc:
             raise LibraryError(f"template {exc}") from exc
         data, raw, where = {}, b"", f
-        for ext in (".toml", ".json"):
-            side = f.with_suffix(ext)
+        candidates = [f.with_suffix(ext) for ext in (".toml", ".json")]
+        if name != exercise:  # a take in a folder: its own sidecar, else the exercise's
+            candidates += [root / f"{exercise}{ext}" for ext in (".toml", ".json")]
+        for side in candidates:
             if side.is_file():
                 data, raw = _read_sidecar(side)
                 where = side
@@ -269,8 +308,8 @@ def load_library(path: str | Path, *, max_bytes: int | None = None, config: Temp
         settings = _settings(data, where, motion)
         trim = {"threshold_deg": config.trim_threshold_deg, "margin_s": config.trim_margin_s, "rest_s": config.trim_rest_s}
         start, stop = active_span(motion, **trim) if settings.trim_idle else (0, motion.n_frames)
-        templates.append(Template(f.stem, motion, settings, start, stop))
-        h.update(f"{f.stem}\n{motion.sha256}\n".encode() + hashlib.sha256(raw).digest())
+        templates.append(Template(name, motion, settings, start, stop, exercise))
+        h.update(f"{name}\n{motion.sha256}\n".encode() + hashlib.sha256(raw).digest())
     names = [set(t.motion.skeleton.names) for t in templates]
     if not set.intersection(*names):
         raise LibraryError(f"{root}: templates share no joint; keep one skeleton family per library")

@@ -4,33 +4,41 @@ Public API
 ----------
 - :func:`recognize` : session :class:`~pipeline.bvh.Motion` + :class:`~pipeline.library.Library`
   -> :class:`Recognition`.
-- :class:`RecognitionConfig` : the decision rule (``"scored"``, ours, or ``"paper"``) and its
-  thresholds; ``RecognitionConfig.paper()`` is the paper's model and rule.
+- :func:`library_joints` : the joints the concatenated-library decode compares.
+- :class:`RecognitionConfig` (in :mod:`pipeline.config`) : the rule (``"motion"``, ours, or
+  ``"paper"``) and its settings; ``RecognitionConfig.paper()`` is the paper's model and rule.
 - :data:`RULES`.
 
-Method
-------
+The decode (kept from the paper)
+--------------------------------
 The library's templates (each trimmed to its active span) are concatenated into one state
-space; the Gaussian band never crosses a boundary between exercises and only the uniform floor
+space; the Gaussian band never crosses a boundary between templates and only the uniform floor
 lets the path jump between them. The session is decoded once over the whole space (forward
-filter and Viterbi). For each exercise we then score the part of the Viterbi path inside it:
+filter and Viterbi). Per exercise we keep what the path does there: ``path_share`` (share of
+session frames whose state is in it), ``coverage`` (share of its template, in equal bins, the
+path visits), ``cost_per_frame`` (mean D there, degrees), ``confident_share``. These are stored
+and drawn in the reports. The paper's rule takes the exercise holding most of the path,
+rejecting only when none holds half of it (the path jumps between templates, Fig. 29).
 
-- ``path_share``: share of session frames whose state is in this exercise;
-- ``coverage``: share of the exercise's template (in 20 equal bins) that the path visits;
-  standing or idle frames match the rest pose of every template but cover almost none of it
-  (FINDINGS.md item 4);
-- ``cost_per_frame``: mean D along the path there (degrees), and ``cost_ratio``: that cost over
-  the template's own typical frame-to-frame difference (at least 3 degrees, the order of capture
-  noise), so a bad match is recognised whatever the scale of the exercise;
-- ``confident_share``: share of those frames whose filter confidence passes the threshold;
-- ``movement_ratio``: how much the session moves there against how much the template moves:
-  a session standing still can drift through a small exercise's states cheaply.
+How we decide (rule ``"motion"``)
+---------------------------------
+Pose distances summed over joints do not survive a patient who moves unlike the therapist:
+on real takes in six styles the pose difference between two styles of one action was as large
+as between two actions (FINDINGS.md 8). So the decision compares what a change of style keeps:
 
-``score = path_share * coverage * max(0, 1 - cost_ratio)``. The scored rule accepts the best
-exercise when its score, coverage, cost ratio and path share pass the thresholds; otherwise the
-session matches none. Coverage is deliberately not required to be high: a patient with a
-range-of-motion deficit never reaches the template's peak frames. The paper's rule takes the exercise holding most of the Viterbi path, rejecting only
-when no exercise holds half of it (the path jumps between templates, Fig. 29).
+1. The session is cut into bouts between freezes (:func:`pipeline.motion.activity_bouts`: a
+   patient pausing between repetitions); each bout's active span gets a motion signature
+   (:func:`pipeline.motion.signature`) and so does each template.
+2. Structure first: an exercise is a candidate only when one of its takes moves the same limbs,
+   travels or stays in place and turns the same way as the session's longest bout
+   (:func:`pipeline.motion.structure`). A left-hand wave is not a right-hand wave, a turn to the
+   left is not a walk, whatever their size or speed. No candidate: the session matches none.
+3. Among the candidates, the nearest signature wins: an L1 distance in which every feature is
+   divided by its spread over the library's templates and every feature group weighs the same
+   (the bouts' distances averaged by length). ``score = 1 / (1 + distance)``.
+4. The winner is still refused when its distance exceeds ``max_distance_ratio`` times the
+   distance between that exercise and its nearest same-structure neighbour in the library: the
+   threshold comes from the library itself, not from a benchmark.
 """
 
 from __future__ import annotations
@@ -40,7 +48,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.align import (
-    PoseFeatures,
     config_weights,
     decode,
     difference,
@@ -48,10 +55,11 @@ from pipeline.align import (
     resample_index,
 )
 from pipeline.bvh import Motion
-from pipeline.config import RULES, AlignConfig, RecognitionConfig
+from pipeline.config import RULES, AlignConfig, MotionConfig, RecognitionConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints
-from pipeline.library import Library, active_span
+from pipeline.library import Library, Template, active_span
+from pipeline.motion import MotionSignature, Structure, activity_bouts, signature, structure
 
 __all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_joints"]
 
@@ -65,55 +73,76 @@ class Recognition:
     exercise : str or None
         The recognised exercise, None when the session matches none.
     best_candidate : str
-        The best-scoring exercise even when rejected.
+        The nearest exercise even when rejected.
+    template : str
+        The take of ``best_candidate`` the session is nearest to (the one to align to).
     scores : dict
-        ``{exercise: {"score", "path_share", "coverage", "cost_per_frame", "cost_ratio",
-        "confident_share"}}``.
+        ``{exercise: {"score", "distance", "distance_ratio", "compatible", "path_share",
+        "coverage", "cost_per_frame", "confident_share"}}``; ``distance`` is the signature
+        distance and ``distance_ratio`` that over the library's own spread there (NaN for the
+        paper's rule), ``compatible`` whether the exercise has the session's structure.
     margin : float
         Best score minus the runner-up's (paper rule: path shares).
     reason : str
         ``"accepted"`` or why the session was rejected.
+    structure : str
+        What the session does, in words (``"moves left arm, stays in place"``).
     start_frame, end_frame : int or None
         First and last session frame (original rate) whose path is in the exercise.
-    segments : tuple of int
-        First state of each exercise in the concatenated library (analysis rate).
+    names : tuple of str
+        The concatenated library's templates, in order.
+    block_starts : tuple of int
+        First state of each template in the concatenated library (analysis rate).
     state_frames : ndarray [n_states] int64
         For each concatenated state: its template's original frame.
     path : ndarray [n_frames] int64
         Viterbi state per session frame (original rate), concatenated-library states.
     exercise_index : ndarray [n_frames] int64
-        Index into ``library.names`` of the exercise each frame's state is in.
+        Index into ``names`` of the template each frame's state is in.
     confidence : ndarray [n_frames] float64
+    n_bouts : int
+        Bouts of movement between freezes (rule ``"motion"``; 1 otherwise).
     D, posterior : ndarrays or None (``keep_matrices``), analysis rate
     """
 
     exercise: str | None
     best_candidate: str
+    template: str
     scores: dict
     margin: float
     reason: str
+    structure: str
     start_frame: int | None
     end_frame: int | None
     names: tuple[str, ...]
-    segments: tuple[int, ...]
+    block_starts: tuple[int, ...]
     state_frames: np.ndarray = field(repr=False)
     path: np.ndarray = field(repr=False)
     exercise_index: np.ndarray = field(repr=False)
     confidence: np.ndarray = field(repr=False)
-    rule: str = "scored"
+    rule: str = "motion"
+    n_bouts: int = 1
     D: np.ndarray | None = field(default=None, repr=False)
     posterior: np.ndarray | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
+        def num(v):
+            if isinstance(v, (bool, np.bool_)):
+                return bool(v)
+            return round(float(v), 6) if np.isfinite(v) else None
+
         return {
             "exercise": self.exercise,
             "best_candidate": self.best_candidate,
+            "template": self.template,
             "margin": round(float(self.margin), 6),
             "reason": self.reason,
+            "structure": self.structure,
             "rule": self.rule,
+            "n_bouts": self.n_bouts,
             "start_frame": self.start_frame,
             "end_frame": self.end_frame,
-            "scores": {k: {m: (round(float(v), 6) if np.isfinite(v) else None) for m, v in s.items()} for k, s in self.scores.items()},
+            "scores": {k: {m: num(v) for m, v in s.items()} for k, s in self.scores.items()},
         }
 
 
@@ -132,33 +161,8 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
         ) from None
 
 
-def _self_scale(t: PoseFeatures, w: np.ndarray, distance: str, q: float = 50) -> float:
-    """Difference between two frames of one recording: the ``q``-th percentile over frame pairs
-    (median by default), degrees."""
-    step = max(1, t.n_frames // 300)
-    sub = t.take(np.arange(0, t.n_frames, step), t.fps)
-    d = difference(sub, sub, w, distance)
-    off = d[~np.eye(d.shape[0], dtype=bool)]
-    return float(np.percentile(off, q)) if off.size else 1.0
-
-
-def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *, keep_matrices: bool = False) -> Recognition:
-    """Decide which exercise of ``library`` the ``session`` contains, or none.
-
-    Parameters
-    ----------
-    session : Motion
-    library : Library
-        Templates of the session's skeleton family.
-    config : RecognitionConfig, optional
-    keep_matrices : bool
-        Keep the concatenated D and posterior (for reports).
-
-    Returns
-    -------
-    Recognition
-    """
-    config = config or RecognitionConfig()
+def _decode(session: Motion, library: Library, config: RecognitionConfig, keep_matrices: bool):
+    """The concatenated-library decode and what its path does in each template."""
     ac = config.align
     joints = library_joints(library, session, ac)
     ex = features(session, joints, ac)
@@ -191,113 +195,218 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         state_frames.append(t.start + t_idx)
         cyclic.append(bool(t.settings.cyclic or ac.cyclic))
         n += len(t_idx)
-    # Each template weighs the joints it moves, mixed half and half with the library's shared
-    # weights (a joint matters if it matters to any template), so a template that keeps the left
-    # arm still is not blind to a moving left arm, and a template that moves three spine joints
-    # by 10 degrees is not drowned by jitter on the joints others move. Measured on the demo
-    # exercises and the real takes (README, "Measured choices"): 22 of 27 right, against 19 with
-    # fully shared weights and 20 with per-template weights.
+    # Each template weighs the joints it moves, mixed with the library's shared weights (a joint
+    # matters if it matters to any template), so a template that keeps the left arm still is not
+    # blind to a moving left arm.
     if ac.weights != "equal":
         shared = np.max(ws, axis=0)
         shared = shared / shared.sum()
         mix = config.shared_weight_mix
         ws = [(w + mix * shared) / (1 + mix) for w in ws]
-    blocks = [difference(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
-    scales = [_self_scale(ta, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)]
-    spreads = [_self_scale(ta, w, ac.distance, q=90) for ta, w in zip(feats_list, ws, strict=True)]
-    D = np.vstack(blocks)
-    del blocks
+    D = np.vstack([difference(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)])
     alpha = ac.state_velocity * (t_rate / e_fps if ac.rate_aware else 1.0)
     dec = decode(D, ac, alpha=alpha, segments=starts, cyclic=cyclic, keep_posterior=keep_matrices)
     vpath = dec.viterbi_path
     conf = dec.filter.confidence
-    seg_arr = np.asarray(starts)
-    which = np.searchsorted(seg_arr, vpath, side="right") - 1
-    cols = np.arange(D.shape[1])
-    along = D[vpath, cols].astype(np.float64)
-    scores = {}
-    for k, t in enumerate(library.templates):
+    which = np.searchsorted(np.asarray(starts), vpath, side="right") - 1
+    along = D[vpath, np.arange(D.shape[1])].astype(np.float64)
+    per_template = []
+    for k in range(len(library.templates)):
         lo = starts[k]
         hi = starts[k + 1] if k + 1 < len(starts) else D.shape[0]
         inside = which == k
-        share = float(inside.mean())
         if inside.any():
             n_bins = config.coverage_bins
-            bins = np.unique(((vpath[inside] - lo) * n_bins) // max(hi - lo, 1))
-            coverage = len(bins) / n_bins
+            coverage = len(np.unique(((vpath[inside] - lo) * n_bins) // max(hi - lo, 1))) / n_bins
             cost = float(along[inside].mean())
             confident = float((conf[inside] >= ac.confidence_threshold).mean())
         else:
             coverage, cost, confident = 0.0, float("nan"), 0.0
-        ratio = cost / max(scales[k], config.cost_floor_deg) if inside.any() else float("inf")
-        # how much the session moves where it is matched to this exercise, against how much the
-        # template moves (same weights): standing still through a template is no exercise
-        moving = _self_scale(exa.take(np.flatnonzero(inside), exa.fps), ws[k], ac.distance, q=90) / max(spreads[k], 1e-9) if inside.sum() > 2 else 0.0
-        score = share * coverage * max(0.0, 1.0 - ratio) if inside.any() else 0.0
-        scores[t.name] = {
-            "score": score,
-            "path_share": share,
-            "coverage": coverage,
-            "cost_per_frame": cost,
-            "cost_ratio": ratio,
-            "confident_share": confident,
-            "movement_ratio": moving,
-        }
-    names = library.names
-    if config.rule == "paper":
-        order = sorted(names, key=lambda k: -scores[k]["path_share"])
-        best = order[0]
-        margin = scores[best]["path_share"] - (scores[order[1]]["path_share"] if len(order) > 1 else 0.0)
-        accepted = scores[best]["path_share"] >= config.paper_min_share
-        reason = "accepted" if accepted else f"the path jumps between templates (best holds {scores[best]['path_share']:.0%} of it)"
+        per_template.append({"path_share": float(inside.mean()), "coverage": coverage, "cost_per_frame": cost,
+                             "confident_share": confident, "frames": int(inside.sum())})  # fmt: skip
+    back = (
+        np.minimum(np.round(np.arange(session.n_frames) * e_fps / session.fps).astype(np.int64), D.shape[1] - 1)
+        if len(e_idx) != session.n_frames
+        else np.arange(session.n_frames)
+    )
+    return {
+        "D": D, "dec": dec, "starts": starts, "state_frames": np.concatenate(state_frames),
+        "per_template": per_template, "path": vpath[back], "which": which[back], "conf": conf[back],
+    }  # fmt: skip
+
+
+def _exercise_shares(library: Library, per_template: list[dict]) -> dict[str, dict]:
+    """Path statistics per exercise: shares add up over its takes, the rest from its busiest take."""
+    out = {}
+    for ex in library.exercises:
+        ks = [k for k, t in enumerate(library.templates) if t.exercise == ex]
+        best = max(ks, key=lambda k: per_template[k]["frames"])
+        row = dict(per_template[best])
+        row["path_share"] = float(sum(per_template[k]["path_share"] for k in ks))
+        row.pop("frames")
+        out[ex] = row
+    return out
+
+
+def _bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple[int, int]] | None = None) -> list[MotionSignature]:
+    """Signatures of each span's active part (the whole recording as one bout by default)."""
+    mc = config.motion
+    out = []
+    for b0, b1 in spans or [(0, motion.n_frames)]:
+        part = motion if (b0, b1) == (0, motion.n_frames) else Motion(motion.skeleton, motion.frame_time, motion.values[b0:b1], motion.source, motion.sha256)
+        # the bout as a recording of its own: smoothing never reaches across a freeze into the
+        # next take (a composed session's takes need not face the same way)
+        a0, a1 = active_span(part, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
+        out.append(signature(part, a0, a1, smooth_s=mc.smooth_s, reversal_deg=mc.reversal_deg, repetition_share=mc.repetition_share,
+                             min_excursion=mc.min_excursion))
+    return out
+
+
+def _session_bouts(motion: Motion, config: RecognitionConfig) -> list[MotionSignature]:
+    """The signatures of the session's bouts between freezes."""
+    mc = config.motion
+    spans = activity_bouts(motion, still_deg_s=mc.still_deg_s, min_still_s=mc.still_s, min_bout_s=mc.min_bout_s)
+    return _bout_signatures(motion, config, spans)
+
+
+def _template_signature(template: Template, config: RecognitionConfig) -> MotionSignature:
+    mc = config.motion
+    key = ("template_signature", mc.smooth_s, mc.reversal_deg, mc.repetition_share, mc.min_excursion,
+           config.session_activity_deg, config.session_activity_s)  # fmt: skip
+    cache = template.motion._cache
+    if key not in cache:
+        cache[key] = _bout_signatures(template.motion, config)[0]
+    return cache[key]
+
+
+def _structure(sig: MotionSignature, mc: MotionConfig) -> Structure:
+    return structure(sig, active_share=mc.active_share, min_excursion=mc.min_excursion, travel_speed=mc.travel_speed, turn_deg=mc.turn_deg)
+
+
+class _SignatureMetric:
+    """L1 distance between signatures: each feature over its spread among the library's
+    templates, each group of :data:`pipeline.motion.SIGNATURE_GROUPS` weighing the same."""
+
+    def __init__(self, template_signatures: list[MotionSignature], floors: dict[str, float]):
+        vecs = np.array([s.vector() for s in template_signatures])
+        sizes = MotionSignature.group_sizes()
+        floor = np.concatenate([np.full(n, floors[g]) for g, n in sizes.items()])
+        self.scale = np.maximum(vecs.std(axis=0), floor)
+        self.weight = np.concatenate([np.full(n, 1.0 / n) for n in sizes.values()])
+
+    def __call__(self, a: MotionSignature, b: MotionSignature) -> float:
+        return float(np.sum(self.weight * np.abs(a.vector() - b.vector()) / self.scale))
+
+    def bouts(self, bouts: list[MotionSignature], b: MotionSignature) -> float:
+        w = np.array([s.frames for s in bouts], dtype=np.float64)
+        return float(np.dot(w, [self(s, b) for s in bouts]) / w.sum())
+
+
+def _decide_by_motion(session: Motion, library: Library, config: RecognitionConfig, stats: dict[str, dict]):
+    """(best exercise, best take, accepted, reason, structure text, n_bouts, scores, margin)."""
+    mc = config.motion
+    t_sigs = [_template_signature(t, config) for t in library.templates]
+    t_struct = [_structure(s, mc) for s in t_sigs]
+    metric = _SignatureMetric(t_sigs, mc.scale_floors)
+    bouts = _session_bouts(session, config)
+    s_struct = _structure(max(bouts, key=lambda s: s.frames), mc)
+    dist = np.array([metric.bouts(bouts, ts) for ts in t_sigs])
+    # each take's own spread: its distance to the nearest take of another exercise with the same
+    # structure, never less than two people doing one exercise already differ by (``min_spread``,
+    # also the spread of a take with no such neighbour: a mirror image differs in structure, and
+    # the distance to an unlike exercise says nothing about how far a like one may lie)
+    tmpl = library.templates
+
+    def scale(k: int) -> float:
+        same = [metric(t_sigs[k], t_sigs[j]) for j in range(len(tmpl)) if tmpl[j].exercise != tmpl[k].exercise and t_struct[j] == t_struct[k]]
+        return max(min(same, default=0.0), mc.min_spread)
+
+    scores, best_take = {}, {}
+    for ex in library.exercises:
+        ks = [k for k, t in enumerate(tmpl) if t.exercise == ex]
+        ok = [k for k in ks if t_struct[k] == s_struct]
+        k = min(ok or ks, key=lambda k: dist[k])
+        best_take[ex] = k
+        d = float(dist[k])
+        ratio = d / scale(k) if ok else float("nan")
+        scores[ex] = {"score": 1.0 / (1.0 + d) if ok else 0.0, "distance": d, "distance_ratio": ratio, "compatible": bool(ok), **stats[ex]}
+    order = sorted(library.exercises, key=lambda e: (not scores[e]["compatible"], scores[e]["distance"]))
+    best, k = order[0], best_take[order[0]]
+    margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
+    described = s_struct.describe()
+    if not scores[best]["compatible"]:
+        reason = f"no exercise of the library does what this session does ({described}); nearest is {best} ({t_struct[k].describe()})"
+        accepted = False
+    elif scores[best]["distance_ratio"] > mc.max_distance_ratio:
+        reason = (f"moves like {best} ({described}) but its signature is {scores[best]['distance_ratio']:.1f} times the "
+                  f"library's spread there away (more than {mc.max_distance_ratio:g})")  # fmt: skip
+        accepted = False
     else:
-        order = sorted(names, key=lambda k: (-scores[k]["score"], -scores[k]["path_share"]))
+        reason, accepted = "accepted", True
+    return best, tmpl[k].name, accepted, reason, described, len(bouts), scores, margin
+
+
+def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *, keep_matrices: bool = False) -> Recognition:
+    """Decide which exercise of ``library`` the ``session`` contains, or none.
+
+    Parameters
+    ----------
+    session : Motion
+    library : Library
+        Templates of the session's skeleton family.
+    config : RecognitionConfig, optional
+    keep_matrices : bool
+        Keep the concatenated D and posterior (for reports).
+
+    Returns
+    -------
+    Recognition
+    """
+    config = config or RecognitionConfig()
+    out = _decode(session, library, config, keep_matrices)
+    stats = _exercise_shares(library, out["per_template"])
+    n_bouts = 1
+    if config.rule == "paper":
+        order = sorted(library.exercises, key=lambda e: -stats[e]["path_share"])
         best = order[0]
-        margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
-        s = scores[best]
-        problems = []
-        if s["score"] < config.min_score:
-            problems.append(f"score {s['score']:.2f} < {config.min_score}")
-        if s["path_share"] < config.min_path_share:
-            problems.append(f"path share {s['path_share']:.2f} < {config.min_path_share}")
-        if s["coverage"] < config.min_coverage:
-            problems.append(f"coverage {s['coverage']:.2f} < {config.min_coverage}")
-        if s["movement_ratio"] < config.min_movement:
-            problems.append(f"moves too little: {s['movement_ratio']:.2f} of the template's movement < {config.min_movement}")
-        if not s["cost_ratio"] <= config.max_cost_ratio:
-            problems.append(f"cost ratio {s['cost_ratio']:.2f} > {config.max_cost_ratio}")
-        accepted = not problems
-        reason = "accepted" if accepted else "; ".join(problems)
-    # back to original session frames
-    back = np.minimum(np.round(np.arange(session.n_frames) * e_fps / session.fps).astype(np.int64), D.shape[1] - 1) if len(e_idx) != session.n_frames else np.arange(session.n_frames)
-    path_o, which_o, conf_o = vpath[back], which[back], conf[back]
-    best_k = names.index(best)
+        margin = stats[best]["path_share"] - (stats[order[1]]["path_share"] if len(order) > 1 else 0.0)
+        accepted = stats[best]["path_share"] >= config.paper_min_share
+        reason = "accepted" if accepted else f"the path jumps between templates (best holds {stats[best]['path_share']:.0%} of it)"
+        scores = {e: {"score": stats[e]["path_share"], "distance": float("nan"), "distance_ratio": float("nan"), "compatible": True, **stats[e]}
+                  for e in library.exercises}  # fmt: skip
+        takes = [k for k, t in enumerate(library.templates) if t.exercise == best]
+        take = library.templates[max(takes, key=lambda k: out["per_template"][k]["frames"])].name
+        described = ""
+    else:
+        best, take, accepted, reason, described, n_bouts, scores, margin = _decide_by_motion(session, library, config, stats)
     # the exercise's span: confident frames in the exercise, within the session's active span
     # (idle standing before and after matches the template's rest frames confidently)
+    ks = np.array([t.exercise == best for t in library.templates])
+    in_best = ks[out["which"]]
     a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
     span = np.zeros(session.n_frames, dtype=bool)
     span[a0:a1] = True
-    frames_in = np.flatnonzero((which_o == best_k) & (conf_o >= ac.confidence_threshold) & span)
+    frames_in = np.flatnonzero(in_best & (out["conf"] >= config.align.confidence_threshold) & span)
     if len(frames_in) == 0:
-        frames_in = np.flatnonzero(which_o == best_k)
-    start = int(frames_in[0]) if len(frames_in) else None
-    end = int(frames_in[-1]) if len(frames_in) else None
+        frames_in = np.flatnonzero(in_best)
     return Recognition(
         exercise=best if accepted else None,
         best_candidate=best,
+        template=take,
         scores=scores,
         margin=float(margin),
         reason=reason,
-        start_frame=start,
-        end_frame=end,
-        names=names,
-        segments=tuple(starts),
-        state_frames=np.concatenate(state_frames),
-        path=path_o,
-        exercise_index=which_o,
-        confidence=conf_o,
+        structure=described,
+        start_frame=int(frames_in[0]) if len(frames_in) else None,
+        end_frame=int(frames_in[-1]) if len(frames_in) else None,
+        names=library.names,
+        block_starts=tuple(out["starts"]),
+        state_frames=out["state_frames"],
+        path=out["path"],
+        exercise_index=out["which"],
+        confidence=out["conf"],
         rule=config.rule,
-        D=D if keep_matrices else None,
-        posterior=dec.filter.posterior if keep_matrices else None,
+        n_bouts=n_bouts,
+        D=out["D"] if keep_matrices else None,
+        posterior=out["dec"].filter.posterior if keep_matrices else None,
     )
-

@@ -112,6 +112,8 @@ RECOGNITIONS = _schema(
     pa.field("config", pa.string(), nullable=False),  # the AnalysisConfig as canonical JSON
     pa.field("exercise", pa.string()),  # NULL when no template matches
     pa.field("best_candidate", pa.string()),  # best-scoring template even when rejected
+    pa.field("template", pa.string()),  # the take of best_candidate the session was aligned to
+    pa.field("structure", pa.string()),  # what the session does: "moves left arm, stays in place"
     pa.field("score", pa.float64()),
     pa.field("margin", pa.float64()),  # best score minus runner-up
     pa.field("coverage", pa.float64()),  # share of the template the path covers in order
@@ -130,6 +132,8 @@ RECOGNITION_SCORES = _schema(
     pa.field("analysis_version", pa.string(), nullable=False),
     pa.field("exercise", pa.string(), nullable=False),
     pa.field("score", pa.float64()),
+    pa.field("distance", pa.float64()),  # motion-signature distance, in the library's own spread (NULL: paper rule)
+    pa.field("compatible", pa.bool_()),  # moves the same limbs, travels and turns like the session
     pa.field("coverage", pa.float64()),
     pa.field("confident_share", pa.float64()),
     pa.field("path_share", pa.float64()),  # share of session frames whose path is in this template

@@ -11,6 +11,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SHARED_BVH = REPO.parent / "shared" / "data" / "bvh"
 NO_SHARED = f"real BVH set not found at {SHARED_BVH} (../shared is not part of a fresh clone)"
+SHARED_BANDAI = REPO.parent / "shared" / "data" / "bandai-bench"
 
 
 def manifest_rows() -> list[dict]:
@@ -35,6 +36,14 @@ def real_file(rel: str) -> Path:
     p = SHARED_BVH / rel
     if not p.is_file():
         pytest.skip(NO_SHARED if not SHARED_BVH.is_dir() else f"{rel} missing from {SHARED_BVH}")
+    return p
+
+
+def bandai_file(rel: str) -> Path:
+    """Path of a take of the Bandai recognition benchmark, skipping the test when it is absent."""
+    p = SHARED_BANDAI / rel
+    if not p.is_file():
+        pytest.skip(f"Bandai benchmark take {rel} not found under {SHARED_BANDAI} (../shared is not part of a fresh clone)")
     return p
 
 

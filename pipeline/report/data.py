@@ -428,8 +428,8 @@ def scores_frame(scores) -> pd.DataFrame:
 
 def library_view(recognition) -> tuple[np.ndarray | None, list[tuple[str, int, int]], np.ndarray | None]:
     """The concatenated-library posterior, its exercise bands and the path, from a
-    :class:`~pipeline.recognize.Recognition` (duck-typed: ``posterior``, ``names``, ``segments``
-    (first row of each exercise), ``path`` (row per session frame)).
+    :class:`~pipeline.recognize.Recognition` (duck-typed: ``posterior``, ``names``,
+    ``block_starts`` (first row of each template), ``path`` (row per session frame)).
 
     Returns
     -------
@@ -439,7 +439,7 @@ def library_view(recognition) -> tuple[np.ndarray | None, list[tuple[str, int, i
     """
     P = getattr(recognition, "posterior", None)
     names = list(getattr(recognition, "names", ()) or ())
-    starts = [int(x) for x in (getattr(recognition, "segments", ()) or ())]
+    starts = [int(x) for x in (getattr(recognition, "block_starts", ()) or ())]
     n_rows = P.shape[0] if P is not None else (int(starts[-1]) + 1 if starts else 0)
     segs = [(names[k], starts[k], starts[k + 1] if k + 1 < len(starts) else n_rows)
             for k in range(min(len(names), len(starts)))]

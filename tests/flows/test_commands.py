@@ -75,7 +75,11 @@ def test_recognize(files, capsys):
     assert main(["recognize", "--templates", str(files / "templates"), str(files / "neck.bvh"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["exercise"] is None
     assert main(["recognize", "--templates", str(files / "templates"), str(files / "neck.bvh")]) == 0
-    assert "none (best candidate" in capsys.readouterr().out
+    assert "neck.bvh: none (nearest elbow_flexion: no exercise of the library does" in capsys.readouterr().out
+    # many sessions, one library load: one JSON object per line, in order
+    assert main(["recognize", "--templates", str(files / "templates"), str(files / "elbow.bvh"), str(files / "neck.bvh"), "--json"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [json.loads(x)["exercise"] for x in lines] == ["elbow_flexion", None]
     assert main(["recognize", "--templates", str(files / "nowhere"), str(files / "elbow.bvh")]) == 1
 
 
@@ -113,7 +117,8 @@ def test_json_is_strict(files, capsys):
 
     assert main(["recognize", "--templates", str(files / "templates"), str(files / "neck.bvh"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out, parse_constant=no_constants)
-    assert out["scores"]["squat"]["cost_ratio"] is None or isinstance(out["scores"]["squat"]["cost_ratio"], float)
+    # squat is not compatible with a neck rotation: its ratio is NaN in Python, null in JSON
+    assert out["scores"]["squat"]["distance_ratio"] is None and isinstance(out["scores"]["squat"]["distance"], float)
 
 
 def test_nightly_refuses_a_missing_inbox(tmp_path, capsys):

@@ -250,5 +250,5 @@ def test_open_library_records_why_it_cannot_load(tmp_path):
     s = NightlySummary()
     assert open_library(str(tmp_path), s) is None
     assert s.library_error.startswith("LibraryError: ") and "no <exercise>.bvh templates" in s.library_error
-    assert s.problems == [f"template library not loaded, nothing analysed: {tmp_path}: no <exercise>.bvh templates found"]
+    assert s.problems == [f"template library not loaded, nothing analysed: {tmp_path}: no <exercise>.bvh templates (or <exercise>/*.bvh takes) found"]
     assert not s.ok

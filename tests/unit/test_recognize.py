@@ -196,3 +196,98 @@ def test_exercise_span_excludes_idle_tail(synth_library):
     active = np.flatnonzero(truth.template_frame >= 0)
     assert r.exercise == "squat"
     assert abs(r.start_frame - active[0]) <= 15 and abs(r.end_frame - active[-1]) <= 15  # 0.5 s at 30 fps
+
+
+# ----------------------------------------------------------------------------- the motion rule on small known cases
+
+
+def _library_of(tmp_path: Path, specs: dict) -> object:
+    for name, spec in specs.items():
+        write_bvh(make_template(spec, seed=1), tmp_path / f"{name}.bvh")
+    return load_library(tmp_path)
+
+
+def test_two_templates_that_differ_in_one_joint_are_told_apart(tmp_path):
+    # the same elbow flexion, once with the upper arm raised forward 60 degrees as well
+    from pipeline.synth import Curve, ExerciseSpec
+
+    plain = SPECS["elbow_flexion"]
+    raised = ExerciseSpec("elbow_flexion_raised", "elbow flexion with the arm forward", (*plain.curves, Curve("LeftArm", "Y", 60.0)))
+    lib = _library_of(tmp_path, {"plain": plain, "raised": raised})
+    for spec, want in ((plain, "plain"), (raised, "raised")):
+        # a patient unlike the template: slower, 75 % of the range
+        s, _ = make_session(spec, n_reps=3, speed=0.8, rom_scale=0.75, seed=11)
+        r = recognize(s, lib)
+        assert r.exercise == want, (r.best_candidate, r.reason)
+        other = "raised" if want == "plain" else "plain"
+        assert r.scores[want]["distance"] < r.scores[other]["distance"]
+
+
+def test_a_mirrored_exercise_is_rejected_for_its_side(tmp_path):
+    from pipeline.synth import Curve, ExerciseSpec
+
+    left = SPECS["elbow_flexion"]
+    right = ExerciseSpec("right_elbow", "right elbow flexion", (Curve("RightForeArm", "Y", 115.0), Curve("RightArm", "Z", -4.0)))
+    s, _ = make_session(right, n_reps=3, seed=12)
+    (tmp_path / "a").mkdir()
+    r = recognize(s, _library_of(tmp_path / "a", {"elbow_flexion": left, "squat": SPECS["squat"]}))
+    assert r.exercise is None and r.best_candidate == "elbow_flexion"
+    assert "no exercise of the library does what this session does" in r.reason and "right arm" in r.reason
+    assert not r.scores["elbow_flexion"]["compatible"]
+    (tmp_path / "b").mkdir()
+    both = _library_of(tmp_path / "b", {"elbow_flexion": left, "right_elbow": right, "squat": SPECS["squat"]})
+    assert recognize(s, both).exercise == "right_elbow"
+    assert recognize(make_session(left, n_reps=3, seed=13)[0], both).exercise == "elbow_flexion"
+
+
+@pytest.mark.parametrize(
+    "action",
+    [
+        pytest.param(
+            "arm_circles",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="known limit: arm circles hold both arms abducted as shoulder abduction does; their many "
+                "reversals are one of nine signature groups and land at 1.6 times the spread, under the 2.0 cut",
+            ),
+        ),
+        "neck_rotation",
+    ],
+)
+def test_a_session_that_matches_no_exercise_is_rejected_with_a_reason(synth_library, action):
+    from pipeline.synth import EXTRA_ACTIONS
+
+    s, _ = make_session(EXTRA_ACTIONS[action], n_reps=3, seed=14)
+    r = recognize(s, synth_library)
+    assert r.exercise is None and r.reason != "accepted"
+    assert r.best_candidate in synth_library.exercises
+
+
+def test_an_exercise_recorded_in_several_takes(tmp_path):
+    (tmp_path / "elbow_flexion").mkdir()
+    write_bvh(make_template(SPECS["elbow_flexion"], seed=1), tmp_path / "elbow_flexion" / "therapist.bvh")
+    write_bvh(make_template(SPECS["squat"], seed=1), tmp_path / "squat.bvh")
+    one = load_library(tmp_path)
+    write_bvh(make_template(SPECS["elbow_flexion"], n_reps=2, seed=2), tmp_path / "elbow_flexion" / "twice.bvh")
+    lib = load_library(tmp_path)
+    assert lib.exercises == ("elbow_flexion", "squat") and len(lib.templates) == 3
+    assert lib.version != one.version  # the library version covers every take
+    s, _ = make_session(SPECS["elbow_flexion"], n_reps=2, speed=0.7, seed=15)
+    r = recognize(s, lib)
+    assert r.exercise == "elbow_flexion" and r.template in {t.name for t in lib.takes("elbow_flexion")}
+    assert set(r.scores) == {"elbow_flexion", "squat"}
+
+
+def test_real_bandai_mirror_and_style():
+    # the therapist's normal takes; patients in other styles, and the other hand
+    from tests.conftest import bandai_file
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("raise_up_right_hand", "walk", "raise_up_both_hands"):
+            os.symlink(bandai_file(f"templates/{name}.bvh"), Path(tmp) / f"{name}.bvh")
+        lib = load_library(tmp)
+        left = recognize(read_bvh(bandai_file("sessions/raise-up-left-hand/elderly_002.bvh")), lib)
+        assert left.exercise is None and left.best_candidate.startswith("raise_up"), left.reason
+        for style in ("elderly", "exhausted", "youthful"):
+            r = recognize(read_bvh(bandai_file(f"sessions/raise-up-right-hand/{style}_002.bvh")), lib)
+            assert r.exercise == "raise_up_right_hand", (style, r.best_candidate, r.reason)

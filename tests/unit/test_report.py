@@ -165,7 +165,7 @@ def synthetic():
 
     class Rec:  # the attributes of pipeline.recognize.Recognition the report reads
         names = ("wave", "squat")
-        segments = (0, rows)
+        block_starts = (0, rows)
         posterior = lib
         path = np.searchsorted(al.template_index, al.viterbi_path)
         scores = {"wave": {"score": 0.61, "coverage": 0.9, "path_share": 0.95},
@@ -219,7 +219,7 @@ def test_pose_moments_rejects_mismatched_frames(synthetic):
 def test_unrecognised_session_report(synthetic):
     class Rec:
         names = ("wave",)
-        segments = (0,)
+        block_starts = (0,)
         posterior = synthetic.library_posterior[: synthetic.library_segments[1][1]]
         path = synthetic.library_path
         confidence = synthetic.confidence

@@ -39,6 +39,8 @@ CREATE TABLE IF NOT EXISTS recognitions (
     config          VARCHAR NOT NULL,          -- those settings, as JSON (json_extract works on it)
     exercise        VARCHAR,                   -- NULL when no template matches
     best_candidate  VARCHAR,                   -- best-scoring template even when rejected
+    template        VARCHAR,                   -- the take of best_candidate the session was aligned to
+    structure       VARCHAR,                   -- what the session does: 'moves left arm, stays in place'
     score           DOUBLE,
     margin          DOUBLE,                    -- best score minus runner-up
     coverage        DOUBLE,                    -- share [0, 1] of the template covered in order
@@ -56,7 +58,9 @@ CREATE TABLE IF NOT EXISTS recognition_scores (
     session_id      VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,
     exercise        VARCHAR NOT NULL,
-    score           DOUBLE,
+    score           DOUBLE,                    -- 1 / (1 + distance); 0 when not compatible
+    distance        DOUBLE,                    -- motion-signature distance (library spread units)
+    compatible      BOOLEAN,                   -- same limbs, travel and turn as the session
     coverage        DOUBLE,                    -- share [0, 1]
     confident_share DOUBLE,                    -- share [0, 1]
     path_share      DOUBLE,                    -- share of session frames whose path is in this template
