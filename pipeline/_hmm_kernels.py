@@ -1,6 +1,6 @@
 """Numba kernels of :mod:`pipeline.hmm` (private: call them through its public functions).
 
-Every kernel is ``@njit(cache=True)`` (``parallel=True`` where it spreads work with ``prange``)
+Every kernel is ``@njit(cache=True, nogil=True)`` (``parallel=True`` where it spreads work with ``prange``)
 and trusts its inputs: the public functions of :mod:`pipeline.hmm` validate them and pass
 contiguous arrays of the right dtype. Matrices are ``[n_states, n_frames]``, as in the paper;
 the band arrays are those of a :class:`~pipeline.hmm.GaussianBand` (``weight``, ``log_weight``
@@ -73,7 +73,7 @@ _BLOCK = 64  # exercise frames transposed at a time from [N, T] inputs
 # --------------------------------------------------------------------------- evidence
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _evidence_kernel(D, kind, eps, tau, log, out):
     """Column-normalised evidence of D [N, T] into out [N, T].
 
@@ -124,7 +124,7 @@ def _evidence_kernel(D, kind, eps, tau, log, out):
 # --------------------------------------------------------------------------- band product and forward filter
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _load_block(X, t0, buf):
     """buf[tt, r] = X[r, t0 + tt] for tt < buf.shape[0] (within X), as float64."""
     n = X.shape[0]
@@ -134,7 +134,7 @@ def _load_block(X, t0, buf):
             buf[tt, r] = X[r, t0 + tt]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _matvec_tile(weight, tiles, ext, out, ti):
     r0 = tiles[ti, 0]
     r1 = tiles[ti, 1]
@@ -156,13 +156,13 @@ def _matvec_tile(weight, tiles, ext, out, ti):
                 acc[i] += e[i] * wj[i]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _matvec_parallel(weight, tiles, ext, out):
     for ti in prange(tiles.shape[0]):
         _matvec_tile(weight, tiles, ext, out, ti)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _band_matvec(weight, ext_src, tiles, p, ext, out, parallel):
     """out = (1 - floor) * B @ p, the band part of T @ p (floor added by the caller).
 
@@ -179,7 +179,7 @@ def _band_matvec(weight, ext_src, tiles, p, ext, out, parallel):
             _matvec_tile(weight, tiles, ext, out, ti)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ff_finish(pred, floor_n, e_col, p_out):
     """p_out = normalise((pred + floor/n) * e); returns (argmax, max, confidence).
 
@@ -222,7 +222,7 @@ def _ff_finish(pred, floor_n, e_col, p_out):
     return arg, best, 1.0 / max(var, VAR_FLOOR)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
             path, pmax, conf, post, parallel):
     n, m = evidence.shape
@@ -257,7 +257,7 @@ def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
 # length: LLVM then vectorises them (indexing ext[o + i] directly does not).
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _maxplus_uniform(ext, base, w, nt, best, bj):
     """best[i] = max_j ext[base + i + j] + w[j]; bj[i] = first j reaching it (strict >)."""
     b = best[:nt]
@@ -277,7 +277,7 @@ def _maxplus_uniform(ext, base, w, nt, best, bj):
             k[i] = j if take else k[i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _maxplus_rows(ext, base, log_weight, r0, nt, best, bj):
     """As _maxplus_uniform with per-row weights log_weight[j, r0 + i]."""
     b = best[:nt]
@@ -297,7 +297,7 @@ def _maxplus_rows(ext, base, log_weight, r0, nt, best, bj):
             k[i] = j if take else k[i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
     """Max-plus over slots for a tile whose sources rise with the slot.
 
@@ -319,7 +319,7 @@ def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
                     break
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj):
     """Max-plus over slots with an explicit lowest-source tie-break (wrapping tiles)."""
     width = log_weight.shape[0]
@@ -342,7 +342,7 @@ def _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj):
                 bj[i] = j
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
     r0 = tiles[ti, 0]
     r1 = tiles[ti, 1]
@@ -369,13 +369,13 @@ def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
                 bpr[i] = -1
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row):
     for ti in prange(tiles.shape[0]):
         _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col,
                   out, bp_row, parallel):
     """One max-plus step into out and bp_row. Returns the floor-jump source.
@@ -402,7 +402,7 @@ def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col
     return garg
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
                  log_floor, bp, jump, path, parallel):
     n, m = log_evidence.shape

@@ -32,6 +32,7 @@ from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.library import Library, Template
 from pipeline.recognize import Recognition, recognize
+from pipeline.threads import numba_threads
 from schemas import lake as schema
 
 __all__ = ["MODELS", "SessionAnalysis", "analyse_session", "stored_version", "summary", "template_config", "compare"]
@@ -144,6 +145,7 @@ def analyse_session(
     config: AnalysisConfig | None = None,
     model: str | None = None,
     keep_matrices: bool = False,
+    n_threads: int | None = None,
 ) -> SessionAnalysis:
     """Recognise the exercise of ``motion``, align it to that template and compare.
 
@@ -160,7 +162,15 @@ def analyse_session(
         Shorthand for ``config=AnalysisConfig.for_model(model)``.
     keep_matrices : bool
         Keep D and posteriors on the recognition and alignment (for reports).
+    n_threads : int or None
+        numba threads for this call (:func:`pipeline.threads.numba_threads`; None: this
+        thread's setting, ``NUMBA_NUM_THREADS`` unless changed). Never changes a result.
     """
+    with numba_threads(n_threads):
+        return _analyse_session(motion, library, session_id=session_id, config=config, model=model, keep_matrices=keep_matrices)
+
+
+def _analyse_session(motion, library, *, session_id, config, model, keep_matrices) -> SessionAnalysis:
     sid = session_id or motion.session_id
     config = _config(config, model)
     model = config.model

@@ -56,7 +56,7 @@ _A7 = -0.0012624911
 _RAD2DEG = 180.0 / np.pi
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _acos01(x):
     """arccos on [0, 1] (A&S 4.4.46); branch-free so the caller's loop vectorises."""
     p = _A7
@@ -70,7 +70,7 @@ def _acos01(x):
     return np.sqrt(1.0 - x) * p
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _acos_approx_kernel(x, out):
     for i in range(x.shape[0]):
         v = x[i]
@@ -99,7 +99,7 @@ def acos_approx(x):
     return out.reshape(arr.shape)
 
 
-@njit(cache=True, parallel=True, fastmath=True)
+@njit(cache=True, nogil=True, parallel=True, fastmath=True)
 def _euler_kernel(tmpl, ex_t, weights, wrap, out):
     """tmpl [N, J, 3], ex_t [J, 3, T] (joint-major, frames contiguous), out [N, T]."""
     n_states = tmpl.shape[0]
@@ -136,7 +136,7 @@ def _euler_kernel(tmpl, ex_t, weights, wrap, out):
                     row[t] += w * np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _quaternion_kernel(tmpl, ex_t, weights, out):
     """tmpl [N, J, 4] float64, ex_t [J, 4, T] float64, out [N, T]; degrees.
 

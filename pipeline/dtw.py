@@ -36,7 +36,7 @@ _STATE = 2
 _START = 3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dtw_kernel(D, open_begin, open_end, path):
     """Row-wise accumulated cost with int8 moves; fills path, returns the cost."""
     n, m = D.shape
