@@ -223,19 +223,18 @@ def _ff_finish(pred, floor_n, e_col, p_out):
 
 
 @njit(cache=True, nogil=True)
-def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
-            path, pmax, conf, post, parallel):
+def _ff_block(evidence, first, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
+              path, pmax, conf, post, parallel, p, pred, ext, buf):
+    """The filter over one block of frames ``evidence [N, b]``; ``p`` carries the filtered
+    column from the previous block (``first``: the block starts at frame 0). ``path``, ``pmax``,
+    ``conf`` (and ``post [b, N]`` with ``keep``) are the block's slices."""
     n, m = evidence.shape
-    p = np.empty(n)
-    pred = np.zeros(n)
-    ext = np.empty(ext_src.shape[0])
-    buf = np.empty((_BLOCK, n))
     one = np.ones(n)
     for t in range(m):
         tt = t % _BLOCK
         if tt == 0:
             _load_block(evidence, t, buf)
-        if t == 0:
+        if t == 0 and first:
             if use_prior:
                 a, b, c = _ff_finish(one, 0.0, prior, p)
             else:
@@ -249,6 +248,18 @@ def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
         if keep:
             for r in range(n):
                 post[t, r] = p[r]
+
+
+@njit(cache=True, nogil=True)
+def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
+            path, pmax, conf, post, parallel):
+    n = evidence.shape[0]
+    p = np.empty(n)
+    pred = np.zeros(n)
+    ext = np.empty(ext_src.shape[0])
+    buf = np.empty((_BLOCK, n))
+    _ff_block(evidence, True, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
+              path, pmax, conf, post, parallel, p, pred, ext, buf)
 
 
 # --------------------------------------------------------------------------- viterbi
@@ -403,32 +414,130 @@ def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col
 
 
 @njit(cache=True, nogil=True)
-def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
-                 log_floor, bp, jump, path, parallel):
+def _vit_block(log_evidence, first, log_prior, use_prior, log_weight, src, ext_src, tiles,
+               log_floor, bp, jump, parallel, dbuf, cur, ext, buf):
+    """The Viterbi recursion over one block of frames ``log_evidence [N, b]``.
+
+    ``dbuf [2, N]`` holds delta in row ``cur`` on entry (ignored when ``first``: the block
+    starts at frame 0); returns the row holding it after the block's last frame. ``bp [b, N]``
+    and ``jump [b]`` get the block's backpointers (row 0 of a first block is not written).
+    """
     n, m = log_evidence.shape
-    delta = np.empty(n)
-    new = np.empty(n)
-    ext = np.empty(ext_src.shape[0])
-    buf = np.empty((_BLOCK, n))
     for t in range(m):
         tt = t % _BLOCK
         if tt == 0:
             _load_block(log_evidence, t, buf)
-        if t == 0:
+        if t == 0 and first:
+            d = dbuf[cur]
             for r in range(n):
-                delta[r] = log_prior[r] if use_prior else buf[0, r]
+                d[r] = log_prior[r] if use_prior else buf[0, r]
         else:
-            jump[t] = _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor,
-                                    buf[tt], new, bp[t], parallel)
-            delta, new = new, delta
+            jump[t] = _viterbi_step(log_weight, src, ext_src, tiles, dbuf[cur], ext, log_floor,
+                                    buf[tt], dbuf[1 - cur], bp[t], parallel)
+            cur = 1 - cur
+    return cur
+
+
+@njit(cache=True, nogil=True)
+def _argmax_first(x):
+    """(lowest index of the maximum, the maximum) of x."""
     best = -np.inf
     arg = 0
-    for r in range(n):
-        if delta[r] > best:
-            best = delta[r]
+    for r in range(x.shape[0]):
+        if x[r] > best:
+            best = x[r]
             arg = r
+    return arg, best
+
+
+@njit(cache=True, nogil=True)
+def _backtrace(bp, jump, src, t0, path):
+    """path[t - 1] from path[t] for t = t0 + bp.shape[0] - 1 down to max(t0, 1); bp and jump
+    hold frames t0 .. t0 + bp.shape[0] - 1 (global frame numbers in path)."""
+    for tt in range(bp.shape[0] - 1, -1, -1):
+        t = t0 + tt
+        if t == 0:
+            break
+        j = bp[tt, path[t]]
+        path[t - 1] = jump[tt] if j < 0 else src[j, path[t]]
+
+
+@njit(cache=True, nogil=True)
+def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
+                 log_floor, bp, jump, path, parallel):
+    n, m = log_evidence.shape
+    dbuf = np.empty((2, n))
+    ext = np.empty(ext_src.shape[0])
+    buf = np.empty((_BLOCK, n))
+    cur = _vit_block(log_evidence, True, log_prior, use_prior, log_weight, src, ext_src, tiles,
+                     log_floor, bp, jump, parallel, dbuf, 0, ext, buf)
+    arg, best = _argmax_first(dbuf[cur])
     path[m - 1] = arg
+    _backtrace(bp, jump, src, 0, path)
+    return best
+
+
+# --------------------------------------------------------------------------- windowed viterbi
+
+
+@njit(cache=True, nogil=True)
+def _viterbi_window_run(log_evidence, lo, log_weight, src, log_floor, bp, jump, path):
+    """Viterbi restricted to states lo[t] .. lo[t] + W - 1 at each frame t.
+
+    log_evidence [T, W] (window cell k of frame t is state lo[t] + k), bp [T, W] int32 (window
+    cell of the previous frame, -1 for a floor jump from jump[t], a global state). Ties: lowest
+    source state, as :func:`_viterbi_step`. Returns the final log probability.
+    """
+    m, w = log_evidence.shape
+    width = log_weight.shape[0]
+    delta = np.empty(w)
+    new = np.empty(w)
+    for k in range(w):
+        delta[k] = log_evidence[0, k]
+    for t in range(1, m):
+        p0 = lo[t - 1]
+        gmax = -np.inf
+        garg = 0
+        for k in range(w):
+            if delta[k] > gmax:
+                gmax = delta[k]
+                garg = k
+        garg_state = p0 + garg
+        fv = gmax + log_floor
+        jump[t] = garg_state
+        r0 = lo[t]
+        for i in range(w):
+            r = r0 + i
+            best = -np.inf
+            bsrc = _NO_SOURCE
+            bk = -1
+            for j in range(width):
+                s = src[j, r]
+                if s == _NO_SOURCE:
+                    continue
+                k = s - p0
+                if k < 0 or k >= w:
+                    continue
+                c = delta[k] + log_weight[j, r]
+                if c > best or (c == best and s < bsrc):
+                    best = c
+                    bsrc = s
+                    bk = k
+            if fv > best or (fv == best and fv > -np.inf and garg_state < bsrc):
+                new[i] = fv + log_evidence[t, i]
+                bp[t, i] = -1
+            else:
+                new[i] = best + log_evidence[t, i]
+                bp[t, i] = bk if bk >= 0 else 0
+        delta, new = new, delta
+    best = -np.inf
+    arg = 0
+    for k in range(w):
+        if delta[k] > best:
+            best = delta[k]
+            arg = k
+    path[m - 1] = lo[m - 1] + arg
     for t in range(m - 1, 0, -1):
-        j = bp[t, path[t]]
-        path[t - 1] = jump[t] if j < 0 else src[j, path[t]]
+        k = bp[t, path[t] - lo[t]]
+        path[t - 1] = jump[t] if k < 0 else lo[t - 1] + k
     return best

@@ -7,6 +7,11 @@ Public API
 - :func:`align` : template and exercise :class:`~pipeline.bvh.Motion` -> :class:`Alignment`.
 - :func:`compared_joints`, :func:`joint_weights`, :func:`config_weights`, :func:`pose_features`,
   :func:`features` : the pieces ``align`` uses.
+- :class:`DifferenceBlocks` : ``D`` of stacked templates against an exercise, made a block of
+  frames at a time, so :func:`decode` never holds ``n_states x n_frames`` (a whole library
+  against a long session).
+- :func:`hindsight_path` : the Viterbi path at the recordings' own rates, coarse-to-fine
+  around the analysis-rate path (``AlignConfig.hindsight``).
 - :data:`DISTANCES`, :data:`EVIDENCE`, :data:`WEIGHTINGS` : the option sets (from the config).
 
 Model
@@ -34,18 +39,10 @@ import numpy as np
 
 from pipeline.bvh import Motion
 from pipeline.config import CENTERS, DISTANCES, EVIDENCE, WEIGHTINGS, AlignConfig
-from pipeline.distance import difference_euler, difference_quaternion
+from pipeline.distance import difference_band, difference_euler, difference_quaternion
 from pipeline.dtw import dtw
 from pipeline.errors import ParameterError
-from pipeline.hmm import (
-    evidence_exponential,
-    evidence_inverse,
-    forward_filter,
-    log_evidence_exponential,
-    log_evidence_inverse,
-    transition_gaussian,
-    viterbi,
-)
+from pipeline.hmm import MEMORY_BUDGET, forward_viterbi, transition_gaussian, viterbi_window
 from pipeline.joints import compared_joints as _compared_joints
 from pipeline.rotations import (
     mean_rotation,
@@ -75,6 +72,9 @@ __all__ = [
     "decode",
     "auto_tau",
     "difference",
+    "DifferenceBlocks",
+    "Hindsight",
+    "hindsight_path",
 ]
 
 @dataclass(frozen=True)
@@ -113,8 +113,9 @@ class Alignment:
     confidence : ndarray [n_frames] float64, 1 / variance of the state index (eq. 16), analysis rate units
     max_probability : ndarray [n_frames] float64 (eq. 15)
     unsure : ndarray [n_frames] bool, confidence below the threshold
-    difference : ndarray [n_frames] float64, D at (viterbi state, frame), degrees
-    path_cost : float, D summed along the Viterbi path (analysis frames), degrees
+    difference : ndarray [n_frames] float64, D at (viterbi state, frame), degrees (at the
+        recordings' own rates when the hindsight path is)
+    path_cost : float, D summed along the analysis-rate Viterbi path (analysis frames), degrees
     dtw_path : ndarray [n_frames] int64, classic DTW baseline (section 6.1)
     log_prob : float, log probability of the Viterbi path
     joints : tuple of str, compared joints
@@ -144,6 +145,7 @@ class Alignment:
     exercise_index: np.ndarray = field(repr=False)  # analysis frame -> original exercise frame
     D: np.ndarray | None = field(default=None, repr=False)
     posterior: np.ndarray | None = field(default=None, repr=False)
+    hindsight: str = "analysis"  # how viterbi_path was made: see :class:`Hindsight`
 
     def to_json(self) -> dict:
         return {
@@ -263,12 +265,98 @@ def difference(t: PoseFeatures, e: PoseFeatures, w: np.ndarray, distance: str) -
     return difference_quaternion(t.quat, e.quat, weights=w, dtype=np.float32)
 
 
-def auto_tau(D: np.ndarray, *, fraction: float = AlignConfig.tau_fraction, min_deg: float = AlignConfig.tau_min_deg) -> float:
+def auto_tau(D, *, fraction: float = AlignConfig.tau_fraction, min_deg: float = AlignConfig.tau_min_deg, memory_budget: int = MEMORY_BUDGET) -> float:
     """Temperature of the exponential evidence picked from D: ``fraction`` of the median over
     frames of each column's median (a tenth by default, so a frame a typical mismatch away is
-    e^-10 less likely), floored at ``min_deg`` degrees."""
-    med = float(np.median(np.median(D, axis=0)))
+    e^-10 less likely), floored at ``min_deg`` degrees. ``D`` may be a :class:`DifferenceBlocks`
+    (its columns are made a block at a time; the same value)."""
+    if isinstance(D, DifferenceBlocks):
+        step = D.block_frames(memory_budget)
+        cols = np.concatenate([np.median(D(t0, min(D.n_frames, t0 + step)), axis=0) for t0 in range(0, D.n_frames, step)])
+    else:
+        cols = np.median(D, axis=0)
+    med = float(np.median(cols))
     return max(fraction * med, min_deg)
+
+
+@dataclass(frozen=True, eq=False)
+class DifferenceBlocks:
+    """The difference matrix of stacked templates against one exercise, made on demand.
+
+    ``D = vstack([difference(t, exercise, w, distance) for t, w in zip(templates, weights)])``
+    of shape ``[n_states, n_frames]`` (states: the templates' frames in order), never stored:
+    ``blocks(t0, t1)`` returns its columns ``t0:t1``, bit for bit those of the whole matrix (every
+    cell is computed on its own), and :meth:`along` its entries along a path. Hand it to
+    :func:`decode` or :func:`pipeline.hmm.forward_viterbi` in place of ``D``.
+
+    Attributes
+    ----------
+    templates : tuple of PoseFeatures, each at the analysis rate
+    weights : tuple of ndarray [shape=(n_joints,)], one per template
+    exercise : PoseFeatures
+    distance : {"euler", "quaternion"}
+    """
+
+    templates: tuple
+    weights: tuple
+    exercise: PoseFeatures
+    distance: str
+
+    def __post_init__(self):
+        if len(self.templates) == 0 or len(self.templates) != len(self.weights):
+            raise ParameterError(f"{len(self.templates)} templates and {len(self.weights)} weights, must be as many and >= 1")
+        if self.distance not in DISTANCES:
+            raise ParameterError(f"distance={self.distance!r}, must be one of {sorted(DISTANCES)}")
+
+    @property
+    def n_states(self) -> int:
+        return int(sum(t.n_frames for t in self.templates))
+
+    @property
+    def n_frames(self) -> int:
+        return self.exercise.n_frames
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n_states, self.n_frames)
+
+    @property
+    def starts(self) -> np.ndarray:
+        """First state of each template, int64."""
+        return np.concatenate([[0], np.cumsum([t.n_frames for t in self.templates])[:-1]]).astype(np.int64)
+
+    def block_frames(self, memory_budget: int = MEMORY_BUDGET) -> int:
+        """Frames per block that keep one float64 block within a quarter of the budget (>= 64)."""
+        return max(64, (memory_budget // 4 // max(8 * self.n_states, 1)) // 64 * 64)
+
+    def __call__(self, t0: int, t1: int) -> np.ndarray:
+        ex = self.exercise.take(np.arange(t0, t1), self.exercise.fps)
+        return np.vstack([difference(t, ex, w, self.distance) for t, w in zip(self.templates, self.weights, strict=True)])
+
+    def materialise(self) -> np.ndarray:
+        """The whole ``D`` (``n_states x n_frames``: only where that fits)."""
+        return self(0, self.n_frames)
+
+    def along(self, path) -> np.ndarray:
+        """``D[path[t], t]`` for every frame, float64, without the matrix."""
+        path = np.asarray(path, dtype=np.int64)
+        if path.shape != (self.n_frames,) or path.min() < 0 or path.max() >= self.n_states:
+            raise ParameterError(f"path shape={path.shape!r}, must be ({self.n_frames},) states in [0, {self.n_states})")
+        starts = self.starts
+        which = np.searchsorted(starts, path, side="right") - 1
+        out = np.empty(self.n_frames)
+        for k, (t, w) in enumerate(zip(self.templates, self.weights, strict=True)):
+            frames = np.flatnonzero(which == k)
+            if frames.size == 0:
+                continue
+            ex = self.exercise.take(frames, self.exercise.fps)
+            lo = path[frames] - starts[k]
+            if self.distance == "euler":
+                d = difference_band(t.euler, ex.euler, lo, 1, distance="euler", weights=w, dtype=np.float64)
+            else:
+                d = difference_band(t.quat, ex.quat, lo, 1, distance="quaternion", weights=w, dtype=np.float32)
+            out[frames] = d[:, 0]
+        return out
 
 
 @dataclass(frozen=True)
@@ -282,10 +370,20 @@ class Decoded:
     tau: float | None
 
 
-def decode(D: np.ndarray, config: AlignConfig, *, alpha: float, segments=None, cyclic=None, keep_posterior: bool = False) -> Decoded:
-    """Evidence from D, the Gaussian band, forward filter and Viterbi (analysis rate)."""
+def decode(
+    D, config: AlignConfig, *, alpha: float, segments=None, cyclic=None, keep_posterior: bool = False,
+    memory_budget: int = MEMORY_BUDGET, n_threads: int | None = None,
+) -> Decoded:
+    """Evidence from D, the Gaussian band, forward filter and Viterbi (analysis rate).
+
+    ``D`` is the ``[n_states, n_frames]`` difference matrix (degrees) or a
+    :class:`DifferenceBlocks` that makes it a block of frames at a time. Either way evidence
+    and backpointers are streamed within ``memory_budget`` bytes
+    (:func:`pipeline.hmm.forward_viterbi`): the same results as the whole-matrix decoders.
+    """
+    n_states = D.n_states if isinstance(D, DifferenceBlocks) else np.shape(D)[0]
     band = transition_gaussian(
-        D.shape[0],
+        n_states,
         sigma2=config.sigma2,
         alpha=alpha,
         floor=config.floor,
@@ -294,16 +392,117 @@ def decode(D: np.ndarray, config: AlignConfig, *, alpha: float, segments=None, c
         segments=segments,
     )
     tau = None
+    if config.evidence == "exponential":
+        tau = config.tau if config.tau is not None else auto_tau(D, fraction=config.tau_fraction, min_deg=config.tau_min_deg, memory_budget=memory_budget)
+    res = forward_viterbi(
+        D, band, n_frames=D.n_frames if isinstance(D, DifferenceBlocks) else None, evidence=config.evidence,
+        eps=config.eps, tau=tau, keep_posterior=keep_posterior, memory_budget=memory_budget, n_threads=n_threads,
+    )
+    return Decoded(res.viterbi_path, res.log_prob, res.filter, tau)
+
+
+@dataclass(frozen=True)
+class Hindsight:
+    """What :func:`hindsight_path` returns.
+
+    Attributes
+    ----------
+    path : ndarray [n_frames] int64, template frame (own rate) per exercise frame (own rate)
+    difference : ndarray [n_frames] float64, D at (path, frame), degrees
+    how : str, ``"refined"`` (inside the first band), ``"refined-widened"`` (the band had to
+        grow), ``"full"`` (full-rate decode: asked for, or the band kept touching its edge)
+    radius : int, template frames of the last band (0 for ``"full"``)
+    """
+
+    path: np.ndarray
+    difference: np.ndarray
+    how: str
+    radius: int
+
+
+def _cell_log_evidence(d, config: AlignConfig, tau):
+    """Log evidence of D cells without the per-frame normaliser (it does not move the path)."""
+    d = np.asarray(d, dtype=np.float64)
     if config.evidence == "inverse":
-        ev = evidence_inverse(D, eps=config.eps)
-    else:
-        tau = config.tau if config.tau is not None else auto_tau(D, fraction=config.tau_fraction, min_deg=config.tau_min_deg)
-        ev = evidence_exponential(D, tau=tau)
-    filt = forward_filter(ev, band, keep_posterior=keep_posterior)
-    del ev
-    log_ev = log_evidence_inverse(D, eps=config.eps) if tau is None else log_evidence_exponential(D, tau=tau)
-    vpath, log_prob = viterbi(log_ev, band)
-    return Decoded(vpath, float(log_prob), filt, tau)
+        return -np.log(np.maximum(d, config.eps))
+    return -d / tau
+
+
+def hindsight_path(
+    template: PoseFeatures,
+    exercise: PoseFeatures,
+    w: np.ndarray,
+    config: AlignConfig,
+    *,
+    coarse_path: np.ndarray,
+    coarse_fps: float,
+    tau: float | None,
+    cyclic: bool | None = None,
+    memory_budget: int = MEMORY_BUDGET,
+) -> Hindsight:
+    """The Viterbi path at the recordings' own rates (``config.hindsight``).
+
+    The model is the config's at the own rates: ``alpha = state_velocity * template.fps /
+    exercise.fps`` (rate-aware), the same ``sigma2``, floor and edge, and the analysis-rate
+    ``tau``. ``"full"`` decodes it over every template frame (streamed,
+    :func:`pipeline.hmm.forward_viterbi`). ``"refined"`` decodes it only inside a band of
+    ``refine_radius_s`` template seconds around ``coarse_path`` upsampled (linear between
+    analysis frames, nearest across jumps; :func:`pipeline.hmm.viterbi_window`): the same
+    path wherever the full-rate path stays in the band. When the refined path touches the
+    band's edge the band doubles (``refine_widen`` times at most), then the full decode is used.
+
+    Parameters
+    ----------
+    template, exercise : PoseFeatures at their own rates
+    w : ndarray [n_joints], the joint weights of the analysis
+    config : AlignConfig
+    coarse_path : ndarray [n_analysis_frames] int64, template frames (own rate) per analysis
+        exercise frame
+    coarse_fps : float, the analysis exercise rate
+    tau : float or None, the analysis-rate temperature (exponential evidence)
+    cyclic : bool, optional (default ``config.cyclic``)
+    """
+    n_states, n_frames = template.n_frames, exercise.n_frames
+    alpha = config.state_velocity * (template.fps / exercise.fps if config.rate_aware else 1.0)
+    band = transition_gaussian(n_states, sigma2=config.sigma2, alpha=alpha, floor=config.floor,
+                               cyclic=config.cyclic if cyclic is None else cyclic, edge=config.edge)
+    blocks = DifferenceBlocks((template,), (w,), exercise, config.distance)
+
+    def full():
+        res = forward_viterbi(blocks, band, n_frames=n_frames, evidence=config.evidence, eps=config.eps,
+                              tau=tau, memory_budget=memory_budget)
+        return Hindsight(res.viterbi_path, blocks.along(res.viterbi_path), "full", 0)
+
+    if config.hindsight == "full":
+        return full()
+    # centre of the band at each own-rate exercise frame: the coarse path, linear in between
+    c = np.asarray(coarse_path, dtype=np.float64)
+    u = np.arange(n_frames) * (coarse_fps / exercise.fps)
+    i0 = np.minimum(np.floor(u).astype(np.int64), len(c) - 1)
+    i1 = np.minimum(i0 + 1, len(c) - 1)
+    frac = u - i0
+    step = c[i1] - c[i0]
+    nearest = c[np.minimum(np.round(u).astype(np.int64), len(c) - 1)]
+    radius = max(1, int(round(config.refine_radius_s * template.fps)))
+    smooth = np.abs(step) <= radius
+    centre = np.where(smooth, c[i0] + frac * step, nearest)
+    how = "refined"
+    for attempt in range(config.refine_widen + 1):
+        width = min(2 * radius + 1, n_states)
+        lo = np.clip(np.round(centre).astype(np.int64) - radius, 0, n_states - width)
+        d = difference_band(template.euler if config.distance == "euler" else template.quat,
+                            exercise.euler if config.distance == "euler" else exercise.quat,
+                            lo, width, distance=config.distance, weights=w,
+                            dtype=np.float64 if config.distance == "euler" else np.float32)
+        path, _ = viterbi_window(_cell_log_evidence(d, config, tau), lo, band)
+        k = path - lo
+        touched = ((k == 0) & (lo > 0)) | ((k == width - 1) & (lo + width < n_states))
+        if not touched.any() or width == n_states:
+            return Hindsight(path, d[np.arange(n_frames), k].astype(np.float64), how, radius)
+        if attempt < config.refine_widen:
+            radius *= 2
+            how = "refined-widened"
+    return full()
 
 
 def align_features(
@@ -340,13 +539,19 @@ def align_features(
     else:
         back = np.minimum(np.round(np.arange(exercise.n_frames) * e_fps / exercise.fps).astype(np.int64), n_frames - 1)
     conf = filt.confidence[back]
+    resampled = len(t_idx) != template.n_frames or len(e_idx) != exercise.n_frames
+    if config.hindsight != "analysis" and resampled and segments is None:
+        hs = hindsight_path(template, exercise, w, config, coarse_path=t_idx[vpath], coarse_fps=e_fps, tau=tau, cyclic=cyclic)
+        hind_path, hind_diff, how = hs.path, hs.difference, hs.how
+    else:
+        hind_path, hind_diff, how = t_idx[vpath][back], along[back], "analysis"
     return Alignment(
-        viterbi_path=t_idx[vpath][back],
+        viterbi_path=hind_path,
         filtered_path=t_idx[filt.filtered_path][back],
         confidence=conf,
         max_probability=filt.max_probability[back],
         unsure=conf < config.confidence_threshold,
-        difference=along[back],
+        difference=hind_diff,
         path_cost=float(along.sum()),
         dtw_path=t_idx[dpath][back],
         log_prob=log_prob,
@@ -359,6 +564,7 @@ def align_features(
         exercise_index=e_idx,
         D=D if keep_matrices else None,
         posterior=filt.posterior if keep_matrices else None,
+        hindsight=how,
     )
 
 

@@ -48,6 +48,7 @@ __all__ = [
     "RULES",
     "MODELS",
     "ROM_REFERENCES",
+    "HINDSIGHTS",
     "TemplateConfig",
     "AlignConfig",
     "RecognitionConfig",
@@ -68,6 +69,7 @@ EDGES = frozenset({"renormalize", "leak"})
 RULES = frozenset({"scored", "paper"})
 MODELS = frozenset({"default", "paper"})
 ROM_REFERENCES = frozenset({"covered", "active"})
+HINDSIGHTS = frozenset({"analysis", "refined", "full"})
 
 #: Largest Gaussian variance accepted, states^2: the band spans ~11 sigma, so 1000 is a band of
 #: ~700 states per column; more buys nothing and costs memory linearly.
@@ -238,6 +240,18 @@ class AlignConfig(_Config):
         Length of the rest pose window for ``center="rest"``.
     smooth_s : float, seconds
         Low-pass the quaternions with a centred moving average this long (0: off).
+    hindsight : {"analysis", "refined", "full"}
+        Frame rate of the hindsight (Viterbi) path when ``analysis_fps`` resamples:
+        ``"analysis"`` decodes at the analysis rate and maps the path back (nearest analysis
+        frame); ``"full"`` decodes again at the recordings' own rates (the analysis-rate
+        ``tau``); ``"refined"`` decodes at the recordings' own rates only inside a band of
+        ``refine_radius_s`` around the analysis-rate path (coarse-to-fine,
+        :func:`pipeline.align.hindsight_path`). No effect without resampling (the paper).
+    refine_radius_s : float, template seconds
+        Half-width of the refinement band around the upsampled analysis-rate path.
+    refine_widen : int
+        A refined path touching its band's edge doubles the band, at most this many times;
+        then the full-rate decode is used.
     """
 
     distance: str = "quaternion"
@@ -261,6 +275,9 @@ class AlignConfig(_Config):
     center: str | None = None
     rest_s: float = 0.5
     smooth_s: float = 0.0
+    hindsight: str = "analysis"
+    refine_radius_s: float = 0.25
+    refine_widen: int = 2
 
     @classmethod
     def paper(cls, **overrides) -> AlignConfig:
@@ -321,6 +338,10 @@ class AlignConfig(_Config):
             _choice("center", self.center, CENTERS)
         _finite("rest_s", self.rest_s, lo=0.0, hi=60.0, lo_open=True)
         _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
+        _choice("hindsight", self.hindsight, HINDSIGHTS)
+        _finite("refine_radius_s", self.refine_radius_s, lo=0.0, hi=60.0, lo_open=True)
+        if isinstance(self.refine_widen, bool) or not isinstance(self.refine_widen, int) or not 0 <= self.refine_widen <= 10:
+            raise ParameterError(f"refine_widen={self.refine_widen!r}, must be an integer in [0, 10]")
         _finite("weight_noise_deg", self.weight_noise_deg, lo=0.0, hi=180.0)
         _finite("weight_floor", self.weight_floor, lo=0.0, hi=1e3)
         for name in ("rate_aware", "cyclic"):

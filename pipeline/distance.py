@@ -12,6 +12,12 @@ difference_euler
 difference_quaternion
     Per-joint geodesic angle ``2 * arccos(|q1 . q2|)`` (eq. 6 without the sign
     ambiguity), degrees.
+difference_band
+    The same differences only for a window of template frames per exercise frame
+    (``lo[t] .. lo[t] + width - 1``): a band of ``D`` around a path, or ``D`` along it
+    (``width=1``), without the whole matrix. Bit for bit the entries of
+    :func:`difference_quaternion` (the same float64 arithmetic per cell); Euler within float
+    rounding (that kernel is ``fastmath``).
 acos_approx
     The vectorisable arccos used by :func:`difference_quaternion`, exposed so
     its error bound can be checked.
@@ -37,7 +43,7 @@ from numba import njit, prange
 
 from pipeline.errors import ParameterError
 
-__all__ = ["difference_euler", "difference_quaternion", "acos_approx", "ACOS_MAX_ERROR_RAD"]
+__all__ = ["difference_euler", "difference_quaternion", "difference_band", "acos_approx", "ACOS_MAX_ERROR_RAD"]
 
 #: Documented bound of :func:`acos_approx` on [-1, 1] (A&S 4.4.46 is 2e-8; we add float64 slack).
 ACOS_MAX_ERROR_RAD = 3e-8
@@ -288,4 +294,104 @@ def difference_quaternion(template, exercise, *, weights=None, dtype=np.float32)
     ex_t = np.ascontiguousarray(np.transpose(_unit(e, "exercise"), (1, 2, 0)))
     out = np.empty((tmpl.shape[0], ex_t.shape[2]), dtype=dt)
     _quaternion_kernel(tmpl, ex_t, w, out)
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _quaternion_band_kernel(tmpl_t, ex, weights, lo, out):
+    """tmpl_t [J, 4, N] (joint-major, states contiguous), ex [T, J, 4] (unit, float64), lo [T],
+    out [T, W]: the cells of :func:`_quaternion_kernel` at (lo[t] + k, t), with its arithmetic
+    (the same products summed in the same order, float64, no fastmath)."""
+    n_frames = ex.shape[0]
+    n_joints = ex.shape[1]
+    width = out.shape[1]
+    scale = 2.0 * _RAD2DEG
+    for t in prange(n_frames):
+        acc = np.zeros(width)
+        a = lo[t]
+        for j in range(n_joints):
+            w = weights[j] * scale
+            if w == 0.0:
+                continue
+            e0 = ex[t, j, 0]
+            e1 = ex[t, j, 1]
+            e2 = ex[t, j, 2]
+            e3 = ex[t, j, 3]
+            x = tmpl_t[j, 0, a: a + width]
+            y = tmpl_t[j, 1, a: a + width]
+            z = tmpl_t[j, 2, a: a + width]
+            s = tmpl_t[j, 3, a: a + width]
+            for k in range(width):
+                d = abs(x[k] * e0 + y[k] * e1 + z[k] * e2 + s[k] * e3)
+                d = min(d, 1.0)
+                acc[k] += w * _acos01(d)
+        o = out[t]
+        for k in range(width):
+            o[k] = acc[k]
+
+
+@njit(cache=True, nogil=True, parallel=True, fastmath=True)
+def _euler_band_kernel(tmpl, ex, weights, lo, out):
+    """tmpl [N, J, 3], ex [T, J, 3], lo [T], out [T, W]: the cells of :func:`_euler_kernel`
+    (no wrap) at (lo[t] + k, t), in the output dtype."""
+    n_frames = ex.shape[0]
+    n_joints = ex.shape[1]
+    width = out.shape[1]
+    for t in prange(n_frames):
+        for k in range(width):
+            n = lo[t] + k
+            out[t, k] = 0.0
+            for j in range(n_joints):
+                w = weights[j]
+                if w == 0.0:
+                    continue
+                d0 = tmpl[n, j, 0] - ex[t, j, 0]
+                d1 = tmpl[n, j, 1] - ex[t, j, 1]
+                d2 = tmpl[n, j, 2] - ex[t, j, 2]
+                out[t, k] += w * np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+def difference_band(template, exercise, lo, width, *, distance="quaternion", weights=None, dtype=np.float32):
+    """Difference of template frames ``lo[t] .. lo[t] + width - 1`` to each exercise frame ``t``.
+
+    Parameters
+    ----------
+    template : ndarray [shape=(n_states, n_joints, 4 or 3)]
+        Scalar-last quaternions (``distance="quaternion"``) or Euler angles in degrees
+        (``"euler"``, as :func:`difference_euler` without wrap).
+    exercise : ndarray [shape=(n_frames, n_joints, 4 or 3)]
+    lo : ndarray [shape=(n_frames,)], int, template frames
+        First template frame of each exercise frame's window; ``0 <= lo[t]`` and
+        ``lo[t] + width <= n_states``.
+    width : int >= 1, template frames
+    distance : {"quaternion", "euler"}
+    weights : ndarray [shape=(n_joints,)], optional
+    dtype : float32 or float64
+
+    Returns
+    -------
+    ndarray [shape=(n_frames, width)], ``dtype``, degrees
+        ``out[t, k] = D[lo[t] + k, t]`` of :func:`difference_quaternion` /
+        :func:`difference_euler` (time on axis 0, as every per-frame array).
+    """
+    dt = _check_dtype(dtype)
+    if distance not in ("quaternion", "euler"):
+        raise ParameterError(f"distance={distance!r}, must be 'quaternion' or 'euler'")
+    k = 4 if distance == "quaternion" else 3
+    t, e = _check_pair(template, exercise, k, "scalar-last quaternions" if k == 4 else "Euler angles in degrees")
+    w = _check_weights(weights, t.shape[1])
+    if isinstance(width, bool) or not isinstance(width, (int, np.integer)) or not 1 <= width <= t.shape[0]:
+        raise ParameterError(f"width={width!r}, must be an int in [1, n_states={t.shape[0]}]")
+    lo_a = np.asarray(lo)
+    if lo_a.shape != (e.shape[0],) or not np.issubdtype(lo_a.dtype, np.integer):
+        raise ParameterError(f"lo shape={lo_a.shape!r} dtype={lo_a.dtype}, must be ({e.shape[0]},) integers")
+    if lo_a.size and (lo_a.min() < 0 or lo_a.max() + width > t.shape[0]):
+        raise ParameterError(f"lo in [{lo_a.min()}, {lo_a.max()}] with width={width}, must keep lo + width <= n_states={t.shape[0]}")
+    lo_a = np.ascontiguousarray(lo_a, dtype=np.int64)
+    out = np.empty((e.shape[0], int(width)), dtype=dt)
+    if k == 4:
+        tmpl_t = np.ascontiguousarray(np.transpose(_unit(t, "template"), (1, 2, 0)))
+        _quaternion_band_kernel(tmpl_t, np.ascontiguousarray(_unit(e, "exercise")), w, lo_a, out)
+    else:
+        _euler_band_kernel(np.ascontiguousarray(t, dtype=dt), np.ascontiguousarray(e, dtype=dt), w.astype(dt), lo_a, out)
     return out

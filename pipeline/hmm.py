@@ -24,6 +24,13 @@ unsure_frames
     Frames whose confidence is below a threshold.
 viterbi
     Hindsight most likely state sequence, banded and exact.
+forward_viterbi, ForwardViterbi, MEMORY_BUDGET
+    Both decoders in one pass over the difference matrix, streamed in blocks of frames within
+    a memory budget (the matrix may be a function that computes a block of columns), with the
+    same results as :func:`forward_filter` and :func:`viterbi` on the whole matrix.
+viterbi_window
+    Viterbi restricted to a window of states per frame (a band around a coarse path): the
+    refinement step of a coarse-to-fine hindsight path.
 OnlineTracker
     The forward filter fed one difference column at a time.
 
@@ -52,6 +59,10 @@ Cost
     slots) with -1 for a floor jump, plus one jump source per frame. The
     per-step kernels are serial by default (``threads=True`` to fork/join
     each step over numba threads; identical results).
+    :func:`forward_viterbi` keeps memory within a budget whatever ``n_frames x n_states``:
+    difference, evidence and backpointers live one block of frames at a time, and past the
+    budget the backpointers are checkpointed (delta saved per block, each block's
+    backpointers recomputed on the way back: the Viterbi half then costs about twice).
 Kernels
     The numba kernels are private, in :mod:`pipeline._hmm_kernels`; the
     public functions here validate every input and hand them contiguous
@@ -66,17 +77,24 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline._hmm_kernels import (
+    _BLOCK,
     _MONOTONE,
     _NO_SOURCE,
     _UNIFORM,
     VAR_FLOOR,
+    _argmax_first,
+    _backtrace,
     _band_matvec,
     _evidence_kernel,
+    _ff_block,
     _ff_finish,
     _ff_run,
+    _vit_block,
     _viterbi_run,
+    _viterbi_window_run,
 )
 from pipeline.errors import ParameterError
+from pipeline.threads import numba_threads
 
 __all__ = [
     "EDGE_MODES",
@@ -93,6 +111,10 @@ __all__ = [
     "forward_filter",
     "unsure_frames",
     "viterbi",
+    "MEMORY_BUDGET",
+    "ForwardViterbi",
+    "forward_viterbi",
+    "viterbi_window",
     "OnlineTracker",
 ]
 
@@ -661,6 +683,280 @@ def viterbi(log_evidence, band, *, log_prior=None, threads=False):
     log_prob = _viterbi_run(le, lp, use_prior, band.log_weight, band.src, band.ext_src,
                             band.tiles, log_floor, bp, jump, path, _use_threads(band, threads))
     return path, float(log_prob)
+
+
+# --------------------------------------------------------------------------- streamed decode
+
+#: Default working memory of :func:`forward_viterbi`, bytes: blocks of difference and evidence
+#: plus the backpointers (or their checkpoints). Never changes a result, only memory and time.
+MEMORY_BUDGET = 256 * 2**20
+_EVIDENCE_CODES = {"inverse": 0, "exponential": 1}
+
+
+@dataclass(frozen=True, eq=False)
+class ForwardViterbi:
+    """Output of :func:`forward_viterbi`.
+
+    Attributes
+    ----------
+    filter : FilterResult
+        As :func:`forward_filter` on the whole evidence matrix.
+    viterbi_path : ndarray [shape=(n_frames,)], int64
+        As :func:`viterbi` on the whole log-evidence matrix.
+    log_prob : float
+    block_frames : int
+        Frames per block used.
+    checkpointed : bool
+        True when the backpointers did not fit the budget and were recomputed per block
+        (every block of the difference matrix was then asked for twice).
+    work_bytes : int
+        The working memory planned (blocks + backpointers or checkpoints; not the posterior
+        of ``keep_posterior`` nor the per-frame outputs).
+    """
+
+    filter: FilterResult
+    viterbi_path: np.ndarray
+    log_prob: float
+    block_frames: int
+    checkpointed: bool
+    work_bytes: int
+
+
+def _bp_dtype(width):
+    return np.int8 if width <= 127 else (np.int16 if width <= 32767 else np.int32)
+
+
+def _plan(n, m, width, d_bytes, budget, block_frames):
+    """(block_frames, checkpointed, work_bytes) for n states, m frames within budget bytes."""
+    bp_item = np.dtype(_bp_dtype(width)).itemsize
+    full_bp = n * m * bp_item
+    cell = d_bytes + 4  # one block of D (as handed over) + one float32 evidence block
+    checkpointed = full_bp > budget // 2
+    if checkpointed:
+        cell += bp_item  # backpointers of one block
+    if block_frames is None:
+        room = budget - (0 if checkpointed else full_bp)
+        b = max(room // 2, 0) // max(n * cell, 1)
+        b = max(_BLOCK, (b // _BLOCK) * _BLOCK)
+    else:
+        b = block_frames
+    b = min(b, -(-m // _BLOCK) * _BLOCK)
+    n_blocks = -(-m // b)
+    work = n * b * cell + (n_blocks * n * 8 if checkpointed else full_bp)
+    return int(b), bool(checkpointed), int(work)
+
+
+def _check_block(arr, n, width, t0):
+    a = np.asarray(arr)
+    if a.shape != (n, width):
+        raise ParameterError(
+            f"difference block at frame {t0} shape={a.shape!r}, must be ({n}, {width})"
+        )
+    if a.dtype not in _DTYPES:
+        a = a.astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise ParameterError(f"difference block at frame {t0} contains NaN or inf, must be finite")
+    if a.min() < 0:
+        raise ParameterError(f"difference block at frame {t0} min={float(a.min())!r}, must be >= 0")
+    return np.ascontiguousarray(a)
+
+
+def forward_viterbi(
+    difference,
+    band,
+    *,
+    n_frames=None,
+    evidence="inverse",
+    eps=1e-6,
+    tau=None,
+    keep_posterior=False,
+    memory_budget=MEMORY_BUDGET,
+    block_frames=None,
+    threads=False,
+    n_threads=None,
+):
+    """Forward filter and Viterbi of a difference matrix, streamed in blocks of frames.
+
+    Gives what ``forward_filter(evidence_*(D), band)`` and ``viterbi(log_evidence_*(D), band)``
+    give on the whole matrix, bit for bit (float32 evidence, the same kernels, blocks cut at
+    multiples of 64 frames as the whole-matrix kernels cut theirs), while holding only one
+    block of ``D`` and of evidence at a time: memory is ``memory_budget``, not
+    ``n_states x n_frames``. Backpointers (int8 band slots) are kept whole when they take at most
+    half the budget; past that, ``delta`` is saved at each block start and each block's
+    backpointers are recomputed on the way back (``difference`` is then asked for every block
+    twice, the Viterbi recursion runs twice).
+
+    Parameters
+    ----------
+    difference : ndarray [shape=(n_states, n_frames)] or callable, degrees, finite, >= 0
+        The difference matrix ``D``, or a function ``difference(t0, t1)`` returning its columns
+        ``t0:t1`` as an ndarray ``[n_states, t1 - t0]`` (then ``n_frames`` is required). It is
+        called with increasing, non-overlapping ranges, then (checkpointed) again backwards.
+    band : GaussianBand
+    n_frames : int, optional
+        Number of frames when ``difference`` is a function.
+    evidence : {"inverse", "exponential"}
+        :func:`evidence_inverse` (``eps``) or :func:`evidence_exponential` (``tau``).
+    eps : float > 0, degrees
+    tau : float > 0, degrees
+        Required for ``"exponential"``.
+    keep_posterior : bool
+        Also return the filtered ``P`` (float32 ``[n_states, n_frames]``, outside the budget).
+    memory_budget : int > 0, bytes
+        Working memory; sets the block length (at least 64 frames).
+    block_frames : int, optional
+        Force the block length (a multiple of 64, for tests).
+    threads : bool
+        Per-step fork/join, as in :func:`forward_filter`.
+    n_threads : int or None
+        numba threads of the evidence kernel (and of a ``difference`` function that uses
+        numba); :func:`pipeline.threads.numba_threads`.
+
+    Returns
+    -------
+    ForwardViterbi
+    """
+    band = _check_band(band)
+    n = band.n_states
+    if callable(difference):
+        if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
+            raise ParameterError(f"n_frames={n_frames!r}, must be an int >= 1 with a difference function")
+        m = int(n_frames)
+        source = difference
+        d_bytes = 8
+    else:
+        D = np.asarray(difference)
+        if D.ndim != 2 or D.shape[0] != n or D.shape[1] == 0:
+            raise ParameterError(f"difference shape={D.shape!r}, must be ({n}, n_frames >= 1)")
+        if n_frames is not None and n_frames != D.shape[1]:
+            raise ParameterError(f"n_frames={n_frames!r}, must equal difference.shape[1]={D.shape[1]}")
+        m = D.shape[1]
+        source = lambda t0, t1: D[:, t0:t1]  # noqa: E731
+        d_bytes = D.dtype.itemsize if D.dtype in _DTYPES else 8
+    if evidence not in EVIDENCE_KINDS:
+        raise ParameterError(f"evidence={evidence!r}, must be one of {sorted(EVIDENCE_KINDS)}")
+    kind = _EVIDENCE_CODES[evidence]
+    eps_f = _check_positive("eps", eps)
+    if kind == 1:
+        if tau is None:
+            raise ParameterError("tau=None, must be > 0 for evidence='exponential'")
+        tau_f = _check_positive("tau", tau)
+    else:
+        tau_f = 1.0
+    if isinstance(memory_budget, bool) or not isinstance(memory_budget, (int, np.integer)) or memory_budget < 1:
+        raise ParameterError(f"memory_budget={memory_budget!r}, must be an int > 0 (bytes)")
+    if block_frames is not None and (
+        isinstance(block_frames, bool) or not isinstance(block_frames, (int, np.integer))
+        or block_frames < _BLOCK or block_frames % _BLOCK
+    ):
+        raise ParameterError(f"block_frames={block_frames!r}, must be a multiple of {_BLOCK}")
+    b, checkpointed, work = _plan(n, m, band.width, d_bytes, int(memory_budget), block_frames)
+    starts = list(range(0, m, b))
+
+    weight, log_weight, src, ext_src, tiles = band.weight, band.log_weight, band.src, band.ext_src, band.tiles
+    parallel = _use_threads(band, threads)
+    floor_n = band.floor / n
+    log_floor = math.log(band.floor / n) if band.floor > 0 else -np.inf
+    no_prior = np.zeros(n)
+    bp_dtype = _bp_dtype(band.width)
+
+    path = np.empty(m, dtype=np.int64)
+    pmax = np.empty(m)
+    conf = np.empty(m)
+    post = np.empty((m, n) if keep_posterior else (0, n), dtype=np.float32)
+    vpath = np.empty(m, dtype=np.int64)
+    jump = np.zeros(m, dtype=np.int64)
+    bp = np.empty((b if checkpointed else m, n), dtype=bp_dtype)
+    ckpt = np.empty((len(starts), n)) if checkpointed else None
+    ev_buf = np.empty(n * b, dtype=np.float32)  # one block of (log) evidence, reshaped per block
+    p = np.empty(n)
+    pred = np.zeros(n)
+    ext = np.empty(ext_src.shape[0])
+    buf = np.empty((_BLOCK, n))
+    dbuf = np.empty((2, n))
+
+    def evidence_block(d, log):
+        out = ev_buf[: d.size].reshape(d.shape)
+        _evidence_kernel(d, kind, eps_f, tau_f, log, out)
+        return out
+
+    with numba_threads(n_threads):
+        cur = 0
+        for i, t0 in enumerate(starts):
+            t1 = min(m, t0 + b)
+            d = _check_block(source(t0, t1), n, t1 - t0, t0)
+            _ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, bool(keep_posterior),
+                      path[t0:t1], pmax[t0:t1], conf[t0:t1], post[t0:t1] if keep_posterior else post,
+                      parallel, p, pred, ext, buf)
+            le = evidence_block(d, True)
+            del d
+            if checkpointed:
+                ckpt[i] = dbuf[cur]
+            rows = bp[: t1 - t0] if checkpointed else bp[t0:t1]
+            cur = _vit_block(le, t0 == 0, no_prior, False, log_weight, src, ext_src, tiles, log_floor,
+                             rows, jump[t0:t1], parallel, dbuf, cur, ext, buf)
+        arg, best = _argmax_first(dbuf[cur])
+        vpath[m - 1] = arg
+        if not checkpointed:
+            _backtrace(bp, jump, src, 0, vpath)
+        else:
+            for i in range(len(starts) - 1, -1, -1):
+                t0 = starts[i]
+                t1 = min(m, t0 + b)
+                if i < len(starts) - 1:  # the last block's backpointers are still in bp
+                    le = evidence_block(_check_block(source(t0, t1), n, t1 - t0, t0), True)
+                    dbuf[0] = ckpt[i]
+                    _vit_block(le, t0 == 0, no_prior, False, log_weight, src, ext_src, tiles, log_floor,
+                               bp[: t1 - t0], jump[t0:t1], parallel, dbuf, 0, ext, buf)
+                _backtrace(bp[: t1 - t0], jump[t0:t1], src, t0, vpath)
+    filt = FilterResult(path, pmax, conf, post.T if keep_posterior else None)
+    return ForwardViterbi(filt, vpath, float(best), b, checkpointed, work)
+
+
+def viterbi_window(log_evidence, lo, band):
+    """Most likely state sequence restricted to states ``lo[t] .. lo[t] + width - 1`` per frame.
+
+    The recursion of :func:`viterbi` (in-band sources plus the floor candidate, ties to the
+    lowest source state) over the window cells only: ``O(n_frames * width * band.width)``. It is
+    the exact Viterbi path whenever that path stays inside the windows; a returned path that
+    touches a window edge (``path == lo`` or ``lo + width - 1`` away from the state range's ends)
+    may have been held in by it, and callers widen the window (see
+    :func:`pipeline.align.hindsight_path`).
+
+    Parameters
+    ----------
+    log_evidence : ndarray [shape=(n_frames, width)], no NaN or +inf
+        Log evidence of state ``lo[t] + k`` at frame ``t`` (time on axis 0); any per-frame
+        constant may be left out (it does not change the path).
+    lo : ndarray [shape=(n_frames,)], int, states
+        First state of each frame's window, ``0 <= lo[t] <= band.n_states - width``.
+    band : GaussianBand
+
+    Returns
+    -------
+    path : ndarray [shape=(n_frames,)], int64, states
+    log_prob : float
+    """
+    band = _check_band(band)
+    le = np.asarray(log_evidence)
+    if le.ndim != 2 or le.shape[0] == 0 or not 1 <= le.shape[1] <= band.n_states:
+        raise ParameterError(f"log_evidence shape={le.shape!r}, must be (n_frames >= 1, width in [1, {band.n_states}])")
+    if le.dtype not in _DTYPES:
+        le = le.astype(np.float64)
+    if np.any(np.isnan(le)) or np.any(le == np.inf):
+        raise ParameterError("log_evidence contains NaN or +inf")
+    m, w = le.shape
+    lo_a = np.asarray(lo)
+    if lo_a.shape != (m,) or not np.issubdtype(lo_a.dtype, np.integer):
+        raise ParameterError(f"lo shape={lo_a.shape!r}, must be ({m},) integers")
+    if lo_a.min() < 0 or lo_a.max() + w > band.n_states:
+        raise ParameterError(f"lo in [{lo_a.min()}, {lo_a.max()}] with width {w}, must keep lo + width <= n_states={band.n_states}")
+    bp = np.empty((m, w), dtype=np.int32)
+    jump = np.zeros(m, dtype=np.int64)
+    path = np.empty(m, dtype=np.int64)
+    log_floor = math.log(band.floor / band.n_states) if band.floor > 0 else -np.inf
+    lp = _viterbi_window_run(np.ascontiguousarray(le), np.ascontiguousarray(lo_a, dtype=np.int64), band.log_weight, band.src, log_floor, bp, jump, path)
+    return path, float(lp)
 
 
 # --------------------------------------------------------------------------- online
