@@ -346,4 +346,13 @@ def read_motion(lake: str | os.PathLike, session_id: str) -> Motion:
             kind = "rot" if ch.endswith("rotation") else "pos"
             values[:, joint.channel_start + k] = cols[f"{kind}_{ch[0].lower()}"][:, j]
     values.setflags(write=False)
-    return Motion(skeleton=skeleton, frame_time=sess["frame_time"], values=values, source=sess["source_path"], sha256=sess["sha256"])
+    motion = Motion(skeleton=skeleton, frame_time=sess["frame_time"], values=values, source=sess["source_path"], sha256=sess["sha256"])
+    # The quaternions ingest stored (Motion.quaternions of these values, float64) are carried on
+    # the Motion, so the analysis does not compute them again (issue 13). Only lossless columns
+    # are used: anything else leaves Motion.quaternions to recompute them from the angles.
+    names = ("qx", "qy", "qz", "qw")
+    if all(n in frames.column_names and frames.schema.field(n).type == pa.float64() for n in names):
+        quat = np.stack([frames.column(n).to_numpy(zero_copy_only=False).reshape(n_f, n_j) for n in names], axis=-1)
+        quat.setflags(write=False)
+        motion._cache["quaternions"] = quat
+    return motion

@@ -34,6 +34,9 @@ def test_every_real_file_ingests_with_manifest_counts(row, tmp_path):
     assert back.skeleton.skeleton_id == motion.skeleton.skeleton_id
     np.testing.assert_allclose(back.values, motion.values, atol=1e-3, rtol=0)
     np.testing.assert_array_equal(back.values, motion.values)  # stored as parsed: exact
+    # the stored quaternions ride on the Motion (not recomputed) and equal a recomputation
+    assert "quaternions" in back._cache
+    np.testing.assert_array_equal(back.quaternions(), motion.quaternions())
     frames = pq.read_table(tmp_path / "frames" / f"{r.session_id}.parquet")
     assert frames.num_rows == row["frames"] * row["joints"]
     assert frames.schema.equals(schema.FRAMES, check_metadata=False)
