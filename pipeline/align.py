@@ -394,9 +394,15 @@ def decode(
     tau = None
     if config.evidence == "exponential":
         tau = config.tau if config.tau is not None else auto_tau(D, fraction=config.tau_fraction, min_deg=config.tau_min_deg, memory_budget=memory_budget)
+    budget = memory_budget
+    if not isinstance(D, DifferenceBlocks):
+        # D is already whole (4-8 B per cell): keep the backpointers whole too (1-2 B per cell)
+        # rather than checkpoint them, which would run the Viterbi recursion twice (measured 2x
+        # at 48k x 3.5k) to save a fifth of the memory
+        budget += 2 * D.shape[0] * D.shape[1] * (1 if band.width <= 127 else 2)
     res = forward_viterbi(
         D, band, n_frames=D.n_frames if isinstance(D, DifferenceBlocks) else None, evidence=config.evidence,
-        eps=config.eps, tau=tau, keep_posterior=keep_posterior, memory_budget=memory_budget, n_threads=n_threads,
+        eps=config.eps, tau=tau, keep_posterior=keep_posterior, memory_budget=budget, n_threads=n_threads,
     )
     return Decoded(res.viterbi_path, res.log_prob, res.filter, tau)
 
