@@ -8,7 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pipeline.align import AlignConfig, DifferenceBlocks, auto_tau, compared_joints, decode, features, resample_index
+from pipeline.align import (
+    AlignConfig,
+    DifferenceBlocks,
+    auto_tau,
+    compared_joints,
+    decode,
+    features,
+    resample_index,
+)
 from pipeline.bvh import Motion, read_bvh
 from pipeline.distance import difference_band, difference_euler, difference_quaternion
 from pipeline.errors import ParameterError
