@@ -1,6 +1,6 @@
 """Numba kernels of :mod:`pipeline.hmm` (private: call them through its public functions).
 
-Every kernel is ``@njit(cache=True)`` (``parallel=True`` where it spreads work with ``prange``)
+Every kernel is ``@njit(cache=True, nogil=True)`` (``parallel=True`` where it spreads work with ``prange``)
 and trusts its inputs: the public functions of :mod:`pipeline.hmm` validate them and pass
 contiguous arrays of the right dtype. Matrices are ``[n_states, n_frames]``, as in the paper;
 the band arrays are those of a :class:`~pipeline.hmm.GaussianBand` (``weight``, ``log_weight``
@@ -73,7 +73,7 @@ _BLOCK = 64  # exercise frames transposed at a time from [N, T] inputs
 # --------------------------------------------------------------------------- evidence
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _evidence_kernel(D, kind, eps, tau, log, out):
     """Column-normalised evidence of D [N, T] into out [N, T].
 
@@ -124,7 +124,7 @@ def _evidence_kernel(D, kind, eps, tau, log, out):
 # --------------------------------------------------------------------------- band product and forward filter
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _load_block(X, t0, buf):
     """buf[tt, r] = X[r, t0 + tt] for tt < buf.shape[0] (within X), as float64."""
     n = X.shape[0]
@@ -134,7 +134,7 @@ def _load_block(X, t0, buf):
             buf[tt, r] = X[r, t0 + tt]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _matvec_tile(weight, tiles, ext, out, ti):
     r0 = tiles[ti, 0]
     r1 = tiles[ti, 1]
@@ -156,13 +156,13 @@ def _matvec_tile(weight, tiles, ext, out, ti):
                 acc[i] += e[i] * wj[i]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _matvec_parallel(weight, tiles, ext, out):
     for ti in prange(tiles.shape[0]):
         _matvec_tile(weight, tiles, ext, out, ti)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _band_matvec(weight, ext_src, tiles, p, ext, out, parallel):
     """out = (1 - floor) * B @ p, the band part of T @ p (floor added by the caller).
 
@@ -179,7 +179,7 @@ def _band_matvec(weight, ext_src, tiles, p, ext, out, parallel):
             _matvec_tile(weight, tiles, ext, out, ti)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _ff_finish(pred, floor_n, e_col, p_out):
     """p_out = normalise((pred + floor/n) * e); returns (argmax, max, confidence).
 
@@ -222,20 +222,19 @@ def _ff_finish(pred, floor_n, e_col, p_out):
     return arg, best, 1.0 / max(var, VAR_FLOOR)
 
 
-@njit(cache=True)
-def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
-            path, pmax, conf, post, parallel):
+@njit(cache=True, nogil=True)
+def _ff_block(evidence, first, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
+              path, pmax, conf, post, parallel, p, pred, ext, buf):
+    """The filter over one block of frames ``evidence [N, b]``; ``p`` carries the filtered
+    column from the previous block (``first``: the block starts at frame 0). ``path``, ``pmax``,
+    ``conf`` (and ``post [b, N]`` with ``keep``) are the block's slices."""
     n, m = evidence.shape
-    p = np.empty(n)
-    pred = np.zeros(n)
-    ext = np.empty(ext_src.shape[0])
-    buf = np.empty((_BLOCK, n))
     one = np.ones(n)
     for t in range(m):
         tt = t % _BLOCK
         if tt == 0:
             _load_block(evidence, t, buf)
-        if t == 0:
+        if t == 0 and first:
             if use_prior:
                 a, b, c = _ff_finish(one, 0.0, prior, p)
             else:
@@ -251,13 +250,25 @@ def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
                 post[t, r] = p[r]
 
 
+@njit(cache=True, nogil=True)
+def _ff_run(evidence, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
+            path, pmax, conf, post, parallel):
+    n = evidence.shape[0]
+    p = np.empty(n)
+    pred = np.zeros(n)
+    ext = np.empty(ext_src.shape[0])
+    buf = np.empty((_BLOCK, n))
+    _ff_block(evidence, True, prior, use_prior, weight, ext_src, tiles, floor_n, keep,
+              path, pmax, conf, post, parallel, p, pred, ext, buf)
+
+
 # --------------------------------------------------------------------------- viterbi
 
 # The kernels below slice views so that inner loops run from 0 over a known
 # length: LLVM then vectorises them (indexing ext[o + i] directly does not).
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _maxplus_uniform(ext, base, w, nt, best, bj):
     """best[i] = max_j ext[base + i + j] + w[j]; bj[i] = first j reaching it (strict >)."""
     b = best[:nt]
@@ -277,7 +288,7 @@ def _maxplus_uniform(ext, base, w, nt, best, bj):
             k[i] = j if take else k[i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _maxplus_rows(ext, base, log_weight, r0, nt, best, bj):
     """As _maxplus_uniform with per-row weights log_weight[j, r0 + i]."""
     b = best[:nt]
@@ -297,7 +308,7 @@ def _maxplus_rows(ext, base, log_weight, r0, nt, best, bj):
             k[i] = j if take else k[i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
     """Max-plus over slots for a tile whose sources rise with the slot.
 
@@ -319,7 +330,7 @@ def _vit_tile_fast(log_weight, ext, r0, r1, off, uniform, best, bj):
                     break
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj):
     """Max-plus over slots with an explicit lowest-source tie-break (wrapping tiles)."""
     width = log_weight.shape[0]
@@ -342,7 +353,7 @@ def _vit_tile_general(log_weight, src, ext, r0, r1, off, best, bj):
                 bj[i] = j
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
     r0 = tiles[ti, 0]
     r1 = tiles[ti, 1]
@@ -369,13 +380,13 @@ def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
                 bpr[i] = -1
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row):
     for ti in prange(tiles.shape[0]):
         _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col,
                   out, bp_row, parallel):
     """One max-plus step into out and bp_row. Returns the floor-jump source.
@@ -402,33 +413,131 @@ def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col
     return garg
 
 
-@njit(cache=True)
-def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
-                 log_floor, bp, jump, path, parallel):
+@njit(cache=True, nogil=True)
+def _vit_block(log_evidence, first, log_prior, use_prior, log_weight, src, ext_src, tiles,
+               log_floor, bp, jump, parallel, dbuf, cur, ext, buf):
+    """The Viterbi recursion over one block of frames ``log_evidence [N, b]``.
+
+    ``dbuf [2, N]`` holds delta in row ``cur`` on entry (ignored when ``first``: the block
+    starts at frame 0); returns the row holding it after the block's last frame. ``bp [b, N]``
+    and ``jump [b]`` get the block's backpointers (row 0 of a first block is not written).
+    """
     n, m = log_evidence.shape
-    delta = np.empty(n)
-    new = np.empty(n)
-    ext = np.empty(ext_src.shape[0])
-    buf = np.empty((_BLOCK, n))
     for t in range(m):
         tt = t % _BLOCK
         if tt == 0:
             _load_block(log_evidence, t, buf)
-        if t == 0:
+        if t == 0 and first:
+            d = dbuf[cur]
             for r in range(n):
-                delta[r] = log_prior[r] if use_prior else buf[0, r]
+                d[r] = log_prior[r] if use_prior else buf[0, r]
         else:
-            jump[t] = _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor,
-                                    buf[tt], new, bp[t], parallel)
-            delta, new = new, delta
+            jump[t] = _viterbi_step(log_weight, src, ext_src, tiles, dbuf[cur], ext, log_floor,
+                                    buf[tt], dbuf[1 - cur], bp[t], parallel)
+            cur = 1 - cur
+    return cur
+
+
+@njit(cache=True, nogil=True)
+def _argmax_first(x):
+    """(lowest index of the maximum, the maximum) of x."""
     best = -np.inf
     arg = 0
-    for r in range(n):
-        if delta[r] > best:
-            best = delta[r]
+    for r in range(x.shape[0]):
+        if x[r] > best:
+            best = x[r]
             arg = r
+    return arg, best
+
+
+@njit(cache=True, nogil=True)
+def _backtrace(bp, jump, src, t0, path):
+    """path[t - 1] from path[t] for t = t0 + bp.shape[0] - 1 down to max(t0, 1); bp and jump
+    hold frames t0 .. t0 + bp.shape[0] - 1 (global frame numbers in path)."""
+    for tt in range(bp.shape[0] - 1, -1, -1):
+        t = t0 + tt
+        if t == 0:
+            break
+        j = bp[tt, path[t]]
+        path[t - 1] = jump[tt] if j < 0 else src[j, path[t]]
+
+
+@njit(cache=True, nogil=True)
+def _viterbi_run(log_evidence, log_prior, use_prior, log_weight, src, ext_src, tiles,
+                 log_floor, bp, jump, path, parallel):
+    n, m = log_evidence.shape
+    dbuf = np.empty((2, n))
+    ext = np.empty(ext_src.shape[0])
+    buf = np.empty((_BLOCK, n))
+    cur = _vit_block(log_evidence, True, log_prior, use_prior, log_weight, src, ext_src, tiles,
+                     log_floor, bp, jump, parallel, dbuf, 0, ext, buf)
+    arg, best = _argmax_first(dbuf[cur])
     path[m - 1] = arg
+    _backtrace(bp, jump, src, 0, path)
+    return best
+
+
+# --------------------------------------------------------------------------- windowed viterbi
+
+
+@njit(cache=True, nogil=True)
+def _viterbi_window_run(log_evidence, lo, log_weight, src, log_floor, bp, jump, path):
+    """Viterbi restricted to states lo[t] .. lo[t] + W - 1 at each frame t.
+
+    log_evidence [T, W] (window cell k of frame t is state lo[t] + k), bp [T, W] int32 (window
+    cell of the previous frame, -1 for a floor jump from jump[t], a global state). Ties: lowest
+    source state, as :func:`_viterbi_step`. Returns the final log probability.
+    """
+    m, w = log_evidence.shape
+    width = log_weight.shape[0]
+    delta = np.empty(w)
+    new = np.empty(w)
+    for k in range(w):
+        delta[k] = log_evidence[0, k]
+    for t in range(1, m):
+        p0 = lo[t - 1]
+        gmax = -np.inf
+        garg = 0
+        for k in range(w):
+            if delta[k] > gmax:
+                gmax = delta[k]
+                garg = k
+        garg_state = p0 + garg
+        fv = gmax + log_floor
+        jump[t] = garg_state
+        r0 = lo[t]
+        for i in range(w):
+            r = r0 + i
+            best = -np.inf
+            bsrc = _NO_SOURCE
+            bk = -1
+            for j in range(width):
+                s = src[j, r]
+                if s == _NO_SOURCE:
+                    continue
+                k = s - p0
+                if k < 0 or k >= w:
+                    continue
+                c = delta[k] + log_weight[j, r]
+                if c > best or (c == best and s < bsrc):
+                    best = c
+                    bsrc = s
+                    bk = k
+            if fv > best or (fv == best and fv > -np.inf and garg_state < bsrc):
+                new[i] = fv + log_evidence[t, i]
+                bp[t, i] = -1
+            else:
+                new[i] = best + log_evidence[t, i]
+                bp[t, i] = bk if bk >= 0 else 0
+        delta, new = new, delta
+    best = -np.inf
+    arg = 0
+    for k in range(w):
+        if delta[k] > best:
+            best = delta[k]
+            arg = k
+    path[m - 1] = lo[m - 1] + arg
     for t in range(m - 1, 0, -1):
-        j = bp[t, path[t]]
-        path[t - 1] = jump[t] if j < 0 else src[j, path[t]]
+        k = bp[t, path[t] - lo[t]]
+        path[t - 1] = jump[t] if k < 0 else lo[t - 1] + k
     return best
