@@ -47,13 +47,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.align import (
-    config_weights,
-    decode,
-    difference,
-    features,
-    resample_index,
-)
+from pipeline.align import DifferenceBlocks, config_weights, decode, features, resample_index
 from pipeline.bvh import Motion
 from pipeline.config import RULES, AlignConfig, MotionConfig, RecognitionConfig
 from pipeline.errors import ParameterError
@@ -203,17 +197,20 @@ def _decode(session: Motion, library: Library, config: RecognitionConfig, keep_m
         shared = shared / shared.sum()
         mix = config.shared_weight_mix
         ws = [(w + mix * shared) / (1 + mix) for w in ws]
-    D = np.vstack([difference(ta, exa, w, ac.distance) for ta, w in zip(feats_list, ws, strict=True)])
+    # the library x session difference matrix is made a block of frames at a time (memory
+    # bounded whatever the library's size); whole only when a report keeps it
+    blocks = DifferenceBlocks(tuple(feats_list), tuple(ws), exa, ac.distance)
+    D = blocks.materialise() if keep_matrices else blocks
     alpha = ac.state_velocity * (t_rate / e_fps if ac.rate_aware else 1.0)
     dec = decode(D, ac, alpha=alpha, segments=starts, cyclic=cyclic, keep_posterior=keep_matrices)
     vpath = dec.viterbi_path
     conf = dec.filter.confidence
     which = np.searchsorted(np.asarray(starts), vpath, side="right") - 1
-    along = D[vpath, np.arange(D.shape[1])].astype(np.float64)
+    along = blocks.along(vpath)
     per_template = []
     for k in range(len(library.templates)):
         lo = starts[k]
-        hi = starts[k + 1] if k + 1 < len(starts) else D.shape[0]
+        hi = starts[k + 1] if k + 1 < len(starts) else blocks.n_states
         inside = which == k
         if inside.any():
             n_bins = config.coverage_bins
@@ -225,7 +222,7 @@ def _decode(session: Motion, library: Library, config: RecognitionConfig, keep_m
         per_template.append({"path_share": float(inside.mean()), "coverage": coverage, "cost_per_frame": cost,
                              "confident_share": confident, "frames": int(inside.sum())})  # fmt: skip
     back = (
-        np.minimum(np.round(np.arange(session.n_frames) * e_fps / session.fps).astype(np.int64), D.shape[1] - 1)
+        np.minimum(np.round(np.arange(session.n_frames) * e_fps / session.fps).astype(np.int64), blocks.n_frames - 1)
         if len(e_idx) != session.n_frames
         else np.arange(session.n_frames)
     )
