@@ -19,7 +19,8 @@ calendar date. The sidecar is a JSON object with any of ``prescribed_exercise``,
 ``patient_id`` and ``recorded_on`` (the last two override the path's and are validated the same
 way). A recording that does not fit (a file at the inbox top level or nested deeper than one
 patient folder, a bad patient id such as ``../x`` or ``p1'; DROP TABLE``, a bad date, a
-symbolic link, a sidecar that is not valid JSON or holds unknown keys) is returned with
+symbolic link, a FIFO, device or other file that is not a regular file, a sidecar that is not
+valid JSON or holds unknown keys) is returned with
 ``error`` set and is never parsed: the nightly flow records it as an ingest error row.
 
 Hidden files and folders (a leading ``.``, e.g. uploads in progress) are skipped, as are files
@@ -29,7 +30,6 @@ that are not ``.bvh`` (any case). Nothing here imports prefect: it is plain path
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
 import json
 import os
 import re
@@ -123,13 +123,14 @@ def read_sidecar(path: str | os.PathLike[str]) -> dict:
     InboxError
         unreadable, too large, not a JSON object, unknown keys, or a bad value.
     """
+    from pipeline.errors import InputFileError
+    from pipeline.files import read_regular
+
     path = Path(path)
     try:
-        if path.stat().st_size > MAX_SIDECAR_BYTES:
-            raise InboxError(f"sidecar {path.name} is larger than {MAX_SIDECAR_BYTES} bytes")
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise InboxError(f"sidecar {path.name} cannot be read: {exc.strerror or exc}") from None
+        raw = read_regular(path, max_bytes=MAX_SIDECAR_BYTES)
+    except InputFileError as exc:
+        raise InboxError(f"sidecar {path.name}: {str(exc).removeprefix(f'{path}: ')}") from None
     try:
         data = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -157,6 +158,23 @@ def read_sidecar(path: str | os.PathLike[str]) -> dict:
     return out
 
 
+def _not_regular(path: Path) -> str | None:
+    """What ``path`` is when it is not a regular file (a FIFO, a device ...), else None."""
+    import stat
+
+    try:
+        mode = path.lstat().st_mode
+    except OSError:
+        return None  # gone or unreadable: reading it records why
+    if stat.S_ISREG(mode):
+        return None
+    for test, name in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a folder")):  # fmt: skip
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
 def parse_inbox_path(path: str | os.PathLike[str], inbox: str | os.PathLike[str]) -> InboxFile:
     """Where ``path`` sits in ``inbox`` -> its session metadata, or the problem.
 
@@ -170,6 +188,9 @@ def parse_inbox_path(path: str | os.PathLike[str], inbox: str | os.PathLike[str]
     try:
         if path.is_symlink():
             raise InboxError("symbolic links are not accepted; copy the recording into the inbox")
+        kind = _not_regular(path)
+        if kind:
+            raise InboxError(f"{kind}, not a regular file; only regular files are read")
         parts = rel.parts
         if len(parts) == 1:
             raise InboxError("recording at the inbox top level; put it in <inbox>/<patient_id>/")
@@ -234,10 +255,13 @@ def discover(inbox: str | os.PathLike[str]) -> list[InboxFile]:
     return out
 
 
-def file_sha256(path: str | os.PathLike[str], *, chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file's bytes (the lake's session id is its first 16 digits)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
+def file_sha256(path: str | os.PathLike[str], *, max_bytes: int | None = None) -> str:
+    """Hex sha256 of a regular file's bytes (the lake's session id is its first 16 digits).
+
+    Raises :class:`pipeline.errors.InputFileError` for a FIFO or device (never blocks) and for
+    a file over ``max_bytes`` (default: :data:`pipeline.bvh.DEFAULT_MAX_BYTES`), counted while
+    hashing."""
+    from pipeline.bvh import DEFAULT_MAX_BYTES
+    from pipeline.files import sha256_regular
+
+    return sha256_regular(path, max_bytes=DEFAULT_MAX_BYTES if max_bytes is None else max_bytes)

@@ -5,7 +5,9 @@ Public API
 - :func:`read_bvh` : parse a file (path or bytes) into a :class:`Motion`.
 - :class:`Joint`, :class:`Skeleton`, :class:`Motion` : the parsed hierarchy and its frames.
 - :data:`CHANNEL_NAMES` : the six channel names BVH knows.
-- :data:`DEFAULT_MAX_BYTES` : files larger than this are refused before they are read.
+- :func:`check_frame_rate` : refuse a recording whose frame rate is not physical for human
+  movement (``Frame Time: 10000`` parses, but no analysis of it means anything).
+- :data:`DEFAULT_MAX_BYTES` : files larger than this are refused (counted while reading).
 
 Conventions
 -----------
@@ -35,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import BvhError
+from pipeline.errors import BvhError, InputFileError
 
 __all__ = [
     "CHANNEL_NAMES",
@@ -43,6 +45,7 @@ __all__ = [
     "Joint",
     "Skeleton",
     "Motion",
+    "check_frame_rate",
     "read_bvh",
 ]
 
@@ -485,6 +488,23 @@ def _locate_row_problem(block: bytes, first_line: int, n_channels: int, path: st
     return BvhError(path, first_line, "MOTION data could not be read")
 
 
+def check_frame_rate(motion: Motion, *, fps_range: tuple[float, float] | None = None) -> Motion:
+    """Return ``motion`` when its frame rate is within ``fps_range`` frames per second
+    (default :data:`pipeline.config.FPS_RANGE`, 1 to 1000), else raise :class:`BvhError`.
+
+    ``Frame Time: 10000`` or ``1e300`` is valid BVH, but an analysis works at a fixed rate and
+    its cost grows with the ratio of the two rates (the transition band of a 0.0001 fps
+    session is 300000 states wide): such a file is refused at ingest, not analysed."""
+    from pipeline.config import FPS_RANGE
+
+    lo, hi = FPS_RANGE if fps_range is None else fps_range
+    fps = motion.fps
+    if not (lo <= fps <= hi):
+        raise BvhError(motion.source, None, f"Frame Time: {motion.frame_time:g} s is {fps:.3g} frames per second, "
+                       f"outside the physical range {lo:g} to {hi:g} fps")  # fmt: skip
+    return motion
+
+
 def read_bvh(
     source: str | os.PathLike | bytes,
     *,
@@ -500,7 +520,9 @@ def read_bvh(
     label : str, optional
         Name used in errors and as :attr:`Motion.source` (defaults to the path, or ``"<memory>"``).
     max_bytes : int
-        Files larger than this are refused before they are read.
+        Files larger than this are refused (counted while reading: no more than
+        ``max_bytes + 1`` bytes are read). Only regular files are read: a FIFO or a device is
+        refused without blocking.
 
     Returns
     -------
@@ -517,18 +539,14 @@ def read_bvh(
         if len(data) > max_bytes:
             raise BvhError(path, None, f"{len(data)} bytes exceeds the size limit of {max_bytes} bytes")
     else:
+        from pipeline.files import read_regular
+
         p = Path(source)
         path = label or str(p)
         try:
-            size = p.stat().st_size
-        except OSError as exc:
-            raise BvhError(path, None, f"cannot read file: {exc.strerror or exc}") from exc
-        if size > max_bytes:
-            raise BvhError(path, None, f"{size} bytes exceeds the size limit of {max_bytes} bytes")
-        try:
-            data = p.read_bytes()
-        except OSError as exc:
-            raise BvhError(path, None, f"cannot read file: {exc.strerror or exc}") from exc
+            data = read_regular(p, max_bytes=max_bytes)  # regular files only, limit while reading
+        except InputFileError as exc:
+            raise BvhError(path, None, str(exc).removeprefix(f"{p}: ")) from None
     return _parse(data, path)
 
 

@@ -7,6 +7,8 @@ input with ``PipelineError`` and still tell the kinds apart:
 - :class:`BvhError`: a BVH file that cannot be read; names the file, the line and the problem.
 - :class:`ParameterError`: a bad argument; names the value and what was expected.
 - :class:`LibraryError`: a template library that cannot be used (folder, template, sidecar).
+- :class:`InputFileError`: an input file that cannot be read as one: not a regular file (a FIFO,
+  a device, a folder), larger than the size limit while it is read, or unreadable.
 
 The other packages' errors derive from it too, so ``except PipelineError`` (what ``vtrainer``
 turns into ``error: <message>``, exit status 1) catches every error of the project's own:
@@ -17,7 +19,7 @@ warehouse.query's ``WarehouseNotFoundError``, ``ReadOnlyError``, ``QueryError``)
 
 from __future__ import annotations
 
-__all__ = ["PipelineError", "BvhError", "ParameterError", "LibraryError"]
+__all__ = ["PipelineError", "BvhError", "ParameterError", "LibraryError", "InputFileError"]
 
 
 class PipelineError(Exception):
@@ -52,3 +54,9 @@ class BvhError(PipelineError, ValueError):
 class LibraryError(PipelineError):
     """A template library cannot be used: a missing or empty folder, a bad template or sidecar,
     templates of different skeleton families. Names the file and the problem."""
+
+
+class InputFileError(PipelineError):
+    """An input file cannot be read as a file: not a regular file (a FIFO, a device, a socket, a
+    folder), over the size limit (counted while reading, never trusted from ``stat``), or
+    unreadable. Names the file and the problem."""

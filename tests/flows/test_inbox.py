@@ -138,3 +138,60 @@ def test_parse_outside_inbox(tmp_path):
     f = touch(tmp_path / "elsewhere" / "p1" / "2025-01-01.bvh")
     got = parse_inbox_path(f, tmp_path / "inbox")
     assert not got.ok and "not inside the inbox" in got.error
+
+
+# ------------------------------------------------------------------ issue 12: FIFOs, devices, sidecar types
+
+
+def test_fifo_in_the_inbox_is_a_layout_error_and_never_opened(tmp_path):
+    """A FIFO named like a recording hung the night for ever: it is refused without opening it."""
+    good = touch(tmp_path / "p1" / "2025-03-04.bvh")
+    fifo = tmp_path / "p1" / "2025-03-05.bvh"
+    os.mkfifo(fifo)
+    found = {f.path.name: f for f in discover(tmp_path)}
+    assert found[good.name].ok
+    assert not found[fifo.name].ok and "FIFO" in found[fifo.name].error and "not a regular file" in found[fifo.name].error
+
+
+def test_fifo_sidecar_is_an_error_not_a_hang(tmp_path):
+    bvh = touch(tmp_path / "p1" / "2025-03-04.bvh")
+    os.mkfifo(tmp_path / "p1" / "2025-03-04.json")
+    f = parse_inbox_path(bvh, tmp_path)
+    assert not f.ok and "sidecar 2025-03-04.json" in f.error and "FIFO" in f.error
+
+
+def test_file_sha256_refuses_fifos_and_counts_its_limit(tmp_path):
+    from flows.inbox import file_sha256
+    from pipeline.errors import InputFileError
+
+    fifo = tmp_path / "x.bvh"
+    os.mkfifo(fifo)
+    with pytest.raises(InputFileError, match="FIFO"):
+        file_sha256(fifo)
+    big = touch(tmp_path / "big.bvh", "x" * 100)
+    with pytest.raises(InputFileError, match="size limit of 99 bytes"):
+        file_sha256(big, max_bytes=99)
+
+
+@pytest.mark.parametrize("value", [True, False, 1, "no", ["x"]])
+def test_sidecar_values_of_the_wrong_type_are_errors(tmp_path, value):
+    """Booleans given as strings (or anything but a string) are errors, never coerced. The inbox
+    sidecar holds text only; the template sidecar's ``trim_idle = "no"`` is refused too."""
+    p = touch(tmp_path / "p1" / "2025-03-04.json", json.dumps({"notes": value}))
+    if isinstance(value, str):
+        assert read_sidecar(p) == {"notes": "no"}  # text is text
+    else:
+        with pytest.raises(InboxError, match="must be a string or null"):
+            read_sidecar(p)
+
+
+def test_template_sidecar_boolean_as_string_is_an_error(tmp_path):
+    from pipeline.bvh_write import write_bvh
+    from pipeline.errors import LibraryError
+    from pipeline.library import load_library
+    from pipeline.synth import EXERCISES, make_template
+
+    write_bvh(make_template(EXERCISES["squat"], seed=1), tmp_path / "squat.bvh")
+    (tmp_path / "squat.toml").write_text('trim_idle = "no"\n')
+    with pytest.raises(LibraryError, match="trim_idle"):
+        load_library(tmp_path)

@@ -162,7 +162,7 @@ def test_binary_file_refused():
         read_bvh(b"HIERARCHY\x00\x01\x02" * 10, label="x.bvh")
 
 
-def test_size_limit_refused_before_reading(tmp_path):
+def test_size_limit_refused(tmp_path):
     p = tmp_path / "big.bvh"
     p.write_text(SMALL)
     with pytest.raises(BvhError, match="exceeds the size limit of 100 bytes"):
@@ -172,3 +172,29 @@ def test_size_limit_refused_before_reading(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(BvhError, match="cannot read file"):
         read_bvh(tmp_path / "nope.bvh")
+
+
+# ------------------------------------------------------------------ issue 12: inputs that took the night down
+
+
+def test_read_bvh_refuses_a_fifo_and_a_device_without_blocking(tmp_path):
+    import os
+
+    fifo = tmp_path / "pipe.bvh"
+    os.mkfifo(fifo)
+    with pytest.raises(BvhError, match="FIFO"):
+        read_bvh(fifo)
+    with pytest.raises(BvhError, match="character device"):
+        read_bvh("/dev/zero")
+
+
+@pytest.mark.parametrize("frame_time", ["10000", "1e300", "1000", "0.00001"])
+def test_frame_rate_outside_the_physical_range_is_refused(frame_time):
+    """``Frame Time: 10000`` parses; its analysis used 11.7 GB and killed the night."""
+    from pipeline.bvh import check_frame_rate
+
+    m = parse(SMALL.replace("Frame Time: .0333333", f"Frame Time: {frame_time}"))
+    with pytest.raises(BvhError, match="outside the physical range 1 to 1000 fps"):
+        check_frame_rate(m)
+    assert check_frame_rate(parse(SMALL)) is not None
+    assert check_frame_rate(m, fps_range=(1e-301, 1e6)) is m  # the range is a parameter

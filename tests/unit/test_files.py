@@ -90,3 +90,64 @@ def test_written_report_is_private(tmp_path, umask_022):
     p = report.write_progress_report(report.ProgressReportData("p1", sessions), tmp_path / "r" / "p1.html")
     assert mode(p) == 0o660 and mode(tmp_path / "r") == 0o770
     assert p.read_text(encoding="utf-8").startswith("<!")
+
+
+# ------------------------------------------------------------------ reading inputs (issue 12, case 2)
+
+
+def test_read_regular_refuses_a_fifo_without_blocking(tmp_path):
+    """A FIFO in the inbox hung the night for ever (stuck opening the pipe): it is refused at once."""
+    from pipeline.errors import InputFileError
+    from pipeline.files import read_regular, sha256_regular
+
+    fifo = tmp_path / "2025-03-04.bvh"
+    os.mkfifo(fifo)
+    with pytest.raises(InputFileError, match="FIFO"):
+        read_regular(fifo, max_bytes=1 << 20)
+    with pytest.raises(InputFileError, match="FIFO"):
+        sha256_regular(fifo, max_bytes=1 << 20)
+
+
+def test_read_regular_refuses_devices(tmp_path):
+    """/dev/zero gave a MemoryError after 2.4 GB: a device is refused before any byte is read."""
+    from pipeline.errors import InputFileError
+    from pipeline.files import read_regular, sha256_regular
+
+    with pytest.raises(InputFileError, match="character device"):
+        read_regular("/dev/zero", max_bytes=1 << 30)
+    with pytest.raises(InputFileError, match="character device"):
+        sha256_regular("/dev/zero", max_bytes=1 << 30)
+    with pytest.raises(InputFileError, match="folder"):
+        read_regular(tmp_path, max_bytes=10)
+
+
+def test_read_regular_counts_the_limit_while_reading():
+    """``stat`` is not trusted: /proc files say 0 bytes and hold more."""
+    from pipeline.errors import InputFileError
+    from pipeline.files import read_regular, sha256_regular
+
+    assert os.stat("/proc/self/maps").st_size == 0
+    with pytest.raises(InputFileError, match="exceeds the size limit of 16 bytes"):
+        read_regular("/proc/self/maps", max_bytes=16)
+    with pytest.raises(InputFileError, match="exceeds the size limit of 16 bytes"):
+        sha256_regular("/proc/self/maps", max_bytes=16)
+    assert len(read_regular("/proc/self/maps", max_bytes=1 << 24)) > 16
+
+
+def test_read_regular_reads_whole_files_up_to_the_limit(tmp_path):
+    import hashlib
+
+    from pipeline.errors import InputFileError
+    from pipeline.files import read_regular, sha256_regular
+
+    p = tmp_path / "f.bin"
+    data = os.urandom(3 * (1 << 20) + 17)  # more than one read chunk
+    p.write_bytes(data)
+    assert read_regular(p, max_bytes=len(data)) == data
+    assert sha256_regular(p, max_bytes=len(data)) == hashlib.sha256(data).hexdigest()
+    with pytest.raises(InputFileError, match=f"exceeds the size limit of {len(data) - 1} bytes"):
+        read_regular(p, max_bytes=len(data) - 1)
+    with pytest.raises(InputFileError, match="cannot read file"):
+        read_regular(tmp_path / "missing.bin", max_bytes=10)
+    (tmp_path / "empty.bin").write_bytes(b"")
+    assert read_regular(tmp_path / "empty.bin", max_bytes=10) == b""
