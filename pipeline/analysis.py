@@ -3,6 +3,8 @@
 Public API
 ----------
 - :func:`analyse_session` : Motion + Library -> :class:`SessionAnalysis` (with the result tables).
+- :func:`analysis_cost` : what one analysis will hold in memory, estimated from the session's
+  and the library's frames before anything is computed (:class:`AnalysisCost`).
 - :func:`stored_version` : the version results are stored under (library, config and code;
   ``recognitions`` also holds the three parts and the config itself).
 - :func:`template_config`, :func:`compare`, :func:`summary`.
@@ -24,8 +26,15 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 
-from pipeline.align import AlignConfig, Alignment, align_features, compared_joints, features
-from pipeline.bvh import Motion
+from pipeline.align import (
+    AlignConfig,
+    Alignment,
+    align_features,
+    compared_joints,
+    features,
+    resample_index,
+)
+from pipeline.bvh import Motion, check_frame_rate
 from pipeline.config import MODELS, AnalysisConfig, CompareConfig, analysis_version, code_version
 from pipeline.deviations import joint_deviations, range_of_motion
 from pipeline.errors import ParameterError
@@ -34,7 +43,15 @@ from pipeline.library import Library, Template
 from pipeline.recognize import Recognition, recognize
 from schemas import lake as schema
 
-__all__ = ["MODELS", "SessionAnalysis", "analyse_session", "stored_version", "summary", "template_config", "compare"]
+__all__ = ["MODELS", "AnalysisCost", "SessionAnalysis", "analyse_session", "analysis_cost", "stored_version",
+           "summary", "template_config", "compare"]  # fmt: skip
+
+#: Peak bytes per (state, frame) cell of the difference matrix, evidence, posterior rows and
+#: backpointers, measured with ``ru_maxrss`` on the demo library (27 to 33 bytes per cell for
+#: 0.6 to 4 million cells) and rounded up.
+BYTES_PER_CELL = 48
+#: Bytes per (state, band slot) of the transition band's tiles and normalisers.
+BYTES_PER_BAND_CELL = 24
 
 
 @dataclass
@@ -67,6 +84,64 @@ class SessionAnalysis:
     @property
     def exercise(self) -> str | None:
         return self.recognition.exercise
+
+
+@dataclass(frozen=True)
+class AnalysisCost:
+    """What one session's analysis holds in memory, known before it runs.
+
+    Attributes
+    ----------
+    n_frames : int
+        session frames at the analysis rate.
+    n_states : int
+        template frames decoded against them: the concatenated library (recognition) plus its
+        longest template (alignment).
+    band_width : int
+        transition band slots per state (grows with the ratio of the frame rates).
+    bytes : int
+        the estimate: ``BYTES_PER_CELL * n_frames * n_states + BYTES_PER_BAND_CELL *
+        band_width * n_states``.
+    """
+
+    n_frames: int
+    n_states: int
+    band_width: int
+    bytes: int
+
+    @property
+    def mib(self) -> float:
+        return self.bytes / 2**20
+
+
+def _n_at(motion: Motion, target_fps: float | None) -> int:
+    return len(resample_index(motion.n_frames, motion.fps, target_fps))
+
+
+def analysis_cost(motion: Motion, library: Library, config: AnalysisConfig | None = None) -> AnalysisCost:
+    """Estimate the memory of :func:`analyse_session` from frame counts and rates alone.
+
+    The analysis is dominated by ``[n_states, n_frames]`` arrays at the analysis rate (the
+    library against the session), so its cost is bounded by what the recording really is:
+    frames, frame rate and the library's frames. Nothing is computed but sizes.
+    """
+    config = config or AnalysisConfig()
+    rcfg, acfg = config.recognition.align, config.alignment
+    check_frame_rate(motion)
+    n_frames = _n_at(motion, rcfg.analysis_fps)
+    e_fps = motion.fps if n_frames == motion.n_frames else rcfg.analysis_fps
+    t_rate = rcfg.analysis_fps
+    if rcfg.rate_aware:
+        t_rate = min([rcfg.analysis_fps or np.inf] + [t.motion.fps for t in library.templates])
+    lib_states = sum(_n_at(t.active, t_rate) for t in library.templates)
+    longest = max(_n_at(t.active, acfg.analysis_fps) for t in library.templates)
+    n_states = lib_states + longest
+    frames = max(n_frames, _n_at(motion, acfg.analysis_fps))
+    alpha = rcfg.state_velocity * (t_rate / e_fps if rcfg.rate_aware and t_rate else 1.0)
+    radius = np.ceil(np.sqrt(124.0 * max(rcfg.sigma2, acfg.sigma2)))
+    width = int(np.ceil(alpha + 2 * radius + 1))
+    est = BYTES_PER_CELL * frames * n_states + BYTES_PER_BAND_CELL * width * n_states
+    return AnalysisCost(n_frames=int(frames), n_states=int(n_states), band_width=width, bytes=int(est))
 
 
 def _config(config: AnalysisConfig | None, model: str | None) -> AnalysisConfig:
@@ -162,6 +237,7 @@ def analyse_session(
         Keep D and posteriors on the recognition and alignment (for reports).
     """
     sid = session_id or motion.session_id
+    check_frame_rate(motion)  # a lake from before ingest checked it may hold Frame Time 10000
     config = _config(config, model)
     model = config.model
     if library.config != config.templates:

@@ -3,6 +3,11 @@
 Public API
 ----------
 - :func:`ingest_file` : parse one BVH file and store it (sessions, skeletons, frames) or its error.
+- :func:`write_error`, :func:`remove_files` : record one failed input; drop stale records.
+- :func:`update_session` : move a session's metadata to the file's current place and sidecar,
+  keeping the earlier ones in ``history/``.
+- :func:`write_analysis_error`, :func:`analysis_error_path` : record a session whose analysis
+  failed at one analysis version.
 - :func:`read_motion` : rebuild a :class:`~pipeline.bvh.Motion` from the lake.
 - :func:`session_exists`, :func:`list_sessions` : what the lake holds.
 - :func:`write_table_atomic` : the one writer every dataset goes through.
@@ -39,9 +44,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 
-from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, read_bvh
-from pipeline.errors import BvhError, ParameterError
-from pipeline.files import DIR_MODE, FILE_MODE
+from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, check_frame_rate, read_bvh
+from pipeline.errors import BvhError, InputFileError, ParameterError
+from pipeline.files import DIR_MODE, FILE_MODE, read_regular
 from pipeline.ids import is_session_id, validate_session_id, validate_version
 from pipeline.storage import LakeFS, is_url, write_local_atomic
 from schemas import lake as schema
@@ -54,6 +59,11 @@ __all__ = [
     "FILE_MODE",
     "DIR_MODE",
     "ingest_file",
+    "write_error",
+    "remove_files",
+    "update_session",
+    "write_analysis_error",
+    "analysis_error_path",
     "read_motion",
     "read_session",
     "session_exists",
@@ -64,6 +74,9 @@ __all__ = [
     "results_complete",
     "validate_session_id",
 ]
+
+#: session columns that come from the file's place in the inbox and its sidecar
+META_COLUMNS = ("patient_id", "recorded_on", "prescribed_exercise", "notes")
 
 @dataclass(frozen=True)
 class IngestResult:
@@ -230,20 +243,45 @@ def _session_table(motion: Motion, n_bytes: int, meta: dict) -> pa.Table:
     return pa.Table.from_pylist([row], schema=schema.SESSIONS)
 
 
+def error_key(source_path: str, sha256: str | None, *, by_path: bool = False) -> str:
+    """The ``errors/<key>.parquet`` name of a failure: the content hash's first 16 digits, or
+    the path's when the file could not be read (``sha256`` None) or the failure is about the
+    path, not the bytes (``by_path``: a file outside the inbox layout)."""
+    return (hashlib.sha256(source_path.encode()).hexdigest() if by_path or not sha256 else sha256)[:16]
+
+
 def write_error(
     lake: str | os.PathLike,
     source_path: str,
     error: str,
     *,
     sha256: str | None = None,
+    by_path: bool = False,
     file_mode: int = FILE_MODE,
     dir_mode: int = DIR_MODE,
 ) -> Path | str:
-    """Record one failed input in ``errors/`` (keyed by content hash, or path when unreadable)."""
-    key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
+    """Record one failed input in ``errors/`` (keyed by :func:`error_key`)."""
+    key = error_key(source_path, sha256, by_path=by_path)
     row = {"source_path": source_path, "sha256": sha256, "error": error, "seen_at": dt.datetime.now(dt.UTC)}
     table = pa.Table.from_pylist([row], schema=schema.ERRORS)
     return write_table_atomic(table, LakeFS.of(lake).path("errors", f"{key}.parquet"), file_mode=file_mode, dir_mode=dir_mode)
+
+
+def remove_files(lake: str | os.PathLike, paths) -> int:
+    """Delete lake files (stale ``errors/`` records); a file already gone is fine. Returns how
+    many were removed."""
+    lfs = LakeFS.of(lake)
+    n = 0
+    for p in paths:
+        try:
+            if lfs.local:
+                os.remove(p)
+            else:
+                lfs.fs.rm(os.fspath(p))
+            n += 1
+        except FileNotFoundError:
+            pass
+    return n
 
 
 def ingest_file(
@@ -252,6 +290,7 @@ def ingest_file(
     *,
     max_bytes: int = DEFAULT_MAX_BYTES,
     meta: dict | None = None,
+    fps_range: tuple[float, float] | None = None,
     file_mode: int = FILE_MODE,
     dir_mode: int = DIR_MODE,
 ) -> IngestResult:
@@ -263,9 +302,15 @@ def ingest_file(
         A BVH file.
     lake : path or URL
         Lake root folder (created if absent): a local path or an fsspec URL.
+    max_bytes : int
+        Larger files are refused, counted while reading (only regular files are read: a FIFO
+        or a device is an error, never a hang).
     meta : dict, optional
         Extra session columns: ``patient_id``, ``recorded_on`` (date), ``prescribed_exercise``,
         ``notes``.
+    fps_range : (float, float), optional
+        Frame rates accepted, frames per second (default :data:`pipeline.config.FPS_RANGE`):
+        a ``Frame Time`` outside is an error (:func:`pipeline.bvh.check_frame_rate`).
 
     Returns
     -------
@@ -276,17 +321,14 @@ def ingest_file(
     lake = LakeFS.of(lake)
     kw = dict(file_mode=file_mode, dir_mode=dir_mode)
     try:
-        data = Path(path).read_bytes() if os.path.getsize(path) <= max_bytes else None
-    except OSError as exc:
-        msg = str(BvhError(path, None, f"cannot read file: {exc.strerror or exc}"))
+        data = read_regular(path, max_bytes=max_bytes)
+    except InputFileError as exc:
+        msg = str(BvhError(path, None, str(exc).removeprefix(f"{path}: ")))
         write_error(lake, path, msg, **kw)
         return IngestResult(path=path, status="failed", error=msg)
-    sha = hashlib.sha256(data).hexdigest() if data is not None else None
+    sha = hashlib.sha256(data).hexdigest()
     try:
-        if data is None:
-            motion = read_bvh(path, max_bytes=max_bytes)  # raises the size error
-        else:
-            motion = read_bvh(data, label=path, max_bytes=max_bytes)
+        motion = check_frame_rate(read_bvh(data, label=path, max_bytes=max_bytes), fps_range=fps_range)
     except BvhError as exc:
         write_error(lake, path, str(exc), sha256=sha, **kw)
         return IngestResult(path=path, status="failed", error=str(exc))
@@ -298,8 +340,112 @@ def ingest_file(
     if not lake.is_file(skel_path):
         write_table_atomic(_skeleton_table(motion.skeleton), skel_path, **kw)
     write_table_atomic(_frames_table(motion), lake.path("frames", f"{sid}.parquet"), **kw)
-    write_table_atomic(_session_table(motion, len(data), meta or {}), lake.path("sessions", f"{sid}.parquet"), **kw)
+    session = _session_table(motion, len(data), meta or {})
+    _write_history(lake, sid, [_history_row(session.to_pylist()[0], "ingested")], **kw)
+    write_table_atomic(session, lake.path("sessions", f"{sid}.parquet"), **kw)
     return IngestResult(**{**asdict(result), "new": True})
+
+
+# -------------------------------------------------------------- history of a session
+
+
+def _history_row(session: dict, change: str, seen_at: dt.datetime | None = None) -> dict:
+    row = {k: session.get(k) for k in ("session_id", "source_path", *META_COLUMNS)}
+    row["change"] = change
+    row["seen_at"] = seen_at or session.get("ingested_at") or dt.datetime.now(dt.UTC)
+    return row
+
+
+def _write_history(lake: LakeFS, session_id: str, rows: list[dict], **kw) -> None:
+    write_table_atomic(pa.Table.from_pylist(rows, schema=schema.HISTORY), lake.path("history", f"{session_id}.parquet"), **kw)
+
+
+def read_history(lake: str | os.PathLike, session_id: str) -> list[dict]:
+    """The ``history/`` rows of a session, oldest first (empty for a lake made before it)."""
+    lfs = LakeFS.of(lake)
+    p = lfs.path("history", f"{validate_session_id(session_id)}.parquet")
+    return lfs.read_table(p).to_pylist() if lfs.is_file(p) else []
+
+
+def update_session(
+    lake: str | os.PathLike,
+    session_id: str,
+    *,
+    source_path: str,
+    meta: dict,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> str | None:
+    """Give a lake session the place and metadata its file has now; returns the change.
+
+    A recording is keyed by its bytes, so moving the file to another patient folder, renaming
+    it to another date or adding its sidecar later finds the same session: its ``sessions`` row
+    is rewritten (atomically) with ``source_path`` and the ``meta`` columns, and one row is
+    appended to ``history/<session_id>.parquet`` (``"moved"`` when the path changed, else
+    ``"metadata"``; a session ingested before the history existed first gets its original
+    place as an ``"ingested"`` row). Returns None, writing nothing, when nothing changed.
+    """
+    lfs = LakeFS.of(lake)
+    kw = dict(file_mode=file_mode, dir_mode=dir_mode)
+    row = read_session(lfs, session_id)
+    new = {"source_path": str(source_path), **{k: meta.get(k) for k in META_COLUMNS}}
+    if all(row.get(k) == v for k, v in new.items()):
+        return None
+    change = "moved" if row["source_path"] != new["source_path"] else "metadata"
+    history = read_history(lfs, session_id) or [_history_row(row, "ingested")]
+    row.update(new)
+    history.append(_history_row(row, change, dt.datetime.now(dt.UTC)))
+    _write_history(lfs, session_id, history, **kw)
+    write_table_atomic(pa.Table.from_pylist([row], schema=schema.SESSIONS), lfs.path("sessions", f"{session_id}.parquet"), **kw)
+    return change
+
+
+# ------------------------------------------------------------------ failed analyses
+
+
+def analysis_error_path(lake: str | os.PathLike, analysis_version: str, session_id: str) -> Path | str:
+    """Where the failed analysis of ``session_id`` at ``analysis_version`` is recorded."""
+    validate_version(analysis_version)
+    return LakeFS.of(lake).path("analysis_errors", analysis_version, f"{validate_session_id(session_id)}.parquet")
+
+
+def write_analysis_error(
+    lake: str | os.PathLike,
+    *,
+    session_id: str,
+    analysis_version: str,
+    model: str,
+    kind: str,
+    error: str,
+    memory_budget_mb: int | None = None,
+    time_budget_s: float | None = None,
+    file_mode: int = FILE_MODE,
+    dir_mode: int = DIR_MODE,
+) -> Path | str:
+    """Record that the analysis of ``session_id`` at ``analysis_version`` failed (one row of
+    ``analysis_errors/<analysis_version>/<session_id>.parquet``): ``kind`` is one of
+    :data:`schemas.lake.ANALYSIS_ERROR_KINDS`, ``error`` one line. The version's three parts
+    (library, config, code) are stored apart, as in ``recognitions``; a new version of any of
+    them tries the session again."""
+    if kind not in schema.ANALYSIS_ERROR_KINDS:
+        raise ParameterError(f"kind={kind!r}, must be one of {sorted(schema.ANALYSIS_ERROR_KINDS)}")
+    library_version, _, rest = validate_version(analysis_version).partition("-")
+    config_digest, _, code = rest.partition("-")
+    row = {
+        "session_id": validate_session_id(session_id),
+        "analysis_version": analysis_version,
+        "library_version": library_version,
+        "config_digest": config_digest,
+        "code_version": code,
+        "model": model,
+        "kind": kind,
+        "error": " ".join(str(error).split())[:2000],
+        "memory_budget_mb": memory_budget_mb,
+        "time_budget_s": time_budget_s,
+        "failed_at": dt.datetime.now(dt.UTC),
+    }
+    table = pa.Table.from_pylist([row], schema=schema.ANALYSIS_ERRORS)
+    return write_table_atomic(table, analysis_error_path(lake, analysis_version, session_id), file_mode=file_mode, dir_mode=dir_mode)
 
 
 # -------------------------------------------------------------------------- reading

@@ -6,7 +6,9 @@ Layout under the lake root ``DIR`` (one file per session, written atomically)::
     DIR/skeletons/<skeleton_id>.parquet      one row per joint of a hierarchy
     DIR/frames/<session_id>.parquet          one row per frame and joint
     DIR/errors/<sha16>.parquet               one row per file that failed to ingest
+    DIR/history/<session_id>.parquet         one row per place and metadata a recording has had
     DIR/results/<dataset>/<analysis_version>/<session_id>.parquet  analysis output
+    DIR/analysis_errors/<analysis_version>/<session_id>.parquet  one row per failed analysis
 
 DuckDB reads each with ``read_parquet('DIR/<dataset>/**/*.parquet')``.
 Angles are degrees, times seconds, frames 0-based MOTION rows.
@@ -21,6 +23,9 @@ __all__ = [
     "SKELETONS",
     "FRAMES",
     "ERRORS",
+    "HISTORY",
+    "ANALYSIS_ERRORS",
+    "ANALYSIS_ERROR_KINDS",
     "RECOGNITIONS",
     "RECOGNITION_SCORES",
     "FRAME_PATHS",
@@ -98,6 +103,37 @@ ERRORS = _schema(
     pa.field("error", pa.string(), nullable=False),
     pa.field("seen_at", _ts, nullable=False),
     doc="one row per file that failed to ingest",
+)
+
+HISTORY = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("source_path", pa.string(), nullable=False),  # where the file was found
+    pa.field("patient_id", pa.string()),  # the metadata it had there (path and sidecar)
+    pa.field("recorded_on", pa.date32()),
+    pa.field("prescribed_exercise", pa.string()),
+    pa.field("notes", pa.string()),
+    pa.field("change", pa.string(), nullable=False),  # "ingested", "moved" or "metadata"
+    pa.field("seen_at", _ts, nullable=False),
+    doc="one row per place and metadata a recording has had, oldest first",
+)
+
+#: why an analysis failed: it raised ("error"), its estimated memory exceeded the budget
+#: ("memory"), it ran past the time budget ("time"), or its worker process died ("worker")
+ANALYSIS_ERROR_KINDS = frozenset({"error", "memory", "time", "worker"})
+
+ANALYSIS_ERRORS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),  # as in recognitions
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("config_digest", pa.string(), nullable=False),
+    pa.field("code_version", pa.string(), nullable=False),
+    pa.field("model", pa.string(), nullable=False),
+    pa.field("kind", pa.string(), nullable=False),  # one of ANALYSIS_ERROR_KINDS
+    pa.field("error", pa.string(), nullable=False),  # one line: what went wrong
+    pa.field("memory_budget_mb", pa.int64()),  # the budgets the analysis ran under
+    pa.field("time_budget_s", pa.float64()),
+    pa.field("failed_at", _ts, nullable=False),
+    doc="one row per session and analysis version whose analysis failed",
 )
 
 # ---------------------------------------------------------------- analysis results

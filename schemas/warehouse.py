@@ -51,6 +51,8 @@ TABLE_SOURCES: dict[str, pa.Schema] = {
     "range_of_motion": lake.RANGE_OF_MOTION,
     "feedback": lake.FEEDBACK,
     "ingest_errors": lake.ERRORS,
+    "session_history": lake.HISTORY,
+    "analysis_errors": lake.ANALYSIS_ERRORS,
 }
 
 #: primary keys declared in the DDL. ``ingest_errors`` is keyed by (source_path, sha256)

@@ -126,3 +126,84 @@ def test_killed_write_leaves_no_partial_session(tmp_path, monkeypatch):
     monkeypatch.setattr(lk, "write_table_atomic", real)
     r = lk.ingest_file(src, lake)
     assert r.new and list_sessions(lake) == [r.session_id]
+
+
+# ------------------------------------------------------------------ issue 12
+
+
+@pytest.mark.parametrize("frame_time", ["10000", "1e300", "1000"])
+def test_a_frame_time_outside_the_physical_range_is_an_ingest_error(tmp_path, frame_time):
+    """``Frame Time: 10000`` passed ingest, then took the whole night down in analysis."""
+    p = _write(tmp_path, "slow.bvh", SMALL.replace("Frame Time: .0333333", f"Frame Time: {frame_time}"))
+    lake = tmp_path / "lake"
+    r = ingest_file(p, lake)
+    assert r.status == "failed" and "outside the physical range 1 to 1000 fps" in r.error
+    assert list_sessions(lake) == []
+    errors = pq.read_table(next((lake / "errors").glob("*.parquet"))).to_pylist()
+    assert errors[0]["source_path"] == str(p) and errors[0]["sha256"] is not None
+    # the range is an ingest setting
+    assert ingest_file(p, tmp_path / "lake2", fps_range=(1e-301, 1e6)).status == "ok"
+
+
+def test_fifo_and_device_are_ingest_errors_not_hangs(tmp_path):
+    fifo = tmp_path / "pipe.bvh"
+    os.mkfifo(fifo)
+    lake = tmp_path / "lake"
+    r = ingest_file(fifo, lake)
+    assert r.status == "failed" and "FIFO" in r.error
+    r = ingest_file("/dev/zero", lake)
+    assert r.status == "failed" and "character device" in r.error
+
+
+def test_update_session_follows_the_file_and_keeps_its_history(tmp_path):
+    """Moving a misfiled recording, or adding its sidecar later, was silently ignored."""
+    import datetime as dt
+
+    from pipeline.lake import read_history, read_session, update_session
+
+    lake = tmp_path / "lake"
+    old = _write(tmp_path, "p1/2025-03-04.bvh", SMALL)
+    meta = {"patient_id": "p1", "recorded_on": dt.date(2025, 3, 4), "prescribed_exercise": None, "notes": None}
+    sid = ingest_file(old, lake, meta=meta).session_id
+    assert [h["change"] for h in read_history(lake, sid)] == ["ingested"]
+    assert update_session(lake, sid, source_path=str(old), meta=meta) is None  # nothing changed
+    new = str(tmp_path / "in" / "p2" / "2025-03-05.bvh")
+    moved = {**meta, "patient_id": "p2", "recorded_on": dt.date(2025, 3, 5)}
+    assert update_session(lake, sid, source_path=new, meta=moved) == "moved"
+    with_sidecar = {**moved, "notes": "left knee", "prescribed_exercise": "squat"}
+    assert update_session(lake, sid, source_path=new, meta=with_sidecar) == "metadata"
+    row = read_session(lake, sid)
+    assert (row["source_path"], row["patient_id"], row["recorded_on"], row["notes"]) == (new, "p2", dt.date(2025, 3, 5), "left knee")
+    hist = read_history(lake, sid)
+    assert [(h["change"], h["patient_id"], h["source_path"]) for h in hist] == [
+        ("ingested", "p1", str(old)), ("moved", "p2", new), ("metadata", "p2", new)]
+    assert read_motion(lake, sid).n_frames == 2  # the recording itself is untouched
+
+
+def test_update_session_of_a_lake_without_history_starts_one(tmp_path):
+    import datetime as dt
+
+    from pipeline.lake import read_history, update_session
+
+    lake = tmp_path / "lake"
+    sid = ingest_file(_write(tmp_path, "a.bvh", SMALL), lake).session_id
+    (lake / "history" / f"{sid}.parquet").unlink()  # as a lake of the previous release
+    meta = {"patient_id": "p9", "recorded_on": dt.date(2025, 1, 2), "prescribed_exercise": None, "notes": None}
+    assert update_session(lake, sid, source_path="/inbox/p9/2025-01-02.bvh", meta=meta) == "moved"
+    assert [h["change"] for h in read_history(lake, sid)] == ["ingested", "moved"]
+
+
+def test_write_analysis_error_records_the_version_parts(tmp_path):
+    from pipeline.errors import ParameterError
+    from pipeline.lake import analysis_error_path, write_analysis_error
+
+    p = write_analysis_error(tmp_path, session_id="0123456789abcdef", analysis_version="abcdef123456-1234abcd-89abcdef",
+                             model="default", kind="error", error="LibraryError: no joint\nin common",
+                             memory_budget_mb=4096, time_budget_s=1800.0)  # fmt: skip
+    assert p == analysis_error_path(tmp_path, "abcdef123456-1234abcd-89abcdef", "0123456789abcdef")
+    row = pq.read_table(p).to_pylist()[0]
+    assert (row["library_version"], row["config_digest"], row["code_version"]) == ("abcdef123456", "1234abcd", "89abcdef")
+    assert row["error"] == "LibraryError: no joint in common" and row["kind"] == "error"
+    with pytest.raises(ParameterError, match="kind"):
+        write_analysis_error(tmp_path, session_id="0123456789abcdef", analysis_version="a-b-c", model="default",
+                             kind="bad", error="x")  # fmt: skip
