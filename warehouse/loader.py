@@ -12,7 +12,14 @@ load_batch(path, lake_root, session_ids, *, analysis_version, mode=0o660, dir_mo
     -> LoadResult
     load a batch of sessions and their analysis in one transaction; idempotent.
 load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
-    upsert the lake's ingest errors, keyed by (source_path, sha256).
+    make ``ingest_errors`` the lake's ingest errors, keyed by (source_path, sha256).
+load_analysis_errors(path, lake_root, *, analysis_version, ...) -> int
+    make ``analysis_errors`` the lake's failed analyses at one analysis version.
+writer(path, *, mode, dir_mode, wait_s=0, log=None)
+    the single writer's connection (every function above takes one as ``con=``); waits with
+    a logged back-off while readers hold the file.
+waiting_marker(path) -> Path
+    the file that tells readers the nightly load is waiting for them.
 validate_session_id(session_id) -> str
 validate_analysis_version(analysis_version) -> str
     the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
@@ -48,9 +55,10 @@ credentials) as the writers.
 from __future__ import annotations
 
 import os
+import re
 import stat
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import resources
@@ -74,7 +82,10 @@ __all__ = [
     "set_aside_outdated",
     "load_batch",
     "load_errors",
+    "load_analysis_errors",
     "validate_analysis_version",
+    "waiting_marker",
+    "writer",
     "validate_session_id",
 ]
 
@@ -151,11 +162,11 @@ def _ddl() -> Iterator[tuple[str, str]]:
         yield name, (folder / name).read_text(encoding="utf-8")
 
 
-def check_schema(con) -> None:
+def check_schema(con, *, tables: Iterable[str] | None = None) -> None:
     """Raise :class:`SchemaMismatchError` when a table lacks a column or types differ.
 
     Extra warehouse columns are allowed; every column of ``schemas.warehouse`` must exist
-    with the same DuckDB type and nullability.
+    with the same DuckDB type and nullability (of the ``tables`` given, default every one).
     """
     rows = con.execute(
         "SELECT table_name, column_name, data_type, is_nullable = 'YES' "
@@ -163,7 +174,10 @@ def check_schema(con) -> None:
     ).fetchall()
     found = {(t, c): (ty, nullable) for t, c, ty, nullable in rows}
     problems = []
+    only = None if tables is None else set(tables)
     for table, columns in WAREHOUSE_TABLES.items():
+        if only is not None and table not in only:
+            continue
         for col in columns:
             got = found.get((table, col.name))
             if got is None:
@@ -199,34 +213,123 @@ def _transaction(con) -> Iterator[None]:
         raise
 
 
+#: first pause, and the longest, between two tries to open a warehouse a reader holds (s)
+BUSY_FIRST_S = 0.5
+BUSY_MAX_S = 15.0
+_PID = re.compile(r"Conflicting lock is held in (.*?) \(PID (\d+)\)")
+
+
+def waiting_marker(path: str | os.PathLike[str]) -> Path:
+    """``<warehouse>.night-waiting``: exists while the nightly load waits for readers; holds
+    ``{"pid", "since", "holder"}`` as JSON so readers can say how long they hold it up."""
+    path = Path(path)
+    return path.with_name(path.name + ".night-waiting")
+
+
+def _lock_holder(text: str) -> str:
+    m = _PID.search(text)
+    return f"process {m.group(2)} ({Path(m.group(1)).name})" if m else "another process"
+
+
+def _is_busy(exc) -> bool:
+    return "lock" in str(exc).lower()
+
+
+def _connect_writer(path: Path, *, wait_s: float, log: Callable[[str], None] | None, mode: int):
+    """Open ``path`` for writing; while a reader holds it, retry with a doubling pause (from
+    :data:`BUSY_FIRST_S` to :data:`BUSY_MAX_S`) for up to ``wait_s`` seconds, saying so through
+    ``log`` and in :func:`waiting_marker` for the readers."""
+    import duckdb
+
+    t0 = time.monotonic()
+    pause = BUSY_FIRST_S
+    marker = waiting_marker(path)
+    tries = 0
+    try:
+        while True:
+            tries += 1
+            try:
+                con = duckdb.connect(str(path))
+            except duckdb.IOException as exc:
+                waited = time.monotonic() - t0
+                holder = _lock_holder(str(exc))
+                if not _is_busy(exc) or waited + pause > wait_s:
+                    detail = " ".join(str(exc).split())
+                    if _is_busy(exc):
+                        detail = (f"held by {holder} for {waited:.0f} s, longer than the {wait_s:g} s "
+                                  "the load waits (VTRAINER_WAREHOUSE_WAIT_S)")  # fmt: skip
+                    raise WarehouseError(f"cannot open warehouse {str(path)!r} for writing: {detail}") from None
+                if tries == 1:
+                    import json
+
+                    from pipeline.files import write_bytes_atomic
+
+                    info = {"pid": os.getpid(), "since": time.time(), "holder": holder}
+                    write_bytes_atomic(marker, json.dumps(info).encode(), file_mode=mode)
+                if log is not None:
+                    log(f"warehouse {path.name} is open in {holder}; the load retries in {pause:.1f} s "
+                        f"(waited {waited:.1f} s of at most {wait_s:g} s)")  # fmt: skip
+                time.sleep(pause)
+                pause = min(pause * 2, BUSY_MAX_S)
+                continue
+            if tries > 1 and log is not None:
+                log(f"warehouse {path.name} is free after {time.monotonic() - t0:.1f} s ({tries} tries); loading")
+            return con
+    finally:
+        if tries > 1:
+            marker.unlink(missing_ok=True)
+
+
 @contextmanager
-def _writer(path: str | os.PathLike[str], *, mode: int, dir_mode: int = 0o770):
-    """The single writer's connection, with the DDL applied and the schema checked."""
+def writer(
+    path: str | os.PathLike[str],
+    *,
+    mode: int = 0o660,
+    dir_mode: int = 0o770,
+    wait_s: float = 0.0,
+    log: Callable[[str], None] | None = None,
+) -> Iterator:
+    """The single writer's connection, with the DDL applied and the schema checked.
+
+    Parameters
+    ----------
+    path : path-like
+        the warehouse; created with ``mode`` (its new folders ``dir_mode``) when absent.
+    wait_s : float
+        how long to keep trying while readers hold the file (DuckDB: one writer or many
+        readers), with a logged back-off; 0 fails at once.
+    log : callable, optional
+        ``log(line)`` for each wait.
+
+    Every file DuckDB creates while the connection is open (its ``.wal``, its spill folder) is
+    made under a umask that leaves only ``mode`` / ``dir_mode`` bits, so the log of patient
+    rows is never world-readable, not even while it exists.
+    """
     import duckdb
 
     path = Path(path)
     make_dirs(path.parent, dir_mode)
     created = not path.exists()
+    old_umask = os.umask(0o777 & ~(mode | dir_mode))
     try:
-        con = duckdb.connect(str(path))
-    except duckdb.IOException as exc:
-        raise WarehouseError(f"cannot open warehouse {str(path)!r} for writing: {exc}") from exc
-    try:
-        if created:
-            os.chmod(path, mode)  # a new file holds only DuckDB's header so far
-        for name, sql in _ddl():
-            try:
-                con.execute(sql)
-            except duckdb.Error as exc:
-                raise WarehouseError(f"applying warehouse/sql/{name} failed: {exc}") from exc
-        check_schema(con)
-        yield con
+        con = _connect_writer(path, wait_s=wait_s, log=log, mode=mode)
+        try:
+            if created:
+                os.chmod(path, mode)  # a new file holds only DuckDB's header so far
+            for name, sql in _ddl():
+                try:
+                    con.execute(sql)
+                except duckdb.Error as exc:
+                    raise WarehouseError(f"applying warehouse/sql/{name} failed: {exc}") from exc
+            check_schema(con)
+            yield con
+        finally:
+            con.close()
+            # a log the writer leaves behind holds the same rows as the warehouse: same mode
+            if path.exists():
+                set_mode(path.with_name(path.name + ".wal"), stat.S_IMODE(path.stat().st_mode))
     finally:
-        con.close()
-        # DuckDB makes its write-ahead log with the umask's mode; when closing leaves one, it
-        # holds the same rows as the warehouse: give it the warehouse file's mode
-        if path.exists():
-            set_mode(path.with_name(path.name + ".wal"), stat.S_IMODE(path.stat().st_mode))
+        os.umask(old_umask)
 
 
 def init_warehouse(
@@ -248,7 +351,7 @@ def init_warehouse(
     Path
         ``path``.
     """
-    with _writer(path, mode=mode, dir_mode=dir_mode):
+    with writer(path, mode=mode, dir_mode=dir_mode):
         pass
     return Path(path)
 
@@ -277,7 +380,7 @@ def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
         if not have & set(WAREHOUSE_TABLES):
             return None  # empty or new: the DDL makes it
         try:
-            check_schema(con)
+            check_schema(con, tables=have)  # a table this release adds is created by the DDL
             return None
         except SchemaMismatchError:
             pass
@@ -347,22 +450,20 @@ def _insert_rows(con, table: str, files: list[str]) -> None:
 
 
 def _upsert_errors(con, lake_root: LakeFS) -> int:
+    """``ingest_errors`` := the lake's ``errors/`` rows, one per (source_path, sha256), the
+    latest ``seen_at`` winning. The lake is the record: an error the night cleared there (the
+    path now ingests cleanly) leaves the warehouse too."""
     files = sorted(str(p) for p in lake_root.glob(lake_root.path("errors"), "*.parquet"))
+    con.execute("DELETE FROM ingest_errors")
     if files:
         cols = _columns("ingest_errors")
-        # one row per (source_path, sha256): the latest error seen, in the lake or already here
         con.execute(
             f"""
-            CREATE OR REPLACE TEMP TABLE _errors AS
+            INSERT INTO ingest_errors ({cols})
             WITH
-            seen AS (
-                SELECT {cols} FROM ingest_errors
-                UNION ALL
-                SELECT {cols} FROM {_read()}
-            ),
             latest AS (
                 SELECT source_path, sha256, max({{'seen_at': seen_at, 'error': error}}) AS last
-                FROM seen
+                FROM {_read()}
                 GROUP BY source_path, sha256
             )
             SELECT source_path, sha256, last.error AS error, last.seen_at AS seen_at
@@ -370,10 +471,23 @@ def _upsert_errors(con, lake_root: LakeFS) -> int:
             """,
             {"files": files},
         )
-        con.execute("DELETE FROM ingest_errors")
-        con.execute(f"INSERT INTO ingest_errors ({cols}) SELECT {cols} FROM _errors")
-        con.execute("DROP TABLE _errors")
     return con.execute("SELECT count(*) FROM ingest_errors").fetchall()[0][0]
+
+
+def _replace_history(con, root: LakeFS, ids: list[str]) -> None:
+    """Replace the batch's ``session_history`` rows with its ``history/`` files."""
+    if not ids:
+        return
+    folder = root.path("history")
+    if root.local:
+        files = [str(p) for p in (folder / f"{s}.parquet" for s in ids) if p.is_file()]
+    else:
+        present = {str(p) for p in root.glob(folder, "*.parquet")}
+        files = [f for f in (f"{folder}/{s}.parquet" for s in ids) if f in present]
+    _delete_rows(con, "session_history", ids)
+    if files:
+        _check_files(con, "session_history", files, None)
+        _insert_rows(con, "session_history", files)
 
 
 def _pause_hook() -> None:
@@ -421,6 +535,7 @@ def load_batch(
     analysis_version: str,
     mode: int = 0o660,
     dir_mode: int = 0o770,
+    con=None,
 ) -> LoadResult:
     """Load sessions and their analysis at one analysis version, in one transaction.
 
@@ -438,6 +553,9 @@ def load_batch(
         the analysis version (template library, config and code:
         :func:`pipeline.config.analysis_version`) whose ``results/<dataset>/<analysis_version>/``
         files to load.
+    con : duckdb connection, optional
+        an open :func:`writer` connection to load through (the nightly load opens one for all
+        its batches); by default the batch opens its own.
 
     Returns
     -------
@@ -477,7 +595,7 @@ def load_batch(
     rec_files = result_files("recognitions", ids)
     has_analysis = {LakeFS.stem(f) for f in rec_files}
 
-    with _writer(path, mode=mode, dir_mode=dir_mode) as con:
+    with _maybe_writer(con, path, mode=mode, dir_mode=dir_mode) as con:
         register_lake(con, root)
         with _transaction(con):
             sessions_files = [str(f) for f in session_files]
@@ -498,6 +616,7 @@ def load_batch(
             if ids:
                 _pause_hook()
             _insert_rows(con, "sessions", sessions_files)
+            _replace_history(con, root, ids)
             for table in SESSION_TABLES:
                 _insert_rows(con, table, dataset_files[table])
             n_errors = _upsert_errors(con, root)
@@ -510,22 +629,70 @@ def load_batch(
     )
 
 
+@contextmanager
+def _maybe_writer(con, path, **kw):
+    if con is not None:
+        yield con
+    else:
+        with writer(path, **kw) as c:
+            yield c
+
+
 def load_errors(
     path: str | os.PathLike[str],
     lake_root: str | os.PathLike[str],
     *,
     mode: int = 0o660,
     dir_mode: int = 0o770,
+    con=None,
 ) -> int:
-    """Upsert every ``errors/*.parquet`` of the lake into ``ingest_errors``.
+    """Make ``ingest_errors`` the lake's ``errors/*.parquet`` rows.
 
-    Rows are keyed by (source_path, sha256), NULL sha256 included; the latest
-    ``seen_at`` wins. Returns the number of rows in ``ingest_errors`` afterwards.
+    Rows are keyed by (source_path, sha256), NULL sha256 included; the latest ``seen_at``
+    wins; a row the lake no longer holds leaves. Returns the number of rows afterwards.
     """
 
     root = _validate_lake_root(lake_root)
-    with _writer(path, mode=mode, dir_mode=dir_mode) as con:
+    with _maybe_writer(con, path, mode=mode, dir_mode=dir_mode) as con:
         register_lake(con, root)
         with _transaction(con):
             n = _upsert_errors(con, root)
+    return n
+
+
+def load_analysis_errors(
+    path: str | os.PathLike[str],
+    lake_root: str | os.PathLike[str],
+    *,
+    analysis_version: str,
+    mode: int = 0o660,
+    dir_mode: int = 0o770,
+    con=None,
+) -> int:
+    """Make ``analysis_errors`` the lake's failed analyses at ``analysis_version`` of the
+    sessions the warehouse holds without a recognition; returns the rows afterwards.
+
+    Failures of other versions leave (a new library, setting or release tried those sessions
+    again: they are analysed now, or failed again at this version)."""
+    analysis_version = validate_analysis_version(analysis_version)
+    root = _validate_lake_root(lake_root)
+    folder = root.path("analysis_errors", analysis_version)
+    files = [str(p) for p in root.glob(folder, "*.parquet")]
+    with _maybe_writer(con, path, mode=mode, dir_mode=dir_mode) as con:
+        register_lake(con, root)
+        with _transaction(con):
+            con.execute("DELETE FROM analysis_errors")
+            if files:
+                _check_files(con, "analysis_errors", files, analysis_version)
+                cols = _columns("analysis_errors")
+                con.execute(
+                    f"""
+                    INSERT INTO analysis_errors ({cols})
+                    SELECT {cols} FROM {_read()}
+                    WHERE session_id IN (SELECT session_id FROM sessions)
+                      AND session_id NOT IN (SELECT session_id FROM recognitions)
+                    """,
+                    {"files": files},
+                )
+            n = con.execute("SELECT count(*) FROM analysis_errors").fetchall()[0][0]
     return n

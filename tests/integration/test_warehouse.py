@@ -437,6 +437,8 @@ def test_row_counts_match_the_lake(loaded, lake_root, specs):
             expected = len(specs)
         elif table == "ingest_errors":
             expected = 2
+        elif table in ("session_history", "analysis_errors"):
+            expected = 0  # the fabricated lake has neither
         else:
             expected = len(read_lake(lake_root, table))
         assert counts.loc[0, table] == expected, table
@@ -535,7 +537,7 @@ def test_reload_replaces_only_that_session(loaded, lake_root, specs):
     load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
     after = snapshot(loaded)
     for table in WAREHOUSE_TABLES:
-        if table == "ingest_errors":
+        if table in ("ingest_errors", "session_history", "analysis_errors"):
             continue
         old, new = before[table], after[table]
         pd.testing.assert_frame_equal(
@@ -930,3 +932,129 @@ def test_an_outdated_warehouse_is_set_aside_and_rebuilt(tmp_path):
     cols = {r[0] for r in con.execute("DESCRIBE recognitions").fetchall()}
     con.close()
     assert {"analysis_version", "library_version", "config_digest", "code_version", "config"} <= cols
+
+
+# ------------------------------------------------------------------ issue 12: readers, modes, error rows
+
+
+_HOLD_READER = """
+import sys, time, duckdb
+con = duckdb.connect(sys.argv[1], read_only=True)
+con.execute("SELECT count(*) FROM sessions").fetchall()
+open(sys.argv[2], "w").write("open")
+time.sleep(float(sys.argv[3]))
+con.close()
+"""
+
+
+def _hold_reader(path: Path, seconds: float, tmp_path: Path) -> subprocess.Popen:
+    """A reader (as `vtrainer sql` or `duckdb -readonly`) holding the warehouse open."""
+    ready = tmp_path / f"reader-{time.monotonic_ns()}.ready"
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD_READER, str(path), str(ready), str(seconds)])
+    deadline = time.monotonic() + 60
+    while not ready.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert ready.exists(), "the reader did not start"
+    return proc
+
+
+def test_the_load_waits_for_a_reader_with_a_logged_back_off(tmp_path, loaded, lake_root, ids):
+    """A running `vtrainer sql` query made the night's warehouse load fail after all the
+    analysis was done: the load now waits for it, saying so, and readers can see how long."""
+    from flows.commands.sql import night_waiting
+    from warehouse.loader import waiting_marker, writer
+
+    reader = _hold_reader(loaded, 3.0, tmp_path)
+    lines, seen_by_readers = [], []
+
+    def log(line):
+        lines.append(line)
+        seen_by_readers.append(night_waiting(loaded))
+
+    t0 = time.monotonic()
+    try:
+        with writer(loaded, wait_s=60, log=log) as con:
+            load_batch(loaded, lake_root, ids, analysis_version=LIB1, con=con)
+    finally:
+        reader.wait(timeout=60)
+    waited = time.monotonic() - t0
+    assert waited >= 2.0
+    assert any(f"process {reader.pid}" in line and "retries in 0.5 s" in line for line in lines), lines
+    assert "is free after" in lines[-1]
+    assert seen_by_readers[0] is not None and "has been waiting" in seen_by_readers[0]
+    assert not waiting_marker(loaded).exists() and night_waiting(loaded) is None
+
+
+def test_the_load_gives_up_after_its_wait_in_one_line(tmp_path, loaded, lake_root, ids):
+    from warehouse.loader import waiting_marker, writer
+
+    reader = _hold_reader(loaded, 30.0, tmp_path)
+    try:
+        with pytest.raises(WarehouseError) as info:
+            with writer(loaded, wait_s=1.0):
+                pass
+    finally:
+        reader.kill()
+        reader.wait(timeout=30)
+    msg = str(info.value)
+    assert f"held by process {reader.pid}" in msg and "VTRAINER_WAREHOUSE_WAIT_S" in msg and "\n" not in msg
+    assert not waiting_marker(loaded).exists()
+    with pytest.raises(WarehouseError, match="Conflicting lock|could not set lock|held by"):
+        reader2 = _hold_reader(loaded, 30.0, tmp_path)
+        try:
+            with writer(loaded):  # no wait: the first refusal is the error
+                pass
+        finally:
+            reader2.kill()
+            reader2.wait(timeout=30)
+
+
+def test_the_write_ahead_log_has_the_file_mode_while_the_writer_is_open(tmp_path):
+    """DuckDB created clinic.duckdb.wal 0644 (the umask's mode) while it held patient rows."""
+    from warehouse.loader import writer
+
+    path = tmp_path / "clinic.duckdb"
+    old = os.umask(0o022)
+    try:
+        with writer(path, mode=0o660) as con:
+            con.execute("SET wal_autocheckpoint = '1GB'")
+            con.execute("INSERT INTO ingest_errors VALUES ('x', NULL, 'e', now())")
+            wal = tmp_path / "clinic.duckdb.wal"
+            assert wal.is_file(), "the test needs DuckDB to write its log"
+            assert wal.stat().st_mode & 0o777 == 0o660
+            assert os.umask(0o022) != 0o022  # the writer's umask is in force inside
+            os.umask(0o117)
+    finally:
+        assert os.umask(old) == 0o022  # and restored after
+
+
+def test_ingest_errors_follow_the_lake(loaded, lake_root):
+    """A stale error the night clears from the lake (the path now ingests cleanly) leaves the
+    warehouse too; it was kept for ever."""
+    assert load_errors(loaded, lake_root) == 2
+    (lake_root / "errors" / "e1.parquet").unlink()
+    assert load_errors(loaded, lake_root) == 1
+    assert run_sql(loaded, "SELECT source_path FROM ingest_errors")["source_path"].tolist() == ["inbox/P002/empty.bvh"]
+
+
+def test_analysis_errors_are_loaded_and_say_why_in_patient_progress(loaded, lake_root, specs):
+    """A session whose analysis can never succeed showed as 'not analysed yet'."""
+    from pipeline.lake import write_analysis_error
+    from warehouse.loader import load_analysis_errors
+
+    failed = specs[7]["session_id"]  # the one without results at LIB1
+    v = f"{LIB1}-cfg-code"
+    write_analysis_error(lake_root, session_id=failed, analysis_version=v, model="default", kind="error",
+                         error="LibraryError: no joint in common with the library")  # fmt: skip
+    write_analysis_error(lake_root, session_id=specs[0]["session_id"], analysis_version=v, model="default",
+                         kind="error", error="analysed since: not loaded")  # fmt: skip
+    write_analysis_error(lake_root, session_id=failed, analysis_version="other-version", model="default",
+                         kind="time", error="an older version's failure")  # fmt: skip
+    assert load_analysis_errors(loaded, lake_root, analysis_version=v) == 1
+    got = run_sql(loaded, "SELECT session_id, analysis_status, analysis_error FROM patient_progress ORDER BY session_id")
+    row = got.set_index("session_id").loc[failed]
+    assert row["analysis_status"] == "analysis failed" and "no joint in common" in row["analysis_error"]
+    others = got[got.session_id != failed]
+    assert set(others["analysis_status"]) == {"recognised", "not recognised"} and others["analysis_error"].isna().all()
+    assert load_analysis_errors(loaded, lake_root, analysis_version="other-version") == 1  # a new version: its own rows
+    assert run_sql(loaded, "SELECT kind FROM analysis_errors")["kind"].tolist() == ["time"]

@@ -133,3 +133,33 @@ CREATE TABLE IF NOT EXISTS ingest_errors (
     error       VARCHAR NOT NULL,
     seen_at     TIMESTAMPTZ NOT NULL
 );
+
+-- one row per place and metadata a recording has had, oldest first: a recording moved to
+-- another patient folder, or given a sidecar later, keeps its sessions row (same bytes, same
+-- session_id) with the current place and metadata, and its earlier ones here
+CREATE TABLE IF NOT EXISTS session_history (
+    session_id          VARCHAR NOT NULL,
+    source_path         VARCHAR NOT NULL,      -- where the file was found
+    patient_id          VARCHAR,               -- the metadata it had there (folder and sidecar)
+    recorded_on         DATE,
+    prescribed_exercise VARCHAR,
+    notes               VARCHAR,
+    change              VARCHAR NOT NULL,      -- 'ingested', 'moved' or 'metadata'
+    seen_at             TIMESTAMPTZ NOT NULL
+);
+
+-- one row per session whose analysis at the warehouse's analysis version failed: why, and
+-- under which budgets (a new template library, setting or release tries it again)
+CREATE TABLE IF NOT EXISTS analysis_errors (
+    session_id       VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,         -- library_version-config_digest-code_version
+    library_version  VARCHAR NOT NULL,
+    config_digest    VARCHAR NOT NULL,
+    code_version     VARCHAR NOT NULL,
+    model            VARCHAR NOT NULL,         -- 'default' or 'paper'
+    kind             VARCHAR NOT NULL,         -- 'error', 'memory', 'time' or 'worker'
+    error            VARCHAR NOT NULL,         -- what went wrong, one line
+    memory_budget_mb BIGINT,                   -- MiB per analysis when it failed
+    time_budget_s    DOUBLE,                   -- seconds per analysis when it failed
+    failed_at        TIMESTAMPTZ NOT NULL
+);

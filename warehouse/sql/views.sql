@@ -98,6 +98,11 @@ rom AS (                                           -- each key joint weighs the 
     FROM rom_joint
     GROUP BY session_id
 ),
+failures AS (                                      -- the latest failed analysis per session
+    SELECT session_id, arg_max(error, failed_at) AS error
+    FROM analysis_errors
+    GROUP BY session_id
+),
 messages AS (                                      -- corrective messages per session
     SELECT session_id, analysis_version, count(*) AS n_feedback
     FROM feedback
@@ -130,9 +135,18 @@ SELECT
     rec.analysis_version,                           -- which analysis judged the session:
     rec.library_version,                            --   its templates,
     rec.config_digest,                              --   its settings (recognitions.config),
-    rec.code_version                                --   and its code
+    rec.code_version,                               --   and its code
+    CASE                                            -- what became of the session:
+        WHEN rec.session_id IS NOT NULL AND rec.exercise IS NOT NULL THEN 'recognised'
+        WHEN rec.session_id IS NOT NULL THEN 'not recognised'
+        WHEN ae.session_id IS NOT NULL THEN 'analysis failed'
+        ELSE 'not analysed yet'
+    END                                             AS analysis_status,
+    ae.error                                        AS analysis_error   -- why it failed
 FROM sessions AS s
 LEFT JOIN recognitions AS rec USING (session_id)
+LEFT JOIN failures AS ae
+       ON ae.session_id = s.session_id AND rec.session_id IS NULL
 LEFT JOIN paths AS p
        ON p.session_id = s.session_id AND p.analysis_version = rec.analysis_version
 LEFT JOIN deviations AS d
