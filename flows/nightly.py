@@ -1,46 +1,57 @@
-"""The nightly job: inbox -> lake -> analysis -> warehouse, as one Prefect flow on Dask.
+"""The nightly job: inbox -> lake -> analysis -> warehouse, on Dask, as a Prefect flow or without one.
 
 Public API
 ----------
-- :func:`nightly_flow` : the Prefect flow (``vtrainer nightly`` and ``vtrainer serve`` run it).
-- :func:`run_nightly` : run the flow from plain Python: makes sure a Prefect API exists
-  (a temporary local one when ``PREFECT_API_URL`` is unset) that the Dask workers share.
-- :func:`prefect_api` : that context manager on its own (from :mod:`flows.runtime`).
+- :func:`nightly_flow` : the Prefect flow (``vtrainer serve`` runs it, and ``vtrainer nightly``
+  when ``PREFECT_API_URL`` is set).
+- :func:`night` : the same steps as plain Python, with the Prefect runner or without
+  (:class:`flows.runtime.DaskRunner`): what a local night runs.
+- :func:`run_nightly` : run a night from plain Python: under the night lock
+  (:mod:`flows.lock`), as the Prefect flow when an API is configured, else on Dask alone.
+- :func:`prefect_api` : the Prefect API context manager (from :mod:`flows.runtime`).
 - :class:`NightlySummary` : what one night did (printed at the end, returned by the flow).
 - Tasks :func:`ingest_files`, :func:`analyse_one`, :func:`load_warehouse`: each a few
   lines around :mod:`pipeline.lake`, :mod:`pipeline.analysis` and :mod:`warehouse.loader`.
 - Steps of the flow, plain functions testable without Prefect: :func:`hash_inbox`,
   :func:`plan_ingest` (-> :class:`IngestPlan`), :func:`ingest_chunks`, :func:`tally_ingest`,
-  :func:`plan_analysis`, :func:`tally_analysis`, :func:`plan_load`. What the lake and the
-  warehouse hold comes from :mod:`flows.state`; the Prefect API and the Dask task runner
-  from :mod:`flows.runtime`.
+  :func:`plan_stale_errors`, :func:`plan_analysis`, :func:`tally_analysis`, :func:`plan_load`.
+  What the lake and the warehouse hold comes from :mod:`flows.state`; the Prefect API and the
+  Dask runners from :mod:`flows.runtime`.
 
 Steps
 -----
 1. Discover ``<inbox>/<patient_id>/<YYYY-MM-DD>[_<anything>].bvh`` (:mod:`flows.inbox`); a
-   path that does not fit becomes an ingest error row, never a crash.
+   path that does not fit (a FIFO or device included) becomes an ingest error row, never a
+   crash or a hang.
 2. Hash every file (the session id is its content hash): files already in the lake, or
    already recorded as failed with the same bytes at the same path, are not parsed again;
-   duplicates within the night are ingested once (first path in sorted order wins).
-3. Ingest the rest in parallel, a few files per task (:func:`pipeline.lake.ingest_file`).
+   duplicates within the night are ingested once (first path in sorted order wins). A lake
+   session whose file now sits elsewhere or has a new sidecar gets its current place and
+   metadata (:func:`pipeline.lake.update_session`, the earlier ones kept in ``history/``).
+3. Ingest the rest in parallel, a few files per task (:func:`pipeline.lake.ingest_file`:
+   regular files only, size counted while reading, frame rate within the settings' range).
+   Error records of paths that now ingest cleanly are removed.
 4. Load the template library once in the flow process; its content hash is the
    ``library_version``.
-5. Analyse, one task per session, every session of the lake whose results for this library
-   version (and model) are not in the lake yet: read the motion from the lake, analyse,
-   write the results atomically. Tasks return small summaries, never arrays.
-6. Load the warehouse from this process only (one writer), one transaction per batch, for
-   the sessions whose warehouse rows differ from the lake: new sessions, sessions analysed
-   tonight, and sessions a killed run analysed but never loaded. Ingest errors too.
+5. Analyse, one task per session, every session of the lake with neither results nor a
+   recorded failure for this analysis version: read the motion from the lake, check its
+   estimated memory against the budget, analyse under the time budget, write the results
+   atomically. A session whose analysis fails gets an ``analysis_errors/`` row and fails alone
+   (a worker that dies fails only its task); tasks return small summaries, never arrays.
+6. Load the warehouse from this process only (one writer, one connection, one transaction per
+   batch), waiting with a logged back-off while readers hold the file, for the sessions whose
+   warehouse rows differ from the lake; then ingest and analysis errors.
 
 Idempotent: a second run over the same inbox parses nothing, analyses nothing and leaves the
 warehouse's contents unchanged. A run killed at any point (even ``kill -9``) leaves only
 whole files behind (every writer renames into place) and an unchanged warehouse (the open
 transaction is rolled back), so the next run finishes the work and ends equal to a clean run.
+A second night on the same lake or warehouse exits at once (:mod:`flows.lock`).
 
 The Dask cluster is a :class:`distributed.LocalCluster` of ``workers`` single-threaded worker
 processes, or the scheduler at ``dask_address``. Workers need the lake and template paths
-(shared storage when they run on other machines) and the Prefect API URL (a real server for
-workers on other machines; see docs/operations.md).
+(shared storage when they run on other machines) and, for a Prefect flow, the Prefect API URL
+(a real server for workers on other machines; see docs/operations.md).
 """
 
 from __future__ import annotations
@@ -55,35 +66,46 @@ from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
-from flows.runtime import prefect_api, quiet_defaults, task_runner
+from flows.runtime import DaskRunner, prefect_api, quiet_defaults, task_runner
 
 quiet_defaults()  # before prefect and distributed are imported (the environment wins when set)
 
 from prefect import flow, task  # noqa: E402
 from prefect.cache_policies import NO_CACHE  # noqa: E402
-from prefect.futures import as_completed  # noqa: E402
 
 from flows.inbox import InboxFile, discover, file_sha256  # noqa: E402
-from flows.state import known_error, results_in_lake, warehouse_state  # noqa: E402
+from flows.state import (  # noqa: E402
+    errors_in_lake,
+    failures_in_lake,
+    known_error,
+    results_in_lake,
+    sessions_in_lake,
+    warehouse_state,
+)
 from pipeline.config import MODELS  # noqa: E402  (the analysis models --paper picks between)
+from pipeline.errors import PipelineError  # noqa: E402
 
 __all__ = [
     "MODELS",
     "IngestPlan",
+    "NightError",
     "NightlySummary",
     "analyse_one",
     "hash_inbox",
     "ingest_chunks",
     "ingest_files",
     "load_warehouse",
+    "night",
     "nightly_flow",
     "open_library",
     "plan_analysis",
     "plan_ingest",
     "plan_load",
+    "plan_stale_errors",
     "prefect_api",
     "record_errors",
     "run_nightly",
+    "summary_ok",
     "tally_analysis",
     "tally_ingest",
     "tally_plan",
@@ -93,9 +115,19 @@ __all__ = [
 
 #: sessions per warehouse transaction
 LOAD_BATCH = 500
+#: seconds a worker stuck in compiled code past its time budget gets before it is restarted
+HARD_TIMEOUT_GRACE_S = 60.0
 #: test hook: when set to a folder, every analysis task writes ``<sid>.done`` there after its
 #: results are in the lake and then sleeps, so a test can kill the run mid-analysis
 _HANG_HOOK_ENV = "VTRAINER_TEST_HANG_AFTER_RESULTS"
+#: test hook: a session id whose analysis task kills its worker process (as the out-of-memory
+#: killer would), so a test can check that a dead worker fails that session alone
+_DIE_HOOK_ENV = "VTRAINER_TEST_KILL_WORKER_FOR"
+
+
+class NightError(PipelineError):
+    """The night cannot go on (the lake cannot be written, the warehouse stayed busy, the
+    cluster cannot be reached): the summary's ``fatal`` line, ``vtrainer nightly`` exit 1."""
 
 
 # ---------------------------------------------------------------------------- summary
@@ -104,23 +136,39 @@ _HANG_HOOK_ENV = "VTRAINER_TEST_HANG_AFTER_RESULTS"
 @dataclass
 class NightlySummary:
     """What one night did. Times are wall-clock seconds in the flow process, except
-    ``task_seconds`` (summed over the workers' tasks: where the CPU time goes)."""
+    ``task_seconds`` (summed over the workers' tasks: where the CPU time goes).
+
+    ``analysis_failed`` counts tonight's failed analyses; ``analysis_errors_new`` those of
+    them recorded in ``analysis_errors`` (retried only by a new analysis version or a larger
+    budget), ``analysis_errors_known`` the sessions not tried again because their failure at
+    this version is recorded. A night is ``ok`` when the library loaded, nothing stopped it
+    (``fatal``) and every failure is recorded: a failure that is not (the lake could not be
+    read) is tried again next night and makes the exit status 1."""
 
     files_seen: int = 0
     ingested_new: int = 0
     already_known: int = 0
     failed: int = 0
     failed_new: int = 0
+    sessions_moved: int = 0
+    errors_cleared: int = 0
     library_version: str | None = None
     analysis_version: str | None = None
     config_digest: str | None = None
     library_error: str | None = None
     analysed: int = 0
     analysis_failed: int = 0
+    analysis_errors_new: int = 0
+    analysis_errors_known: int = 0
     recognised: dict[str, int] = field(default_factory=dict)
     not_recognised: int = 0
     loaded_sessions: int = 0
     ingest_errors_in_warehouse: int | None = None
+    analysis_errors_in_warehouse: int | None = None
+    memory_budget_mb: int | None = None
+    time_budget_s: float | None = None
+    fatal: str | None = None
+    prefect: bool = False
     seconds: float = 0.0
     stage_seconds: dict[str, float] = field(default_factory=dict)
     task_seconds: dict[str, float] = field(default_factory=dict)
@@ -130,23 +178,27 @@ class NightlySummary:
 
     @property
     def ok(self) -> bool:
-        return self.library_error is None and self.analysis_failed == 0
+        return summary_ok(asdict(self))
 
     def to_json(self) -> dict:
         return asdict(self)
 
     def format(self) -> str:
         rec = ", ".join(f"{k} {v}" for k, v in sorted(self.recognised.items())) or "none"
+        failed = ""
+        if self.analysis_failed:
+            failed = f" ({self.analysis_failed} failed, {self.analysis_errors_new} recorded in analysis_errors)"
         lines = [
             "nightly summary",
             f"  files seen        {self.files_seen}",
             f"  ingested new      {self.ingested_new}",
-            f"  already known     {self.already_known}",
-            f"  failed            {self.failed} ({self.failed_new} new tonight)",
+            f"  already known     {self.already_known}" + (f" ({self.sessions_moved} moved or new metadata)" if self.sessions_moved else ""),
+            f"  failed            {self.failed} ({self.failed_new} new tonight)"
+            + (f", {self.errors_cleared} old error(s) cleared" if self.errors_cleared else ""),
             f"  library version   {self.library_version or 'NONE: ' + str(self.library_error)}",
             f"  analysis version  {self.analysis_version or '-'}",
-            f"  analysed          {self.analysed}"
-            + (f" ({self.analysis_failed} failed)" if self.analysis_failed else ""),
+            f"  analysed          {self.analysed}{failed}",
+            f"  analysis errors   {self.analysis_errors_known} known, not tried again",
             f"  recognised        {sum(self.recognised.values())}: {rec}",
             f"  not recognised    {self.not_recognised}",
             f"  warehouse loaded  {self.loaded_sessions} sessions",
@@ -154,11 +206,23 @@ class NightlySummary:
             + ", ".join(f"{k} {v:.1f} s" for k, v in self.stage_seconds.items())
             + ")",
         ]
+        if self.fatal:
+            lines.insert(1, f"  STOPPED           {self.fatal}")
         for p in self.problems[:20]:
             lines.append(f"  ! {p}")
         if len(self.problems) > 20:
-            lines.append(f"  ! ... and {len(self.problems) - 20} more (see ingest_errors)")
+            lines.append(f"  ! ... and {len(self.problems) - 20} more (see ingest_errors and analysis_errors)")
         return "\n".join(lines)
+
+
+def summary_ok(summary: dict) -> bool:
+    """Whether a night's summary (as the flow returns it) is a success: the library loaded,
+    nothing stopped the night, and every failed analysis is recorded."""
+    return (
+        summary.get("library_error") is None
+        and summary.get("fatal") is None
+        and summary.get("analysis_failed", 0) == summary.get("analysis_errors_new", 0)
+    )
 
 
 # ------------------------------------------------------------------------------ tasks
@@ -169,14 +233,15 @@ def _say(text: str) -> None:
 
 
 @task(name="ingest-files", cache_policy=NO_CACHE, retries=0)
-def ingest_files(items: list[dict], lake: str, max_bytes: int, file_mode: int, dir_mode: int) -> list[dict]:
+def ingest_files(items: list[dict], lake: str, max_bytes: int, file_mode: int, dir_mode: int,
+                 fps_range: tuple[float, float] | None = None) -> list[dict]:  # fmt: skip
     """Ingest a few inbox files into the lake; one small dict per file (IngestResult JSON)."""
     from pipeline.lake import ingest_file
 
     out = []
     for item in items:
         t0 = time.perf_counter()
-        r = ingest_file(item["path"], lake, max_bytes=max_bytes, meta=item["meta"],
+        r = ingest_file(item["path"], lake, max_bytes=max_bytes, meta=item["meta"], fps_range=fps_range,
                         file_mode=file_mode, dir_mode=dir_mode)  # fmt: skip
         out.append({**r.to_json(), "seconds": time.perf_counter() - t0})
     return out
@@ -207,38 +272,94 @@ def _library(templates: str, version: str, template_config=None):
     return lib
 
 
+class _BudgetExceeded(Exception):
+    """An analysis would need more memory than its budget."""
+
+
+def _record_failure(lake, session_id: str, version: str, model: str, kind: str, error: str,
+                    memory_budget_mb, time_budget_s, modes: dict) -> tuple[bool, str]:  # fmt: skip
+    """Write the ``analysis_errors`` row; (recorded?, error line)."""
+    from pipeline.lake import write_analysis_error
+
+    try:
+        write_analysis_error(lake, session_id=session_id, analysis_version=version, model=model, kind=kind,
+                             error=error, memory_budget_mb=memory_budget_mb, time_budget_s=time_budget_s, **modes)  # fmt: skip
+        return True, error
+    except OSError as exc:
+        return False, f"{error} (and its analysis error could not be recorded: {exc.strerror or exc})"
+
+
 @task(name="analyse-session", cache_policy=NO_CACHE, retries=0)
 def analyse_one(session_id: str, lake: str, templates: str, library_version: str, config: dict,
-                file_mode: int = 0o660, dir_mode: int = 0o770) -> dict:  # fmt: skip
+                file_mode: int = 0o660, dir_mode: int = 0o770, memory_budget_mb: int | None = None,
+                time_budget_s: float | None = None, hard_timeout: bool = False) -> dict:  # fmt: skip
     """Analyse one lake session and write its results; returns a small summary dict.
 
     ``library_version`` is the template library's content hash (checked against the library
     this worker loads); ``config`` is the :class:`~pipeline.config.AnalysisConfig` as
     ``to_dict()`` (plain data travels to any worker); the results are stored under
     :func:`pipeline.config.analysis_version` of the two.
-    """
-    from pipeline.analysis import analyse_session
-    from pipeline.config import AnalysisConfig
-    from pipeline.lake import read_motion, write_results
 
-    t = {}
+    Budgets: the analysis is refused when :func:`pipeline.analysis.analysis_cost` estimates
+    more than ``memory_budget_mb`` MiB, and interrupted past ``time_budget_s`` seconds
+    (:func:`flows.runtime.time_limit`; with ``hard_timeout`` the worker process exits a minute
+    later if compiled code does not return). A failure is recorded in ``analysis_errors``
+    (``"recorded": True``) unless reading the lake failed (an ``OSError``: tried again next
+    night).
+    """
+    from flows.runtime import TimeLimitExceeded, time_limit
+    from pipeline.analysis import analyse_session, analysis_cost, stored_version
+    from pipeline.config import AnalysisConfig
+    from pipeline.lake import analysis_error_path, read_motion, remove_files, write_results
+
+    modes = {"file_mode": file_mode, "dir_mode": dir_mode}
+    t: dict[str, float] = {}
+    version = cfg = None
     try:
         t0 = time.perf_counter()
         cfg = AnalysisConfig.from_dict(config)
         library = _library(templates, library_version, cfg.templates)
+        version = stored_version(library, cfg)
         t1 = time.perf_counter()
         motion = read_motion(lake, session_id)
         t2 = time.perf_counter()
-        analysis = analyse_session(motion, library, session_id=session_id, config=cfg)
+        if os.environ.get(_DIE_HOOK_ENV) == session_id:
+            os._exit(137)
+        cost = analysis_cost(motion, library, cfg)
+        if memory_budget_mb and cost.mib > memory_budget_mb:
+            raise _BudgetExceeded(
+                f"needs about {cost.mib:.0f} MiB ({cost.n_frames} frames x {cost.n_states} template states), over the "
+                f"budget of {memory_budget_mb} MiB per analysis (VTRAINER_ANALYSIS_MEMORY_MB)")  # fmt: skip
+        with time_limit(time_budget_s, hard_exit_after_s=HARD_TIMEOUT_GRACE_S if hard_timeout else None):
+            analysis = analyse_session(motion, library, session_id=session_id, config=cfg)
         t3 = time.perf_counter()
-        write_results(analysis, lake, file_mode=file_mode, dir_mode=dir_mode)
+        write_results(analysis, lake, **modes)
+        remove_files(lake, [analysis_error_path(lake, version, session_id)])  # a retry that worked
         t4 = time.perf_counter()
         t = {"library": t1 - t0, "read": t2 - t1, "analyse": t3 - t2, "write": t4 - t3}
+    except OSError as exc:
+        # the lake or the templates could not be read or written: not the session's fault, so
+        # nothing is recorded and the next night tries again
+        return {"session_id": session_id, "error": f"{type(exc).__name__}: {exc}", "kind": None,
+                "recorded": False, "seconds": t}  # fmt: skip
     except Exception as exc:
         # Deliberately broad: one bad session must never stop the night. Whatever goes wrong
-        # in one session's analysis (bad data, a numerical corner, a bug) becomes a problem
-        # line of the summary and exit status 1; the other sessions are analysed and loaded.
-        return {"session_id": session_id, "error": f"{type(exc).__name__}: {exc}", "seconds": t}
+        # in one session's analysis (bad data, a numerical corner, a bug, a budget) becomes
+        # its analysis_errors row; the other sessions are analysed and loaded. A new analysis
+        # version (library, settings or code) tries it again.
+        if isinstance(exc, _BudgetExceeded):
+            kind, error = "memory", f"analysis refused: {exc}"
+        elif isinstance(exc, TimeLimitExceeded):
+            kind, error = "time", f"analysis stopped after its time budget of {time_budget_s:g} s (VTRAINER_ANALYSIS_TIMEOUT_S)"
+        elif isinstance(exc, MemoryError):
+            kind, error = "memory", "MemoryError: the analysis ran out of memory"
+        else:
+            kind, error = "error", f"{type(exc).__name__}: {exc}"
+        recorded = False
+        if version is not None:
+            recorded, error = _record_failure(lake, session_id, version, cfg.model, kind, error,
+                                              memory_budget_mb, time_budget_s, modes)  # fmt: skip
+        return {"session_id": session_id, "error": error, "kind": kind, "recorded": recorded, "seconds": t}
     hook = os.environ.get(_HANG_HOOK_ENV)
     if hook:
         Path(hook, f"{session_id}.done").write_text(str(os.getpid()))
@@ -254,24 +375,35 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
 
 @task(name="load-warehouse", cache_policy=NO_CACHE, retries=0)
 def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
-                   file_mode: int, dir_mode: int) -> dict:  # fmt: skip
-    """The single writer: load sessions in batches (one transaction each), then errors."""
-    from warehouse.loader import init_warehouse, load_batch, load_errors, set_aside_outdated
+                   file_mode: int, dir_mode: int, wait_s: float = 0.0) -> dict:  # fmt: skip
+    """The single writer: one connection (waiting up to ``wait_s`` for readers to let go), the
+    sessions in batches (one transaction each), then ingest and analysis errors."""
+    from pipeline.storage import LakeFS
+    from warehouse.loader import (
+        load_analysis_errors,
+        load_batch,
+        load_errors,
+        set_aside_outdated,
+        writer,
+    )
 
     moved = set_aside_outdated(warehouse)
     if moved is not None:
         _say(f"nightly: the warehouse was made by an older release; kept it as {moved} and rebuild it from the lake")
-    init_warehouse(warehouse, mode=file_mode, dir_mode=dir_mode)
     analysed = 0
     version = analysis_version or "none"
-    for i in range(0, len(session_ids), LOAD_BATCH):
-        r = load_batch(warehouse, lake, session_ids[i : i + LOAD_BATCH],
-                       analysis_version=version, mode=file_mode)  # fmt: skip
-        analysed += len(r.analysed)
-    from pipeline.storage import LakeFS
-
-    n_errors = load_errors(warehouse, lake, mode=file_mode) if LakeFS(lake).is_dir() else 0
-    return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors}
+    n_errors = n_failed = 0
+    lake_there = LakeFS(lake).is_dir()
+    with writer(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s, log=lambda m: _say(f"nightly: {m}")) as con:
+        for i in range(0, len(session_ids), LOAD_BATCH):
+            r = load_batch(warehouse, lake, session_ids[i : i + LOAD_BATCH],
+                           analysis_version=version, mode=file_mode, con=con)  # fmt: skip
+            analysed += len(r.analysed)
+        if lake_there:
+            n_errors = load_errors(warehouse, lake, mode=file_mode, con=con)
+            if analysis_version:
+                n_failed = load_analysis_errors(warehouse, lake, analysis_version=analysis_version, con=con)
+    return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors, "n_analysis_errors": n_failed}
 
 
 # ------------------------------------------------------------------------------ steps
@@ -299,6 +431,12 @@ class IngestPlan:
         bytes at the same path.
     problems : list of str
         one line per refused file (and per errors file that cannot be read), in inbox order.
+    to_update : list of (str, str, dict)
+        ``(session_id, source_path, meta)`` of lake sessions whose file now sits at another
+        place or has other metadata (a sidecar added or changed):
+        :func:`pipeline.lake.update_session`.
+    ok_paths : set of str
+        files that fit the layout and whose bytes the lake holds (their stale errors go).
     """
 
     to_ingest: list[dict] = field(default_factory=list)
@@ -306,23 +444,36 @@ class IngestPlan:
     already_known: int = 0
     failed: int = 0
     problems: list[str] = field(default_factory=list)
+    to_update: list[tuple[str, str, dict]] = field(default_factory=list)
+    ok_paths: set[str] = field(default_factory=set)
 
 
-def hash_inbox(found: list[InboxFile]) -> dict[str, str | None]:
-    """``{path: sha256}`` of every file that fits the inbox layout (the session id is the
-    hash's first 16 digits); None for a file that cannot be read (its ingest records why)."""
+def hash_inbox(found: list[InboxFile], *, max_bytes: int | None = None) -> dict[str, str | None]:
+    """``{path: sha256}`` of every inbox file (the session id is the hash's first 16 digits);
+    None for one that cannot be read as a regular file (its ingest records why). Files outside
+    the layout are hashed too, so their error rows name their bytes, but never through a
+    symbolic link; at most ``max_bytes`` are read of any file."""
     hashes: dict[str, str | None] = {}
     for f in found:
-        if f.ok:
-            try:
-                hashes[str(f.path)] = file_sha256(f.path)
-            except OSError:
-                hashes[str(f.path)] = None
+        if not f.ok and f.path.is_symlink():
+            continue
+        try:
+            hashes[str(f.path)] = file_sha256(f.path, max_bytes=max_bytes)
+        except (OSError, PipelineError):
+            hashes[str(f.path)] = None
     return hashes
 
 
-def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lake, known_error) -> IngestPlan:
-    """Which inbox files to ingest tonight; nothing is read or written here.
+def _meta_differs(row: dict, src: str, meta: dict) -> bool:
+    from pipeline.lake import META_COLUMNS
+
+    return row.get("source_path") != src or any(row.get(k) != meta.get(k) for k in META_COLUMNS)
+
+
+def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lake, known_error,
+                lake_rows: dict[str, dict] | None = None) -> IngestPlan:  # fmt: skip
+    """Which inbox files to ingest tonight, and which lake sessions moved; nothing is read or
+    written here.
 
     Parameters
     ----------
@@ -337,6 +488,12 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
         records for that path and those bytes (:func:`flows.state.known_error`). One that
         raises a :class:`~pipeline.errors.PipelineError` (an unreadable errors file) adds its
         message to the problems and counts as "not recorded": the file is handled as new.
+    lake_rows : dict, optional
+        ``{session_id: {"source_path", "patient_id", ...}}`` of the lake
+        (:func:`flows.state.sessions_in_lake`): a known session whose file's current place or
+        metadata differs is planned for an update. The current place of bytes found at
+        several paths is the lake's own ``source_path`` when it is one of them, else the first
+        in sorted order.
 
     Returns
     -------
@@ -347,10 +504,9 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
         wins); a failure recorded with the same bytes at the same path is failed again without
         parsing; the rest is ingested.
     """
-    from pipeline.errors import PipelineError
-
     plan = IngestPlan()
     seen: set[str] = set()
+    places: dict[str, list[InboxFile]] = {}  # lake session id -> its files tonight, sorted
 
     def recorded(src: str, sha: str | None) -> str | None:
         try:
@@ -373,6 +529,9 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
             continue
         if sha in seen or in_lake(sha[:16]):
             plan.already_known += 1
+            if sha not in seen or sha[:16] in places:
+                plan.ok_paths.add(src)
+                places.setdefault(sha[:16], []).append(f)
             seen.add(sha)
             continue
         seen.add(sha)
@@ -382,15 +541,35 @@ def plan_ingest(found: list[InboxFile], hashes: dict[str, str | None], *, in_lak
             plan.problems.append(f"{known} (known)")
             continue
         plan.to_ingest.append({"path": src, "meta": f.meta})
+    for sid, files in places.items():
+        row = (lake_rows or {}).get(sid)
+        if row is None:
+            continue
+        here = next((f for f in files if str(f.path) == row.get("source_path")), files[0])
+        if _meta_differs(row, str(here.path), here.meta):
+            plan.to_update.append((sid, str(here.path), here.meta))
     return plan
 
 
-def record_errors(lake, errors: list[tuple[str, str]], *, file_mode: int, dir_mode: int) -> None:
-    """Write one ``errors/`` row per ``(source_path, error)`` (:func:`pipeline.lake.write_error`)."""
+def record_errors(lake, errors: list[tuple[str, str]], *, file_mode: int, dir_mode: int, hashes=None) -> None:
+    """Write one ``errors/`` row per ``(source_path, error)`` (:func:`pipeline.lake.write_error`),
+    keyed by the path (a layout error is about the place), with the file's hash when known."""
     from pipeline.lake import write_error
 
     for src, error in errors:
-        write_error(lake, src, error, file_mode=file_mode, dir_mode=dir_mode)
+        write_error(lake, src, error, sha256=(hashes or {}).get(src), by_path=True, file_mode=file_mode, dir_mode=dir_mode)
+
+
+def plan_stale_errors(rows: list[dict], ok_paths: set[str], lake_shas: set[str], inbox_paths: set[str]) -> list:
+    """The ``errors/`` files to remove: those of a path that now ingests cleanly (its bytes are
+    in the lake), and those whose bytes are in the lake while their path is no longer in the
+    inbox (a misfiled recording moved to its place). ``rows``: :func:`flows.state.errors_in_lake`."""
+    out = []
+    for r in rows:
+        sha = r.get("sha256")
+        if r["source_path"] in ok_paths or (sha and sha[:16] in lake_shas and r["source_path"] not in inbox_paths):
+            out.append(r["file"])
+    return out
 
 
 def tally_plan(summary: NightlySummary, plan: IngestPlan) -> None:
@@ -410,11 +589,14 @@ def ingest_chunks(items: list[dict], n_workers: int) -> list[list[dict]]:
     return [items[i : i + size] for i in range(0, len(items), size)]
 
 
-def tally_ingest(summary: NightlySummary, results: list[dict], tasks: Counter) -> None:
-    """Count one :func:`ingest_files` task's results into the summary and the task seconds."""
+def tally_ingest(summary: NightlySummary, results: list[dict], tasks: Counter, ok_paths: set | None = None) -> None:
+    """Count one :func:`ingest_files` task's results into the summary and the task seconds
+    (and the paths that ingested cleanly into ``ok_paths``)."""
     for r in results:
         tasks["ingest"] += r["seconds"]
         if r["status"] == "ok":
+            if ok_paths is not None:
+                ok_paths.add(r["path"])
             if r["new"]:
                 summary.ingested_new += 1
             else:
@@ -426,19 +608,30 @@ def tally_ingest(summary: NightlySummary, results: list[dict], tasks: Counter) -
 
 
 def _run_ingest(runner, plan: IngestPlan, params: dict, summary: NightlySummary, tasks: Counter) -> None:
-    """Ingest ``plan.to_ingest`` in parallel, a few files per task."""
-    futures = [
-        runner.submit(ingest_files, {"items": chunk, **params})
+    """Ingest ``plan.to_ingest`` in parallel, a few files per task. A task whose worker dies
+    fails its files tonight (named in the problems); one that cannot write the lake stops the
+    night (:class:`NightError`)."""
+    futures = {
+        runner.submit(ingest_files, {"items": chunk, **params}): chunk
         for chunk in ingest_chunks(plan.to_ingest, summary.n_workers)
-    ]
-    for fut in as_completed(futures):
-        tally_ingest(summary, fut.result(), tasks)
+    }
+    for fut in runner.as_completed(list(futures)):
+        try:
+            results = fut.result()
+        except OSError as exc:
+            raise NightError(f"the lake {params['lake']} cannot be written: {exc.strerror or exc} "
+                             f"({getattr(exc, 'filename', None) or type(exc).__name__})") from None  # fmt: skip
+        except Exception as exc:  # the worker died (KilledWorker) or was lost: these files, tonight
+            for item in futures[fut]:
+                summary.failed += 1
+                summary.problems.append(f"{item['path']}: not ingested tonight, its task failed: {type(exc).__name__}: {exc}")
+            continue
+        tally_ingest(summary, results, tasks, plan.ok_paths)
 
 
 def open_library(templates: str, summary: NightlySummary, template_config=None):
     """The template library, loaded once in the flow process; None (and the reason in the
     summary) when it cannot be loaded."""
-    from pipeline.errors import PipelineError
     from pipeline.library import load_library
 
     try:
@@ -451,10 +644,32 @@ def open_library(templates: str, summary: NightlySummary, template_config=None):
     return library
 
 
-def plan_analysis(sessions: list[str], done: dict[str, str], model: str) -> list[str]:
+def _retry(failure: dict, memory_budget_mb, time_budget_s) -> bool:
+    """Whether a recorded failure is worth trying again with tonight's budgets: one that ran
+    out of memory or time (or died) under a smaller budget than tonight's."""
+    kind = failure.get("kind")
+
+    def grew(old, new) -> bool:
+        return new is None and old is not None or (old is not None and new is not None and new > old)
+
+    if kind in ("memory", "worker"):
+        return grew(failure.get("memory_budget_mb"), memory_budget_mb)
+    if kind == "time":
+        return grew(failure.get("time_budget_s"), time_budget_s)
+    return False
+
+
+def plan_analysis(sessions: list[str], done: dict[str, str], model: str, failed: dict[str, dict] | None = None,
+                  *, memory_budget_mb=None, time_budget_s=None) -> list[str]:  # fmt: skip
     """The sessions to analyse: those without complete results of ``model`` for this stored
-    version in the lake (``done``: :func:`flows.state.results_in_lake`)."""
-    return [s for s in sessions if done.get(s) != model]
+    version in the lake (``done``: :func:`flows.state.results_in_lake`) and without a recorded
+    failure at this version (``failed``: :func:`flows.state.failures_in_lake`), unless that
+    failure was a budget that tonight's (larger) budgets lift."""
+    failed = failed or {}
+    return [
+        s for s in sessions
+        if done.get(s) != model and (s not in failed or _retry(failed[s], memory_budget_mb, time_budget_s))
+    ]  # fmt: skip
 
 
 def tally_analysis(summary: NightlySummary, result: dict, done: dict[str, str], model: str, tasks: Counter) -> None:
@@ -463,7 +678,12 @@ def tally_analysis(summary: NightlySummary, result: dict, done: dict[str, str], 
         tasks[name] += sec
     if result["error"]:
         summary.analysis_failed += 1
-        summary.problems.append(f"session {result['session_id']}: analysis failed: {result['error']}")
+        if result.get("recorded"):
+            summary.analysis_errors_new += 1
+            summary.problems.append(f"session {result['session_id']}: analysis failed ({result['kind']}, "
+                                    f"recorded in analysis_errors): {result['error']}")  # fmt: skip
+        else:
+            summary.problems.append(f"session {result['session_id']}: analysis failed: {result['error']}")
     else:
         summary.analysed += 1
         done[result["session_id"]] = model
@@ -475,13 +695,23 @@ def _progress_every(n: int) -> int:
 
 
 def _run_analysis(runner, todo: list[str], params: dict, summary: NightlySummary, done: dict[str, str],
-                  model: str, tasks: Counter, t0: float) -> None:  # fmt: skip
+                  model: str, tasks: Counter, t0: float, version: str) -> None:  # fmt: skip
     """Analyse ``todo`` in parallel, one task per session, with a progress line now and then
-    (rates counted from ``t0``, the stage's start)."""
-    futures = [runner.submit(analyse_one, {"session_id": s, **params}) for s in todo]
+    (rates counted from ``t0``, the stage's start). A task whose worker died (out of memory, a
+    hard time limit: Dask's ``KilledWorker``) fails its session alone, recorded as ``worker``."""
+    futures = {runner.submit(analyse_one, {"session_id": s, **params}): s for s in todo}
     every = _progress_every(len(futures))
-    for k, fut in enumerate(as_completed(futures), start=1):
-        tally_analysis(summary, fut.result(), done, model, tasks)
+    for k, fut in enumerate(runner.as_completed(list(futures)), start=1):
+        try:
+            result = fut.result()
+        except Exception as exc:  # the task never returned: its worker died or was lost
+            sid = futures[fut]
+            error = f"its worker process died ({type(exc).__name__}: {' '.join(str(exc).split())[:300]})"
+            recorded, error = _record_failure(params["lake"], sid, version, model, "worker", error,
+                                              params.get("memory_budget_mb"), params.get("time_budget_s"),
+                                              {"file_mode": params["file_mode"], "dir_mode": params["dir_mode"]})  # fmt: skip
+            result = {"session_id": sid, "error": error, "kind": "worker", "recorded": recorded, "seconds": {}}
+        tally_analysis(summary, result, done, model, tasks)
         if k % every == 0 or k == len(futures):
             el = time.perf_counter() - t0
             rate = k / el * 60 if el > 0 else float("nan")
@@ -490,13 +720,16 @@ def _run_analysis(runner, todo: list[str], params: dict, summary: NightlySummary
                  f"about {eta:.0f} s left)")  # fmt: skip
 
 
-def plan_load(sessions: list[str], state: dict | None, done: dict[str, str], version: str | None) -> list[str]:
+def plan_load(sessions: list[str], state: dict | None, done: dict[str, str], version: str | None,
+              changed=()) -> list[str]:  # fmt: skip
     """The sessions whose warehouse rows differ from the lake: every session when the warehouse
-    cannot be asked (``state`` None), else new sessions and those whose analysis in ``done``
-    (``{session_id: model}`` at ``version``, tonight's included) the warehouse does not hold."""
+    cannot be asked (``state`` None), else new sessions, those whose analysis in ``done``
+    (``{session_id: model}`` at ``version``, tonight's included) the warehouse does not hold,
+    and those whose place or metadata ``changed`` tonight."""
     if state is None:
         return list(sessions)
-    return [s for s in sessions if s not in state or (s in done and state[s] != (version, done[s]))]
+    changed = set(changed)
+    return [s for s in sessions if s not in state or s in changed or (s in done and state[s] != (version, done[s]))]
 
 
 def tally_recognised(summary: NightlySummary) -> None:
@@ -507,8 +740,9 @@ def tally_recognised(summary: NightlySummary) -> None:
 
 
 def write_night_reports(warehouse: Path, lake, templates: Path, folder: Path, summary: NightlySummary) -> None:
-    """Progress reports of every patient and session reports of tonight's analyses; a failure
-    becomes a problem line of the summary."""
+    """Progress reports of every patient (``patient-<id>.html``, as ``vtrainer report
+    --patient`` names them) and session reports of tonight's analyses; a failure becomes a
+    problem line of the summary."""
     try:
         n = _write_reports(warehouse, folder)
         m = _write_session_reports(warehouse, lake, templates, folder, [a["session_id"] for a in summary.analysed_sessions])
@@ -520,7 +754,164 @@ def write_night_reports(warehouse: Path, lake, templates: Path, folder: Path, su
         summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
 
 
-# ------------------------------------------------------------------------------- the flow
+def _memory_budget(runner, configured: int | None) -> int | None:
+    """The analysis memory budget, MiB: ``configured``, else half the smallest worker memory
+    limit the cluster reports (half the machine's memory per worker on a local cluster)."""
+    if configured:
+        return int(configured)
+    try:
+        limits = [w.get("memory_limit") or 0 for w in runner.client.scheduler_info()["workers"].values()]
+    except Exception:  # an old or unusual scheduler: no budget beyond the workers' own limit
+        return None
+    limits = [x for x in limits if x]
+    return int(min(limits) / 2 / 2**20) if limits else None
+
+
+# ------------------------------------------------------------------------------- the night
+
+
+def night(
+    inbox: str,
+    templates: str,
+    lake: str,
+    warehouse: str,
+    *,
+    workers: int = 2,
+    dask_address: str | None = None,
+    reports: bool = False,
+    model: str = "default",
+    reports_dir: str | None = None,
+    config: str | None = None,
+    prefect: bool = True,
+) -> dict:
+    """One night: ingest the inbox, analyse what is new, load the warehouse; the summary dict.
+
+    The body of :func:`nightly_flow` (``prefect=True``: tasks run as Prefect task runs on the
+    :func:`flows.runtime.task_runner`) and of a local night without an API (``prefect=False``:
+    the tasks' plain functions on :class:`flows.runtime.DaskRunner`). Parameters as in
+    :func:`nightly_flow`. Holds the night lock (:mod:`flows.lock`) throughout. A problem that
+    stops the night (the lake cannot be written, the warehouse stayed busy, the cluster cannot
+    be reached) ends it with ``fatal`` set in the summary, never with a traceback.
+    """
+    from flows.lock import night_lock
+    from flows.settings import get_settings
+    from pipeline.config import load_config
+    from pipeline.errors import ParameterError
+    from pipeline.storage import LakeFS
+
+    if model not in MODELS:
+        raise ParameterError(f"model={model!r}, must be one of {sorted(MODELS)}")
+    cfg = load_config(config, model=model)
+    settings = get_settings()
+    summary = NightlySummary(prefect=prefect)
+    t_start = time.perf_counter()
+    lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
+    lake = str(lake_p.root) if lake_p.local else lake
+    with night_lock(warehouse, lake_p, wait_s=settings.lock_wait_s, file_mode=settings.file_mode,
+                    dir_mode=settings.dir_mode, log=_say):  # fmt: skip
+        try:
+            _night(Path(inbox), templates, lake_p, lake, Path(warehouse), cfg, settings, summary,
+                   workers=workers, dask_address=dask_address, prefect=prefect)  # fmt: skip
+        except PipelineError as exc:
+            summary.fatal = str(exc)
+    tally_recognised(summary)
+    if reports and summary.fatal is None:
+        t0 = time.perf_counter()
+        folder = Path(reports_dir) if reports_dir else settings.reports_beside(warehouse)
+        write_night_reports(Path(warehouse), lake_p, Path(templates), folder, summary)
+        summary.stage_seconds["reports"] = time.perf_counter() - t0
+    summary.seconds = time.perf_counter() - t_start
+    _say(summary.format())
+    return summary.to_json()
+
+
+def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, settings, summary: NightlySummary,
+           *, workers: int, dask_address: str | None, prefect: bool) -> None:  # fmt: skip
+    """The steps of :func:`night`, filling ``summary``; raises :class:`PipelineError` to stop."""
+    from pipeline.lake import list_sessions, remove_files, session_exists, update_session
+
+    fmode, dmode = settings.file_mode, settings.dir_mode
+    modes = {"file_mode": fmode, "dir_mode": dmode}
+    model = cfg.model
+    stage = summary.stage_seconds
+    tasks = Counter()
+
+    # 1-2. discover and hash, then plan the ingest and the metadata updates
+    t0 = time.perf_counter()
+    found = discover(inbox_p)
+    summary.files_seen = len(found)
+    hashes = hash_inbox(found, max_bytes=settings.max_bytes)
+    plan = plan_ingest(found, hashes, in_lake=partial(session_exists, lake_p),
+                       known_error=partial(known_error, lake_p), lake_rows=sessions_in_lake(lake_p))  # fmt: skip
+    try:
+        record_errors(lake_p, plan.new_errors, hashes=hashes, **modes)
+        for sid, src, meta in plan.to_update:
+            change = update_session(lake_p, sid, source_path=src, meta=meta, **modes)
+            if change:
+                summary.sessions_moved += 1
+                _say(f"nightly: session {sid} {'moved to' if change == 'moved' else 'has new metadata at'} {src}")
+    except OSError as exc:
+        raise NightError(f"the lake {lake} cannot be written: {exc.strerror or exc} ({exc.filename or ''})") from None
+    tally_plan(summary, plan)
+    stage["discover"] = time.perf_counter() - t0
+    _say(f"nightly: {len(found)} files in {inbox_p}, {len(plan.to_ingest)} to ingest")
+
+    if prefect:
+        runner_cm = task_runner(workers, dask_address, connect_timeout_s=settings.dask_connect_timeout_s)
+    else:
+        runner_cm = DaskRunner(workers, dask_address, connect_timeout_s=settings.dask_connect_timeout_s)
+    with runner_cm as runner:
+        summary.n_workers = len(runner.client.nthreads()) if dask_address else int(workers)
+        summary.memory_budget_mb = _memory_budget(runner, settings.analysis_memory_mb)
+        summary.time_budget_s = settings.analysis_timeout_s
+
+        # 3. ingest in parallel, a few files per task; then drop the errors that went stale
+        t0 = time.perf_counter()
+        _run_ingest(runner, plan, {"lake": lake, "max_bytes": settings.max_bytes,
+                                   "fps_range": settings.fps_range, **modes}, summary, tasks)  # fmt: skip
+        sessions = list_sessions(lake_p)
+        stale = plan_stale_errors(errors_in_lake(lake_p), plan.ok_paths, set(sessions), {str(f.path) for f in found})
+        summary.errors_cleared = remove_files(lake_p, stale)
+        stage["ingest"] = time.perf_counter() - t0
+
+        # 4. the library, once
+        t0 = time.perf_counter()
+        library = open_library(templates, summary, cfg.templates)
+        stage["library"] = time.perf_counter() - t0
+
+        # 5. analyse what this analysis version has neither done nor seen fail
+        t0 = time.perf_counter()
+        done: dict[str, str] = {}
+        version = None
+        if library is not None:
+            from pipeline.analysis import stored_version
+
+            version = stored_version(library, cfg)
+            summary.analysis_version = version
+            summary.config_digest = cfg.digest()
+            done = results_in_lake(lake_p, version)
+            failed = failures_in_lake(lake_p, version)
+            budgets = {"memory_budget_mb": summary.memory_budget_mb, "time_budget_s": summary.time_budget_s}
+            todo = plan_analysis(sessions, done, model, failed, **budgets)
+            summary.analysis_errors_known = sum(1 for s in sessions if done.get(s) != model) - len(todo)
+            if todo:
+                _say(f"nightly: analysing {len(todo)} session(s) with analysis version {version} "
+                     f"on {summary.n_workers} worker(s)")  # fmt: skip
+            params = {"lake": lake, "templates": str(templates), "library_version": library.version,
+                      "config": cfg.to_dict(), **modes, **budgets, "hard_timeout": not dask_address}  # fmt: skip
+            _run_analysis(runner, todo, params, summary, done, model, tasks, t0, version)
+        stage["analyse"] = time.perf_counter() - t0
+
+    # 6. one writer: load what differs from the lake
+    t0 = time.perf_counter()
+    to_load = plan_load(sessions, warehouse_state(wh_p), done, version, changed=[u[0] for u in plan.to_update])
+    load = load_warehouse if prefect else load_warehouse.fn
+    result = load(str(wh_p), lake, to_load, version, fmode, dmode, settings.warehouse_wait_s)
+    summary.loaded_sessions = result["sessions"]
+    summary.ingest_errors_in_warehouse = result["n_errors"]
+    summary.analysis_errors_in_warehouse = result["n_analysis_errors"]
+    stage["load"] = time.perf_counter() - t0
+    summary.task_seconds = dict(sorted(tasks.items()))
 
 
 @flow(name="vtrainer-nightly", log_prints=False, validate_parameters=True)
@@ -550,8 +941,9 @@ def nightly_flow(
         ``tcp://host:port`` of a running Dask scheduler to use instead.
     reports : bool
         also write one HTML progress report per patient and one session report per session
-        analysed tonight into ``reports_dir`` (a session report re-runs its analysis with the
-        matrices and draws seven figures: a few seconds each).
+        analysed tonight into ``reports_dir`` (default: ``reports`` beside the warehouse; a
+        session report re-runs its analysis with the matrices and draws seven figures: a few
+        seconds each).
     model : {"default", "paper"}
         the analysis model whose settings a ``config`` file overrides.
     config : str, optional
@@ -560,91 +952,8 @@ def nightly_flow(
         stored analysis version (template library, these settings, the analysis code) differs
         from tonight's.
     """
-    from flows.settings import get_settings
-    from pipeline.config import load_config
-    from pipeline.errors import ParameterError
-    from pipeline.lake import list_sessions, session_exists
-    from pipeline.storage import LakeFS
-
-    if model not in MODELS:
-        raise ParameterError(f"model={model!r}, must be one of {sorted(MODELS)}")
-    cfg = load_config(config, model=model)
-    model = cfg.model
-    settings = get_settings()
-    fmode, dmode = settings.file_mode, settings.dir_mode
-    modes = {"file_mode": fmode, "dir_mode": dmode}
-
-    inbox_p, wh_p = Path(inbox), Path(warehouse)
-    lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
-    lake = str(lake_p.root) if lake_p.local else lake
-    summary = NightlySummary()
-    t_start = time.perf_counter()
-    stage = summary.stage_seconds
-    tasks = Counter()
-
-    # 1-2. discover and hash, then plan the ingest
-    t0 = time.perf_counter()
-    found = discover(inbox_p)
-    summary.files_seen = len(found)
-    plan = plan_ingest(found, hash_inbox(found), in_lake=partial(session_exists, lake_p),
-                       known_error=partial(known_error, lake_p))  # fmt: skip
-    record_errors(lake_p, plan.new_errors, **modes)
-    tally_plan(summary, plan)
-    stage["discover"] = time.perf_counter() - t0
-    _say(f"nightly: {len(found)} files in {inbox_p}, {len(plan.to_ingest)} to ingest")
-
-    with task_runner(workers, dask_address) as runner:
-        summary.n_workers = len(runner.client.nthreads()) if dask_address else int(workers)
-
-        # 3. ingest in parallel, a few files per task
-        t0 = time.perf_counter()
-        _run_ingest(runner, plan, {"lake": lake, "max_bytes": settings.max_bytes, **modes}, summary, tasks)
-        stage["ingest"] = time.perf_counter() - t0
-
-        # 4. the library, once
-        t0 = time.perf_counter()
-        library = open_library(templates, summary, cfg.templates)
-        stage["library"] = time.perf_counter() - t0
-
-        # 5. analyse what this library version (and model) has not seen
-        t0 = time.perf_counter()
-        sessions = list_sessions(lake_p)
-        done: dict[str, str] = {}
-        version = None
-        if library is not None:
-            from pipeline.analysis import stored_version
-
-            version = stored_version(library, cfg)
-            summary.analysis_version = version
-            summary.config_digest = cfg.digest()
-            done = results_in_lake(lake_p, version)
-            todo = plan_analysis(sessions, done, model)
-            if todo:
-                _say(f"nightly: analysing {len(todo)} session(s) with analysis version {version} "
-                     f"on {summary.n_workers} worker(s)")  # fmt: skip
-            params = {"lake": lake, "templates": str(templates), "library_version": library.version,
-                      "config": cfg.to_dict(), **modes}  # fmt: skip
-            _run_analysis(runner, todo, params, summary, done, model, tasks, t0)
-        stage["analyse"] = time.perf_counter() - t0
-
-    # 6. one writer: load what differs from the lake
-    t0 = time.perf_counter()
-    to_load = plan_load(sessions, warehouse_state(wh_p), done, version)
-    result = load_warehouse(str(wh_p), lake, to_load, version, fmode, dmode)
-    summary.loaded_sessions = result["sessions"]
-    summary.ingest_errors_in_warehouse = result["n_errors"]
-    stage["load"] = time.perf_counter() - t0
-
-    tally_recognised(summary)
-    if reports:
-        t0 = time.perf_counter()
-        write_night_reports(wh_p, lake_p, Path(templates), Path(reports_dir or settings.path("reports")), summary)
-        stage["reports"] = time.perf_counter() - t0
-
-    summary.task_seconds = dict(sorted(tasks.items()))
-    summary.seconds = time.perf_counter() - t_start
-    _say(summary.format())
-    return summary.to_json()
+    return night(inbox, templates, lake, warehouse, workers=workers, dask_address=dask_address, reports=reports,
+                 model=model, reports_dir=reports_dir, config=config, prefect=True)  # fmt: skip
 
 
 def _write_session_reports(warehouse: Path, lake, templates: Path, folder: Path, session_ids: list[str]) -> int:
@@ -657,24 +966,46 @@ def _write_session_reports(warehouse: Path, lake, templates: Path, folder: Path,
 
 
 def _write_reports(warehouse: Path, folder: Path) -> int:
-    """One HTML progress page per patient from ``patient_progress`` (pipeline.report)."""
-    from pipeline import report
+    """One HTML progress page per patient (:func:`flows.reports.progress_report`, the page
+    ``vtrainer report --patient`` writes)."""
+    from flows.reports import progress_report
     from warehouse.query import run_sql
 
-    df = run_sql(warehouse, "SELECT * FROM patient_progress ORDER BY patient_id, recorded_on")
-    rom = run_sql(warehouse, "SELECT * FROM range_of_motion_progress")
-    n = 0
-    for pid, rows in df[df["patient_id"].notna()].groupby("patient_id", sort=True):
-        data = report.ProgressReportData(patient_id=pid, sessions=rows, rom=rom[rom["patient_id"] == pid])
-        report.write_progress_report(data, folder / f"progress_{pid}.html")
-        n += 1
-    return n
+    patients = run_sql(warehouse, "SELECT DISTINCT patient_id FROM sessions WHERE patient_id IS NOT NULL ORDER BY 1")
+    for pid in patients["patient_id"]:
+        progress_report(pid, warehouse=warehouse, out=folder)
+    return len(patients)
 
 
 def run_nightly(inbox, templates, lake, warehouse, **options) -> dict:
-    """Run :func:`nightly_flow` with a Prefect API the workers share (see :func:`prefect_api`)."""
-    with prefect_api():
-        return nightly_flow(str(inbox), str(templates), str(lake), str(warehouse), **options)
+    """Run one night from plain Python.
+
+    With ``PREFECT_API_URL`` set (checked to answer), or ``VTRAINER_EPHEMERAL_API=true`` (a
+    temporary local API started for the run, tried twice), the night runs as
+    :func:`nightly_flow`; otherwise its steps run on Dask alone (:func:`night` with
+    ``prefect=False``): no server to start, nothing left behind. The night lock is taken first,
+    so a second night exits before it starts anything. Raises
+    :class:`flows.lock.NightLockedError` or :class:`flows.runtime.RuntimeSetupError` (one line).
+    """
+    from flows.lock import night_lock, note_server
+    from flows.settings import get_settings
+    from pipeline.storage import LakeFS
+
+    settings = get_settings()
+    args = (str(inbox), str(templates), str(lake), str(warehouse))
+    with night_lock(warehouse, LakeFS(str(lake)), wait_s=settings.lock_wait_s, file_mode=settings.file_mode,
+                    dir_mode=settings.dir_mode, log=_say):  # fmt: skip
+        if os.environ.get("PREFECT_API_URL") or settings.ephemeral_api or _profile_api_url():
+            with prefect_api(start_timeout_s=settings.prefect_start_s, on_server=note_server):
+                return nightly_flow(*args, **options)
+        return night(*args, **options, prefect=False)
+
+
+def _profile_api_url() -> str | None:
+    """``PREFECT_API_URL`` of the active Prefect profile (``prefect config set``), if any."""
+    from prefect.settings import PREFECT_API_URL
+
+    return PREFECT_API_URL.value() or None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,36 +1,75 @@
-"""The Prefect and Dask runtime of the nightly flow: the API the workers share, the task runner.
+"""The Prefect and Dask runtime of the nightly flow: the API the workers share, the task runners.
 
 Public API
 ----------
 - :func:`quiet_defaults` : Prefect's and Dask's quiet environment defaults (the environment
   wins when set); call it before prefect or distributed is imported.
+- :func:`prefect_home_default` : put Prefect's home (settings, database) under the data folder
+  unless ``PREFECT_HOME`` is set; call it before prefect is imported.
 - :func:`prefect_api` : a context manager that makes sure a Prefect API exists for the flow
-  and its Dask workers (a temporary local one when ``PREFECT_API_URL`` is unset); yields its URL.
-- :func:`task_runner` : the :class:`prefect_dask.DaskTaskRunner` of a night: a local cluster of
-  single-threaded worker processes, or the scheduler at ``dask_address``.
+  and its Dask workers (``PREFECT_API_URL``, checked to answer, or a temporary local server);
+  yields its URL.
+- :func:`check_prefect_api` : the one-line problem with ``PREFECT_API_URL``, or None.
+- :func:`task_runner` : the :class:`prefect_dask.DaskTaskRunner` of a night run as a Prefect
+  flow: a local cluster of single-threaded worker processes, or the scheduler at
+  ``dask_address``.
+- :class:`DaskRunner` : the same cluster without Prefect, for a local night with no API
+  (``vtrainer nightly`` by default): tasks' plain functions on Dask.
+- :func:`connect_dask` : a client on ``dask_address``, or a one-line :class:`RuntimeSetupError`.
+- :func:`time_limit` : a time budget for the code of one task (:class:`TimeLimitExceeded`).
+- :class:`RuntimeSetupError` : the API or the cluster cannot be reached (one line).
 
-prefect, prefect_dask and distributed are imported inside the functions, so importing this
-module costs nothing.
+Why a night can run without Prefect: Prefect 3 cannot run a flow without an API (with
+``PREFECT_API_URL`` unset and ephemeral mode off, the first task raises "No Prefect API URL
+provided"); its ephemeral mode starts a uvicorn server subprocess that must answer within
+``PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS`` (20 s by default), measured at 23 s (an
+existing database) to 50 s (a new one, migrations) on a loaded 2-core machine, plus 14 s to
+import prefect, and it outlives a ``kill -9`` of its night. The steps of the flow are plain
+functions, so a local night runs them on the same Dask cluster directly; with
+``PREFECT_API_URL`` (or ``VTRAINER_EPHEMERAL_API=true``) the same steps run as the Prefect flow.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import sys
+import threading
+import time
 
-__all__ = ["QUIET_ENV", "prefect_api", "quiet_defaults", "task_runner"]
+from pipeline.errors import PipelineError
 
-#: environment defaults that keep the night quiet (set before prefect and distributed import)
+__all__ = [
+    "QUIET_ENV",
+    "DaskRunner",
+    "RuntimeSetupError",
+    "TimeLimitExceeded",
+    "check_prefect_api",
+    "connect_dask",
+    "prefect_api",
+    "prefect_home_default",
+    "quiet_defaults",
+    "task_runner",
+    "time_limit",
+]
+
+#: environment defaults that keep the night quiet (set before prefect and distributed import).
+#: ``allowed-failures 0``: a task whose worker dies (out of memory, a hard time limit) fails at
+#: once instead of being retried on three more workers and killing each of them.
 QUIET_ENV = {
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "DASK_LOGGING__DISTRIBUTED": "error",
     "DASK_DISTRIBUTED__WORKER__DAEMON": "false",
+    "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0",
 }
 
-#: seconds the temporary Prefect API server may take to answer (Prefect's own default is 20 s,
-#: which a fresh database's migrations on a loaded 2-core machine exceed); the environment's
-#: PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS wins when set
-_SERVER_START_S = 180
+
+class RuntimeSetupError(PipelineError):
+    """The Prefect API or the Dask scheduler a night needs cannot be reached (one line)."""
+
+
+class TimeLimitExceeded(TimeoutError):
+    """Raised inside code that ran past its :func:`time_limit`."""
 
 
 def quiet_defaults() -> None:
@@ -39,42 +78,190 @@ def quiet_defaults() -> None:
         os.environ.setdefault(key, value)
 
 
-def task_runner(workers: int, dask_address: str | None):
-    """A DaskTaskRunner on the scheduler at ``dask_address``, else on a new LocalCluster of
-    ``workers`` single-threaded processes."""
+def prefect_home_default(home, *, dir_mode: int = 0o770) -> None:
+    """``PREFECT_HOME`` := ``home`` (absolute, created) unless the environment sets it:
+    Prefect's profile and database stay beside the clinic's data instead of ``~/.prefect``."""
+    from pathlib import Path
+
+    if "PREFECT_HOME" in os.environ:
+        return
+    from pipeline.files import make_dirs
+
+    home = Path(home).resolve()
+    try:
+        make_dirs(home, dir_mode)
+    except OSError:
+        return  # an unwritable place: the checks before the night say so in one line
+    os.environ["PREFECT_HOME"] = str(home)
+
+
+# ------------------------------------------------------------------------------ Dask
+
+
+def connect_dask(address: str, *, timeout_s: float = 20.0):
+    """A :class:`distributed.Client` on the scheduler at ``address``; :class:`RuntimeSetupError`
+    (one line) when none answers within ``timeout_s``."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise RuntimeSetupError(f"no Dask scheduler answers at --dask-address {address} within {timeout_s:g} s "
+                                f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None  # fmt: skip
+
+
+def _cluster_kwargs(workers: int) -> dict:
+    return {
+        "n_workers": int(workers),
+        "threads_per_worker": 1,
+        "processes": True,
+        "dashboard_address": ":0",  # a free port: never collides with another cluster
+    }
+
+
+def task_runner(workers: int, dask_address: str | None, *, connect_timeout_s: float = 20.0):
+    """A DaskTaskRunner on the scheduler at ``dask_address`` (checked to answer first), else
+    on a new LocalCluster of ``workers`` single-threaded processes; ``.as_completed`` is
+    Prefect's."""
+    from prefect.futures import as_completed
     from prefect_dask import DaskTaskRunner
 
     if dask_address:
-        return DaskTaskRunner(address=dask_address)
-    return DaskTaskRunner(
-        cluster_kwargs={
-            "n_workers": int(workers),
-            "threads_per_worker": 1,
-            "processes": True,
-            "dashboard_address": ":0",  # a free port: never collides with another cluster
-        }
-    )
+        connect_dask(dask_address, timeout_s=connect_timeout_s).close()
+        runner = DaskTaskRunner(address=dask_address)
+    else:
+        runner = DaskTaskRunner(cluster_kwargs=_cluster_kwargs(workers))
+    runner.as_completed = as_completed
+    return runner
+
+
+class DaskRunner:
+    """The night's Dask cluster without Prefect: ``submit(task, parameters)`` runs the task's
+    plain function (``task.fn``) on a worker and returns a :class:`distributed.Future`.
+
+    The same cluster as :func:`task_runner` (a LocalCluster of ``workers`` single-threaded
+    processes, or the scheduler at ``dask_address``), the same submit / as_completed /
+    ``client`` interface the flow's steps use."""
+
+    def __init__(self, workers: int, dask_address: str | None, *, connect_timeout_s: float = 20.0):
+        self.workers, self.address, self.timeout = int(workers), dask_address, connect_timeout_s
+        self.client = None
+        self._cluster = None
+
+    def __enter__(self) -> DaskRunner:
+        from distributed import Client, LocalCluster
+
+        if self.address:
+            self.client = connect_dask(self.address, timeout_s=self.timeout)
+        else:
+            self._cluster = LocalCluster(**_cluster_kwargs(self.workers))
+            self.client = Client(self._cluster)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def submit(self, task, parameters: dict):
+        return self.client.submit(getattr(task, "fn", task), **parameters, pure=False)
+
+    @staticmethod
+    def as_completed(futures):
+        from distributed import as_completed
+
+        return as_completed(futures)
+
+
+# ------------------------------------------------------------------------------ time limit
 
 
 @contextlib.contextmanager
-def prefect_api():
+def time_limit(seconds: float | None, *, hard_exit_after_s: float | None = None):
+    """Run the block under a time budget: past ``seconds``, :class:`TimeLimitExceeded` is
+    raised in this thread (at its next Python instruction: compiled kernels finish their call
+    first). When ``hard_exit_after_s`` is given and the block has still not ended that much
+    later (stuck in one compiled call), the process exits with status 70: meant for a Dask
+    worker of the night's own cluster, whose nanny starts a fresh one while the scheduler
+    fails the task."""
+    if not seconds:
+        yield
+        return
+    import ctypes
+
+    target = threading.get_ident()
+    done = threading.Event()
+    lock = threading.Lock()
+
+    def watch() -> None:
+        if done.wait(seconds):
+            return
+        with lock:
+            if done.is_set():
+                return
+            ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(target), ctypes.py_object(TimeLimitExceeded))
+        if hard_exit_after_s is not None and not done.wait(hard_exit_after_s):
+            os._exit(70)
+
+    watcher = threading.Thread(target=watch, name="vtrainer-time-limit", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        with lock:
+            done.set()
+
+
+# ------------------------------------------------------------------------------ Prefect API
+
+
+def check_prefect_api(url: str, *, timeout_s: float = 10.0) -> str | None:
+    """None when the Prefect API at ``url`` answers its health check, else the problem in one
+    line (how to start a server included)."""
+    import httpx
+
+    try:
+        r = httpx.get(url.rstrip("/") + "/health", timeout=timeout_s)
+        if r.status_code == 200:
+            return None
+        problem = f"answered HTTP {r.status_code}"
+    except httpx.HTTPError as exc:
+        problem = f"{type(exc).__name__}: {' '.join(str(exc).split())[:160]}"
+    return (f"no Prefect API answers at PREFECT_API_URL={url} ({problem}); start one with "
+            "scripts/prefect-server.sh, or unset PREFECT_API_URL to run the night without one")  # fmt: skip
+
+
+@contextlib.contextmanager
+def prefect_api(*, start_timeout_s: int = 180, on_server=None):
     """A Prefect API for the flow and its Dask workers; yields its URL.
 
     With ``PREFECT_API_URL`` set (a real server, e.g. ``scripts/prefect-server.sh``) that one
-    is used. Otherwise one temporary local server is started for the whole run (Prefect's
-    ephemeral mode, database under ``PREFECT_HOME``) and its URL is exported, so the worker
-    processes report to it instead of each starting a server of their own.
+    is used, once it answers (:class:`RuntimeSetupError` otherwise). Otherwise one temporary
+    local server is started for the whole run (Prefect's ephemeral mode, database under
+    ``PREFECT_HOME``), given ``start_timeout_s`` to answer and tried twice, and its URL is
+    exported, so the worker processes report to it instead of each starting a server of their
+    own. A watcher process stops that server if this process dies without stopping it
+    (``kill -9``); ``on_server(pid)`` is told its pid (the night lock records it).
     """
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
     url = PREFECT_API_URL.value()
     prior = os.environ.get("PREFECT_API_URL")
     server = None
-    if not url:
+    if url:
+        problem = check_prefect_api(url)
+        if problem:
+            raise RuntimeSetupError(problem)
+    else:
         from prefect.server.api.server import SubprocessASGIServer
 
-        server = _start_local_server(SubprocessASGIServer)
+        server = _start_local_server(SubprocessASGIServer, timeout=start_timeout_s)
         url = server.api_url
+        pid = server.server_process.pid
+        _watch_orphan(os.getpid(), pid)
+        if on_server is not None:
+            on_server(pid)
     os.environ["PREFECT_API_URL"] = url
     try:
         with temporary_settings(updates={PREFECT_API_URL: url}):
@@ -90,9 +277,10 @@ def prefect_api():
             server.stop()
 
 
-def _start_local_server(factory, attempts: int = 2):
-    """Start a temporary Prefect API server, retrying once on a start-up timeout."""
-    timeout = int(os.environ.get("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS") or _SERVER_START_S)
+def _start_local_server(factory, attempts: int = 2, *, timeout: int | None = None):
+    """Start a temporary Prefect API server, retrying once on a start-up timeout. The
+    environment's PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS wins over ``timeout``."""
+    timeout = int(os.environ.get("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS") or timeout or 180)
     for attempt in range(1, attempts + 1):
         server = factory()
         try:
@@ -101,9 +289,81 @@ def _start_local_server(factory, attempts: int = 2):
         except RuntimeError as exc:
             server.stop()
             if attempt == attempts:
-                raise RuntimeError(f"the temporary Prefect API server did not start in {timeout} s "
-                                   f"({attempts} tries): {str(exc)[:300]}") from None
+                raise RuntimeSetupError(f"the temporary Prefect API server did not start in {timeout} s "
+                                        f"({attempts} tries): {' '.join(str(exc).split())[:300]}") from None  # fmt: skip
     raise AssertionError("unreachable")
+
+
+def _watch_orphan(parent: int, child: int) -> None:
+    """Start a small detached process that stops ``child`` once ``parent`` is gone."""
+    import subprocess
+
+    subprocess.Popen([sys.executable, "-c", _WATCHER, str(parent), str(child)],
+                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                     start_new_session=True, close_fds=True)  # fmt: skip
+
+
+#: the watcher's code: poll every second; when the parent is gone, SIGTERM the child, SIGKILL
+#: it 10 s later; exit as soon as the child is gone (plain Python: starts in milliseconds)
+_WATCHER = """
+import os, signal, sys, time
+parent, child = int(sys.argv[1]), int(sys.argv[2])
+def alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True
+while alive(child):
+    if not alive(parent):
+        try:
+            os.kill(child, signal.SIGTERM)
+            for _ in range(100):
+                if not alive(child):
+                    break
+                time.sleep(0.1)
+            else:
+                os.kill(child, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        break
+    time.sleep(1.0)
+"""
+
+
+def stop_stale_server(pid: int | None) -> bool:
+    """SIGTERM ``pid`` when it is still a temporary Prefect API server (its command line runs
+    ``prefect.server.api.server:create_app``): one a killed night left running. Returns
+    whether it did."""
+    import signal
+
+    if not pid:
+        return False
+    try:
+        with open(f"/proc/{int(pid)}/cmdline", "rb") as f:
+            cmd = f.read()
+    except OSError:
+        return False
+    if b"prefect.server.api.server:create_app" not in cmd:
+        return False
+    try:
+        os.kill(int(pid), signal.SIGTERM)
+    except ProcessLookupError:
+        return False
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    return True
 
 
 def _drain_prefect_logs() -> None:

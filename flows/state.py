@@ -8,6 +8,11 @@ Public API
   for one stored library version.
 - :func:`warehouse_state` : ``{session_id: (analysis_version, model)}`` of the warehouse, or
   None when there is no warehouse to ask.
+- :func:`sessions_in_lake` : ``{session_id: {source_path, patient_id, ...}}``: where each
+  lake session was last seen and its metadata (one scan of ``sessions/``).
+- :func:`errors_in_lake` : every ``errors/`` row with the file that holds it.
+- :func:`failures_in_lake` : ``{session_id: row}`` of the failed analyses the lake records for
+  one analysis version.
 
 Each takes the lake as a path, URL or :class:`pipeline.storage.LakeFS` and only reads. No
 prefect and no dask here: the flow's planning steps get these answers as plain values.
@@ -15,13 +20,20 @@ prefect and no dask here: the flow's planning steps get these answers as plain v
 
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from pipeline.errors import PipelineError
 from pipeline.storage import LakeFS
 
-__all__ = ["UnreadableFileError", "known_error", "results_in_lake", "warehouse_state"]
+__all__ = [
+    "UnreadableFileError",
+    "errors_in_lake",
+    "failures_in_lake",
+    "known_error",
+    "results_in_lake",
+    "sessions_in_lake",
+    "warehouse_state",
+]
 
 
 class UnreadableFileError(PipelineError):
@@ -30,15 +42,18 @@ class UnreadableFileError(PipelineError):
 
 def known_error(lake, source_path: str, sha256: str | None) -> str | None:
     """The recorded error text when ``errors/`` already holds this failure (same path, same
-    bytes), else None. ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`.
+    bytes; with ``sha256`` None, the failure recorded for the path: an unreadable file or one
+    outside the inbox layout, whatever its bytes), else None. ``lake``: a path, URL or
+    :class:`pipeline.storage.LakeFS`.
 
     Raises :class:`UnreadableFileError` when the errors file exists but cannot be read
     (truncated, not Parquet, no permission), rather than hiding it."""
     import pyarrow as pa
 
+    from pipeline.lake import error_key
+
     lake = LakeFS.of(lake)
-    key = (sha256 or hashlib.sha256(source_path.encode()).hexdigest())[:16]
-    p = lake.path("errors", f"{key}.parquet")
+    p = lake.path("errors", f"{error_key(source_path, sha256)}.parquet")
     if not lake.is_file(p):
         return None
     try:
@@ -49,38 +64,70 @@ def known_error(lake, source_path: str, sha256: str | None) -> str | None:
             "treated as not recorded, so the file's error is recorded again"
         ) from exc
     for r in rows:
-        if r["source_path"] == source_path and r["sha256"] == sha256:
+        if r["source_path"] == source_path and (sha256 is None or r["sha256"] == sha256):
             return r["error"]
     return None
+
+
+def _scan(lake: LakeFS, folder, sql: str, params: dict | None = None) -> list[tuple]:
+    """Rows of ``sql`` over every ``*.parquet`` of a lake folder (``$files``), or []."""
+    import duckdb
+
+    from warehouse.lakefs import register_lake
+
+    if lake.local:
+        if not folder.is_dir() or not any(folder.glob("*.parquet")):
+            return []
+        files: object = str(folder / "*.parquet")
+    else:
+        files = [str(p) for p in lake.glob(folder, "*.parquet")]
+        if not files:
+            return []
+    con = duckdb.connect()
+    try:
+        register_lake(con, lake)
+        return con.execute(sql, {"files": files, **(params or {})}).fetchall()
+    finally:
+        con.close()
+
+
+def sessions_in_lake(lake) -> dict[str, dict]:
+    """``{session_id: {"source_path", "patient_id", "recorded_on", "prescribed_exercise",
+    "notes"}}`` of every session in the lake (one scan of ``sessions/``)."""
+    from pipeline.lake import META_COLUMNS
+
+    lake = LakeFS.of(lake)
+    cols = ("source_path", *META_COLUMNS)
+    rows = _scan(lake, lake.path("sessions"),
+                 f"SELECT session_id, {', '.join(cols)} FROM read_parquet($files, union_by_name = true)")  # fmt: skip
+    return {r[0]: dict(zip(cols, r[1:], strict=True)) for r in rows}
+
+
+def errors_in_lake(lake) -> list[dict]:
+    """Every ``errors/`` row: ``{"file", "source_path", "sha256"}``."""
+    lake = LakeFS.of(lake)
+    rows = _scan(lake, lake.path("errors"),
+                 "SELECT filename, source_path, sha256 FROM read_parquet($files, union_by_name = true, filename = true)")  # fmt: skip
+    return [{"file": f, "source_path": p, "sha256": h} for f, p, h in rows]
+
+
+def failures_in_lake(lake, analysis_version: str) -> dict[str, dict]:
+    """``{session_id: {"kind", "error", "memory_budget_mb", "time_budget_s"}}`` of the failed
+    analyses ``analysis_errors/`` records for ``analysis_version``."""
+    lake = LakeFS.of(lake)
+    rows = _scan(lake, lake.path("analysis_errors", analysis_version),
+                 "SELECT session_id, kind, error, memory_budget_mb, time_budget_s "
+                 "FROM read_parquet($files, union_by_name = true)")  # fmt: skip
+    return {sid: {"kind": k, "error": e, "memory_budget_mb": m, "time_budget_s": t} for sid, k, e, m, t in rows}
 
 
 def results_in_lake(lake, analysis_version: str) -> dict[str, str]:
     """``{session_id: model}`` of the complete analyses the lake holds for ``analysis_version``
     (the stored version: ``recognitions`` is written last, so its file marks a whole analysis).
     ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
-    import duckdb
-
-    from warehouse.lakefs import register_lake
-
     lake = LakeFS.of(lake)
-    folder = lake.path("results", "recognitions", analysis_version)
-    if lake.local:
-        if not folder.is_dir() or not any(folder.glob("*.parquet")):
-            return {}
-        files: object = str(folder / "*.parquet")
-    else:
-        files = [str(p) for p in lake.glob(folder, "*.parquet")]
-        if not files:
-            return {}
-    con = duckdb.connect()
-    try:
-        register_lake(con, lake)
-        rows = con.execute(
-            "SELECT session_id, model FROM read_parquet($glob, union_by_name = true)",
-            {"glob": files},
-        ).fetchall()
-    finally:
-        con.close()
+    rows = _scan(lake, lake.path("results", "recognitions", analysis_version),
+                 "SELECT session_id, model FROM read_parquet($files, union_by_name = true)")  # fmt: skip
     return {sid: model for sid, model in rows}
 
 

@@ -1,9 +1,17 @@
 """``vtrainer nightly``: ingest the inbox, analyse what is new, load the warehouse.
 
-Runs :func:`flows.nightly.nightly_flow` once, now, without a Prefect server (a temporary
-local API is started for the run unless ``PREFECT_API_URL`` names a real one). Exit status
-0 when the night's work completed (files that fail to ingest are data problems, recorded in
-``ingest_errors``), 1 when the template library could not be loaded or an analysis failed.
+Runs one night now (:func:`flows.nightly.run_nightly`): its steps on a local Dask cluster,
+without a Prefect server, unless ``PREFECT_API_URL`` names one (checked to answer) or
+``VTRAINER_EPHEMERAL_API=true`` asks for a temporary one. Before anything starts, the paths
+are checked (inbox and templates are folders, the lake and the warehouse's folder can be
+written) and a one-line error names what is wrong.
+
+Exit status: 0 when the night's work completed (files that fail to ingest are data problems,
+recorded in ``ingest_errors``; analyses that fail are recorded in ``analysis_errors``); 1 when
+the template library could not be loaded, the night was stopped (the lake cannot be written,
+the warehouse stayed busy, the Dask scheduler or Prefect API does not answer) or an analysis
+failed without being recorded (tried again next night); 2 for bad paths or options; 75 when
+another night holds the same lake or warehouse.
 """
 
 from __future__ import annotations
@@ -31,7 +39,9 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
                    help="analysis settings overriding the model's (see `vtrainer config`; default: $VTRAINER_ANALYSIS_CONFIG); "
                         "a changed setting re-analyses every session once")
-    p.add_argument("--reports", action="store_true", help="also write one HTML progress report per patient (to $VTRAINER_REPORTS or ./data/reports)")
+    p.add_argument("--reports", action="store_true",
+                   help="also write one HTML progress report per patient and one session report per session analysed "
+                        "tonight (to $VTRAINER_REPORTS, else a 'reports' folder beside the warehouse)")  # fmt: skip
 
 
 def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -> dict:
@@ -47,24 +57,34 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         return str(v if v is not None else s.path(name))
 
     workers = args.workers if args.workers is not None else s.workers
-    if workers < 1:
-        raise SystemExit(f"error: --workers={workers}, must be at least 1")
+    if not 1 <= workers <= 1024:
+        from flows.commands._common import CommandError
+
+        raise CommandError(f"--workers={workers}, must be 1 to 1024")
+    warehouse = pick("warehouse")
     return {
         "inbox": pick("inbox"),
         "templates": pick("templates"),
         "lake": pick("lake"),
-        "warehouse": pick("warehouse"),
+        "warehouse": warehouse,
         "workers": int(workers),
         "dask_address": args.dask_address or s.dask_address,
         "reports": bool(args.reports),
         "model": "paper" if args.paper else "default",
-        "reports_dir": str(s.path("reports")),
+        "reports_dir": str(s.reports_beside(warehouse)),
         "config": str(cfg) if (cfg := getattr(args, "config", None) or s.analysis_config) is not None else None,
     }
 
 
-def quiet_prefect() -> None:
-    """Keep Prefect's and Dask's console chatter down (environment wins when set)."""
+def quiet_prefect(settings=None, *, warehouse=None) -> None:
+    """Keep Prefect's and Dask's console chatter down, and Prefect's home beside the warehouse
+    (environment wins when set). Call before prefect is imported."""
+    from flows.runtime import prefect_home_default, quiet_defaults
+    from flows.settings import get_settings
+
+    settings = settings or get_settings()
+    prefect_home_default(settings.prefect_home_path(warehouse), dir_mode=settings.dir_mode)
+    quiet_defaults()
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("PREFECT_SERVER_LOGGING_LEVEL", "WARNING")
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
@@ -109,24 +129,64 @@ def check_paths(params: dict) -> str | None:
             head = fh.read(16)
         if len(head) >= 12 and head[8:12] != b"DUCK":
             return f"warehouse {str(wh)!r} is not a DuckDB file"
+    problem = writable_folder(wh.parent, "the warehouse's folder")
+    if problem:
+        return problem
+    from pipeline.storage import LakeFS
+
+    lake = LakeFS(params["lake"])
+    if lake.local:
+        return writable_folder(Path(lake.root), "the lake")
+    return None
+
+
+def writable_folder(folder: Path, what: str) -> str | None:
+    """None when a file can be created in ``folder`` (or in its nearest existing parent, when
+    the night would create it), else the problem in one line. Tried for real, with a temporary
+    file, so it holds for root and for read-only mounts alike."""
+    import tempfile
+
+    probe = Path(folder)
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        return f"{what} {str(folder)!r} cannot be created: {str(probe)!r} is a file"
+    try:
+        with tempfile.NamedTemporaryFile(dir=probe, prefix=".vtrainer-probe-"):
+            pass
+    except OSError as exc:
+        return f"{what} {str(folder)!r} is not writable: {exc.strerror or exc} (checked before the night starts)"
     return None
 
 
 def run(args: argparse.Namespace) -> int:
-    quiet_prefect()
+    from flows.settings import get_settings
+
+    settings = get_settings()
     params = flow_parameters(args)
     problem = check_paths(params)
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
-    from flows.nightly import run_nightly
+    quiet_prefect(settings, warehouse=params["warehouse"])
+    from flows.lock import EXIT_LOCKED, NightLockedError
+    from flows.nightly import run_nightly, summary_ok
 
-    summary = run_nightly(**params)
+    try:
+        summary = run_nightly(**params)
+    except NightLockedError as exc:
+        print(f"nightly: {exc}", file=sys.stderr)
+        return EXIT_LOCKED
     if getattr(args, "json", False):
         import json
 
         print(json.dumps({k: v for k, v in summary.items() if k != "analysed_sessions"}, default=str))
-    ok = summary["library_error"] is None and summary["analysis_failed"] == 0
-    if not ok:
+    if summary.get("fatal"):
+        print(f"error: {summary['fatal']}", file=sys.stderr)
+        return 1
+    if not summary_ok(summary):
         print("nightly: finished with problems (see above)", file=sys.stderr)
-    return 0 if ok else 1
+        return 1
+    return 0

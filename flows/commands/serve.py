@@ -55,10 +55,17 @@ def api_url() -> str | None:
 def run(args: argparse.Namespace) -> int:
     from flows.commands.nightly import flow_parameters, quiet_prefect
 
-    quiet_prefect()
+    params = flow_parameters(args)
+    quiet_prefect(warehouse=params["warehouse"])
     url = api_url()
     if not url:
         sys.stderr.write(NO_SERVER)
+        return 2
+    from flows.runtime import check_prefect_api
+
+    problem = check_prefect_api(url)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     try:
         from prefect.client.schemas.schedules import construct_schedule
@@ -67,7 +74,6 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:
         print(f"error: --cron {args.cron!r} is not a valid cron expression: {exc}", file=sys.stderr)
         return 2
-    params = flow_parameters(args)
     from flows.nightly import nightly_flow
 
     print(f"serving nightly flow as {args.name!r} on {args.cron!r} via {url} (Ctrl-C to stop)", flush=True)

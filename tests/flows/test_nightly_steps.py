@@ -55,14 +55,20 @@ def nothing_known(source_path: str, sha256: str | None) -> str | None:
 # ------------------------------------------------------------------------------ hashing
 
 
-def test_hash_inbox_hashes_files_that_fit_and_marks_unreadable_ones(tmp_path):
+def test_hash_inbox_hashes_every_file_and_marks_unreadable_ones(tmp_path):
     a = tmp_path / "p1" / "2025-03-04.bvh"
     a.parent.mkdir()
     a.write_bytes(b"HIERARCHY")
+    top = tmp_path / "top.bvh"
+    top.write_bytes(b"misfiled")
+    link = tmp_path / "link.bvh"
+    link.symlink_to(a)
     found = [InboxFile(a, meta=dict(META)), InboxFile(tmp_path / "p1" / "2025-03-05.bvh", meta=dict(META)),
-             InboxFile(tmp_path / "top.bvh", error="top level")]  # fmt: skip
+             InboxFile(top, error="top level"), InboxFile(link, error="symbolic link")]  # fmt: skip
     got = hash_inbox(found)
-    assert got == {str(a): hashlib.sha256(b"HIERARCHY").hexdigest(), str(tmp_path / "p1" / "2025-03-05.bvh"): None}
+    # a misfiled file's error row names its bytes; a symbolic link is never followed
+    assert got == {str(a): hashlib.sha256(b"HIERARCHY").hexdigest(), str(tmp_path / "p1" / "2025-03-05.bvh"): None,
+                   str(top): hashlib.sha256(b"misfiled").hexdigest()}  # fmt: skip
 
 
 # ------------------------------------------------------------------------------ plan ingest
@@ -252,3 +258,98 @@ def test_open_library_records_why_it_cannot_load(tmp_path):
     assert s.library_error.startswith("LibraryError: ") and "no <exercise>.bvh templates" in s.library_error
     assert s.problems == [f"template library not loaded, nothing analysed: {tmp_path}: no <exercise>.bvh templates found"]
     assert not s.ok
+
+
+# ------------------------------------------------------------------------------ issue 12
+
+
+def test_plan_ingest_a_moved_recording_follows_its_file():
+    """Moving a misfiled recording to the right patient folder was silently ignored (ingest is
+    keyed by content, so the first metadata stuck)."""
+    f = InboxFile(Path("/inbox/p2/2025-03-04.bvh"), meta={**META, "patient_id": "p2"})
+    h = sha("rec")
+    row = {"source_path": "/inbox/p1/2025-03-04.bvh", **META}  # where the lake saw it first
+    plan = plan_ingest([f], {str(f.path): h}, in_lake=lambda sid: True, known_error=nothing_known,
+                       lake_rows={h[:16]: row})  # fmt: skip
+    assert plan.already_known == 1 and plan.to_ingest == []
+    assert plan.to_update == [(h[:16], str(f.path), f.meta)] and plan.ok_paths == {str(f.path)}
+
+
+def test_plan_ingest_a_sidecar_added_later_updates_the_metadata():
+    f = InboxFile(Path("/inbox/p1/2025-03-04.bvh"), meta={**META, "notes": "left knee"})
+    h = sha("rec")
+    row = {"source_path": str(f.path), **META}
+    plan = plan_ingest([f], {str(f.path): h}, in_lake=lambda sid: True, known_error=nothing_known,
+                       lake_rows={h[:16]: row})  # fmt: skip
+    assert plan.to_update == [(h[:16], str(f.path), f.meta)]
+    same = plan_ingest([good("2025-03-04.bvh")], {"/inbox/p1/2025-03-04.bvh": h}, in_lake=lambda sid: True,
+                       known_error=nothing_known, lake_rows={h[:16]: row})  # fmt: skip
+    assert same.to_update == []  # nothing changed: nothing written
+
+
+def test_plan_ingest_copies_keep_the_place_the_lake_knows():
+    """The same bytes at two places: the lake's own place stays while it is one of them (no
+    flapping); when it is gone, the first in sorted order is the current place."""
+    a = InboxFile(Path("/inbox/p1/2025-03-04.bvh"), meta=dict(META))
+    b = InboxFile(Path("/inbox/p2/2025-03-04.bvh"), meta={**META, "patient_id": "p2"})
+    h = sha("rec")
+    hashes = {str(a.path): h, str(b.path): h}
+    kept = plan_ingest([a, b], hashes, in_lake=lambda sid: True, known_error=nothing_known,
+                       lake_rows={h[:16]: {"source_path": str(b.path), **b.meta}})  # fmt: skip
+    assert kept.to_update == [] and kept.already_known == 2
+    gone = plan_ingest([a, b], hashes, in_lake=lambda sid: True, known_error=nothing_known,
+                       lake_rows={h[:16]: {"source_path": "/inbox/old/2025-03-04.bvh", **META}})  # fmt: skip
+    assert gone.to_update == [(h[:16], str(a.path), a.meta)]
+
+
+def test_plan_stale_errors():
+    """A stale ingest_errors row for a path that now ingests cleanly is cleared, and so is one
+    of bytes now in the lake whose path is gone; the others stay."""
+    from flows.nightly import plan_stale_errors
+
+    rows = [
+        {"file": "e1", "source_path": "/inbox/p1/a.bvh", "sha256": sha("old bytes")},  # fixed in place
+        {"file": "e2", "source_path": "/inbox/top.bvh", "sha256": sha("rec")},  # moved to its folder
+        {"file": "e3", "source_path": "/inbox/top2.bvh", "sha256": sha("rec")},  # still there
+        {"file": "e4", "source_path": "/inbox/p1/b.bvh", "sha256": None},  # still unreadable
+        {"file": "e5", "source_path": "/inbox/gone.bvh", "sha256": sha("never ingested")},
+    ]
+    got = plan_stale_errors(rows, ok_paths={"/inbox/p1/a.bvh"}, lake_shas={sha("rec")[:16]},
+                            inbox_paths={"/inbox/p1/a.bvh", "/inbox/top2.bvh", "/inbox/p1/b.bvh"})  # fmt: skip
+    assert got == ["e1", "e2"]
+
+
+def test_plan_analysis_skips_recorded_failures_unless_a_budget_grew():
+    """An analysis that can never succeed was retried every night."""
+    s = ["a" * 16, "b" * 16, "c" * 16, "d" * 16]
+    failed = {
+        "a" * 16: {"kind": "error", "memory_budget_mb": 100, "time_budget_s": 10.0},
+        "b" * 16: {"kind": "memory", "memory_budget_mb": 100, "time_budget_s": 10.0},
+        "c" * 16: {"kind": "time", "memory_budget_mb": 100, "time_budget_s": 10.0},
+    }
+    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=100, time_budget_s=10.0) == ["d" * 16]
+    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=200, time_budget_s=10.0) == ["b" * 16, "d" * 16]
+    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=100, time_budget_s=60.0) == ["c" * 16, "d" * 16]
+    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=None, time_budget_s=10.0) == ["b" * 16, "d" * 16]
+
+
+def test_tally_analysis_recorded_failures_keep_the_night_ok():
+    from flows.nightly import summary_ok
+
+    s, tasks, done = NightlySummary(), Counter(), {}
+    tally_analysis(s, {"session_id": "c" * 16, "error": "LibraryError: no joint in common", "kind": "error",
+                       "recorded": True, "seconds": {}}, done, "default", tasks)  # fmt: skip
+    assert s.analysis_failed == s.analysis_errors_new == 1 and s.ok
+    assert "recorded in analysis_errors" in s.problems[0]
+    tally_analysis(s, {"session_id": "d" * 16, "error": "OSError: lake gone", "kind": None, "recorded": False,
+                       "seconds": {}}, done, "default", tasks)  # fmt: skip
+    assert s.analysis_failed == 2 and not s.ok  # not recorded: tried again next night, exit 1
+    assert not summary_ok({"library_error": None, "fatal": "the lake cannot be written", "analysis_failed": 0})
+    assert summary_ok({"library_error": None, "fatal": None, "analysis_failed": 0})
+
+
+def test_plan_load_includes_sessions_whose_metadata_changed():
+    state = {"a": ("v1", "default"), "b": ("v1", "default")}
+    done = {"a": "default", "b": "default"}
+    assert plan_load(["a", "b"], state, done, "v1") == []
+    assert plan_load(["a", "b"], state, done, "v1", changed=["b"]) == ["b"]
