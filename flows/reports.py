@@ -27,7 +27,7 @@ _SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
 def _rows(con, sql: str, params):
-    return con.execute(sql, params).df()
+    return con.execute(sql, params).df(date_as_object=True)  # dates print as 2025-03-04
 
 
 def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None) -> Path:
@@ -128,9 +128,9 @@ def progress_report(patient_id: str, *, warehouse, out) -> Path:
     from pipeline.report import ProgressReportData, write_progress_report
     from warehouse.query import progress, run_sql
 
-    sessions = progress(warehouse, patient_id)
+    sessions = progress(warehouse, patient_id, date_as_object=True)  # dates print as 2025-03-04
     if sessions.empty:
         raise LookupError(f"no sessions for patient {patient_id!r} in {str(warehouse)!r}")
-    rom = run_sql(warehouse, _ROM_SQL, [patient_id])
+    rom = run_sql(warehouse, _ROM_SQL, [patient_id], date_as_object=True)
     data = ProgressReportData(patient_id=patient_id, sessions=sessions, rom=rom)
     return write_progress_report(data, Path(out) / f"patient-{_SAFE.sub('_', patient_id)}.html")

@@ -20,12 +20,15 @@ def fail(message: str) -> int:
 
 
 def read_or_exit(path: str):
-    """Parse ``path`` or raise :class:`CommandError` with the BvhError's file:line: problem."""
-    from pipeline.bvh import read_bvh
+    """Parse ``path`` or raise :class:`CommandError` with the BvhError's file:line: problem;
+    a frame rate outside the settings' range (``Frame Time: 1e300``) is refused the same way."""
+    from flows.settings import get_settings
+    from pipeline.bvh import check_frame_rate, read_bvh
     from pipeline.errors import BvhError
 
+    settings = get_settings()
     try:
-        return read_bvh(path)
+        return check_frame_rate(read_bvh(path, max_bytes=settings.max_bytes), fps_range=settings.fps_range)
     except BvhError as exc:
         raise CommandError(str(exc)) from None
 

@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-__all__ = ["add_parser", "run", "RECOGNITIONS_SQL", "PROGRESS_SQL", "LATEST_SQL"]
+__all__ = ["add_parser", "run", "vtrainer_command", "RECOGNITIONS_SQL", "PROGRESS_SQL", "LATEST_SQL"]
 
 #: one row per session: what the night recognised
 RECOGNITIONS_SQL = """
@@ -68,6 +68,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def vtrainer_command() -> tuple[str, str | None]:
+    """How to run ``vtrainer`` from a new shell, and the activate script when that helps.
+
+    ``("vtrainer", None)`` when the ``vtrainer`` on ``PATH`` is this one; else the path of the
+    entry point beside this interpreter, relative to the working folder when it is below it
+    (``make run`` prints ``.venv/bin/vtrainer``), and that environment's ``bin/activate``."""
+    import os
+    import shutil
+
+    here = Path(sys.executable).parent / "vtrainer"
+    found = shutil.which("vtrainer")
+    if found and here.exists() and Path(found).resolve() == here.resolve():
+        return "vtrainer", None
+    if not here.exists():
+        return f"{sys.executable} -m flows.cli", None
+
+    def short(p: Path) -> str:
+        rel = os.path.relpath(p)
+        return rel if not rel.startswith("..") else str(p)
+
+    activate = here.parent / "activate"
+    return short(here), (short(activate) if activate.exists() else None)
+
+
 def _has_recordings(inbox: Path) -> bool:
     return inbox.is_dir() and any(p.suffix.lower() == ".bvh" for p in inbox.rglob("*") if p.is_file())
 
@@ -104,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"demo: now run the nightly job:  vtrainer demo --run{flag}")
         return 0
 
-    quiet_prefect()
+    quiet_prefect(warehouse=params["warehouse"])
     from flows.commands.sql import format_frame
     from flows.nightly import run_nightly
     from warehouse.query import run_sql
@@ -132,13 +156,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"session report:  {report_path}")
     if progress_path:
         print(f"progress report: {progress_path}")
-    print("try:")
-    print(f"  vtrainer sql --warehouse {wh} \"SELECT * FROM patient_progress WHERE patient_id = '{first}'\"")
-    print(f"  vtrainer sql --warehouse {wh} \"SELECT source_path, error FROM ingest_errors\"")
-    print(f"  vtrainer progress {first} --warehouse {wh}")
-    print(f"  vtrainer report --patient {first} --warehouse {wh} --out {data / 'reports'}")
+    v, activate = vtrainer_command()
+    print("try" + (f" (or first `source {activate}`, then plain `vtrainer`)" if activate else "") + ":")
+    print(f"  {v} sql --warehouse {wh} \"SELECT * FROM patient_progress WHERE patient_id = '{first}'\"")
+    print(f"  {v} sql --warehouse {wh} \"SELECT source_path, error FROM ingest_errors\"")
+    print(f"  {v} progress {first} --warehouse {wh}")
+    print(f"  {v} report --patient {first} --warehouse {wh} --out {data / 'reports'}")
     if report_path:
         sid = Path(report_path).stem.removeprefix("session-")
-        print(f"  vtrainer report {sid} --warehouse {wh} --lake {params['lake']} --templates {templates} --out {data / 'reports'}")
-    ok = summary["library_error"] is None and summary["analysis_failed"] == 0
-    return 0 if ok else 1
+        print(f"  {v} report {sid} --warehouse {wh} --lake {params['lake']} --templates {templates} --out {data / 'reports'}")
+    from flows.nightly import summary_ok
+
+    return 0 if summary_ok(summary) else 1

@@ -38,6 +38,10 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.config import CompareConfig
     from pipeline.errors import PipelineError
 
+    import math
+
+    if not (isinstance(args.min_confident, float) and math.isfinite(args.min_confident) and 0.0 <= args.min_confident <= 1.0):
+        return fail(f"--min-confident {args.min_confident:g}, must be a share from 0 to 1")
     template, exercise, _, a = align_pair(args)
     try:
         key = tuple(j.strip() for j in args.key_joints.split(",")) if args.key_joints else None

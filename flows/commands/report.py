@@ -47,7 +47,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     add_warehouse_argument(p)
     p.add_argument("--lake", type=lake_root, default=None, help="lake root, a path or an fsspec URL (default: $VTRAINER_LAKE or ./data/lake)")
     p.add_argument("--templates", type=Path, default=None, help="template library (default: $VTRAINER_TEMPLATES or ./data/templates)")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default: $VTRAINER_REPORTS or ./data/reports)")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default: $VTRAINER_REPORTS, else a 'reports' folder beside the warehouse)")
     p.add_argument("--model", choices=("default", "paper"), default=None, help="analysis model (default: the one stored for the session)")
     p.set_defaults(func=run)
     return p
@@ -73,8 +73,8 @@ def run(args: argparse.Namespace) -> int:
     from warehouse.loader import WarehouseError
 
     settings = get_settings()
-    out = args.out or settings.path("reports")
     warehouse = _warehouse(args)
+    out = args.out or settings.reports_beside(warehouse)  # $VTRAINER_REPORTS, else beside the warehouse
     if bool(args.patient) == bool(args.session_id):
         print("error: give either SESSION_ID or --patient PATIENT_ID", file=sys.stderr)
         return 2

@@ -13,11 +13,12 @@ warehouse is missing or busy, or the query fails or tries to change data.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 
 from flows.commands._common import add_warehouse_argument
 
-__all__ = ["add_parser", "run", "FORMATS"]
+__all__ = ["add_parser", "run", "FORMATS", "escape_controls", "format_frame"]
 
 #: output formats of ``--format``
 FORMATS = frozenset({"table", "csv", "json"})
@@ -56,12 +57,46 @@ def _json_value(value):
     return value
 
 
+#: C0 and C1 control characters and DEL: a note holding ESC [ 2 J must not clear the terminal
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+#: in CSV, line ends and tabs inside a quoted field are data, the rest is escaped
+_CONTROL_CSV = re.compile(r"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f]")
+_NAMED = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
+def escape_controls(text: str, *, keep_line_ends: bool = False) -> str:
+    """``text`` with control characters written as escapes (``\\n``, ``\\t``, ``\\x1b``), so
+    a value can never drive the terminal; with ``keep_line_ends`` (CSV) newlines, carriage
+    returns and tabs stay."""
+    pattern = _CONTROL_CSV if keep_line_ends else _CONTROL
+    return pattern.sub(lambda m: _NAMED.get(m.group(0), f"\\x{ord(m.group(0)):02x}"), text)
+
+
+def _escaped(df, *, keep_line_ends: bool = False):
+    """``df`` with every text value (and column name) passed through :func:`escape_controls`."""
+    def fix(v):
+        return escape_controls(v, keep_line_ends=keep_line_ends) if isinstance(v, str) else v
+
+    import pandas as pd
+
+    out = df.copy()
+    for c in out.columns:
+        if pd.api.types.is_object_dtype(out[c]) or pd.api.types.is_string_dtype(out[c]):
+            out[c] = out[c].map(fix)
+    out.columns = [fix(str(c)) for c in df.columns]
+    return out
+
+
 def format_frame(df, fmt: str) -> str:
-    """Render a query result as ``table``, ``csv`` or ``json`` text (newline-terminated)."""
+    """Render a query result as ``table``, ``csv`` or ``json`` text (newline-terminated).
+
+    Control characters in values are escaped (:func:`escape_controls`): the table shows
+    ``\\n`` and ``\\x1b`` instead of writing them to the terminal, CSV keeps line ends and
+    tabs (quoted), JSON escapes them as JSON does."""
     import json
 
     if fmt == "csv":
-        return df.to_csv(index=False)
+        return _escaped(df, keep_line_ends=True).to_csv(index=False)
     if fmt == "json":
         records = [
             {str(k): _json_value(v) for k, v in row.items()}
@@ -71,6 +106,7 @@ def format_frame(df, fmt: str) -> str:
     n = len(df)
     if len(df.columns) == 0:
         return "OK\n"
+    df = _escaped(df)
     if n:
         shown = df.astype(object).where(df.notna(), "NULL")  # NaT, NaN and None alike
         body = shown.to_string(index=False)
@@ -100,4 +136,25 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     sys.stdout.write(format_frame(df, args.format))
+    note = night_waiting(path)
+    if note:
+        print(f"note: {note}", file=sys.stderr)
     return 0
+
+
+def night_waiting(path) -> str | None:
+    """When the nightly load is waiting for readers of this warehouse: how long, in one line."""
+    import json
+    import os
+    import time
+
+    from warehouse.loader import waiting_marker
+
+    try:
+        info = json.loads(waiting_marker(path).read_text())
+        since, pid = float(info["since"]), int(info["pid"])
+        os.kill(pid, 0)
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # no night waiting (or it is gone)
+    return (f"the nightly load (pid {pid}) has been waiting {time.time() - since:.0f} s for readers of this "
+            "warehouse to close it; close long-running connections (duckdb, notebooks) so it can load")  # fmt: skip

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from pipeline.report._canvas import _figure
+from pipeline.report._canvas import _figure, plain_text
 from pipeline.report.data import ProgressReportData
 
 __all__ = ["progress_figures"]
@@ -28,6 +28,7 @@ def _dates(values) -> np.ndarray:
     return pd.to_datetime(pd.Series(values)).to_numpy()
 
 
+@plain_text
 def _progress_figure(patient: str, exercise: str, rows: pd.DataFrame, rom: pd.DataFrame | None) -> Figure:
     import matplotlib.dates as mdates
 

@@ -24,7 +24,7 @@ from matplotlib import colormaps
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
-from pipeline.report._canvas import _figure
+from pipeline.report._canvas import _figure, plain_text
 from pipeline.report.data import SessionReportData
 
 __all__ = [
@@ -135,6 +135,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 # ------------------------------------------------------------------------------------ session figures
 
 
+@plain_text
 def figure_difference(data: SessionReportData) -> Figure:
     """Difference matrix D with the Viterbi and filtered paths (paper Fig. 36-39)."""
     fig = _figure(9, 5.2)
@@ -158,6 +159,7 @@ def figure_difference(data: SessionReportData) -> Figure:
     return fig
 
 
+@plain_text
 def figure_posterior(data: SessionReportData) -> Figure:
     """Forward-filter path probability matrix (paper Fig. 21/24)."""
     fig = _figure(9, 5.2)
@@ -183,6 +185,7 @@ def figure_posterior(data: SessionReportData) -> Figure:
     return fig
 
 
+@plain_text
 def figure_confidence(data: SessionReportData) -> Figure:
     """Confidence 1/var over time, threshold line, unsure frames shaded (paper Fig. 25)."""
     fig = _figure(9, 3.4)
@@ -207,6 +210,7 @@ def figure_confidence(data: SessionReportData) -> Figure:
     return fig
 
 
+@plain_text
 def figure_deviation(data: SessionReportData) -> Figure:
     """Per-joint deviation angle over time, joints x frames."""
     dev = data.deviation
@@ -245,6 +249,7 @@ def figure_deviation(data: SessionReportData) -> Figure:
     return fig
 
 
+@plain_text
 def figure_scores(data: SessionReportData) -> Figure:
     """Recognition score per candidate exercise."""
     s = data.scores
@@ -281,6 +286,7 @@ def figure_scores(data: SessionReportData) -> Figure:
     return fig
 
 
+@plain_text
 def figure_library(data: SessionReportData) -> Figure:
     """Posterior over the concatenated library with the exercise boundaries (paper Fig. 26-29)."""
     fig = _figure(9, 5.2)
@@ -333,6 +339,7 @@ def _draw_stick(ax, pts, bones, marked, h: int, v: int, colour: str) -> None:
         ax.plot(marked[:, h], marked[:, v], "o", ms=9, mfc="none", mec="#d62728", mew=1.8)
 
 
+@plain_text
 def figure_poses(data: SessionReportData) -> Figure:
     """Patient and template stick figures at the moments of largest deviation (paper Fig. 32-35)."""
     moments = data.poses

@@ -134,3 +134,133 @@ def test_bad_arguments_are_one_line_errors(files, tmp_path, capsys):
     assert "is a file" in capsys.readouterr().err
     (tmp_path / "lakefile").write_text("x")
     assert main(["ingest", str(files / "elbow.bvh"), "--lake", str(tmp_path / "lakefile")]) == 1
+
+
+# ------------------------------------------------------------------ issue 12: one line, not a traceback
+
+REPO = __import__("pathlib").Path(__file__).resolve().parents[2]
+
+
+def _cli(args, tmp_path, timeout=300, **env):
+    import os
+    import subprocess
+    import sys
+
+    full = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_API")}
+    full.update(PYTHONPATH=str(REPO), PREFECT_HOME=str(tmp_path / "prefect-home"), **env)
+    return subprocess.run([sys.executable, "-m", "flows.cli", *args], cwd=tmp_path, env=full,
+                          capture_output=True, text=True, timeout=timeout)  # fmt: skip
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--sigma2", "1e300"], "sigma2=1e+300, must be a finite number > 0 and <= 1000"),
+    (["--sigma2", "1e10"], "must be a finite number > 0 and <= 1000"),
+    (["--analysis-fps", "0.001"], "analysis_fps=0.001, must be a finite number >= 1 and <= 1000"),
+])  # fmt: skip
+def test_absurd_model_numbers_are_refused_with_the_range(files, capsys, args, message):
+    assert main(["align", str(files / "templates" / "elbow_flexion.bvh"), str(files / "elbow.bvh"), *args]) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("value", ["-1", "1.5", "nan"])
+def test_min_confident_outside_0_to_1_is_refused(files, capsys, value):
+    """--min-confident -1 was accepted (and judged every session)."""
+    rc = main(["feedback", str(files / "templates" / "elbow_flexion.bvh"), str(files / "elbow.bvh"), "--min-confident", value])
+    err = capsys.readouterr().err
+    assert rc == 1 and "--min-confident" in err and "must be a share from 0 to 1" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("frame_time", ["1e300", "10000"])
+def test_a_frame_time_outside_the_range_is_one_line(files, capsys, frame_time):
+    """Frame Time 1e300 was a traceback ('Maximum allowed size exceeded') from align."""
+    text = (files / "elbow.bvh").read_text()
+    import re as _re
+
+    bad = files / f"ft_{frame_time}.bvh"
+    bad.write_text(_re.sub(r"Frame Time:.*", f"Frame Time: {frame_time}", text))
+    for cmd in (["align", str(files / "templates" / "elbow_flexion.bvh"), str(bad)],
+                ["recognize", "--templates", str(files / "templates"), str(bad)]):  # fmt: skip
+        assert main(cmd) == 1
+        err = capsys.readouterr().err
+        assert "outside the physical range 1 to 1000 fps" in err and err.count("\n") == 1
+
+
+def test_sql_escapes_control_characters(tmp_path, capsys):
+    """Control characters in notes reached the terminal raw through vtrainer sql."""
+    from warehouse.loader import init_warehouse
+
+    wh = init_warehouse(tmp_path / "w.duckdb")
+    q = "SELECT 'ok' AS a, 'clear' || chr(27) || '[2J' || chr(7) || chr(10) || 'x' || chr(9) || 'y' AS notes"
+    assert main(["sql", "--warehouse", str(wh), q]) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "\x07" not in out and "clear\\x1b[2J\\x07\\nx\\ty" in out
+    assert main(["sql", "--warehouse", str(wh), "--format", "csv", q]) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "clear\\x1b[2J\\x07\nx\ty" in out  # line ends stay CSV data
+    assert main(["sql", "--warehouse", str(wh), "--format", "json", q]) == 0
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and json.loads(out)[0]["notes"] == "clear\x1b[2J\x07\nx\ty"
+
+
+def test_nightly_refuses_an_unwritable_warehouse_folder_before_starting(tmp_path, capsys):
+    """An unwritable warehouse folder was a 150-line traceback, after all the analysis."""
+    (tmp_path / "inbox").mkdir()
+    (tmp_path / "templates").mkdir()
+    (tmp_path / "afile").write_text("x")
+    base = ["nightly", "--inbox", str(tmp_path / "inbox"), "--templates", str(tmp_path / "templates")]
+    rc = main([*base, "--lake", str(tmp_path / "lake"), "--warehouse", str(tmp_path / "afile" / "clinic.duckdb")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "the warehouse's folder" in err and "is a file" in err and err.count("\n") == 1
+    rc = main([*base, "--lake", str(tmp_path / "afile" / "lake"), "--warehouse", str(tmp_path / "w.duckdb")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "the lake" in err and err.count("\n") == 1
+    rc = main([*base, "--lake", str(tmp_path / "lake"), "--warehouse", "/proc/vtrainer-test/clinic.duckdb"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "is not writable" in err and err.count("\n") == 1
+
+
+def test_nightly_with_an_unreachable_dask_address_is_one_line(tmp_path):
+    (tmp_path / "inbox").mkdir()
+    (tmp_path / "templates").mkdir()
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    p = _cli(["nightly", "--inbox", "inbox", "--templates", "templates", "--lake", "lake", "--warehouse", "w.duckdb",
+              "--dask-address", address], tmp_path, VTRAINER_DASK_CONNECT_TIMEOUT_S="3")  # fmt: skip
+    assert p.returncode == 1, p.stderr
+    assert p.stderr.startswith(f"error: no Dask scheduler answers at --dask-address {address}")
+    assert p.stderr.count("\n") == 1 and "Traceback" not in p.stderr + p.stdout
+
+
+def test_serve_with_a_dead_prefect_api_is_one_line(tmp_path):
+    url = f"http://127.0.0.1:{_free_port()}/api"
+    p = _cli(["serve"], tmp_path, PREFECT_API_URL=url)
+    assert p.returncode == 2
+    assert p.stderr.startswith(f"error: no Prefect API answers at PREFECT_API_URL={url}") and p.stderr.count("\n") == 1
+    assert "Traceback" not in p.stderr
+
+
+def test_demo_try_lines_work_in_a_new_shell(monkeypatch, tmp_path):
+    """The 'try:' lines `make run` printed said `vtrainer ...`, which a new shell does not find."""
+    import sys
+    from pathlib import Path
+
+    from flows.commands.demo import vtrainer_command
+
+    monkeypatch.setenv("PATH", "/usr/bin:/bin")
+    cmd, activate = vtrainer_command()
+    exe = Path(sys.executable).parent / "vtrainer"
+    if exe.exists():
+        assert Path(cmd).resolve() == exe.resolve() and activate and activate.endswith("activate")
+    else:
+        assert cmd.endswith("-m flows.cli")
+    monkeypatch.setenv("PATH", f"{exe.parent}:/usr/bin:/bin")
+    if exe.exists():
+        assert vtrainer_command() == ("vtrainer", None)

@@ -94,3 +94,62 @@ def test_report_cli_needs_one_target(tmp_path, capsys):
 def test_report_cli_missing_warehouse(tmp_path, capsys):
     assert main(["report", "--patient", "p01", "--warehouse", str(tmp_path / "none.duckdb")]) == 1
     assert "does not exist" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ issue 12, case 9: names, folders, dates
+
+
+@pytest.fixture(scope="module")
+def synthetic_clinic(tmp_path_factory):
+    """A warehouse of two synthetic sessions of patient p1 (no ../shared needed)."""
+    from pipeline.analysis import analyse_session
+    from pipeline.bvh_write import write_bvh
+    from pipeline.lake import ingest_file, read_motion, write_results
+    from pipeline.library import load_library
+    from pipeline.synth import EXERCISES, make_session, make_template
+    from warehouse import load_batch
+
+    root = tmp_path_factory.mktemp("synthetic")
+    templates, lake, wh = root / "templates", root / "lake", root / "site" / "clinic.duckdb"
+    templates.mkdir()
+    for name in ("elbow_flexion", "squat"):
+        write_bvh(make_template(EXERCISES[name], seed=1), templates / f"{name}.bvh")
+    library = load_library(templates)
+    sids = []
+    for day, seed in ((4, 2), (11, 3)):
+        motion, _ = make_session(EXERCISES["squat"], n_reps=2, seed=seed)
+        path = root / f"s{day}.bvh"
+        write_bvh(motion, path)
+        r = ingest_file(path, lake, meta={"patient_id": "p1", "recorded_on": dt.date(2025, 3, day)})
+        analysis = analyse_session(read_motion(lake, r.session_id), library, session_id=r.session_id)
+        write_results(analysis, lake)
+        sids.append(r.session_id)
+    load_batch(wh, lake, sids, analysis_version=analysis.analysis_version)
+    return {"templates": templates, "lake": lake, "warehouse": wh, "sessions": sids}
+
+
+def test_reports_go_beside_the_warehouse_and_print_dates(synthetic_clinic, capsys, monkeypatch):
+    """Reports ignored --warehouse's folder; dates printed as 2025-03-04 00:00:00."""
+    monkeypatch.delenv("VTRAINER_REPORTS", raising=False)
+    c = synthetic_clinic
+    folder = c["warehouse"].parent / "reports"
+    assert main(["report", "--patient", "p1", "--warehouse", str(c["warehouse"])]) == 0
+    path = Path(capsys.readouterr().out.strip())
+    assert path == folder / "patient-p1.html"
+    page = path.read_text()
+    assert "2025-03-04" in page and "2025-03-11" in page and "00:00:00" not in page
+    sid = c["sessions"][0]
+    assert main(["report", sid, "--warehouse", str(c["warehouse"]), "--lake", str(c["lake"]),
+                 "--templates", str(c["templates"])]) == 0  # fmt: skip
+    path = Path(capsys.readouterr().out.strip())
+    assert path == folder / f"session-{sid}.html"
+    page = path.read_text()
+    assert "2025-03-04" in page and "00:00:00" not in page
+
+
+def test_the_night_names_progress_reports_as_the_report_command_does(synthetic_clinic, tmp_path):
+    """The night wrote progress_<p>.html, `vtrainer report --patient` patient-<p>.html."""
+    from flows.nightly import _write_reports
+
+    assert _write_reports(synthetic_clinic["warehouse"], tmp_path) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["patient-p1.html"]

@@ -308,3 +308,27 @@ def test_reports_are_private_files(tmp_path):
     assert stat.S_IMODE(p.stat().st_mode) == 0o660
     assert stat.S_IMODE((tmp_path / "a").stat().st_mode) == 0o770
     assert stat.S_IMODE((tmp_path / "a" / "b").stat().st_mode) == 0o770
+
+
+# ------------------------------------------------------------------ issue 12: names from files are plain text
+
+
+@pytest.mark.parametrize("name", ["knee $x^$ bend", "$\\alpha_$", "cost $5 or $6"])
+def test_a_template_name_with_dollars_does_not_stop_the_report(synthetic, name):
+    """A template name containing $...$ stopped every report (matplotlib parsed it as mathtext)."""
+    import dataclasses
+
+    page = R.render_session_report(dataclasses.replace(synthetic, template_name=name))
+    check_figures(page, ["difference", "scores"])
+
+
+def test_an_exercise_name_with_dollars_does_not_stop_the_progress_report():
+    days = pd.to_datetime(["2025-01-06", "2025-01-13"]).date
+    sessions = pd.DataFrame({
+        "patient_id": "p1", "exercise": ["$x^$ squat"] * 2, "recorded_on": list(days), "session_id": ["a", "b"],
+        "coverage": [0.6, 0.8], "mean_confidence": [0.05, 0.2], "unsure_share": [0.3, 0.1],
+        "mean_deviation_deg": [18.0, 12.0], "mean_session_range_deg": [60.0, 75.0],
+        "mean_template_range_deg": [95.0, 95.0], "n_feedback": [5, 3],
+    })
+    page = R.render_progress_report(R.ProgressReportData("p1", sessions, None))
+    assert "progress-" in page and "$x^$ squat" in page
