@@ -32,13 +32,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
+
     from flows.commands._common import fail
     from flows.commands.align import align_pair
     from pipeline.analysis import compare
     from pipeline.config import CompareConfig
     from pipeline.errors import PipelineError
-
-    import math
 
     if not (isinstance(args.min_confident, float) and math.isfinite(args.min_confident) and 0.0 <= args.min_confident <= 1.0):
         return fail(f"--min-confident {args.min_confident:g}, must be a share from 0 to 1")
