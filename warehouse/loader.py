@@ -669,11 +669,12 @@ def load_analysis_errors(
     dir_mode: int = 0o770,
     con=None,
 ) -> int:
-    """Make ``analysis_errors`` the lake's failed analyses at ``analysis_version`` of the
-    sessions the warehouse holds without a recognition; returns the rows afterwards.
+    """Make ``analysis_errors`` the lake's failed analyses at ``analysis_version`` (of the
+    warehouse's sessions without a recognition at that version); returns the rows afterwards.
 
     Failures of other versions leave (a new library, setting or release tried those sessions
-    again: they are analysed now, or failed again at this version)."""
+    again: they are analysed now, or failed again at this version). A session whose older
+    analysis is still in ``recognitions`` keeps it, and its failure at this version is here."""
     analysis_version = validate_analysis_version(analysis_version)
     root = _validate_lake_root(lake_root)
     folder = root.path("analysis_errors", analysis_version)
@@ -690,9 +691,9 @@ def load_analysis_errors(
                     INSERT INTO analysis_errors ({cols})
                     SELECT {cols} FROM {_read()}
                     WHERE session_id IN (SELECT session_id FROM sessions)
-                      AND session_id NOT IN (SELECT session_id FROM recognitions)
+                      AND session_id NOT IN (SELECT session_id FROM recognitions WHERE analysis_version = $version)
                     """,
-                    {"files": files},
+                    {"files": files, "version": analysis_version},
                 )
             n = con.execute("SELECT count(*) FROM analysis_errors").fetchall()[0][0]
     return n

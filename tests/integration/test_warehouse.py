@@ -1043,7 +1043,7 @@ def test_analysis_errors_are_loaded_and_say_why_in_patient_progress(loaded, lake
     from warehouse.loader import load_analysis_errors
 
     failed = specs[7]["session_id"]  # the one without results at LIB1
-    v = f"{LIB1}-cfg-code"
+    v = LIB1
     write_analysis_error(lake_root, session_id=failed, analysis_version=v, model="default", kind="error",
                          error="LibraryError: no joint in common with the library")  # fmt: skip
     write_analysis_error(lake_root, session_id=specs[0]["session_id"], analysis_version=v, model="default",
@@ -1056,5 +1056,12 @@ def test_analysis_errors_are_loaded_and_say_why_in_patient_progress(loaded, lake
     assert row["analysis_status"] == "analysis failed" and "no joint in common" in row["analysis_error"]
     others = got[got.session_id != failed]
     assert set(others["analysis_status"]) == {"recognised", "not recognised"} and others["analysis_error"].isna().all()
-    assert load_analysis_errors(loaded, lake_root, analysis_version="other-version") == 1  # a new version: its own rows
-    assert run_sql(loaded, "SELECT kind FROM analysis_errors")["kind"].tolist() == ["time"]
+    # a new version that failed: its own rows; a session's older analysis stays, with why the new one failed
+    write_analysis_error(lake_root, session_id=specs[1]["session_id"], analysis_version="other-version",
+                         model="default", kind="memory", error="needs about 9000 MiB")  # fmt: skip
+    assert load_analysis_errors(loaded, lake_root, analysis_version="other-version") == 2
+    assert sorted(run_sql(loaded, "SELECT kind FROM analysis_errors")["kind"]) == ["memory", "time"]
+    got = run_sql(loaded, "SELECT session_id, analysis_status, analysis_error FROM patient_progress").set_index("session_id")
+    assert got.loc[specs[1]["session_id"], "analysis_status"] == "recognised"
+    assert got.loc[specs[1]["session_id"], "analysis_error"] == "needs about 9000 MiB"
+    assert got.loc[failed, "analysis_status"] == "analysis failed"

@@ -99,7 +99,8 @@ rom AS (                                           -- each key joint weighs the 
     GROUP BY session_id
 ),
 failures AS (                                      -- the latest failed analysis per session
-    SELECT session_id, arg_max(error, failed_at) AS error
+    SELECT session_id, arg_max(analysis_version, failed_at) AS analysis_version,
+           arg_max(error, failed_at) AS error
     FROM analysis_errors
     GROUP BY session_id
 ),
@@ -142,11 +143,11 @@ SELECT
         WHEN ae.session_id IS NOT NULL THEN 'analysis failed'
         ELSE 'not analysed yet'
     END                                             AS analysis_status,
-    ae.error                                        AS analysis_error   -- why it failed
+    ae.error                                        AS analysis_error   -- why the latest analysis failed
 FROM sessions AS s
 LEFT JOIN recognitions AS rec USING (session_id)
-LEFT JOIN failures AS ae
-       ON ae.session_id = s.session_id AND rec.session_id IS NULL
+LEFT JOIN failures AS ae                            -- (an older analysis, if any, is still shown)
+       ON ae.session_id = s.session_id AND ae.analysis_version IS DISTINCT FROM rec.analysis_version
 LEFT JOIN paths AS p
        ON p.session_id = s.session_id AND p.analysis_version = rec.analysis_version
 LEFT JOIN deviations AS d
