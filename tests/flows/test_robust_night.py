@@ -171,7 +171,7 @@ def test_fault_injection_night(tmp_path, capsys):
                       "JOIN analysis_errors AS a USING (session_id)")  # fmt: skip
     assert len(failed) == 1 and failed[0][0] == "analysis failed" and "mismatched skeletons" in failed[0][1]
     assert failed[0][2] == "error"
-    assert "analysed          %d (1 failed, 1 recorded in analysis_errors)" % len(good) in out.out
+    assert f"analysed          {len(good)} (1 failed, 1 recorded in analysis_errors)" in out.out
 
     # a rerun changes nothing: no parse, no analysis, the same warehouse and lake files
     before, files = snapshot(wh), lake_files(tmp_path / "lake")
@@ -269,7 +269,7 @@ def test_memory_budget_and_a_dead_worker_fail_their_sessions_alone(tmp_path, cap
     assert rows(wh, "SELECT count(*) FROM patient_progress WHERE analysis_error LIKE '%over the budget%'")[0][0] == len(good)
     # the same budget: not tried again; a larger one: tried again, and they are analysed
     assert nightly(tmp_path, "--config", str(cfg)) == 0
-    assert "analysis errors   %d known" % len(good) in capsys.readouterr().out
+    assert f"analysis errors   {len(good)} known" in capsys.readouterr().out
     monkeypatch.setenv("VTRAINER_ANALYSIS_MEMORY_MB", "4096")
     assert nightly(tmp_path, "--config", str(cfg)) == 0
     capsys.readouterr()
