@@ -170,15 +170,22 @@ def run(args: argparse.Namespace) -> int:
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
-    quiet_prefect(settings, warehouse=params["warehouse"])
-    from flows.lock import EXIT_LOCKED, NightLockedError
-    from flows.nightly import run_nightly, summary_ok
+    from flows.lock import EXIT_LOCKED, NightLockedError, night_lock
 
     try:
-        summary = run_nightly(**params)
+        # the lock first, before prefect and dask are imported (seconds on a busy machine), so a
+        # second night refuses at once; run_nightly takes it again for free
+        with night_lock(params["warehouse"], params["lake"], wait_s=settings.lock_wait_s,
+                        file_mode=settings.file_mode, dir_mode=settings.dir_mode, log=print):  # fmt: skip
+            quiet_prefect(settings, warehouse=params["warehouse"])
+            from flows.nightly import run_nightly
+
+            summary = run_nightly(**params)
     except NightLockedError as exc:
         print(f"nightly: {exc}", file=sys.stderr)
         return EXIT_LOCKED
+    from flows.nightly import summary_ok
+
     if getattr(args, "json", False):
         import json
 
