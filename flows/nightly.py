@@ -807,13 +807,13 @@ def night(
     t_start = time.perf_counter()
     lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
     lake = str(lake_p.root) if lake_p.local else lake
-    with night_lock(warehouse, lake_p, wait_s=settings.lock_wait_s, file_mode=settings.file_mode,
-                    dir_mode=settings.dir_mode, log=_say):  # fmt: skip
-        try:
+    try:
+        with night_lock(warehouse, lake_p, wait_s=settings.lock_wait_s, file_mode=settings.file_mode,
+                        dir_mode=settings.dir_mode, log=_say):  # fmt: skip
             _night(Path(inbox), templates, lake_p, lake, Path(warehouse), cfg, settings, summary,
                    workers=workers, dask_address=dask_address, prefect=prefect)  # fmt: skip
-        except PipelineError as exc:
-            summary.fatal = str(exc)
+    except PipelineError as exc:  # another night holds the lock (a scheduled run), or one stopped this one
+        summary.fatal = str(exc)
     tally_recognised(summary)
     if reports and summary.fatal is None:
         t0 = time.perf_counter()

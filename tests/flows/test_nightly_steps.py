@@ -353,3 +353,29 @@ def test_plan_load_includes_sessions_whose_metadata_changed():
     done = {"a": "default", "b": "default"}
     assert plan_load(["a", "b"], state, done, "v1") == []
     assert plan_load(["a", "b"], state, done, "v1", changed=["b"]) == ["b"]
+
+
+def test_a_night_that_finds_another_running_ends_with_fatal(tmp_path):
+    """A scheduled run (vtrainer serve) that starts while the previous one still runs ends at
+    once, its summary saying why, instead of doing the work twice."""
+    import subprocess
+    import sys
+    import time
+
+    from flows.nightly import night
+
+    repo = Path(__file__).resolve().parents[2]
+    ready = tmp_path / "held"
+    code = ("import sys, time; sys.path.insert(0, sys.argv[1]); from flows.lock import night_lock\n"
+            "with night_lock(sys.argv[2], sys.argv[3]):\n    open(sys.argv[4], 'w').write('x'); time.sleep(60)")  # fmt: skip
+    holder = subprocess.Popen([sys.executable, "-c", code, str(repo), str(tmp_path / "w.duckdb"), str(tmp_path / "lake"), str(ready)])
+    try:
+        deadline = time.monotonic() + 60
+        while not ready.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        s = night(str(tmp_path / "inbox"), str(tmp_path / "templates"), str(tmp_path / "lake"), str(tmp_path / "w.duckdb"),
+                  prefect=False)  # fmt: skip
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+    assert s["fatal"].startswith(f"another night (pid {holder.pid}") and s["files_seen"] == 0
