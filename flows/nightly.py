@@ -2,10 +2,10 @@
 
 Public API
 ----------
-- :func:`nightly_flow` : the Prefect flow (``vtrainer serve`` runs it, and ``vtrainer nightly``
-  when ``PREFECT_API_URL`` is set).
-- :func:`night` : the same steps as plain Python, with the Prefect runner or without
+- :func:`night` : the night's steps, with the Prefect task runner or without one
   (:class:`flows.runtime.DaskRunner`): what a local night runs.
+- :data:`nightly_flow` : :func:`night` as the Prefect flow (``vtrainer serve`` runs it, and
+  ``vtrainer nightly`` when ``PREFECT_API_URL`` is set).
 - :func:`run_nightly` : run a night from plain Python: under the night lock
   (:mod:`flows.lock`), as the Prefect flow when an API is configured, else on Dask alone.
 - :func:`prefect_api` : the Prefect API context manager (from :mod:`flows.runtime`).
@@ -786,12 +786,36 @@ def night(
 ) -> dict:
     """One night: ingest the inbox, analyse what is new, load the warehouse; the summary dict.
 
-    The body of :func:`nightly_flow` (``prefect=True``: tasks run as Prefect task runs on the
-    :func:`flows.runtime.task_runner`) and of a local night without an API (``prefect=False``:
-    the tasks' plain functions on :class:`flows.runtime.DaskRunner`). Parameters as in
-    :func:`nightly_flow`. Holds the night lock (:mod:`flows.lock`) throughout. A problem that
-    stops the night (the lake cannot be written, the warehouse stayed busy, the cluster cannot
-    be reached) ends it with ``fatal`` set in the summary, never with a traceback.
+    As :data:`nightly_flow` (``prefect=True``: tasks run as Prefect task runs on the
+    :func:`flows.runtime.task_runner`) or as a local night without an API (``prefect=False``:
+    the tasks' plain functions on :class:`flows.runtime.DaskRunner`). Holds the night lock
+    (:mod:`flows.lock`) throughout. A problem that stops the night (another night holds the
+    lock, the lake cannot be written, the warehouse stayed busy, the cluster cannot be reached)
+    ends it with ``fatal`` set in the summary, never with a traceback.
+
+    Parameters
+    ----------
+    inbox, templates, lake, warehouse : str
+        paths (see :mod:`flows.settings`); ``lake`` may also be an fsspec URL
+        (``s3://bucket/lake``, ``file:///srv/lake``; see :mod:`pipeline.storage`).
+    workers : int
+        worker processes of the local Dask cluster (ignored with ``dask_address``).
+    dask_address : str, optional
+        ``tcp://host:port`` of a running Dask scheduler to use instead.
+    reports : bool
+        also write one HTML progress report per patient and one session report per session
+        analysed tonight into ``reports_dir`` (default: ``reports`` beside the warehouse; a
+        session report re-runs its analysis with the matrices and draws seven figures: a few
+        seconds each).
+    model : {"default", "paper"}
+        the analysis model whose settings a ``config`` file overrides.
+    config : str, optional
+        a TOML file of :class:`~pipeline.config.AnalysisConfig` settings
+        (:func:`pipeline.config.load_config`). A session is analysed again exactly when its
+        stored analysis version (template library, these settings, the analysis code) differs
+        from tonight's.
+    prefect : bool
+        run the tasks as Prefect task runs (a Prefect API must exist) or on Dask alone.
     """
     from flows.lock import night_lock
     from flows.settings import get_settings
@@ -914,46 +938,9 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
     summary.task_seconds = dict(sorted(tasks.items()))
 
 
-@flow(name="vtrainer-nightly", log_prints=False, validate_parameters=True)
-def nightly_flow(
-    inbox: str,
-    templates: str,
-    lake: str,
-    warehouse: str,
-    *,
-    workers: int = 2,
-    dask_address: str | None = None,
-    reports: bool = False,
-    model: str = "default",
-    reports_dir: str | None = None,
-    config: str | None = None,
-) -> dict:
-    """Ingest the inbox, analyse what is new, load the warehouse; returns the summary dict.
-
-    Parameters
-    ----------
-    inbox, templates, lake, warehouse : str
-        paths (see :mod:`flows.settings`); ``lake`` may also be an fsspec URL
-        (``s3://bucket/lake``, ``file:///srv/lake``; see :mod:`pipeline.storage`).
-    workers : int
-        worker processes of the local Dask cluster (ignored with ``dask_address``).
-    dask_address : str, optional
-        ``tcp://host:port`` of a running Dask scheduler to use instead.
-    reports : bool
-        also write one HTML progress report per patient and one session report per session
-        analysed tonight into ``reports_dir`` (default: ``reports`` beside the warehouse; a
-        session report re-runs its analysis with the matrices and draws seven figures: a few
-        seconds each).
-    model : {"default", "paper"}
-        the analysis model whose settings a ``config`` file overrides.
-    config : str, optional
-        a TOML file of :class:`~pipeline.config.AnalysisConfig` settings
-        (:func:`pipeline.config.load_config`). A session is analysed again exactly when its
-        stored analysis version (template library, these settings, the analysis code) differs
-        from tonight's.
-    """
-    return night(inbox, templates, lake, warehouse, workers=workers, dask_address=dask_address, reports=reports,
-                 model=model, reports_dir=reports_dir, config=config, prefect=True)  # fmt: skip
+#: The Prefect flow (``vtrainer serve`` runs it, and ``vtrainer nightly`` with an API): :func:`night`
+#: itself, so the flow's parameters are the night's, with ``prefect=True``.
+nightly_flow = flow(name="vtrainer-nightly", log_prints=False, validate_parameters=True)(night)
 
 
 def _write_session_reports(warehouse: Path, lake, templates: Path, folder: Path, session_ids: list[str]) -> int:

@@ -46,11 +46,13 @@ __all__ = [
     "TimeLimitExceeded",
     "check_prefect_api",
     "connect_dask",
+    "process_alive",
     "prefect_api",
     "prefect_home_default",
     "quiet_defaults",
     "task_runner",
     "time_limit",
+    "watch",
 ]
 
 #: environment defaults that keep the night quiet (set before prefect and distributed import).
@@ -294,47 +296,50 @@ def _start_local_server(factory, attempts: int = 2, *, timeout: int | None = Non
     raise AssertionError("unreachable")
 
 
-def _watch_orphan(parent: int, child: int) -> None:
-    """Start a small detached process that stops ``child`` once ``parent`` is gone."""
-    import subprocess
-
-    subprocess.Popen([sys.executable, "-c", _WATCHER, str(parent), str(child)],
-                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                     start_new_session=True, close_fds=True)  # fmt: skip
-
-
-#: the watcher's code: poll every second; when the parent is gone, SIGTERM the child, SIGKILL
-#: it 10 s later; exit as soon as the child is gone (plain Python: starts in milliseconds)
-_WATCHER = """
-import os, signal, sys, time
-parent, child = int(sys.argv[1]), int(sys.argv[2])
-def alive(pid):
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (a killed night its parent has not
+    reaped yet counts as gone)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
+        pass  # someone else's: it exists
     try:
         with open(f"/proc/{pid}/stat") as f:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
-        return True
-while alive(child):
-    if not alive(parent):
-        try:
-            os.kill(child, signal.SIGTERM)
-            for _ in range(100):
-                if not alive(child):
-                    break
-                time.sleep(0.1)
-            else:
-                os.kill(child, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        break
-    time.sleep(1.0)
-"""
+        return True  # no /proc (not Linux): kill(0) said it exists
+
+
+def _watch_orphan(parent: int, child: int) -> None:
+    """Start a small detached process (``python -m flows.runtime --watch``) that stops
+    ``child`` once ``parent`` is gone."""
+    import subprocess
+
+    subprocess.Popen([sys.executable, "-m", "flows.runtime", "--watch", str(parent), str(child)],
+                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                     start_new_session=True, close_fds=True)  # fmt: skip
+
+
+def watch(parent: int, child: int, *, every_s: float = 1.0) -> None:
+    """Poll every ``every_s``: when ``parent`` is gone, SIGTERM ``child`` and SIGKILL it 10 s
+    later; return as soon as ``child`` is gone."""
+    import signal
+
+    while process_alive(child):
+        if not process_alive(parent):
+            try:
+                os.kill(child, signal.SIGTERM)
+                deadline = time.monotonic() + 10
+                while process_alive(child) and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                if process_alive(child):
+                    os.kill(child, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            return
+        time.sleep(every_s)
 
 
 def stop_stale_server(pid: int | None) -> bool:
@@ -357,11 +362,7 @@ def stop_stale_server(pid: int | None) -> bool:
     except ProcessLookupError:
         return False
     deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        try:
-            os.kill(int(pid), 0)
-        except ProcessLookupError:
-            break
+    while process_alive(int(pid)) and time.monotonic() < deadline:
         time.sleep(0.1)
     return True
 
@@ -376,3 +377,7 @@ def _drain_prefect_logs() -> None:
         EventsWorker.drain_all(timeout=5)
     except Exception:  # best effort on the way out (Prefect internals): the night is done
         pass
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--watch"]:  # the server watcher (_watch_orphan)
+    watch(int(sys.argv[2]), int(sys.argv[3]))

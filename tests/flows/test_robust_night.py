@@ -27,6 +27,8 @@ from pathlib import Path
 import pytest
 
 from flows.cli import main
+from flows.runtime import process_alive
+from tests.flows.test_nightly import count as rows
 
 REPO = Path(__file__).resolve().parents[2]
 TABLES = ("sessions", "recognitions", "recognition_scores", "frame_paths", "joint_deviations", "range_of_motion",
@@ -48,16 +50,6 @@ def snapshot(warehouse: Path) -> dict:
             df = con.execute(f"SELECT * FROM {t}").df()
             out[t] = df.sort_values(list(df.columns), kind="mergesort").reset_index(drop=True) if len(df) else df
         return out
-    finally:
-        con.close()
-
-
-def rows(warehouse: Path, sql: str):
-    import duckdb
-
-    con = duckdb.connect(str(warehouse), read_only=True)
-    try:
-        return con.execute(sql).fetchall()
     finally:
         con.close()
 
@@ -293,14 +285,6 @@ def _cmd(root: Path) -> list[str]:
             "--workers", "1"]  # fmt: skip
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_path):
     """Two nights on one lake and warehouse did the work twice (or one died at start-up); kill -9
     of a night left its temporary Prefect API server running for good."""
@@ -320,7 +304,7 @@ def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_pa
         lock = json.loads((tmp_path / "clinic.duckdb.night.lock").read_text())
         assert lock["pid"] == first.pid
         server = lock["prefect_server_pid"]
-        assert server and _alive(server)
+        assert server and process_alive(server)
 
         t0 = time.monotonic()
         second = subprocess.run(_cmd(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=300,
@@ -333,9 +317,9 @@ def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_pa
         first.wait(timeout=60)
         log.close()
     deadline = time.monotonic() + 30
-    while server and _alive(server) and time.monotonic() < deadline:
+    while server and process_alive(server) and time.monotonic() < deadline:
         time.sleep(0.2)
-    alive = bool(server) and _alive(server)
+    alive = bool(server) and process_alive(server)
     if alive:
         os.kill(server, signal.SIGKILL)
     assert not alive, "the temporary Prefect API outlived its killed night"

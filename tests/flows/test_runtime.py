@@ -21,6 +21,7 @@ from flows.runtime import (
     _watch_orphan,
     check_prefect_api,
     connect_dask,
+    process_alive,
     stop_stale_server,
     time_limit,
 )
@@ -56,15 +57,9 @@ def _hold(tmp_path: Path, seconds: float) -> subprocess.Popen:
 
 def _gone(pid: int, within: float) -> bool:
     deadline = time.monotonic() + within
-    while time.monotonic() < deadline:
-        try:
-            with open(f"/proc/{pid}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
-                    return True
-        except OSError:
-            return True
+    while process_alive(pid) and time.monotonic() < deadline:
         time.sleep(0.1)
-    return False
+    return not process_alive(pid)
 
 
 # ------------------------------------------------------------------------------ the night lock
