@@ -39,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("paths", nargs="+", metavar="PATH", help="BVH files or folders")
     p.add_argument("--lake", type=lake_root, default=None, help="lake root, a path or an fsspec URL (default: $VTRAINER_LAKE or ./data/lake)")
     p.add_argument("--json", action="store_true", help="print one JSON object per input per line")
-    p.add_argument("--max-bytes", type=int, default=None, help="refuse files larger than this (default 512 MiB)")
+    p.add_argument("--max-bytes", type=int, default=None, help="refuse files larger than this, counted while reading (default: $VTRAINER_MAX_BYTES or 512 MiB)")
     p.set_defaults(func=run)
 
 
@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     show_bar = not args.json and len(files) >= 20
     results = []
     for f in tqdm(files, desc="ingest", unit="file", disable=not show_bar, file=sys.stderr):
-        r = ingest_file(f, lake, max_bytes=max_bytes, file_mode=settings.file_mode, dir_mode=settings.dir_mode)
+        r = ingest_file(f, lake, max_bytes=max_bytes, fps_range=settings.fps_range,
+                        file_mode=settings.file_mode, dir_mode=settings.dir_mode)  # fmt: skip
         results.append(r)
         if args.json:
             d = r.to_json()

@@ -1,11 +1,13 @@
 """The nightly flow end to end on a small synthetic clinic (real Prefect, real Dask, real DuckDB).
 
-One module-scoped Prefect test server and one small demo clinic. Runs:
+One small demo clinic; the nights run on Dask alone (the default without a Prefect API) except
+D, which runs as the Prefect flow beside a Prefect test server. Runs:
 
 - P (fixture ``reference``): a clean run on a LocalCluster -> the reference lake and warehouse,
   their snapshots taken at once;
 - P again: nothing parsed, nothing analysed, warehouse contents identical (timestamps too);
-- D: the same inbox against ``dask scheduler`` + two ``dask worker`` processes -> equal to P;
+- D: the same inbox as the Prefect flow against ``dask scheduler`` + two ``dask worker``
+  processes -> equal to P;
 - K: ``vtrainer nightly`` in a subprocess, SIGKILLed mid-analysis, rerun -> equal to P;
 - one new file (fixture ``extended``: P plus one recording) -> only it is ingested and analysed;
 - a changed template on top of that -> every session re-analysed under the new analysis_version;
@@ -122,11 +124,12 @@ def stop(procs) -> None:
 # ---------------------------------------------------------------------------- fixtures
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def prefect_server():
+    """A Prefect test server for one test: with it the night runs as the Prefect flow."""
     from prefect.testing.utilities import prefect_test_harness
 
-    with prefect_test_harness(server_startup_timeout=120):
+    with prefect_test_harness(server_startup_timeout=300):
         yield
 
 
@@ -173,7 +176,7 @@ def dask_cluster(tmp_path_factory):
         stop(procs)
 
 
-def run(prefect_server, clinic_root: Path, out: Path, *, inbox=None, templates=None, **kw) -> dict:
+def run(clinic_root: Path, out: Path, *, inbox=None, templates=None, **kw) -> dict:
     from flows.nightly import run_nightly
 
     return run_nightly(inbox or clinic_root / "inbox", templates or clinic_root / "templates",
@@ -196,11 +199,11 @@ def finished(out: Path, summary: dict) -> Night:
 
 
 @pytest.fixture(scope="module")
-def reference(prefect_server, clinic, tmp_path_factory) -> Night:
+def reference(clinic, tmp_path_factory) -> Night:
     """P: the clean run every other run is compared with."""
     root, _ = clinic
     out = tmp_path_factory.mktemp("P")
-    return finished(out, run(prefect_server, root, out, workers=2))
+    return finished(out, run(root, out, workers=2))
 
 
 @dataclass(frozen=True)
@@ -214,7 +217,7 @@ class Extended:
 
 
 @pytest.fixture(scope="module")
-def extended(prefect_server, clinic, reference, dask_cluster) -> Extended:
+def extended(clinic, reference, dask_cluster) -> Extended:
     """One new recording in the clinic's inbox, then a run over P's lake and warehouse."""
     from pipeline.bvh_write import write_bvh
     from pipeline.synth import make_session
@@ -226,7 +229,7 @@ def extended(prefect_server, clinic, reference, dask_cluster) -> Extended:
     new.parent.mkdir()
     write_bvh(motion, new)
     before = snapshot(out / "clinic.duckdb")
-    s = run(prefect_server, root, out, dask_address=dask_cluster)
+    s = run(root, out, dask_address=dask_cluster)
     return Extended(new, motion, before, finished(out, s))
 
 
@@ -259,11 +262,11 @@ def test_full_run(clinic, reference):
     assert len(notes) == len(side) == 1 and notes[0][1] == json.loads((root / side[0]["sidecar"]).read_text())["prescribed_exercise"]
 
 
-def test_second_run_changes_nothing(prefect_server, clinic, reference):
+def test_second_run_changes_nothing(clinic, reference):
     root, _ = clinic
     out = reference.out
     lake_files = sorted((p, p.stat().st_mtime_ns) for p in (out / "lake").rglob("*.parquet"))
-    s = run(prefect_server, root, out, workers=2)
+    s = run(root, out, workers=2)
     assert s["ingested_new"] == 0 and s["analysed"] == 0 and s["loaded_sessions"] == 0
     assert s["failed_new"] == 0 and s["failed"] == 1
     assert_same(snapshot(out / "clinic.duckdb"), reference.snapshot)  # timestamps included
@@ -271,14 +274,17 @@ def test_second_run_changes_nothing(prefect_server, clinic, reference):
 
 
 def test_dask_address_equals_local_run(prefect_server, clinic, dask_cluster, tmp_path_factory, reference):
+    """The night as the Prefect flow (an API is there) on an existing Dask cluster gives the same
+    warehouse as the local night on Dask alone."""
     root, _ = clinic
     out = tmp_path_factory.mktemp("D")
-    s = run(prefect_server, root, out, dask_address=dask_cluster)
+    s = run(root, out, dask_address=dask_cluster)
+    assert s["prefect"] is True and reference.summary["prefect"] is False
     assert s["n_workers"] == 2 and s["analysis_failed"] == 0
     assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
 
 
-def test_sigkill_mid_analysis_then_rerun_equals_clean_run(prefect_server, clinic, tmp_path_factory, reference):
+def test_sigkill_mid_analysis_then_rerun_equals_clean_run(clinic, tmp_path_factory, reference):
     root, manifest = clinic
     out = tmp_path_factory.mktemp("K")
     marker = out / "hang"
@@ -308,7 +314,7 @@ def test_sigkill_mid_analysis_then_rerun_equals_clean_run(prefect_server, clinic
     # the warehouse has not been loaded: the kill came before the load step
     assert not (out / "clinic.duckdb").exists() or count(out / "clinic.duckdb", "SELECT count(*) FROM recognitions")[0][0] == 0
 
-    s = run(prefect_server, root, out, workers=2)
+    s = run(root, out, workers=2)
     assert s["analysed"] == n_good - len(done) and s["analysis_failed"] == 0
     assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
 
@@ -331,7 +337,7 @@ def test_new_file_is_processed_alone(extended):
     assert len(after["frame_paths"][after["frame_paths"]["session_id"] == sid]) == motion.n_frames
 
 
-def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, dask_cluster, tmp_path_factory, extended):
+def test_changed_template_reanalyses_with_new_version(clinic, dask_cluster, tmp_path_factory, extended):
     root, _ = clinic
     out = extended.night.out
     templates = tmp_path_factory.mktemp("templates2")
@@ -341,7 +347,7 @@ def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, da
     toml.write_text(toml.read_text().replace('description = "', 'description = "(revised) ', 1))
     old_version = extended.night.snapshot["recognitions"]["analysis_version"].unique().tolist()
     n = len(extended.night.snapshot["sessions"])
-    s = run(prefect_server, root, out, templates=templates, dask_address=dask_cluster)
+    s = run(root, out, templates=templates, dask_address=dask_cluster)
     assert s["analysis_version"] not in old_version
     assert s["analysed"] == n and s["loaded_sessions"] == n
     versions = count(out / "clinic.duckdb", "SELECT DISTINCT analysis_version FROM recognitions")
@@ -351,11 +357,11 @@ def test_changed_template_reanalyses_with_new_version(prefect_server, clinic, da
         assert got in ([(s["analysis_version"],)], []), t
     # the old version's results stay in the lake; only the warehouse moved on
     assert (out / "lake" / "results" / "recognitions" / old_version[0]).is_dir()
-    again = run(prefect_server, root, out, templates=templates, dask_address=dask_cluster)
+    again = run(root, out, templates=templates, dask_address=dask_cluster)
     assert again["analysed"] == 0 and again["loaded_sessions"] == 0
 
 
-def test_one_changed_threshold_reanalyses_every_session_once(prefect_server, clinic, dask_cluster, tmp_path_factory, extended):
+def test_one_changed_threshold_reanalyses_every_session_once(clinic, dask_cluster, tmp_path_factory, extended):
     """A setting is part of the analysis version: changing one re-analyses each session once."""
     from pipeline.config import AnalysisConfig, load_config
     from pipeline.library import load_library
@@ -367,7 +373,7 @@ def test_one_changed_threshold_reanalyses_every_session_once(prefect_server, cli
     cfg = load_config(cfg_file)
     assert cfg.digest() != AnalysisConfig().digest()
     n = len(extended.night.snapshot["sessions"])
-    s = run(prefect_server, root, out, dask_address=dask_cluster, config=str(cfg_file))
+    s = run(root, out, dask_address=dask_cluster, config=str(cfg_file))
     lib = load_library(root / "templates")
     assert s["analysis_version"].split("-")[:2] == [lib.version, cfg.digest()]
     assert s["analysed"] == n and s["loaded_sessions"] == n and s["analysis_failed"] == 0
@@ -377,7 +383,7 @@ def test_one_changed_threshold_reanalyses_every_session_once(prefect_server, cli
     ]
     assert count(wh, "SELECT DISTINCT json_extract(config, '$.compare.threshold_deg')::DOUBLE FROM recognitions") == [(12.0,)]
     assert count(wh, "SELECT count(*) FROM patient_progress WHERE config_digest = ?".replace("?", f"'{cfg.digest()}'"))[0][0] == n
-    again = run(prefect_server, root, out, dask_address=dask_cluster, config=str(cfg_file))
+    again = run(root, out, dask_address=dask_cluster, config=str(cfg_file))
     assert again["analysed"] == 0 and again["loaded_sessions"] == 0
 
 
