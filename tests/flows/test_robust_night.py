@@ -285,6 +285,26 @@ def _cmd(root: Path) -> list[str]:
             "--workers", "1"]  # fmt: skip
 
 
+def _children(pid: int) -> set[int]:
+    """Every live descendant of ``pid``."""
+    parents = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parents[int(d.name)] = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                pass
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        for child, parent in parents.items():
+            if parent == p and child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+@pytest.mark.timeout(2400)
 def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_path):
     """Two nights on one lake and warehouse did the work twice (or one died at start-up); kill -9
     of a night left its temporary Prefect API server running for good."""
@@ -296,15 +316,23 @@ def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_pa
                              env=_env_for(tmp_path, VTRAINER_EPHEMERAL_API="true",
                                           VTRAINER_TEST_HANG_AFTER_RESULTS=str(hang)))  # fmt: skip
     server = None
+    children: set[int] = set()
+    lock_file = tmp_path / "clinic.duckdb.night.lock"
     try:
-        deadline = time.monotonic() + 600
-        while not any(hang.iterdir()) and time.monotonic() < deadline and first.poll() is None:
+        # wait until the night holds its lock and its temporary API is up (minutes on a loaded
+        # machine); the hang hook keeps it from finishing before it is killed
+        deadline = time.monotonic() + 1500
+        while time.monotonic() < deadline and first.poll() is None:
+            try:
+                lock = json.loads(lock_file.read_text())
+            except (OSError, ValueError):
+                lock = {}
+            if lock.get("pid") == first.pid and lock.get("prefect_server_pid"):
+                break
             time.sleep(0.5)
-        assert any(hang.iterdir()), (tmp_path / "first.log").read_text()
-        lock = json.loads((tmp_path / "clinic.duckdb.night.lock").read_text())
-        assert lock["pid"] == first.pid
+        assert first.poll() is None and lock.get("prefect_server_pid"), (tmp_path / "first.log").read_text()
         server = lock["prefect_server_pid"]
-        assert server and process_alive(server)
+        assert process_alive(server)
 
         t0 = time.monotonic()
         second = subprocess.run(_cmd(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=300,
@@ -313,16 +341,17 @@ def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_pa
         assert second.stderr.count("\n") == 1 and f"another night (pid {first.pid}" in second.stderr
         assert time.monotonic() - t0 < 120
     finally:
-        os.kill(first.pid, signal.SIGKILL)  # the night alone: its server is not in the kill
+        children = _children(first.pid) | children  # its Dask workers and its server, among others
+        os.kill(first.pid, signal.SIGKILL)  # the night alone: not its process group
         first.wait(timeout=60)
         log.close()
     deadline = time.monotonic() + 30
-    while server and process_alive(server) and time.monotonic() < deadline:
+    while any(process_alive(p) for p in children | {server}) and time.monotonic() < deadline:
         time.sleep(0.2)
-    alive = bool(server) and process_alive(server)
-    if alive:
-        os.kill(server, signal.SIGKILL)
-    assert not alive, "the temporary Prefect API outlived its killed night"
+    left = sorted(p for p in children | {server} if process_alive(p))
+    for p in left:
+        os.kill(p, signal.SIGKILL)
+    assert server in children and not left, f"processes outlived their killed night: {left} (server {server})"
     # and the next night runs (no stale lock), finishing the work
-    done = subprocess.run(_cmd(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=600, env=_env_for(tmp_path))
+    done = subprocess.run(_cmd(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=1200, env=_env_for(tmp_path))
     assert done.returncode == 0, done.stdout + done.stderr
