@@ -355,3 +355,22 @@ def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_pa
     # and the next night runs (no stale lock), finishing the work
     done = subprocess.run(_cmd(tmp_path), cwd=tmp_path, capture_output=True, text=True, timeout=1200, env=_env_for(tmp_path))
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+# ---------------------------------------------------------------------------- the lake fails during the night
+
+
+def test_a_lake_that_cannot_be_written_during_the_night_stops_it_in_one_line(tmp_path, capsys):
+    """A lake that stops taking files during the night (here: its ``frames`` folder is a file,
+    so the checks before the night pass and the first session's write fails) was a traceback;
+    it stops the night with one line naming the lake, and exits 1."""
+    _clinic(tmp_path, n_patients=1)
+    lake = tmp_path / "lake"
+    lake.mkdir()
+    (lake / "frames").write_text("not a folder")
+    rc = nightly(tmp_path)
+    out = capsys.readouterr()
+    assert rc == 1, out.out + out.err
+    lines = [ln for ln in out.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in out.out + out.err, out.err
+    assert f"the lake {lake}" in lines[0] and "cannot be written" in lines[0], lines[0]
