@@ -46,12 +46,15 @@ def _count(warehouse: Path, sql: str) -> int:
         con.close()
 
 
-def _prefect_servers() -> set[int]:
+def _prefect_servers(home: Path) -> set[int]:
+    """Temporary Prefect API servers of these nights (their PREFECT_HOME), not other users'."""
     out = set()
+    mark = f"PREFECT_HOME={home}".encode()
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
-                if b"prefect.server.api.server:create_app" in (d / "cmdline").read_bytes():
+                if b"prefect.server.api.server:create_app" in (d / "cmdline").read_bytes() \
+                        and mark in (d / "environ").read_bytes().split(b"\0"):  # fmt: skip
                     out.add(int(d.name))
             except OSError:
                 pass
@@ -64,24 +67,37 @@ def one_try(k: int, clinic: Path, n_good: int, *, burners: int, ephemeral: bool)
     out.mkdir(parents=True)
     cmd = [sys.executable, "-m", "flows.cli", "nightly", "--inbox", str(clinic / "inbox"), "--templates",
            str(clinic / "templates"), "--lake", str(out / "lake"), "--warehouse", str(out / "clinic.duckdb"), "--json"]  # fmt: skip
-    before = _prefect_servers()
+    home = WORK / "prefect-home"
+    before = _prefect_servers(home)
     burn = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(burners)]
     try:
         time.sleep(1.0)
+        env = _env(home, ephemeral)
+        logs = [(open(out / f"night{i}.out", "w+"), open(out / f"night{i}.err", "w+")) for i in range(2)]
         t0 = time.monotonic()
-        env = _env(WORK / "prefect-home", ephemeral)
-        nights = [subprocess.Popen(cmd, cwd=out, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-                  for _ in range(2)]  # fmt: skip
+        nights = [subprocess.Popen(cmd, cwd=out, env=env, stdout=o, stderr=e) for o, e in logs]
+        ended: dict[int, float] = {}
+        while len(ended) < 2 and time.monotonic() - t0 < 1800:
+            for i, p in enumerate(nights):
+                if i not in ended and p.poll() is not None:
+                    ended[i] = time.monotonic() - t0
+            time.sleep(0.1)
         results = []
-        for p in nights:
-            so, se = p.communicate(timeout=1800)
-            results.append({"rc": p.returncode, "stdout": so, "stderr": se, "s": time.monotonic() - t0})
+        for i, (p, (o, e)) in enumerate(zip(nights, logs, strict=True)):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+            o.seek(0)
+            e.seek(0)
+            results.append({"rc": p.returncode, "stdout": o.read(), "stderr": e.read(), "s": ended.get(i, float("nan"))})
+            o.close()
+            e.close()
     finally:
         for b in burn:
             b.kill()
             b.wait()
     time.sleep(2.0)
-    left = _prefect_servers() - before
+    left = _prefect_servers(home) - before
     rcs = sorted(r["rc"] for r in results)
     ran = next((r for r in results if r["rc"] == 0 and f'"ingested_new": {n_good}' in r["stdout"]), None)
     other = next((r for r in results if r is not ran), None)
@@ -95,7 +111,7 @@ def one_try(k: int, clinic: Path, n_good: int, *, burners: int, ephemeral: bool)
         "try": k, "ok": ok, "rcs": rcs, "loaded": loaded, "left_servers": sorted(left),
         "night_s": round(ran["s"], 1) if ran else None,
         "refused_s": round(other["s"], 1) if other and other["rc"] == 75 else None,
-        "other_stderr": (other or {}).get("stderr", "").strip()[:200],
+        "other_stderr": ((other or {}).get("stderr", "").strip().splitlines() or [""])[0],
         "ran_stderr": (ran or results[0])["stderr"].strip()[-300:],
     }  # fmt: skip
 
