@@ -141,3 +141,210 @@ LEFT JOIN rom AS r
        ON r.session_id = s.session_id
 LEFT JOIN messages AS m
        ON m.session_id = s.session_id AND m.analysis_version = rec.analysis_version;
+
+-- one row per patient, recognised exercise and ISO week: the weekly means the clinic site
+-- draws and patient_trends compares (degrees; shares in [0, 1])
+CREATE OR REPLACE VIEW weekly_progress AS
+SELECT
+    patient_id,
+    exercise,
+    week,                                           -- Monday of the ISO week
+    iso_week,
+    count(*)                         AS n_sessions,
+    max(recorded_on)                 AS last_recorded_on,
+    avg(coverage)                    AS coverage,           -- [0, 1]
+    avg(mean_session_range_deg)      AS rom_deg,            -- degrees, key joints
+    avg(mean_template_range_deg)     AS template_rom_deg,   -- degrees
+    avg(mean_deficit_deg)            AS deficit_deg,        -- degrees, > 0: too little range
+    avg(mean_deviation_deg)          AS deviation_deg       -- degrees
+FROM patient_progress
+WHERE exercise IS NOT NULL
+GROUP BY patient_id, exercise, week, iso_week;
+
+-- one row per patient and recognised exercise: first, previous and latest week, and whether
+-- the latest week is worse than the one before
+CREATE OR REPLACE VIEW patient_trends AS
+WITH
+limits AS (                                        -- what counts as worse, week on week
+    SELECT
+        5.0 AS worse_rom_deg,                      -- degrees less range of motion
+        0.1 AS worse_coverage                      -- share of the template less covered
+),
+weeks AS (                                         -- 1 = the latest week with a session
+    SELECT
+        *,
+        row_number() OVER (PARTITION BY patient_id, exercise ORDER BY week DESC) AS weeks_back
+    FROM weekly_progress
+),
+ends AS (
+    SELECT
+        patient_id,
+        exercise,
+        count(*)                                              AS n_weeks,
+        CAST(sum(n_sessions) AS BIGINT)                       AS n_sessions,
+        min(week)                                             AS first_week,
+        max(week)                                             AS last_week,
+        max(last_recorded_on)                                 AS last_recorded_on,
+        arg_min(rom_deg, week)                                AS first_rom_deg,
+        max(rom_deg)          FILTER (WHERE weeks_back = 2)   AS previous_rom_deg,
+        max(rom_deg)          FILTER (WHERE weeks_back = 1)   AS last_rom_deg,
+        max(template_rom_deg) FILTER (WHERE weeks_back = 1)   AS template_rom_deg,
+        max(deficit_deg)      FILTER (WHERE weeks_back = 1)   AS last_deficit_deg,
+        arg_min(coverage, week)                               AS first_coverage,
+        max(coverage)         FILTER (WHERE weeks_back = 2)   AS previous_coverage,
+        max(coverage)         FILTER (WHERE weeks_back = 1)   AS last_coverage
+    FROM weeks
+    GROUP BY patient_id, exercise
+),
+latest AS (                                        -- the latest session of each exercise
+    SELECT
+        patient_id,
+        exercise,
+        first(session_id ORDER BY recorded_on DESC, session_id DESC) AS last_session_id
+    FROM patient_progress
+    WHERE exercise IS NOT NULL
+    GROUP BY patient_id, exercise
+),
+changes AS (
+    SELECT
+        e.*,
+        l.last_session_id,
+        e.last_rom_deg - e.previous_rom_deg   AS rom_change_deg,    -- degrees, < 0: less range
+        e.last_coverage - e.previous_coverage AS coverage_change    -- < 0: less of the template
+    FROM ends AS e
+    JOIN latest AS l
+      ON l.patient_id IS NOT DISTINCT FROM e.patient_id AND l.exercise = e.exercise
+)
+SELECT
+    c.patient_id,
+    c.exercise,
+    c.n_sessions,
+    c.n_weeks,
+    c.first_week,
+    c.last_week,
+    c.last_recorded_on,
+    c.last_session_id,
+    c.first_rom_deg,
+    c.previous_rom_deg,                             -- NULL: only one week so far
+    c.last_rom_deg,
+    c.rom_change_deg,
+    c.template_rom_deg,
+    c.last_deficit_deg,
+    c.first_coverage,
+    c.previous_coverage,
+    c.last_coverage,
+    c.coverage_change,
+    coalesce(c.rom_change_deg < -lim.worse_rom_deg, false)
+        OR coalesce(c.coverage_change < -lim.worse_coverage, false) AS worse
+FROM changes AS c
+CROSS JOIN limits AS lim;
+
+-- one row per thing a therapist should look at: a file that failed to ingest, a session with
+-- no analysis, one no template matches, one recognised as another exercise than prescribed,
+-- one recognised with low confidence. severity: 1 = most urgent.
+CREATE OR REPLACE VIEW needs_attention AS
+WITH
+limits AS (                                        -- what counts as low confidence
+    SELECT
+        0.5  AS max_unsure_share,                  -- share of frames the alignment is unsure of
+        0.05 AS min_margin                         -- best score minus the runner-up's
+),
+problems AS (
+    -- One row per problem, one UNION ALL branch per source: (severity, kind, session_id,
+    -- source_path, detail, noted_at). A new source (e.g. an analysis_errors table) is one
+    -- more branch; 'not analysed' is dropped for a session another branch explains.
+    SELECT 1 AS severity, 'ingest error' AS kind, CAST(NULL AS VARCHAR) AS session_id,
+           source_path, error AS detail, seen_at AS noted_at
+    FROM ingest_errors
+    UNION ALL
+    SELECT 2, 'not analysed', s.session_id, s.source_path,
+           'no analysis in the warehouse: it failed, or the night has not run it yet',
+           s.ingested_at
+    FROM sessions AS s
+    ANTI JOIN recognitions AS r USING (session_id)
+    UNION ALL
+    SELECT 3, 'not recognised', r.session_id, NULL,
+           coalesce(r.reason, 'no template matches'), r.decided_at
+    FROM recognitions AS r
+    WHERE r.exercise IS NULL
+    UNION ALL
+    SELECT 4, 'not the prescribed exercise', s.session_id, NULL,
+           format('prescribed {}, recognised {}', s.prescribed_exercise, r.exercise), r.decided_at
+    FROM sessions AS s
+    JOIN recognitions AS r USING (session_id)
+    WHERE r.exercise IS NOT NULL
+      AND s.prescribed_exercise IS NOT NULL
+      AND r.exercise <> s.prescribed_exercise
+    UNION ALL
+    SELECT 5, 'low confidence', p.session_id, NULL,
+           format('alignment unsure on {}% of frames; margin over the runner-up {}',
+                  CAST(round(100 * p.unsure_share) AS INTEGER), round(r.margin, 2)),
+           r.decided_at
+    FROM patient_progress AS p
+    JOIN recognitions AS r USING (session_id)
+    CROSS JOIN limits AS lim
+    WHERE p.exercise IS NOT NULL
+      AND (p.unsure_share > lim.max_unsure_share OR r.margin < lim.min_margin)
+)
+SELECT
+    pr.severity,
+    pr.kind,
+    s.patient_id,                                   -- NULL for a file that failed to ingest
+    pr.session_id,                                  -- NULL for a file that failed to ingest
+    s.recorded_on,
+    coalesce(pr.source_path, s.source_path)         AS source_path,
+    s.prescribed_exercise,
+    r.exercise,
+    r.best_candidate,
+    r.score,
+    r.margin,
+    r.coverage,                                     -- [0, 1]
+    pr.detail,
+    pr.noted_at                                     -- when the problem was seen (UTC)
+FROM problems AS pr
+LEFT JOIN sessions AS s USING (session_id)
+LEFT JOIN recognitions AS r USING (session_id)
+QUALIFY pr.kind <> 'not analysed'
+     OR count(*) OVER (PARTITION BY pr.session_id) = 1;
+
+-- one row per patient: what the clinic site's index shows
+CREATE OR REPLACE VIEW patient_overview AS
+WITH
+per_patient AS (
+    SELECT
+        s.patient_id,
+        count(*)                                                     AS n_sessions,
+        count(r.exercise)                                            AS n_recognised,
+        min(s.recorded_on)                                           AS first_recorded_on,
+        max(s.recorded_on)                                           AS last_recorded_on,
+        first(s.session_id ORDER BY s.recorded_on DESC NULLS LAST, s.session_id DESC)
+                                                                     AS last_session_id,
+        string_agg(DISTINCT r.exercise, ', ' ORDER BY r.exercise)    AS exercises
+    FROM sessions AS s
+    LEFT JOIN recognitions AS r USING (session_id)
+    GROUP BY s.patient_id
+),
+flagged AS (                                       -- sessions in needs_attention
+    SELECT patient_id, count(DISTINCT session_id) AS n_needs_attention
+    FROM needs_attention
+    WHERE session_id IS NOT NULL
+    GROUP BY patient_id
+),
+trends AS (                                        -- exercises getting worse (patient_trends)
+    SELECT patient_id, count(*) FILTER (WHERE worse) AS n_worse
+    FROM patient_trends
+    GROUP BY patient_id
+)
+SELECT
+    p.patient_id,                                   -- NULL: sessions ingested without a patient
+    p.n_sessions,
+    p.n_recognised,
+    p.first_recorded_on,
+    p.last_recorded_on,
+    p.last_session_id,
+    p.exercises,                                    -- recognised exercises, comma-separated
+    coalesce(f.n_needs_attention, 0)                AS n_needs_attention,
+    coalesce(t.n_worse, 0)                          AS n_worse
+FROM per_patient AS p
+LEFT JOIN flagged AS f ON f.patient_id IS NOT DISTINCT FROM p.patient_id
+LEFT JOIN trends AS t ON t.patient_id IS NOT DISTINCT FROM p.patient_id;
