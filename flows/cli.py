@@ -26,6 +26,7 @@ COMMANDS = (
     "sql",
     "progress",
     "report",
+    "site",
     "demo",
     "config",
 )

@@ -23,6 +23,8 @@ class Settings(BaseSettings):
     lake: str | None = Field(None, description="Parquet lake root: a local path or an fsspec URL (file:///srv/lake, s3://bucket/lake; see docs/operations.md).")
     warehouse: Path | None = Field(None, description="DuckDB warehouse file.")
     reports: Path | None = Field(None, description="Folder for HTML reports.")
+    site: Path | None = Field(None, description="Folder of the clinic site (index.html, a page per patient, the session reports); default: site/ beside the warehouse.")
+    nightly_site: bool = Field(True, description="Whether the nightly job (re)writes the clinic site after loading the warehouse (--site / --no-site).")
     analysis_config: Path | None = Field(None, description="TOML file of analysis settings overriding the model's (pipeline.config.load_config); `vtrainer config` prints the current ones.")
     workers: int = Field(2, ge=1, description="Dask worker processes on the local cluster.")
     dask_address: str | None = Field(None, description="Address of an existing Dask scheduler (tcp://host:8786) to use instead of a local cluster.")
@@ -31,10 +33,13 @@ class Settings(BaseSettings):
     dir_mode: int = Field(0o770, description="Permission bits of lake and warehouse folders.")
 
     def path(self, name: str) -> Path | str:
-        """The configured path ``name`` (inbox, templates, lake, warehouse, reports) or its default.
+        """The configured path ``name`` (inbox, templates, lake, warehouse, reports, site) or its
+        default; the site's is the folder ``site`` beside the warehouse.
 
         A lake given as an fsspec URL (``s3://bucket/lake``) is returned as that string."""
         value = getattr(self, name)
+        if name == "site" and value is None:
+            return Path(self.path("warehouse")).parent / "site"
         if value is not None:
             if name == "lake":
                 from pipeline.storage import lake_root

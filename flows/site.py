@@ -1,0 +1,315 @@
+"""The clinic site built from the warehouse: what ``vtrainer site`` and the night write.
+
+The pages are drawn by :mod:`pipeline.site` (pure) from the warehouse's views, read here on one
+read-only connection; the session reports are :func:`flows.reports.session_report`'s. No
+argument parsing here (:mod:`flows.commands.site` is the command line) and no Prefect.
+
+Public API
+----------
+- :func:`build_site` : (re)write the site folder; returns a :class:`SiteResult`.
+- :func:`clinic_data` : the views' rows the pages show (:class:`pipeline.site.ClinicData`).
+- :func:`default_site_dir` : ``site/`` beside the warehouse, unless ``VTRAINER_SITE`` says.
+- :class:`SiteResult`, :class:`SiteError`
+- The queries: :data:`OVERVIEW_SQL`, :data:`TRENDS_SQL`, :data:`WEEKLY_SQL`, :data:`NEEDS_SQL`,
+  :data:`SESSIONS_SQL`, :data:`AS_OF_SQL`.
+
+Rebuilt only where something changed
+------------------------------------
+Index and patient pages are rendered every time (milliseconds) and written only when their
+bytes differ from the file's. A session report costs seconds (its analysis is re-run for the
+matrices and seven figures are drawn), so it is redrawn only when its inputs change: the
+session's warehouse rows (``sessions``, ``recognitions``: the analysis version and decision
+time), and the report code. Those inputs' digest per session is kept in ``.manifest.json`` in
+the site folder. A session whose report cannot be drawn gets a page saying why (tried again on
+the next build), so every link of the site leads to a page.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pipeline.errors import PipelineError
+
+__all__ = [
+    "AS_OF_SQL",
+    "MANIFEST",
+    "NEEDS_SQL",
+    "OVERVIEW_SQL",
+    "SESSIONS_SQL",
+    "TRENDS_SQL",
+    "WEEKLY_SQL",
+    "SiteError",
+    "SiteResult",
+    "build_site",
+    "clinic_data",
+    "default_site_dir",
+]
+
+#: the site folder's record of each session report's inputs
+MANIFEST = ".manifest.json"
+
+#: every patient, one row each (patient_overview)
+OVERVIEW_SQL = "SELECT * FROM patient_overview ORDER BY patient_id NULLS LAST"
+#: every patient's trend per recognised exercise (patient_trends)
+TRENDS_SQL = "SELECT * FROM patient_trends ORDER BY patient_id NULLS LAST, exercise"
+#: the weekly means the sparklines and charts draw (weekly_progress)
+WEEKLY_SQL = "SELECT * FROM weekly_progress ORDER BY patient_id NULLS LAST, exercise, week"
+#: the "needs a look" list, most urgent first, newest first within a kind (needs_attention)
+NEEDS_SQL = """
+SELECT * FROM needs_attention
+ORDER BY severity, recorded_on DESC NULLS LAST, patient_id NULLS LAST, session_id, source_path
+"""
+#: every session (patient_progress) with what a patient page and a report's digest need
+SESSIONS_SQL = """
+SELECT p.*, s.notes, s.source_path, s.sha256, s.ingested_at, r.decided_at
+FROM patient_progress AS p
+JOIN sessions AS s USING (session_id)
+LEFT JOIN recognitions AS r USING (session_id)
+ORDER BY p.patient_id NULLS LAST, p.recorded_on, p.session_id
+"""
+#: the newest time the warehouse records: the pages' "data as of"
+AS_OF_SQL = """
+SELECT greatest(
+    (SELECT max(ingested_at) FROM sessions),
+    (SELECT max(decided_at) FROM recognitions),
+    (SELECT max(seen_at) FROM ingest_errors)
+) AS as_of
+"""
+
+#: the session columns a report's digest covers (with the report code's digest)
+_REPORT_INPUTS = ("session_id", "sha256", "patient_id", "recorded_on", "prescribed_exercise", "notes",
+                  "source_path", "ingested_at", "analysis_version", "decided_at", "exercise", "model")  # fmt: skip
+
+
+class SiteError(PipelineError):
+    """The site folder cannot be written (e.g. the path is a file)."""
+
+
+@dataclass
+class SiteResult:
+    """What one :func:`build_site` did; paths are relative to ``folder``."""
+
+    folder: Path
+    index: Path
+    pages_written: list[str] = field(default_factory=list)
+    pages_unchanged: int = 0
+    reports_written: list[str] = field(default_factory=list)
+    reports_kept: int = 0
+    placeholders: dict[str, str] = field(default_factory=dict)
+    removed: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def format(self) -> str:
+        text = (f"{len(self.pages_written)} page(s) written, {self.pages_unchanged} unchanged; "
+                f"{len(self.reports_written)} session report(s) drawn, {self.reports_kept} kept")  # fmt: skip
+        if self.placeholders:
+            text += f"; {len(self.placeholders)} without a report"
+        if self.removed:
+            text += f"; {len(self.removed)} stale page(s) removed"
+        return text + f" ({self.seconds:.1f} s)"
+
+
+def default_site_dir(warehouse) -> Path:
+    """``$VTRAINER_SITE`` when set, else the folder ``site`` beside ``warehouse``."""
+    from flows.settings import get_settings
+
+    configured = get_settings().site
+    return Path(configured) if configured is not None else Path(warehouse).parent / "site"
+
+
+def clinic_data(warehouse):
+    """The rows every page shows, read on one read-only connection (one consistent view).
+
+    Returns ``(ClinicData, sessions)``: ``sessions`` is :data:`SESSIONS_SQL`'s frame (the
+    patient pages' rows and each report's inputs)."""
+    import duckdb
+
+    from pipeline.site import ClinicData
+    from warehouse.loader import WarehouseError
+    from warehouse.query import connect_readonly
+
+    con = connect_readonly(warehouse)
+    try:
+        def q(sql):
+            return con.execute(sql).df(date_as_object=True)
+
+        sessions = q(SESSIONS_SQL)
+        data = ClinicData(overview=q(OVERVIEW_SQL), trends=q(TRENDS_SQL), weekly=q(WEEKLY_SQL),
+                          needs=q(NEEDS_SQL), sessions=sessions,
+                          as_of=con.execute(AS_OF_SQL).fetchone()[0])  # fmt: skip
+    except duckdb.CatalogException as exc:
+        raise WarehouseError(
+            f"warehouse {str(warehouse)!r} lacks a view the site reads ({' '.join(str(exc).split())}); "
+            "a night (`vtrainer nightly`) updates its views"
+        ) from exc
+    finally:
+        con.close()
+    return data, sessions
+
+
+def _report_code_digest() -> str:
+    """Digest of the code that draws a session report: a change redraws every report."""
+    import hashlib
+
+    import pipeline.report
+
+    h = hashlib.sha256()
+    folder = Path(pipeline.report.__file__).parent
+    for p in sorted(folder.glob("*.py")):
+        h.update(p.name.encode() + b"\0" + p.read_bytes())
+    h.update(Path(__file__).name.encode())
+    return h.hexdigest()[:16]
+
+
+def _report_key(row: dict, code: str) -> str:
+    import hashlib
+
+    values = {k: (None if _missing(row.get(k)) else str(row.get(k))) for k in _REPORT_INPUTS}
+    values["code"] = code
+    return hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:32]
+
+
+def _missing(v) -> bool:
+    import pandas as pd
+
+    try:
+        return v is None or bool(pd.isna(v))
+    except (TypeError, ValueError):
+        return False
+
+
+def _read_manifest(folder: Path) -> dict:
+    try:
+        data = json.loads((folder / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):  # absent or damaged: every report is drawn again
+        return {}
+    reports = data.get("reports") if isinstance(data, dict) else None
+    return reports if isinstance(reports, dict) else {}
+
+
+def _draw_report(args: tuple) -> tuple[str, str | None]:
+    """One session report (in this process or a worker); ``(session_id, error or None)``."""
+    session_id, warehouse, lake, templates, out = args
+    from flows.reports import session_report
+
+    try:
+        session_report(session_id, warehouse=warehouse, lake=lake, templates=templates, out=out)
+    except Exception as exc:
+        # Deliberately broad: one session's report (its analysis re-run, a figure) must not stop
+        # the site; the session's link leads to a page that says what went wrong instead.
+        return session_id, f"{type(exc).__name__}: {exc}"
+    return session_id, None
+
+
+def _draw_reports(todo: list[str], *, warehouse, lake, templates, out: Path, workers: int, say) -> dict[str, str | None]:
+    """Draw the reports of ``todo``: in this process, or on ``workers`` processes for many."""
+    jobs = [(sid, str(warehouse), str(lake), str(templates), str(out)) for sid in todo]
+    n = min(max(int(workers), 1), len(jobs))
+    results: dict[str, str | None] = {}
+    if n <= 1 or len(jobs) < 4:
+        for k, job in enumerate(jobs, 1):
+            sid, err = _draw_report(job)
+            results[sid] = err
+            if k % 10 == 0:
+                say(f"site: {k}/{len(jobs)} session reports drawn")
+        return results
+    # spawn: a fresh interpreter per worker, nothing inherited from a process that runs threads
+    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
+        for k, (sid, err) in enumerate(pool.map(_draw_report, jobs), 1):
+            results[sid] = err
+            if k % 10 == 0:
+                say(f"site: {k}/{len(jobs)} session reports drawn")
+    return results
+
+
+def build_site(warehouse, out=None, *, lake, templates, workers: int = 1, file_mode: int = 0o660,
+               dir_mode: int = 0o770, say=lambda text: None) -> SiteResult:  # fmt: skip
+    """(Re)write the clinic site for ``warehouse`` into ``out``.
+
+    Parameters
+    ----------
+    warehouse : path-like
+        the DuckDB file, opened read-only.
+    out : path-like, optional
+        the site folder (default :func:`default_site_dir`).
+    lake, templates : path-like or str
+        what a session report reads (the motion, the template library).
+    workers : int
+        processes drawing session reports when there are several to draw.
+    file_mode, dir_mode : int
+        permission bits of the pages (patient data) and the folders.
+    say : callable
+        ``say(text)`` for progress lines (default: silent).
+
+    Returns
+    -------
+    SiteResult
+        what was written; ``index`` is the absolute path of ``index.html``.
+
+    Raises
+    ------
+    WarehouseNotFoundError, WarehouseError
+        the warehouse is missing or busy.
+    SiteError
+        ``out`` exists and is not a folder.
+    """
+    from pipeline.files import write_bytes_atomic
+    from pipeline.site import (
+        prune_pages,
+        render_session_placeholder,
+        session_page,
+        site_pages,
+        write_pages,
+    )
+
+    t0 = time.perf_counter()
+    out = Path(out) if out is not None else default_site_dir(warehouse)
+    if out.exists() and not out.is_dir():
+        raise SiteError(f"site folder {str(out)!r} is not a folder")
+    data, sessions = clinic_data(warehouse)
+    result = SiteResult(folder=out, index=(out / "index.html").resolve())
+
+    # session reports: redraw those whose inputs changed (or that had none last time)
+    rows = {str(r["session_id"]): r for r in sessions.to_dict("records")}
+    code = _report_code_digest()
+    known = _read_manifest(out)
+    keys = {sid: _report_key(r, code) for sid, r in rows.items()}
+    todo = []
+    for sid, key in keys.items():
+        entry = known.get(sid)
+        fresh = isinstance(entry, dict) and entry.get("key") == key and not entry.get("placeholder")
+        if fresh and (out / session_page(sid)).is_file():
+            result.reports_kept += 1
+        else:
+            todo.append(sid)
+    if todo:
+        say(f"site: drawing {len(todo)} session report(s)")
+    drawn = _draw_reports(todo, warehouse=warehouse, lake=lake, templates=templates,
+                          out=out / "sessions", workers=workers, say=say)  # fmt: skip
+    manifest = {sid: known[sid] for sid in keys if sid in known and sid not in drawn}
+    placeholders = {}
+    for sid, err in drawn.items():
+        if err is None and (out / session_page(sid)).is_file():
+            result.reports_written.append(session_page(sid))
+            manifest[sid] = {"key": keys[sid]}
+            continue
+        reason = err or "the report was not written"
+        placeholders[session_page(sid)] = render_session_placeholder(rows[sid], reason)
+        result.placeholders[sid] = reason
+        manifest[sid] = {"key": keys[sid], "placeholder": True}
+
+    # the index, the patient pages and the placeholders: written when their bytes change
+    pages = site_pages(data)
+    written, unchanged = write_pages({**pages, **placeholders}, out, file_mode=file_mode, dir_mode=dir_mode)
+    result.pages_written, result.pages_unchanged = written, len(unchanged)
+    result.removed = prune_pages(out, set(pages) | {session_page(sid) for sid in keys})
+    body = json.dumps({"reports": dict(sorted(manifest.items()))}, indent=1, sort_keys=True) + "\n"
+    write_bytes_atomic(out / MANIFEST, body.encode("utf-8"), file_mode=file_mode, dir_mode=dir_mode)
+    result.seconds = time.perf_counter() - t0
+    return result
+
