@@ -89,6 +89,7 @@ __all__ = [
     "tally_plan",
     "tally_recognised",
     "write_night_reports",
+    "write_night_site",
 ]
 
 #: sessions per warehouse transaction
@@ -520,6 +521,28 @@ def write_night_reports(warehouse: Path, lake, templates: Path, folder: Path, su
         summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
 
 
+def write_night_site(warehouse: Path, lake: str, templates: Path, folder, summary: NightlySummary,
+                     workers: int = 1) -> None:  # fmt: skip
+    """(Re)write the clinic site (:func:`flows.site.build_site`) into ``folder`` (None: ``site/``
+    beside the warehouse) after the load; a failure becomes a problem line of the summary."""
+    from flows.settings import get_settings
+    from flows.site import build_site
+
+    settings = get_settings()
+    try:
+        r = build_site(warehouse, folder, lake=lake, templates=templates, workers=workers,
+                       file_mode=settings.file_mode, dir_mode=settings.dir_mode, say=_say)  # fmt: skip
+        _say(f"nightly: clinic site {r.index}: {r.format()}")
+        if r.placeholders:
+            summary.problems.append(f"site: {len(r.placeholders)} session(s) without a report, e.g. "
+                                    f"{min(r.placeholders)}: {r.placeholders[min(r.placeholders)]}")  # fmt: skip
+    except Exception as exc:
+        # Deliberately broad, as for the reports: the site comes after the warehouse is loaded
+        # and committed; a page that cannot be written must not turn a finished night into a
+        # crash. It is reported as a problem of the night instead.
+        summary.problems.append(f"site not written: {type(exc).__name__}: {exc}")
+
+
 # ------------------------------------------------------------------------------- the flow
 
 
@@ -536,6 +559,8 @@ def nightly_flow(
     model: str = "default",
     reports_dir: str | None = None,
     config: str | None = None,
+    site: bool = False,
+    site_dir: str | None = None,
 ) -> dict:
     """Ingest the inbox, analyse what is new, load the warehouse; returns the summary dict.
 
@@ -559,6 +584,11 @@ def nightly_flow(
         (:func:`pipeline.config.load_config`). A session is analysed again exactly when its
         stored analysis version (template library, these settings, the analysis code) differs
         from tonight's.
+    site : bool
+        (re)write the clinic site into ``site_dir`` (default: ``site/`` beside the warehouse)
+        after the load: only pages whose content changed, and session reports of sessions whose
+        rows changed (:func:`flows.site.build_site`). Off for a plain call; ``vtrainer nightly``,
+        ``serve`` and ``demo`` turn it on unless ``--no-site`` or ``VTRAINER_NIGHTLY_SITE=0``.
     """
     from flows.settings import get_settings
     from pipeline.config import load_config
@@ -640,6 +670,10 @@ def nightly_flow(
         t0 = time.perf_counter()
         write_night_reports(wh_p, lake_p, Path(templates), Path(reports_dir or settings.path("reports")), summary)
         stage["reports"] = time.perf_counter() - t0
+    if site:
+        t0 = time.perf_counter()
+        write_night_site(wh_p, lake, Path(templates), site_dir, summary, workers=int(workers))
+        stage["site"] = time.perf_counter() - t0
 
     summary.task_seconds = dict(sorted(tasks.items()))
     summary.seconds = time.perf_counter() - t_start

@@ -3,8 +3,9 @@
 When ``DIR/inbox`` holds no recordings, writes the synthetic demo clinic there
 (:func:`flows.demo_clinic.make_demo_clinic`: five exercise templates with sidecars, patients'
 sessions for some weeks, one truncated file and one session sidecar). With ``--run`` it then
-runs the nightly flow and prints what was recognised, each patient's progress per week, and
-how to query the warehouse. ``make run`` is ``vtrainer demo --run``.
+runs the nightly flow and prints what was recognised, each patient's progress per week, how to
+query the warehouse, and last the path of the clinic site's index page (the night writes the
+site unless ``VTRAINER_NIGHTLY_SITE=0``). ``make run`` is ``vtrainer demo --run``.
 """
 
 from __future__ import annotations
@@ -78,8 +79,8 @@ def run(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     data = Path(args.data) if args.data is not None else settings.data_dir
-    ns = argparse.Namespace(inbox=None, templates=None, lake=None, warehouse=None,
-                            workers=args.workers, dask_address=None, reports=False, paper=False)  # fmt: skip
+    ns = argparse.Namespace(inbox=None, templates=None, lake=None, warehouse=None, workers=args.workers,
+                            dask_address=None, reports=False, paper=False, site=None)  # fmt: skip
     if args.data is not None:  # --data wins over VTRAINER_INBOX etc.
         ns.inbox, ns.templates = data / "inbox", data / "templates"
         ns.lake, ns.warehouse = data / "lake", data / "clinic.duckdb"
@@ -117,13 +118,20 @@ def run(args: argparse.Namespace) -> int:
     print(format_frame(run_sql(wh, PROGRESS_SQL), "table"), end="")
     first = run_sql(wh, "SELECT min(patient_id) AS p FROM sessions")["p"].iloc[0]
     report_path = progress_path = None
-    try:  # one session report and one progress report, named below
+    from flows.site import default_site_dir
+    from pipeline.site import session_page
+
+    site = Path(params["site_dir"]) if params["site_dir"] else default_site_dir(wh)
+    try:  # one session report (the site's, when the night drew it) and one progress report
         from flows.reports import progress_report, session_report
 
         latest = run_sql(wh, LATEST_SQL, [first])
         out = data / "reports"
         if len(latest):
-            report_path = session_report(latest["session_id"].iloc[0], warehouse=wh, lake=params["lake"], templates=templates, out=out)
+            sid = latest["session_id"].iloc[0]
+            drawn = site / session_page(sid)
+            report_path = drawn if params["site"] and drawn.is_file() else session_report(
+                sid, warehouse=wh, lake=params["lake"], templates=templates, out=out)  # fmt: skip
         progress_path = progress_report(first, warehouse=wh, out=out)
     except Exception as exc:  # a report is a bonus: never fail the demo for it
         print(f"demo: report not written: {type(exc).__name__}: {exc}", file=sys.stderr)
@@ -140,5 +148,9 @@ def run(args: argparse.Namespace) -> int:
     if report_path:
         sid = Path(report_path).stem.removeprefix("session-")
         print(f"  vtrainer report {sid} --warehouse {wh} --lake {params['lake']} --templates {templates} --out {data / 'reports'}")
+    print(f"  vtrainer site --warehouse {wh} --out {site}")
+    index = site / "index.html"
+    if params["site"] and index.is_file():
+        print(f"\nclinic site (open it in a browser): {index.resolve()}")
     ok = summary["library_error"] is None and summary["analysis_failed"] == 0
     return 0 if ok else 1

@@ -32,6 +32,9 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
                    help="analysis settings overriding the model's (see `vtrainer config`; default: $VTRAINER_ANALYSIS_CONFIG); "
                         "a changed setting re-analyses every session once")
     p.add_argument("--reports", action="store_true", help="also write one HTML progress report per patient (to $VTRAINER_REPORTS or ./data/reports)")
+    p.add_argument("--site", action=argparse.BooleanOptionalAction, default=None,
+                   help="(re)write the clinic site after the load: site/ beside the warehouse or $VTRAINER_SITE "
+                        "(default: on, $VTRAINER_NIGHTLY_SITE)")  # fmt: skip
 
 
 def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -> dict:
@@ -60,6 +63,8 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "model": "paper" if args.paper else "default",
         "reports_dir": str(s.path("reports")),
         "config": str(cfg) if (cfg := getattr(args, "config", None) or s.analysis_config) is not None else None,
+        "site": s.nightly_site if getattr(args, "site", None) is None else bool(args.site),
+        "site_dir": str(s.site) if s.site is not None else None,
     }
 
 

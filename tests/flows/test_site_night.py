@@ -1,0 +1,318 @@
+"""The clinic site of a fresh small demo night, checked against SQL and opened in a real browser.
+
+One module-scoped night: ``vtrainer nightly`` (the CLI, so the site is written by default) over
+a two-patient demo clinic with a rejected session and a truncated file. Then:
+
+- the site holds a page per patient and a real report per session, files 0o660;
+- the "needs a look" list is exactly the demo's rejected and failed recordings;
+- the numbers on the pages equal the views' (patient_overview, patient_trends, patient_progress);
+- a second build rewrites nothing;
+- in headless Chromium (Debian's package, driven by playwright): the index, a patient and a
+  session report load with no console error, no failed request, no broken image or link; every
+  patient and session is reachable from the index in at most two clicks; the patient filter
+  works; screenshots are saved. Without playwright or a Chromium these skip with the reason
+  (``VTRAINER_REQUIRE_BROWSER=1``, set by ``.ci/run``, turns the skip into a failure).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import http.server
+import os
+import re
+import shutil
+import stat
+import threading
+from pathlib import Path
+
+import pytest
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.timeout(900),
+    pytest.mark.filterwarnings("ignore:The opentelemetry._logs module is deprecated:DeprecationWarning"),
+]
+
+#: how Chromium runs here: headless, as root, with no network of its own (see docs in README)
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]  # fmt: skip
+TABLET = {"width": 1024, "height": 768}
+
+
+# ---------------------------------------------------------------------------- the night
+
+
+@pytest.fixture(scope="module")
+def night(tmp_path_factory):
+    from prefect.testing.utilities import prefect_test_harness
+
+    from flows.cli import main
+    from flows.demo_clinic import make_demo_clinic
+
+    root = tmp_path_factory.mktemp("site-night")
+    manifest = make_demo_clinic(root, n_patients=2, n_weeks=1, seed=3)
+    argv = ["nightly", "--inbox", str(root / "inbox"), "--templates", str(root / "templates"),
+            "--lake", str(root / "lake"), "--warehouse", str(root / "clinic.duckdb"), "--workers", "2"]  # fmt: skip
+    with prefect_test_harness(server_startup_timeout=120):
+        rc = main(argv)
+    assert rc == 0
+    return {"root": root, "manifest": manifest, "warehouse": root / "clinic.duckdb", "site": root / "site"}
+
+
+def sql(night, query, params=None):
+    from warehouse import run_sql
+
+    return run_sql(night["warehouse"], query, params, date_as_object=True)
+
+
+def values(page: str, col: str) -> list[float]:
+    return [float(v) for v in re.findall(rf'data-col="{col}" data-value="([^"]+)"', page)]
+
+
+def test_the_night_writes_the_site(night):
+    site = night["site"]
+    sessions = sql(night, "SELECT session_id, patient_id FROM sessions ORDER BY session_id")
+    assert len(sessions) >= 4
+    assert (site / "index.html").is_file()
+    for pid in sessions.patient_id.unique():
+        assert (site / "patients" / f"{pid}.html").is_file()
+    for sid in sessions.session_id:
+        page = (site / "sessions" / f"session-{sid}.html").read_text()
+        assert 'data-placeholder="1"' not in page, sid
+        assert page.count("data:image/png;base64,") >= 7, sid  # the seven figures of a report
+    for f in site.rglob("*"):
+        if f.is_file():
+            assert stat.S_IMODE(f.stat().st_mode) == 0o660, f
+
+
+def _session_id(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
+def test_needs_a_look_is_exactly_the_rejected_and_failed_recordings(night):
+    root, manifest = night["root"], night["manifest"]
+    rejected = {_session_id(root / s["path"]) for s in manifest["sessions"] if not s["in_library"]}
+    failed = {str(root / p) for p in manifest["bad_files"]}
+    assert len(rejected) == 1 and len(failed) == 1
+    index = (night["site"] / "index.html").read_text()
+    rows = re.findall(r'<tr data-kind="([^"]*)" data-session="([^"]*)" data-source="([^"]*)"', index)
+    assert sorted((k, s or src) for k, s, src in rows) == sorted(
+        [("ingest error", *failed), ("not recognised", *rejected)]
+    )
+    view = sql(night, "SELECT kind, coalesce(session_id, source_path) AS what FROM needs_attention")
+    assert sorted(zip(view.kind, view.what, strict=True)) == sorted((k, s or src) for k, s, src in rows)
+
+
+def test_page_numbers_equal_sql(night):
+    site = night["site"]
+    index = (site / "index.html").read_text()
+    over = sql(night, "SELECT * FROM patient_overview ORDER BY patient_id NULLS LAST")
+    trends = sql(night, "SELECT * FROM patient_trends ORDER BY patient_id NULLS LAST, exercise")
+    cells = [float(v) for v in re.findall(r'<td class="num" data-col="n_sessions" data-value="([^"]+)"', index)]
+    assert cells == list(over.n_sessions)
+    assert values(index, "clinic_sessions") == [over.n_sessions.sum()]
+    assert values(index, "clinic_patients") == [len(over)]
+    assert values(index, "n_needs_attention") == list(over.n_needs_attention)
+    assert values(index, "last_rom_deg") == pytest.approx(list(trends.last_rom_deg), abs=1e-12)
+    assert values(index, "last_coverage") == pytest.approx(list(trends.last_coverage), abs=1e-12)
+    shown = re.findall(r'data-col="last_rom_deg" data-value="[^"]+">([^<]+)<', index)
+    assert shown == [f"{v:.1f}°" for v in trends.last_rom_deg]
+    for pid in over.patient_id:
+        page = (site / "patients" / f"{pid}.html").read_text()
+        rows = sql(night, "SELECT * FROM patient_progress WHERE patient_id = ? "
+                          "ORDER BY recorded_on DESC, session_id DESC", [pid])  # fmt: skip
+        assert re.findall(r'<tr data-session="([0-9a-f]{16})"', page) == list(rows.session_id)
+        cov = [v for v in rows.coverage]
+        assert values(page, "coverage") == pytest.approx(cov, abs=1e-12)
+        shown = re.findall(r'data-col="coverage" data-value="[^"]*">([^<]+)<', page)
+        assert shown == [f"{100 * v:.0f}%" for v in cov]
+
+
+def test_a_second_build_rewrites_nothing(night):
+    from flows.site import build_site
+
+    site = night["site"]
+    before = {f: f.stat().st_mtime_ns for f in site.rglob("*.html")}
+    r = build_site(night["warehouse"], site, lake=night["root"] / "lake", templates=night["root"] / "templates")
+    assert r.pages_written == [] and r.reports_written == [] and not r.placeholders
+    assert r.reports_kept == len(sql(night, "SELECT * FROM sessions"))
+    assert {f: f.stat().st_mtime_ns for f in site.rglob("*.html")} == before
+
+
+# ---------------------------------------------------------------------------- the browser
+
+
+def _skip_or_fail(reason: str):
+    if os.environ.get("VTRAINER_REQUIRE_BROWSER") == "1":
+        pytest.fail(f"{reason} (VTRAINER_REQUIRE_BROWSER=1)")
+    pytest.skip(reason)
+
+
+def chromium_path() -> str | None:
+    """``$VTRAINER_CHROMIUM``, else the first of chromium, chromium-browser, google-chrome on PATH."""
+    explicit = os.environ.get("VTRAINER_CHROMIUM")
+    if explicit:
+        return explicit if Path(explicit).is_file() else None
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+@pytest.fixture(scope="module")
+def browser():
+    try:
+        from playwright.sync_api import Error, sync_playwright
+    except ImportError:
+        _skip_or_fail("playwright is not installed (pip install -e '.[dev]')")
+    exe = chromium_path()
+    if exe is None:
+        _skip_or_fail("no Chromium found: apt-get install chromium (Debian), or set VTRAINER_CHROMIUM")
+    with sync_playwright() as p:
+        try:
+            b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)
+        except Error as exc:
+            _skip_or_fail(f"Chromium at {exe} does not start: {' '.join(str(exc).split())[:300]}")
+        yield b
+        b.close()
+
+
+class _Quiet(http.server.SimpleHTTPRequestHandler):
+    def log_message(self, *args):  # keep the test output clean
+        pass
+
+
+@pytest.fixture(scope="module")
+def served(night):
+    """The site folder behind a plain web server on 127.0.0.1 (any web server must do)."""
+    handler = functools.partial(_Quiet, directory=str(night["site"]))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}/"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+class Visit:
+    """One tab that records console errors, page errors and failed requests."""
+
+    def __init__(self, browser):
+        self.context = browser.new_context(viewport=TABLET)
+        self.page = self.context.new_page()
+        self.problems: list[str] = []
+        self.page.on("console", lambda m: m.type == "error" and self.problems.append(f"console: {m.text}"))
+        self.page.on("pageerror", lambda e: self.problems.append(f"page error: {e}"))
+        self.page.on("requestfailed", lambda r: self.problems.append(f"request failed: {r.url} {r.failure}"))
+        self.page.on("response", lambda r: r.status >= 400 and self.problems.append(f"HTTP {r.status}: {r.url}"))
+
+    def open(self, url: str):
+        response = self.page.goto(url, wait_until="load")
+        assert response is None or response.ok, url
+        return self.page
+
+    def check(self):
+        """No problem so far, and every image on the page decoded."""
+        broken = self.page.evaluate(
+            "Array.from(document.images).filter(i => !i.complete || i.naturalWidth === 0).map(i => i.alt || i.src.slice(0, 60))"
+        )
+        assert broken == [], f"broken images on {self.page.url}: {broken}"
+        assert self.problems == [], self.problems
+
+    def links(self) -> list[str]:
+        return self.page.evaluate("Array.from(document.querySelectorAll('a[href]')).map(a => a.href)")
+
+    def close(self):
+        self.context.close()
+
+
+def _page_url(url: str) -> str:
+    return url.split("#", 1)[0]
+
+
+def test_browser_index_patient_and_report(browser, served, night, tmp_path):
+    v = Visit(browser)
+    try:
+        index = v.open(served + "index.html")
+        assert index.title() == "Clinic overview"
+        v.check()
+        index.screenshot(path=str(tmp_path / "index.png"), full_page=True)
+        n_needs = index.locator("table.needs tbody tr").count()
+        assert n_needs == len(sql(night, "SELECT * FROM needs_attention"))
+
+        first = sql(night, "SELECT min(patient_id) AS p FROM sessions")["p"].iloc[0]
+        index.get_by_role("link", name=first, exact=True).first.click()
+        index.wait_for_load_state("load")
+        assert index.url.endswith(f"patients/{first}.html")
+        assert index.locator("h1").inner_text() == f"Patient {first}"
+        assert index.locator("svg.chart").count() >= 2
+        v.check()
+        index.screenshot(path=str(tmp_path / "patient.png"), full_page=True)
+
+        index.locator("table.sessions a").first.click()
+        index.wait_for_load_state("load")
+        assert "/sessions/session-" in index.url and index.title().startswith("Session report")
+        assert index.locator("figure img").count() >= 7
+        v.check()
+        index.screenshot(path=str(tmp_path / "report.png"))
+    finally:
+        v.close()
+    for name in ("index", "patient", "report"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+
+
+def test_browser_every_patient_and_session_within_two_clicks(browser, served, night):
+    """Breadth-first over links from the index: each page opens cleanly, none is missing, and
+    depth two reaches every patient's page and every session's report."""
+    v = Visit(browser)
+    seen: dict[str, int] = {}
+    try:
+        frontier = [served + "index.html"]
+        seen[frontier[0]] = 0
+        for depth in (1, 2):
+            nxt = []
+            for url in frontier:
+                v.open(url)
+                v.check()
+                for link in v.links():
+                    target = _page_url(link)
+                    assert target.startswith(served), f"{url} links outside the site: {link}"
+                    if target not in seen:
+                        seen[target] = depth
+                        nxt.append(target)
+            frontier = [u for u in nxt if u.endswith(".html") and "/sessions/" not in u]
+            for url in nxt:
+                if "/sessions/" in url:  # open each report once: it must exist and load cleanly
+                    v.open(url)
+                    v.check()
+    finally:
+        v.close()
+    sessions = sql(night, "SELECT session_id, patient_id FROM sessions")
+    for pid in sessions.patient_id.unique():
+        assert seen.get(served + f"patients/{pid}.html", 9) <= 1
+    for sid in sessions.session_id:
+        assert seen.get(served + f"sessions/session-{sid}.html", 9) <= 2, sid
+
+
+def test_browser_from_a_file_share(browser, night):
+    """Opened as a file (no web server): clean, and the patient filter hides the others."""
+    v = Visit(browser)
+    try:
+        page = v.open((night["site"] / "index.html").resolve().as_uri())
+        v.check()
+        rows = page.locator("#patients tbody tr")
+        assert rows.count() == 2
+        box = page.locator("#filter")
+        assert box.is_visible()
+        box.fill("p002")
+        assert page.locator("#patients tbody tr:visible").count() == 1
+        assert page.locator("#patients tbody tr:visible").get_attribute("data-patient") == "p002"
+        box.fill("")
+        assert page.locator("#patients tbody tr:visible").count() == 2
+        v.check()
+    finally:
+        v.close()
