@@ -364,8 +364,8 @@ def render_index(data: ClinicData) -> str:
     n_sessions = sum(int(_num(p.get("n_sessions")) or 0) for p in patients)
     parts = [
         "<header><h1>Clinic overview</h1>",
-        f'<p class="sub">{_as_of(data)} · <span data-col="n_patients" data-value="{len(patients)}">{len(patients)}</span> '
-        f'patients · <span data-col="n_sessions" data-value="{n_sessions}">{n_sessions}</span> sessions</p>',
+        f'<p class="sub">{_as_of(data)} · <span data-col="clinic_patients" data-value="{len(patients)}">{len(patients)}</span> '
+        f'patients · <span data-col="clinic_sessions" data-value="{n_sessions}">{n_sessions}</span> sessions</p>',
         '<nav class="jump"><a href="#needs">Needs a look</a><a href="#patients">Patients</a></nav></header>',
         f'<section id="needs"><h2>Needs a look ({len(needs)})</h2>',
         _needs_table(needs, prefix=""),
@@ -473,11 +473,11 @@ def render_patient(data: ClinicData, patient_id) -> str:
             f'<section class="exercise" data-exercise="{_e(ex)}"><h2>{_exercise(ex)} {_worse_badge(t.get("worse"))}</h2>',
             '<ul class="facts">',
             f'<li><span class="k">range, latest week</span>{_span("last_rom_deg", t.get("last_rom_deg"), "deg")}</li>',
-            f'<li><span class="k">change on the week before</span>{_span("rom_change_deg", t.get("rom_change_deg"), "dchg")}</li>',
+            f'<li><span class="k">on the week before</span>{_span("rom_change_deg", t.get("rom_change_deg"), "dchg")}</li>',
             f'<li><span class="k">range, first week</span>{_span("first_rom_deg", t.get("first_rom_deg"), "deg")}</li>',
             f'<li><span class="k">template range</span>{_span("template_rom_deg", t.get("template_rom_deg"), "deg")}</li>',
             f'<li><span class="k">coverage, latest week</span>{_span("last_coverage", t.get("last_coverage"), "share")}</li>',
-            f'<li><span class="k">change on the week before</span>{_span("coverage_change", t.get("coverage_change"), "pchg")}</li>',
+            f'<li><span class="k">on the week before</span>{_span("coverage_change", t.get("coverage_change"), "pchg")}</li>',
             "</ul>",
             f'<div class="charts"><figure>{rom}<figcaption>Range of motion of the key joints: weekly mean '
             f"(line), sessions (dots), the template's range (dashed)</figcaption></figure>"

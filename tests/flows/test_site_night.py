@@ -21,12 +21,13 @@ import hashlib
 import http.server
 import os
 import re
-import shutil
 import stat
 import threading
 from pathlib import Path
 
 import pytest
+
+from scripts.site_screenshots import TABLET, chromium_path, launch_chromium
 
 pytestmark = [
     pytest.mark.slow,
@@ -34,10 +35,6 @@ pytestmark = [
     pytest.mark.filterwarnings("ignore:The opentelemetry._logs module is deprecated:DeprecationWarning"),
 ]
 
-#: how Chromium runs here: headless, as root, with no network of its own (see docs in README)
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-quic"]  # fmt: skip
-TABLET = {"width": 1024, "height": 768}
 
 
 # ---------------------------------------------------------------------------- the night
@@ -149,18 +146,6 @@ def _skip_or_fail(reason: str):
     pytest.skip(reason)
 
 
-def chromium_path() -> str | None:
-    """``$VTRAINER_CHROMIUM``, else the first of chromium, chromium-browser, google-chrome on PATH."""
-    explicit = os.environ.get("VTRAINER_CHROMIUM")
-    if explicit:
-        return explicit if Path(explicit).is_file() else None
-    for name in ("chromium", "chromium-browser", "google-chrome"):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
-
-
 @pytest.fixture(scope="module")
 def browser():
     try:
@@ -172,7 +157,7 @@ def browser():
         _skip_or_fail("no Chromium found: apt-get install chromium (Debian), or set VTRAINER_CHROMIUM")
     with sync_playwright() as p:
         try:
-            b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS, headless=True)
+            b = launch_chromium(p, exe)
         except Error as exc:
             _skip_or_fail(f"Chromium at {exe} does not start: {' '.join(str(exc).split())[:300]}")
         yield b
