@@ -153,16 +153,17 @@ def clinic_data(warehouse):
 
 
 def _report_code_digest() -> str:
-    """Digest of the code that draws a session report: a change redraws every report."""
+    """Digest of the code that gathers and draws a session report (:mod:`flows.reports`,
+    :mod:`pipeline.report`): a change redraws every report."""
     import hashlib
 
+    import flows.reports
     import pipeline.report
 
     h = hashlib.sha256()
-    folder = Path(pipeline.report.__file__).parent
-    for p in sorted(folder.glob("*.py")):
+    files = sorted(Path(pipeline.report.__file__).parent.glob("*.py")) + [Path(flows.reports.__file__)]
+    for p in files:
         h.update(p.name.encode() + b"\0" + p.read_bytes())
-    h.update(Path(__file__).name.encode())
     return h.hexdigest()[:16]
 
 
