@@ -320,3 +320,19 @@ def test_browser_from_a_file_share(browser, night):
         v.check()
     finally:
         v.close()
+
+
+def test_browser_pages_fit_a_tablet_held_upright(browser, served, night):
+    """Readable on a tablet: held upright (768 px wide) no page scrolls sideways; wide tables
+    scroll inside their own box."""
+    first = sql(night, "SELECT min(patient_id) AS p FROM sessions")["p"].iloc[0]
+    sid = sql(night, "SELECT min(session_id) AS s FROM sessions")["s"].iloc[0]
+    context = browser.new_context(viewport={"width": 768, "height": 1024})
+    try:
+        page = context.new_page()
+        for rel in ("index.html", f"patients/{first}.html", f"sessions/session-{sid}.html"):
+            page.goto(served + rel, wait_until="load")
+            width = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
+            assert width[0] <= width[1], f"{rel} is {width[0]} px wide on a {width[1]} px tablet"
+    finally:
+        context.close()
