@@ -167,6 +167,9 @@ def test_site_follows_the_warehouse(clinic, tmp_path, capsys):
             "--templates", str(tmp_path / "none"), "--workers", "1"]  # fmt: skip
     assert main(argv) == 0
     assert (out / "patients" / "P003.html").is_file()
+    p002 = sql({"warehouse": wh}, "SELECT session_id FROM sessions WHERE patient_id = 'P002'").session_id
+    pages = [out / "patients" / "P002.html", *(out / "sessions" / f"session-{sid}.html" for sid in p002)]
+    untouched = {f: f.stat().st_mtime_ns for f in pages}
     import duckdb
 
     con = duckdb.connect(str(wh))
@@ -178,6 +181,8 @@ def test_site_follows_the_warehouse(clinic, tmp_path, capsys):
     assert "1 stale page(s) removed" in text
     assert not (out / "patients" / "P003.html").exists()
     assert "patients/P003.html" not in (out / "index.html").read_text()
+    # rebuilt only where something changed: another patient's page and the reports stay as they were
+    assert {f: f.stat().st_mtime_ns for f in untouched} == untouched
 
 
 def test_site_command_errors(tmp_path, capsys):
