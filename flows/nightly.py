@@ -111,6 +111,7 @@ __all__ = [
     "tally_plan",
     "tally_recognised",
     "write_night_reports",
+    "write_night_site",
 ]
 
 #: sessions per warehouse transaction
@@ -767,6 +768,28 @@ def _memory_budget(runner, configured: int | None) -> int | None:
     return int(min(limits) / 2 / 2**20) if limits else None
 
 
+def write_night_site(warehouse: Path, lake: str, templates: Path, folder, summary: NightlySummary,
+                     workers: int = 1) -> None:  # fmt: skip
+    """(Re)write the clinic site (:func:`flows.site.build_site`) into ``folder`` (None: ``site/``
+    beside the warehouse) after the load; a failure becomes a problem line of the summary."""
+    from flows.settings import get_settings
+    from flows.site import build_site
+
+    settings = get_settings()
+    try:
+        r = build_site(warehouse, folder, lake=lake, templates=templates, workers=workers,
+                       file_mode=settings.file_mode, dir_mode=settings.dir_mode, say=_say)  # fmt: skip
+        _say(f"nightly: clinic site {r.index}: {r.format()}")
+        if r.placeholders:
+            summary.problems.append(f"site: {len(r.placeholders)} session(s) without a report, e.g. "
+                                    f"{min(r.placeholders)}: {r.placeholders[min(r.placeholders)]}")  # fmt: skip
+    except Exception as exc:
+        # Deliberately broad, as for the reports: the site comes after the warehouse is loaded
+        # and committed; a page that cannot be written must not turn a finished night into a
+        # crash. It is reported as a problem of the night instead.
+        summary.problems.append(f"site not written: {type(exc).__name__}: {exc}")
+
+
 # ------------------------------------------------------------------------------- the night
 
 
@@ -783,6 +806,8 @@ def night(
     reports_dir: str | None = None,
     config: str | None = None,
     prefect: bool = True,
+    site: bool = False,
+    site_dir: str | None = None,
 ) -> dict:
     """One night: ingest the inbox, analyse what is new, load the warehouse; the summary dict.
 
@@ -816,6 +841,11 @@ def night(
         from tonight's.
     prefect : bool
         run the tasks as Prefect task runs (a Prefect API must exist) or on Dask alone.
+    site : bool
+        (re)write the clinic site into ``site_dir`` (default: ``site/`` beside the warehouse)
+        after the load: only pages whose content changed, and session reports of sessions whose
+        rows changed (:func:`flows.site.build_site`). Off for a plain call; ``vtrainer nightly``,
+        ``serve`` and ``demo`` turn it on unless ``--no-site`` or ``VTRAINER_NIGHTLY_SITE=0``.
     """
     from flows.lock import night_lock
     from flows.settings import get_settings
@@ -844,6 +874,10 @@ def night(
         folder = Path(reports_dir) if reports_dir else settings.reports_beside(warehouse)
         write_night_reports(Path(warehouse), lake_p, Path(templates), folder, summary)
         summary.stage_seconds["reports"] = time.perf_counter() - t0
+    if site and summary.fatal is None:
+        t0 = time.perf_counter()
+        write_night_site(Path(warehouse), lake, Path(templates), site_dir, summary, workers=int(workers))
+        summary.stage_seconds["site"] = time.perf_counter() - t0
     summary.seconds = time.perf_counter() - t_start
     _say(summary.format())
     return summary.to_json()

@@ -68,6 +68,8 @@ class Settings(BaseSettings):
     lake: str | None = Field(None, description="Parquet lake root: a local path or an fsspec URL (file:///srv/lake, s3://bucket/lake; see docs/operations.md).")
     warehouse: Path | None = Field(None, description="DuckDB warehouse file.")
     reports: Path | None = Field(None, description="Folder for HTML reports (default: a 'reports' folder beside the warehouse).")
+    site: Path | None = Field(None, description="Folder of the clinic site (index.html, a page per patient, the session reports); default: site/ beside the warehouse.")
+    nightly_site: bool = Field(True, description="Whether the nightly job (re)writes the clinic site after loading the warehouse (--site / --no-site).")
     analysis_config: Path | None = Field(None, description="TOML file of analysis settings overriding the model's (pipeline.config.load_config); `vtrainer config` prints the current ones.")
     workers: int = Field(2, ge=1, le=1024, description="Dask worker processes on the local cluster.")
     dask_address: str | None = Field(None, description="Address of an existing Dask scheduler (tcp://host:8786) to use instead of a local cluster.")
@@ -106,11 +108,14 @@ class Settings(BaseSettings):
         return (self.min_fps, self.max_fps)
 
     def path(self, name: str) -> Path | str:
-        """The configured path ``name`` (inbox, templates, lake, warehouse, reports) or its default.
+        """The configured path ``name`` (inbox, templates, lake, warehouse, reports, site) or its
+        default; the site's is the folder ``site`` beside the warehouse.
 
         A lake given as an fsspec URL (``s3://bucket/lake``) is returned as that string. The
         reports folder defaults to ``reports`` beside the warehouse."""
         value = getattr(self, name)
+        if name == "site" and value is None:
+            return Path(self.path("warehouse")).parent / "site"
         if value is not None:
             if name == "lake":
                 from pipeline.storage import lake_root

@@ -42,6 +42,9 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reports", action="store_true",
                    help="also write one HTML progress report per patient and one session report per session analysed "
                         "tonight (to $VTRAINER_REPORTS, else a 'reports' folder beside the warehouse)")  # fmt: skip
+    p.add_argument("--site", action=argparse.BooleanOptionalAction, default=None,
+                   help="(re)write the clinic site after the load: site/ beside the warehouse or $VTRAINER_SITE "
+                        "(default: on, $VTRAINER_NIGHTLY_SITE)")  # fmt: skip
 
 
 def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -> dict:
@@ -73,6 +76,8 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "model": "paper" if args.paper else "default",
         "reports_dir": str(s.reports_beside(warehouse)),
         "config": str(cfg) if (cfg := getattr(args, "config", None) or s.analysis_config) is not None else None,
+        "site": s.nightly_site if getattr(args, "site", None) is None else bool(args.site),
+        "site_dir": str(s.site) if s.site is not None else None,
     }
 
 
