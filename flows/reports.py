@@ -109,8 +109,8 @@ SELECT
     rom.exercise,
     rom.joint,
     any_value(rom.anatomical)    AS anatomical,
-    avg(rom.session_range_deg)   AS session_range_deg,
-    avg(rom.template_range_deg)  AS template_range_deg
+    avg(rom.session_peak_deg)    AS session_peak_deg,    -- the range of motion: peak from neutral
+    avg(rom.template_peak_deg)   AS template_peak_deg
 FROM range_of_motion AS rom
 JOIN sessions AS s USING (session_id)
 JOIN recognitions AS rec

@@ -8,6 +8,7 @@ Public API
 - :func:`elevation_joints` : shoulders and hips as ``(proximal, distal)`` joint indices.
 - :func:`flexion_angles` : elbow/knee flexion in degrees (0 = straight) from joint positions.
 - :func:`elevation_angles` : upper arm / thigh angle from the trunk's down axis, degrees.
+- :func:`trunk_segments` : the trunk joint (chest, pelvis) each shoulder and hip is measured against.
 - :func:`joint_measures` : for every joint of a skeleton, which measure describes it.
 - :data:`HINGES`, :data:`ELEVATIONS` : the anatomical joints each function covers.
 
@@ -46,6 +47,7 @@ __all__ = [
     "elevation_joints",
     "flexion_angles",
     "elevation_angles",
+    "trunk_segments",
     "joint_measures",
 ]
 
@@ -372,6 +374,33 @@ def elevation_angles(motion_or_positions, skeleton: Skeleton | None = None) -> d
     out = {}
     for anat, (a, b) in elevation_joints(sk).items():
         out[anat] = _angle(pos[:, b] - pos[:, a], down)
+    return out
+
+
+def trunk_segments(skeleton: Skeleton) -> dict[str, int]:
+    """The trunk segment each shoulder and hip is measured against.
+
+    For the joint that moves the upper arm (thigh), the nearest ancestor that is not a sided
+    part (collarbone, a ``LHipJoint``-style pelvis joint, an unnamed helper): the chest for an
+    arm (CMU ``Spine1``, Bandai ``Chest``), the pelvis for a leg (``Hips``). So collarbone
+    movement counts as shoulder movement, as a goniometer against the trunk sees it.
+
+    Returns
+    -------
+    dict
+        ``{"left shoulder": joint_index, ...}`` for the shoulders and hips of
+        :func:`elevation_joints` that have such an ancestor.
+    """
+    names = anatomical_names(skeleton)
+    out = {}
+    for anat, (a, _) in elevation_joints(skeleton).items():
+        j = skeleton.joints[a].parent
+        while j >= 0:
+            name = names.get(skeleton.joints[j].name)
+            if isinstance(name, str) and not name.startswith(("left ", "right ")):
+                out[anat] = j
+                break
+            j = skeleton.joints[j].parent
     return out
 
 

@@ -433,34 +433,62 @@ class CompareConfig(_Config):
     Attributes
     ----------
     threshold_deg : float
-        Smallest fault put into words, degrees.
+        Smallest fault put into words, degrees: a range deficit (template peak minus session
+        peak, median over the repetitions), a repetition's bottom left too high, or a pose
+        difference held for ``min_fault_s``.
     min_fault_s : float
-        Shortest run of faulty frames a pose message needs (at least ``min_fault_frames``).
+        Shortest run of faulty frames a pose message needs, seconds (at every frame rate the
+        same time; at least ``min_fault_frames`` frames).
     min_fault_frames : int
+        A floor on that run, frames (1: the time alone decides).
+    max_gap_s : float
+        Frames without the fault that may interrupt one run of a pose fault, seconds.
+    pose_smooth_s : float
+        Frame deviations compare rotations and measures median-filtered over this long (each
+        recording at its own rate: capture jitter is no fault), seconds (0: as written).
     rom_reference : {"covered", "active"}
-        The template range a repetition is compared with: the frames its path covered, or the
-        template's whole active span (pose-similarity alignment never reaches a peak the patient
-        does not reach: FINDINGS 7).
+        The template peak a repetition is compared with: over the frames its path covered, or
+        over the template's whole active span (pose-similarity alignment never reaches a peak
+        the patient does not reach: FINDINGS 7).
     min_template_range_deg : float
-        Default key joints: those whose measure moves more than this in the template.
+        Default key joints: those whose excursion from neutral peaks above this in the template.
     key_tol_deg : float
-        The template's active span for range of motion: frames where a measure is more than
-        this from its first frame.
-    max_speed_deg_s : float
-        A local joint rotation faster than this between two unsure frames is a capture glitch.
+        A joint has left its neutral pose when its smoothed measure is more than this from it
+        (where the standing lead-in ends, and the template's active span).
+    rom_smooth_s : float
+        Range-of-motion measures are median-filtered over this long (jitter and glitches of a
+        few frames never make a peak), seconds.
+    peak_band : float
+        A repetition's peak is the mean of its unsmoothed excursion over the frames whose
+        smoothed excursion is within this many capture-noise standard deviations of the
+        smoothed maximum (the level of the held peak; the maximum itself at no noise).
+    neutral_s, neutral_gap_s : float
+        A recording's neutral pose of a joint is its median over ``neutral_s`` seconds ending
+        ``neutral_gap_s`` before the joint starts to move (the standing lead-in).
+    max_speed_deg_s, glitch_step_deg : float
+        A local joint rotation faster than ``max_speed_deg_s`` and by at least
+        ``glitch_step_deg`` from one unsure frame to the next is a capture glitch (per frame,
+        capture jitter does not shrink as the frame rate grows, so the step has a floor).
     edge_s, edge_fraction : float
-        A repetition's edges grow while a key measure changes by more than ``edge_fraction`` of
-        the template's range (at least 1 degree) over ``edge_s`` seconds.
+        A repetition's edges grow while a key joint's excursion changes by more than
+        ``edge_fraction`` of the template's peak (at least 1 degree) over ``edge_s`` seconds.
     repetitions : RepetitionConfig
     """
 
     threshold_deg: float = 10.0
-    min_fault_s: float = 0.1
-    min_fault_frames: int = 2
+    min_fault_s: float = 0.3
+    min_fault_frames: int = 1
+    max_gap_s: float = 0.07
+    pose_smooth_s: float = 0.2
     rom_reference: str = "active"
     min_template_range_deg: float = 15.0
     key_tol_deg: float = 5.0
+    rom_smooth_s: float = 0.2
+    peak_band: float = 2.0
+    neutral_s: float = 1.0
+    neutral_gap_s: float = 0.3
     max_speed_deg_s: float = 720.0
+    glitch_step_deg: float = 20.0
     edge_s: float = 0.3
     edge_fraction: float = 0.03
     repetitions: RepetitionConfig = field(default_factory=RepetitionConfig)
@@ -468,20 +496,32 @@ class CompareConfig(_Config):
     def _check(self) -> None:
         _finite("threshold_deg", self.threshold_deg, lo=0.0, hi=180.0, lo_open=True)
         _finite("min_fault_s", self.min_fault_s, lo=0.0, hi=60.0)
-        if not isinstance(self.min_fault_frames, int) or self.min_fault_frames < 1:
+        if isinstance(self.min_fault_frames, bool) or not isinstance(self.min_fault_frames, int) or self.min_fault_frames < 1:
             raise ParameterError(f"min_fault_frames={self.min_fault_frames!r}, must be an integer >= 1")
+        _finite("max_gap_s", self.max_gap_s, lo=0.0, hi=10.0)
+        _finite("pose_smooth_s", self.pose_smooth_s, lo=0.0, hi=10.0)
         _choice("rom_reference", self.rom_reference, ROM_REFERENCES)
         _finite("min_template_range_deg", self.min_template_range_deg, lo=0.0, hi=360.0)
         _finite("key_tol_deg", self.key_tol_deg, lo=0.0, hi=180.0)
+        _finite("rom_smooth_s", self.rom_smooth_s, lo=0.0, hi=10.0)
+        _finite("peak_band", self.peak_band, lo=0.0, hi=100.0)
+        _finite("neutral_s", self.neutral_s, lo=0.0, hi=60.0, lo_open=True)
+        _finite("neutral_gap_s", self.neutral_gap_s, lo=0.0, hi=60.0)
         _finite("max_speed_deg_s", self.max_speed_deg_s, lo=0.0, lo_open=True)
+        _finite("glitch_step_deg", self.glitch_step_deg, lo=0.0, hi=180.0)
         _finite("edge_s", self.edge_s, lo=0.0, hi=10.0, lo_open=True)
         _share("edge_fraction", self.edge_fraction)
         if not isinstance(self.repetitions, RepetitionConfig):
             raise ParameterError(f"repetitions={self.repetitions!r}, must be a RepetitionConfig")
 
     def min_fault_frames_at(self, fps: float) -> int:
-        """The shortest pose fault in frames at ``fps``."""
-        return max(self.min_fault_frames, round(self.min_fault_s * fps))
+        """The shortest pose fault in frames at ``fps``: ``ceil(min_fault_s * fps)``, at least
+        ``min_fault_frames``."""
+        return max(self.min_fault_frames, math.ceil(self.min_fault_s * fps - 1e-9))
+
+    def frames_at(self, seconds: float, fps: float) -> int:
+        """``seconds`` as a whole number of frames at ``fps`` (nearest, at least 0)."""
+        return max(0, int(round(seconds * fps)))
 
 
 @dataclass(frozen=True)
@@ -596,7 +636,7 @@ def load_config(path: str | Path | None = None, *, model: str = "default") -> An
 
 #: The pipeline modules whose source does not change a stored result (figures and the demo
 #: data generator); every other module of the package counts towards :func:`code_version`.
-_NOT_ANALYSIS = frozenset({"report", "synth", "warps", "bvh_write"})
+_NOT_ANALYSIS = frozenset({"report", "synth", "synth_rom", "warps", "bvh_write"})
 
 
 def _strip_docstrings(tree: ast.AST) -> ast.AST:

@@ -4,8 +4,9 @@ Public API
 ----------
 - :func:`joint_deviations` : per matched frame and joint, session minus template
   (JOINT_DEVIATIONS columns without ``session_id``/``analysis_version``).
-- :func:`range_of_motion` : per aligned repetition and key joint, the session's range of the
-  joint's measure against the template's (RANGE_OF_MOTION columns without the two ids).
+- :func:`range_of_motion` : per aligned repetition and key joint, the peak the joint reaches
+  from each recording's own neutral pose, session against template (RANGE_OF_MOTION columns
+  without the two ids).
 - :func:`joint_series` : each joint's measure per frame (flexion, elevation or rotation).
 - :data:`DEVIATION_COLUMNS`, :data:`ROM_COLUMNS`, :data:`MEASURES`.
 
@@ -16,39 +17,43 @@ Inputs
 session frame (time is axis 0). Joints are matched by name, so session and template may be
 different files of one skeleton family.
 
-Measures (column ``flexion_deg`` of the deviations, ``measure`` of the range of motion)
----------------------------------------------------------------------------------------
+Measures (column ``flexion_deg`` of the deviations)
+---------------------------------------------------
 - ``"flexion"``: elbows and knees, 180 minus the angle between the two bones (0 = straight),
 - ``"elevation"``: the joint that moves the upper arm / thigh, the bone's angle from the trunk's
   down axis (0 = hanging, 90 = T-pose arm, 180 = overhead),
-- ``"rotation"``: every other joint, the quaternion angle (from the segment's first pose in the
-  range of motion).
+- ``"rotation"``: every other joint, the quaternion angle.
 
 ``flexion_deg`` holds session minus template flexion on hinge rows and session minus template
 elevation on shoulder/hip rows (the ``anatomical`` column says which: ``"... shoulder"``/
-``"... hip"`` are elevation), NULL elsewhere. All angles are degrees.
+``"... hip"`` are elevation), NULL elsewhere. The range of motion's ``measure`` (:data:`MEASURES`)
+says which movement was measured; see :func:`range_of_motion`. All angles are degrees.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
-from scipy.ndimage import median_filter
+from scipy.ndimage import median_filter, uniform_filter1d
 
 from pipeline.anatomy import (
+    _trunk_down,
     elevation_angles,
     elevation_joints,
     flexion_angles,
     hinge_joints,
     joint_measures,
+    trunk_segments,
 )
 from pipeline.bvh import Motion
 from pipeline.config import CompareConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints, rotating_joints
-from pipeline.kinematics import forward_kinematics
+from pipeline.kinematics import forward_kinematics, kinematics
 from pipeline.repetitions import _odd, repetitions
-from pipeline.rotations import quat_angle
+from pipeline.rotations import median_rotation, quat_angle
 
 __all__ = [
     "DEVIATION_COLUMNS",
@@ -64,9 +69,12 @@ DEVIATION_COLUMNS = (
 )
 ROM_COLUMNS = (
     "exercise", "segment", "frame_start", "frame_end", "joint", "anatomical", "measure",
-    "template_range_deg", "session_range_deg", "template_peak_deg", "session_peak_deg", "deficit_deg",
+    "template_neutral_deg", "session_neutral_deg", "template_peak_deg", "session_peak_deg",
+    "template_range_deg", "session_range_deg", "deficit_deg",
 )
-MEASURES = frozenset({"flexion", "elevation", "rotation"})
+#: what a range-of-motion row measured: a hinge bending or straightening from neutral, a limb
+#: raised or lowered from neutral, or any other joint's rotation away from neutral
+MEASURES = frozenset({"flexion", "extension", "elevation", "lowering", "rotation"})
 
 
 # ------------------------------------------------------------------------------------ validation
@@ -111,6 +119,22 @@ def _wrap(deg: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------ measures
 
 
+def _median(x: np.ndarray, w: int) -> np.ndarray:
+    return x if w <= 1 or x.shape[0] < 2 else median_filter(x, size=w, mode="nearest")
+
+
+def _smooth_quats(q: np.ndarray, w: int) -> np.ndarray:
+    """Quaternions ``[n_frames, n_joints, 4]`` median-filtered over ``w`` frames per component
+    (signs made continuous along time first), renormalised."""
+    if w <= 1 or q.shape[0] < 2:
+        return q
+    q = np.array(q, dtype=np.float64, copy=True)
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    q[1:] *= np.where(np.cumsum(flip, axis=0) % 2 == 1, -1.0, 1.0)[..., None]
+    out = median_filter(q, size=(w, 1, 1), mode="nearest")
+    return out / np.maximum(np.linalg.norm(out, axis=-1, keepdims=True), 1e-12)
+
+
 def joint_series(motion: Motion, *, positions: np.ndarray | None = None) -> dict[str, tuple[str | None, str, np.ndarray]]:
     """Each joint's anatomical measure per frame.
 
@@ -147,6 +171,7 @@ def joint_deviations(
     *,
     unsure=None,
     joints=None,
+    smooth_s: float = 0.0,
 ) -> pd.DataFrame:
     """Per matched frame and joint, session minus template.
 
@@ -161,6 +186,10 @@ def joint_deviations(
     joints : sequence of str, optional
         Joint names to compare. Default: every rotating joint except the roots that the template
         also has.
+    smooth_s : float
+        ``angle_deg`` and ``flexion_deg`` compare each recording's rotations and measures
+        median-filtered over this many seconds of its own frames (0: as written), so capture
+        jitter is not a deviation.
 
     Returns
     -------
@@ -171,6 +200,10 @@ def joint_deviations(
         the two local rotations; ``flexion_deg``: see the module docstring.
     """
     p, u = _check_inputs(session, template, path, unsure)
+    if isinstance(smooth_s, bool) or not isinstance(smooth_s, (int, float)) or not (0.0 <= smooth_s <= 10.0):
+        raise ParameterError(f"smooth_s={smooth_s!r}, must be a number of seconds in [0, 10]")
+    w_s = _odd(round(smooth_s * session.fps)) if smooth_s > 0 else 1
+    w_t = _odd(round(smooth_s * template.fps)) if smooth_s > 0 else 1
     names = _compared_joints(session, template, joints)
     s_idx = np.array([session.skeleton.index(n) for n in names], dtype=np.int64)
     t_idx = np.array([template.skeleton.index(n) for n in names], dtype=np.int64)
@@ -181,7 +214,8 @@ def joint_deviations(
     es = session.euler_xyz()[frames][:, s_idx]
     et = template.euler_xyz()[tf][:, t_idx]
     d = _wrap(es - et)
-    ang = quat_angle(session.quaternions()[frames][:, s_idx], template.quaternions()[tf][:, t_idx])
+    ang = quat_angle(_smooth_quats(session.quaternions()[:, s_idx], w_s)[frames],
+                     _smooth_quats(template.quaternions()[:, t_idx], w_t)[tf])  # fmt: skip
 
     flex = np.full((n_f, n_j), np.nan)
     s_series = joint_series(session)
@@ -189,7 +223,7 @@ def joint_deviations(
     anat_by_joint = {session.skeleton.joints[i].name: a for i, (a, _) in joint_measures(session.skeleton).items()}
     for k, name in enumerate(names):
         if name in s_series and name in t_series and s_series[name][1] == t_series[name][1]:
-            flex[:, k] = s_series[name][2][frames] - t_series[name][2][tf]
+            flex[:, k] = _median(s_series[name][2], w_s)[frames] - _median(t_series[name][2], w_t)[tf]
 
     return pd.DataFrame(
         {
@@ -211,46 +245,238 @@ def joint_deviations(
 # ------------------------------------------------------------------------------------ range of motion
 
 
-def _active_span(series: list[np.ndarray], n_frames: int, *, tol_deg: float = 5.0) -> tuple[int, int]:
-    """First and last template frame where any measure is more than ``tol_deg`` from frame 0's."""
-    if not series:
-        return 0, n_frames - 1
-    moving = np.zeros(n_frames, dtype=bool)
-    for s in series:
-        moving |= np.abs(s - s[0]) > tol_deg
-    idx = np.flatnonzero(moving)
-    if idx.size == 0:
-        return 0, n_frames - 1
-    return int(idx[0]), int(idx[-1])
+@dataclass(frozen=True)
+class _Track:
+    """One joint's measure on one recording, from that recording's own neutral pose.
+
+    ``excursion`` [n_frames] degrees, smoothed: how far the joint is from neutral; ``raw`` the
+    same without the smoothing and ``noise_deg`` its capture jitter (robust standard deviation); ``neutral_deg`` the reading at rest
+    (flexion or elevation angle; None for rotation); ``moving`` the first and last frame that
+    leave the neutral pose by more than the tolerance (None when none does); ``reading`` the
+    smoothed flexion/elevation angle per frame (None for rotation).
+    """
+
+    excursion: np.ndarray
+    raw: np.ndarray
+    noise_deg: float
+    neutral_deg: float | None
+    moving: tuple[int, int] | None
+    reading: np.ndarray | None
 
 
-def _pose_spikes(quat: np.ndarray, motion: Motion, max_speed_deg_s: float) -> np.ndarray:
-    """Frames where some rotating joint turns faster than ``max_speed_deg_s`` into or out of them."""
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
+
+
+def _kinematics(motion: Motion):
+    """:func:`pipeline.kinematics.kinematics` of a recording (body frame), computed once per Motion."""
+    if "kinematics" not in motion._cache:
+        motion._cache["kinematics"] = kinematics(motion)
+    return motion._cache["kinematics"]
+
+
+def _kind(motion: Motion, name: str) -> tuple[str | None, str]:
+    """(anatomical, measure kind) of a joint: "flexion", "elevation" or "rotation"."""
+    anat, measure = joint_measures(motion.skeleton)[motion.skeleton.index(name)]
+    if measure == "elevation" and anat not in trunk_segments(motion.skeleton):
+        measure = "rotation"
+    return anat, measure
+
+
+def _in_frame(motion: Motion, frame_joint: int, a: int, b: int) -> np.ndarray:
+    """Unit vectors from joint ``a`` to joint ``b`` in joint ``frame_joint``'s frame, per frame."""
+    k = _kinematics(motion)
+    return _unit(np.einsum("fij,fi->fj", k.rotations[:, frame_joint], k.positions[:, b] - k.positions[:, a]))
+
+
+def _raw(motion: Motion, name: str, anat: str | None, kind: str) -> np.ndarray:
+    """Per frame, what the joint's excursion is measured on: for a hinge the distal bone's
+    direction in the proximal segment's frame (the frame the hinge's offset is written in), for
+    a shoulder/hip the limb's direction in the frame of the trunk segment it hangs from
+    (:func:`pipeline.anatomy.trunk_segments`), else the local rotation (sign-continuous
+    quaternions)."""
+    sk = motion.skeleton
+    if kind == "flexion":
+        _, hinge, distal = hinge_joints(sk)[anat]
+        return _in_frame(motion, sk.joints[hinge].parent, hinge, distal)
+    if kind == "elevation":
+        a, b = elevation_joints(sk)[anat]
+        return _in_frame(motion, trunk_segments(sk)[anat], a, b)
+    q = np.array(motion.quaternions()[:, sk.index(name)], dtype=np.float64)
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0  # one sign along time, so the median can work
+    q[1:] *= np.where(np.cumsum(flip) % 2 == 1, -1.0, 1.0)[:, None]
+    return q
+
+
+def _centre(x: np.ndarray, kind: str) -> np.ndarray:
+    """The pose a window of frames holds: the median (renormalised for directions/rotations)."""
+    if kind == "rotation":
+        return median_rotation(x)
+    return _unit(np.median(x, axis=0))
+
+
+def _distance(x: np.ndarray, kind: str, ref: np.ndarray) -> np.ndarray:
+    """Degrees from ``ref``: the angle between the two directions (rotations)."""
+    if kind == "rotation":
+        return quat_angle(x, ref)
+    return _angle(x, ref)
+
+
+def _smooth(x: np.ndarray, w: int) -> np.ndarray:
+    """A median over ``w`` frames (odd) along time, then a mean over as many, renormalised:
+    glitches of a few frames go with the median, the jitter left with the mean."""
+    if w <= 1 or x.shape[0] < 2:
+        return x
+    size = (w,) + (1,) * (x.ndim - 1)
+    out = median_filter(x, size=size, mode="nearest")
+    return _unit(uniform_filter1d(out, w, axis=0, mode="nearest"))
+
+
+def _bridged(x: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    """``x`` with the ``bad`` frames replaced by the nearest good frame before them (after, at the start)."""
+    if not bad.any() or bad.all():
+        return x
+    idx = np.where(~bad, np.arange(len(bad)), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.flatnonzero(~bad)[0])
+    idx[idx < 0] = first
+    return x[idx]
+
+
+def _neutral(sm: np.ndarray, x: np.ndarray, kind: str, fps: float, config: CompareConfig) -> tuple[np.ndarray, tuple[int, int] | None]:
+    """The recording's rest pose of one joint, and the first and last frame that leave it.
+
+    ``sm`` is the smoothed measure, ``x`` the same unsmoothed. The joint starts in the pose of
+    its first quarter window (``config.neutral_s / 4``) and starts to move where the smoothed
+    measure leaves that pose by more than ``config.key_tol_deg``. The rest is the median pose
+    of the unsmoothed frames over ``config.neutral_s`` seconds ending ``config.neutral_gap_s``
+    before then (the standing lead-in); without a long enough lead-in, the frames before it
+    moves (however few; the first frame when it moves from the start), so a recording that
+    starts moving at once is measured from where it starts, as one with a lead-in is. (The
+    smoothed measure is not used for the rest: at a recording's first frames the filter
+    reaches into the movement.)
+    """
+    k = max(1, int(round(config.neutral_s * fps)))
+    gap = int(round(config.neutral_gap_s * fps))
+    need = max(1, k // 4)
+    ref = _centre(sm[:need], kind)
+    moving = np.flatnonzero(np.abs(_distance(sm, kind, ref)) > config.key_tol_deg)
+    if moving.size == 0:
+        return _centre(x[:k], kind), None
+    a0, a1 = int(moving[0]), int(moving[-1])
+    lead = x[max(0, a0 - gap - k) : max(0, a0 - gap)]
+    if lead.shape[0] >= need:
+        return _centre(lead, kind), (a0, a1)
+    return _centre(x[: max(1, a0)], kind), (a0, a1)
+
+
+def _upper_bone(motion: Motion, anat: str) -> np.ndarray:
+    """The proximal bone of a hinge (pointing to the hinge), in the frame :func:`_raw` uses."""
+    sk = motion.skeleton
+    prox, hinge, _ = hinge_joints(sk)[anat]
+    k = _kinematics(motion)
+    bone = k.positions[:, hinge] - k.positions[:, prox]
+    return _unit(np.einsum("fij,fi->fj", k.rotations[:, sk.joints[hinge].parent], bone))
+
+
+def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    cross = np.linalg.norm(np.cross(u, v), axis=-1)
+    return np.degrees(np.arctan2(cross, np.sum(u * v, axis=-1)))
+
+
+def _down_axis(motion: Motion, anat: str) -> np.ndarray:
+    """The trunk's down axis (shoulder midpoint to hip midpoint, as
+    :func:`pipeline.anatomy.elevation_angles`) in the frame :func:`_raw` uses for a shoulder or
+    hip: the median over the recording, one unit vector."""
+    k = _kinematics(motion)
+    down = _trunk_down(k.positions, motion.skeleton)
+    local = np.einsum("fij,fi->fj", k.rotations[:, trunk_segments(motion.skeleton)[anat]], down)
+    return _unit(np.median(_unit(local), axis=0))
+
+
+def _track(motion: Motion, name: str, anat: str | None, kind: str, fps: float, config: CompareConfig,
+           *, corrupt: np.ndarray | None = None, sign: float | None = None) -> tuple[_Track, float]:  # fmt: skip
+    """The joint's :class:`_Track` on ``motion``, and the sign its flexion moves in (``sign``
+    given: the template's; else: this recording's, from its largest excursion)."""
+    x = _raw(motion, name, anat, kind)
+    if corrupt is not None:
+        x = _bridged(x, corrupt)
+    sm = _smooth(x, _odd(round(config.rom_smooth_s * fps)))
+    ref, moving = _neutral(sm, x, kind, fps, config)
+    d = _distance(sm, kind, ref)
+    raw = _distance(x, kind, ref)
+    # capture jitter: from second differences (white noise of sd s has sd sqrt(6) s there; a
+    # movement's own curvature is ~0 at that scale), where the angle is far from folding at 0
+    d2 = (raw[2:] - 2.0 * raw[1:-1] + raw[:-2])[d[1:-1] > config.key_tol_deg]
+    noise = float(1.4826 * np.median(np.abs(d2)) / np.sqrt(6.0)) if d2.size >= 3 else 0.0
+    reading = None
+    neutral_deg = None
+    if kind != "rotation":
+        if kind == "flexion":
+            upper = _upper_bone(motion, anat)
+            reading = _angle(upper, sm)
+            neutral_deg = float(_angle(_unit(np.median(upper, axis=0)), ref))
+        else:
+            down = _down_axis(motion, anat)
+            reading, neutral_deg = _angle(sm, down), float(_angle(ref, down))
+        if sign is None:  # which way the movement goes: the reading at the largest excursion
+            top = int(np.argmax(d)) if d.size else 0
+            sign = 1.0 if reading.size == 0 or reading[top] >= neutral_deg else -1.0
+    sign = 1.0 if sign is None else sign
+    return _Track(d, raw, noise, neutral_deg, moving, reading), sign
+
+
+def _measure_name(kind: str, sign: float) -> str:
+    if kind == "flexion":
+        return "flexion" if sign > 0 else "extension"
+    if kind == "elevation":
+        return "elevation" if sign > 0 else "lowering"
+    return "rotation"
+
+
+def _pose_spikes(quat: np.ndarray, motion: Motion, max_speed_deg_s: float, min_step_deg: float) -> np.ndarray:
+    """Frames where some rotating joint turns faster than ``max_speed_deg_s``, and by at least
+    ``min_step_deg``, into or out of them (capture jitter at a high frame rate is no glitch)."""
     n = quat.shape[0]
     out = np.zeros(n, dtype=bool)
     joints = [motion.skeleton.index(j) for j in rotating_joints(motion)]
     if n < 2 or not joints:
         return out
     q = quat[:, joints, :]
-    step = quat_angle(q[1:], q[:-1]).max(axis=1) > max_speed_deg_s * motion.frame_time
+    step = quat_angle(q[1:], q[:-1]).max(axis=1) > max(max_speed_deg_s * motion.frame_time, min_step_deg)
     out[1:] |= step
     out[:-1] |= step
     return out
 
 
+def _glitches(spikes: np.ndarray, unsure: np.ndarray) -> np.ndarray:
+    """The runs of consecutive ``spikes`` frames that hold at least one ``unsure`` frame, whole.
+
+    A glitch starts before the alignment loses confidence in it (the path holds on for a
+    frame or two): all of such a run is corrupt, so no glitched frame is bridged into the
+    frames after it.
+    """
+    out = np.zeros_like(spikes)
+    if not spikes.any():
+        return out
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], spikes.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if unsure[a:b].any():
+            out[a:b] = True
+    return out
+
+
 def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_time: float, config: CompareConfig) -> np.ndarray:
-    """Frames where some key measure, median-filtered over 0.2 s, changes by more than
-    ``config.edge_fraction`` of its template range over ``config.edge_s`` seconds centred on the
-    frame; never on corrupt frames. ``series``: (session measure, template range) per key joint."""
+    """Frames where some key joint's smoothed excursion changes by more than
+    ``config.edge_fraction`` of its template peak over ``config.edge_s`` seconds centred on the
+    frame; never on corrupt frames. ``series``: (session excursion, template peak) per key joint."""
     n = corrupt.shape[0]
     out = np.zeros(n, dtype=bool)
     h = max(1, int(round(config.edge_s / frame_time / 2)))
-    w = _odd(round(0.2 / frame_time))
     idx = np.arange(n)
     hi, lo = np.minimum(idx + h, n - 1), np.maximum(idx - h, 0)
-    for x, t_range in series:
-        xs = median_filter(np.asarray(x, dtype=np.float64), size=w, mode="nearest")
-        out |= np.abs(xs[hi] - xs[lo]) > max(1.0, config.edge_fraction * t_range)
+    for x, t_peak in series:
+        out |= np.abs(x[hi] - x[lo]) > max(1.0, config.edge_fraction * t_peak)
     return out & ~corrupt
 
 
@@ -258,9 +484,8 @@ def _widen(segs: list[tuple[int, int]], moving: np.ndarray) -> list[tuple[int, i
     """Segments grown into the idle frames around them while the session is still moving.
 
     The path crosses the template's idle lead-in and tail at its own pace, so the edges it gives
-    can be late (start) or early (end) by a fraction of a second, and a repetition's first and
-    last frames, near the rest pose, decide its range. A segment never grows into its neighbour:
-    in a gap between two, the earlier one's end grows first.
+    can be late (start) or early (end) by a fraction of a second. A segment never grows into its
+    neighbour: in a gap between two, the earlier one's end grows first.
     """
     out: list[tuple[int, int]] = []
     for k, (f0, f1) in enumerate(segs):
@@ -274,8 +499,33 @@ def _widen(segs: list[tuple[int, int]], moving: np.ndarray) -> list[tuple[int, i
     return out
 
 
-def _rotation_from(quat: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    return quat_angle(quat, ref)
+def _peak(track: _Track, lo: int, hi: int, band: float) -> tuple[float, int]:
+    """The peak excursion over frames ``lo..hi`` and the frame of the smoothed maximum.
+
+    The peak is the mean of the unsmoothed excursion over the frames whose smoothed excursion
+    is within ``band`` noise standard deviations of the smoothed maximum: the level of a held
+    peak, where the maximum of a noisy series would stand above it (at no noise, the maximum).
+    """
+    sm = track.excursion[lo : hi + 1]
+    top = int(np.argmax(sm))
+    near = sm >= sm[top] - band * track.noise_deg
+    return float(np.mean(track.raw[lo : hi + 1][near])), lo + top
+
+
+def _valley(track: _Track, lo: int, hi: int, band: float) -> float:
+    """The lowest excursion over frames ``lo..hi``, estimated as :func:`_peak` estimates the highest."""
+    sm = track.excursion[lo : hi + 1]
+    low = sm <= sm.min() + band * track.noise_deg
+    return float(np.mean(track.raw[lo : hi + 1][low]))
+
+
+def _bottoms(track: _Track, peaks: list[int], band: float) -> list[float]:
+    """Per peak frame, the higher of the two valleys beside it: the lowest excursion between it
+    and the previous peak (the recording's start for the first) and between it and the next
+    (the end for the last). About 0 when the joint goes back to neutral before and after."""
+    n = track.excursion.shape[0]
+    edges = [0, *peaks, n - 1]
+    return [max(_valley(track, edges[k], p, band), _valley(track, p, edges[k + 2], band)) for k, p in enumerate(peaks)]
 
 
 def range_of_motion(
@@ -288,14 +538,28 @@ def range_of_motion(
     unsure=None,
     config: CompareConfig | None = None,
 ) -> pd.DataFrame:
-    """Range of motion per aligned repetition and key joint, session against template.
+    """Range of motion per aligned repetition and key joint, the way a clinician measures it.
 
-    Alignment by pose similarity hides range deficits (FINDINGS 7): a patient who bends the elbow
-    to 45 degrees is matched to the template's 45-degree frame. So each aligned segment's range
-    of the joint's measure is compared with the template's range over the template frames the
-    segment covered (``config.rom_reference="covered"``: every template frame between the smallest
-    and the largest matched one, so skipped peak frames count) or over the template's whole
-    active span (``"active"``, the default).
+    The range of motion of a repetition is the peak angle the joint reaches from the
+    recording's own neutral (rest) pose, measured the same way on the template and the
+    session, so a patient who stands differently is not judged on the difference (FINDINGS 5)
+    and a frame-matched alignment cannot hide a deficit (FINDINGS 7):
+
+    1. the joint's measure per frame by forward kinematics: elbow/knee flexion (the angle
+       between the two bones), the upper arm's/thigh's direction in the trunk's frame
+       (:func:`pipeline.anatomy.limb_directions`), or the local rotation for every other joint;
+       median-filtered over ``config.rom_smooth_s`` seconds (capture jitter and glitches of a
+       few frames go; unsure frames caught in a glitch, see Notes, are bridged first);
+    2. the neutral pose: the median over ``config.neutral_s`` seconds of the standing lead-in,
+       ending ``config.neutral_gap_s`` before the joint starts to move (the tail when there is
+       no lead-in);
+    3. the excursion per frame: degrees from neutral (flexion: signed, along the template's
+       direction of movement; direction and rotation: the angle, in any plane);
+    4. per repetition, the peak excursion (``session_peak_deg``); the template's over its active
+       span (``config.rom_reference="active"``) or over the template frames the repetition's
+       path covered (``"covered"``);
+    5. ``deficit_deg = template_peak_deg - session_peak_deg``, signed: > 0 too little, < 0 too
+       far.
 
     Parameters
     ----------
@@ -304,26 +568,32 @@ def range_of_motion(
     exercise : str
         Exercise name written to every row.
     key_joints : sequence of str, optional
-        Joint names. Default: joints whose measure moves more than
-        ``config.min_template_range_deg`` in the template's active span.
+        Joint names. Default: joints whose template excursion peaks above
+        ``config.min_template_range_deg``.
     config : CompareConfig, optional
-        The reference range, key-joint and glitch rules, and the repetition cutting
+        The smoothing, neutral, reference and key-joint rules, and the repetition cutting
         (``config.repetitions``: :func:`pipeline.repetitions.repetitions` at the session's rate).
 
     Notes
     -----
-    Each segment's edges are then grown into the idle frames next to it while a key measure
-    is still changing (the path crosses the template's idle frames at its own pace, so it may
-    mark a repetition's slow first and last frames as idle), and the session range is taken over
-    all of the segment's frames except unsure frames where some joint turns faster than
-    ``config.max_speed_deg_s`` (a capture glitch). Unsure frames otherwise count: a hold at the peak is often
-    unsure because its frames look alike.
+    Repetitions come from the alignment path; each one's edges are grown into the idle frames
+    next to it while a key joint's excursion is still changing. A run of frames where some
+    joint turns faster than ``config.max_speed_deg_s`` (and by at least
+    ``config.glitch_step_deg`` in one frame) is a capture glitch when it holds an unsure frame:
+    its frames take the measure of the frame before the run. The bottom of a repetition is the
+    higher of the two lowest excursions between its peak and the peaks (or the recording's
+    ends) on either side; ``*_range_deg`` is the peak minus that bottom, so it equals the peak
+    when the joint goes back to neutral.
 
     Returns
     -------
     DataFrame
-        Columns :data:`ROM_COLUMNS`. ``deficit_deg = template_range_deg - session_range_deg``:
-        > 0 too little movement, < 0 overshoot. Peaks are the largest value of the measure.
+        Columns :data:`ROM_COLUMNS`, one row per repetition and key joint. ``measure``:
+        ``"flexion"`` / ``"extension"`` (a hinge that bends / straightens from neutral),
+        ``"elevation"`` / ``"lowering"`` (a limb raised / lowered from neutral), ``"rotation"``.
+        ``*_neutral_deg``: the flexion or elevation reading at rest (NULL for rotation);
+        ``*_peak_deg``: the peak excursion from neutral; ``*_range_deg``: peak minus the
+        repetition's bottom. All degrees.
     """
     config = config or CompareConfig()
     reference = config.rom_reference
@@ -331,26 +601,28 @@ def range_of_motion(
         raise ParameterError(f"exercise={exercise!r}, must be a non-empty string")
     p, u = _check_inputs(session, template, path, unsure)
     candidates = _compared_joints(session, template, key_joints)
-    s_series = joint_series(session)
-    t_series = joint_series(template)
-    t_quat = template.quaternions()
     s_quat = session.quaternions()
-    s_measures = joint_measures(session.skeleton)
+    corrupt = _glitches(_pose_spikes(s_quat, session, config.max_speed_deg_s, config.glitch_step_deg), u)
 
-    def template_measure(name: str) -> tuple[str | None, str, np.ndarray]:
-        if name in t_series:
-            return t_series[name]
-        j = template.skeleton.index(name)
-        return s_measures[session.skeleton.index(name)][0], "rotation", _rotation_from(t_quat[:, j], t_quat[0, j])
-
-    t_all = {n: template_measure(n) for n in candidates}
-    active = _active_span([m[2] for m in t_all.values() if m[1] != "rotation"] or [m[2] for m in t_all.values()],
-                          template.n_frames, tol_deg=config.key_tol_deg)
+    t_tracks: dict[str, tuple[str | None, str, float, _Track]] = {}
+    for name in candidates:
+        anat, kind = _kind(session, name)
+        if _kind(template, name)[1] != kind:
+            kind = "rotation"
+        track, sign = _track(template, name, anat, kind, template.fps, config)
+        t_tracks[name] = (anat, kind, sign, track)
     if key_joints is None:
-        a0, a1 = active
-        keys = [n for n in candidates if np.ptp(t_all[n][2][a0 : a1 + 1]) > config.min_template_range_deg]
+        keys = [n for n in candidates if t_tracks[n][3].excursion.size
+                and float(t_tracks[n][3].excursion.max()) > config.min_template_range_deg]  # fmt: skip
     else:
         keys = candidates
+    spans = [t_tracks[n][3].moving for n in keys if t_tracks[n][3].moving is not None]
+    active = (min(a for a, _ in spans), max(b for _, b in spans)) if spans else (0, template.n_frames - 1)
+    s_tracks = {}
+    for name in keys:
+        anat, kind, sign, _ = t_tracks[name]
+        s_tracks[name] = _track(session, name, anat, kind, session.fps, config, corrupt=corrupt, sign=sign)[0]
+
     rc = config.repetitions
     segs = repetitions(
         p,
@@ -365,35 +637,27 @@ def range_of_motion(
         bridge=rc.bridge,
         back_jump_share=rc.back_jump,
     )
-    corrupt = u & _pose_spikes(s_quat, session, config.max_speed_deg_s)
     a0, a1 = active
-    moving = _moving(
-        [(s_series[n][2], float(np.ptp(t_all[n][2][a0 : a1 + 1])))
-         for n in keys if n in s_series and s_series[n][1] == t_all[n][1]],
-        corrupt,
-        session.frame_time,
-        config,
-    )  # fmt: skip
+    band = config.peak_band
+    t_peaks = {n: _peak(t_tracks[n][3], a0, a1, band)[0] for n in keys}
+    moving = _moving([(s_tracks[n].excursion, t_peaks[n]) for n in keys], corrupt, session.frame_time, config)
+    widened = _widen(segs, moving)
+    per_joint = {}
+    for name in keys:
+        st = s_tracks[name]
+        peaks = [_peak(st, f0, f1, band) for f0, f1 in widened]
+        per_joint[name] = (peaks, _bottoms(st, [f for _, f in peaks], band))
     rows = []
-    for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, _widen(segs, moving), strict=False)):
-        fr = np.arange(f0, f1 + 1)
-        # Every frame of the repetition counts (a hold at the peak is often unsure: its frames
-        # look alike), except unsure frames caught in a capture glitch.
-        sure = fr[~corrupt[fr]] if (~corrupt[fr]).any() else fr
+    for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, widened, strict=True)):
         covered = p[g0 : g1 + 1][p[g0 : g1 + 1] >= 0]
-        t0, t1 = (int(covered.min()), int(covered.max())) if reference == "covered" else active
+        t0, t1 = (int(covered.min()), int(covered.max())) if reference == "covered" and covered.size else active
         for name in keys:
-            anat, measure, t_vals = t_all[name]
-            if name in s_series and s_series[name][1] == measure:
-                s_vals = s_series[name][2][sure]
-                t_span = t_vals[t0 : t1 + 1]
-            else:
-                j_s, j_t = session.skeleton.index(name), template.skeleton.index(name)
-                measure = "rotation"
-                s_vals = _rotation_from(s_quat[sure, j_s], s_quat[f0, j_s])
-                t_span = _rotation_from(t_quat[t0 : t1 + 1, j_t], t_quat[t0, j_t])
-            t_range = float(np.ptp(t_span))
-            s_range = float(np.ptp(s_vals))
+            anat, kind, sign, tt = t_tracks[name]
+            st = s_tracks[name]
+            peaks, s_bottoms = per_joint[name]
+            t_peak, t_frame = _peak(tt, t0, t1, band)
+            t_bottom = _bottoms(tt, [t_frame], band)[0]
+            s_peak = peaks[k][0]
             rows.append(
                 {
                     "exercise": exercise,
@@ -402,13 +666,16 @@ def range_of_motion(
                     "frame_end": f1,
                     "joint": name,
                     "anatomical": anat,
-                    "measure": measure,
-                    "template_range_deg": t_range,
-                    "session_range_deg": s_range,
-                    "template_peak_deg": float(t_span.max()),
-                    "session_peak_deg": float(s_vals.max()),
-                    "deficit_deg": t_range - s_range,
+                    "measure": _measure_name(kind, sign),
+                    "template_neutral_deg": tt.neutral_deg,
+                    "session_neutral_deg": st.neutral_deg,
+                    "template_peak_deg": t_peak,
+                    "session_peak_deg": s_peak,
+                    "template_range_deg": t_peak - t_bottom,
+                    "session_range_deg": s_peak - s_bottoms[k],
+                    "deficit_deg": t_peak - s_peak,
                 }
             )
     df = pd.DataFrame(rows, columns=list(ROM_COLUMNS))
-    return df.astype({"segment": np.int32, "frame_start": np.int32, "frame_end": np.int32})
+    return df.astype({"segment": np.int32, "frame_start": np.int32, "frame_end": np.int32,
+                      "template_neutral_deg": np.float64, "session_neutral_deg": np.float64})  # fmt: skip

@@ -178,12 +178,15 @@ RANGE_OF_MOTION = _schema(
     pa.field("frame_end", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),
     pa.field("anatomical", pa.string()),
-    pa.field("measure", pa.string(), nullable=False),  # "flexion" or "rotation"
-    pa.field("template_range_deg", pa.float64(), nullable=False),
+    # "flexion"/"extension" (hinge), "elevation"/"lowering" (shoulder, hip) or "rotation"
+    pa.field("measure", pa.string(), nullable=False),
+    pa.field("template_neutral_deg", pa.float64()),  # flexion/elevation reading at rest; NULL: rotation
+    pa.field("session_neutral_deg", pa.float64()),
+    pa.field("template_peak_deg", pa.float64(), nullable=False),  # peak excursion from the template's neutral
+    pa.field("session_peak_deg", pa.float64(), nullable=False),  # peak excursion from the session's neutral
+    pa.field("template_range_deg", pa.float64(), nullable=False),  # peak minus the repetition's bottom
     pa.field("session_range_deg", pa.float64(), nullable=False),
-    pa.field("template_peak_deg", pa.float64()),
-    pa.field("session_peak_deg", pa.float64()),
-    pa.field("deficit_deg", pa.float64(), nullable=False),  # template minus session range (>0: too little)
+    pa.field("deficit_deg", pa.float64(), nullable=False),  # template minus session peak (>0: too little)
     doc="one row per session, aligned segment and key joint",
 )
 

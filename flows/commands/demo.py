@@ -39,8 +39,8 @@ PROGRESS_SQL = """
 SELECT patient_id, exercise, iso_week,
        count(*)                               AS sessions,
        round(avg(coverage), 2)                AS coverage,
-       round(avg(mean_session_range_deg), 1)  AS rom_deg,       -- degrees
-       round(avg(mean_deficit_deg), 1)        AS deficit_deg,   -- template minus session range
+       round(avg(mean_session_peak_deg), 1)   AS rom_deg,       -- degrees: peak from neutral
+       round(avg(mean_deficit_deg), 1)        AS deficit_deg,   -- template minus session peak
        round(avg(mean_deviation_deg), 1)      AS deviation_deg
 FROM patient_progress
 WHERE exercise IS NOT NULL

@@ -55,7 +55,7 @@ def weekly(sessions):
             coverage=("coverage", "mean"),
             unsure_share=("unsure_share", "mean"),
             deviation_deg=("mean_deviation_deg", "mean"),
-            rom_deg=("mean_session_range_deg", "mean"),
+            rom_deg=("mean_session_peak_deg", "mean"),
             deficit_deg=("mean_deficit_deg", "mean"),
         )
         .reset_index()

@@ -455,9 +455,10 @@ class ProgressReportData:
     ----------
     patient_id : str
     sessions : DataFrame, ``patient_progress`` rows (recorded_on, exercise, session_id, coverage,
-        mean_confidence, mean_deviation_deg, mean_session_range_deg, mean_template_range_deg, ...)
+        mean_confidence, mean_deviation_deg, mean_session_peak_deg, mean_template_peak_deg, ...)
     rom : DataFrame or None, one row per session and key joint: session_id, recorded_on, exercise,
-        joint, anatomical (optional), session_range_deg, template_range_deg (means over repetitions)
+        joint, anatomical (optional), session_peak_deg, template_peak_deg (the range of motion:
+        peak from each recording's neutral pose, degrees, means over repetitions)
     """
 
     patient_id: str

@@ -152,7 +152,7 @@ def render_progress_report(data: ProgressReportData) -> str:
         parts.append("<p>No recognised sessions to plot.</p>")
     if len(s):
         cols = [c for c in ("recorded_on", "session_id", "exercise", "coverage", "mean_confidence",
-                            "unsure_share", "mean_deviation_deg", "mean_session_range_deg", "n_feedback") if c in s]
+                            "unsure_share", "mean_deviation_deg", "mean_session_peak_deg", "n_feedback") if c in s]
         head = "".join(f"<th>{e(c)}</th>" for c in cols)
         body = []
         for r in s[cols].itertuples(index=False):

@@ -61,23 +61,23 @@ def _progress_figure(patient: str, exercise: str, rows: pd.DataFrame, rom: pd.Da
             g = g.sort_values("recorded_on")
             label = str(g["anatomical"].dropna().iloc[0]) if "anatomical" in g and g["anatomical"].notna().any() else str(joint)
             xr = _dates(g["recorded_on"]) if have_dates else np.arange(len(g))
-            line = ax.plot(xr, g["session_range_deg"].to_numpy(np.float64), ls=styles[i % 4], marker=markers[i % 6],
+            line = ax.plot(xr, g["session_peak_deg"].to_numpy(np.float64), ls=styles[i % 4], marker=markers[i % 6],
                            lw=1.3, ms=4, label=label, color=f"{0.1 + 0.6 * (i % 4) / 3:.2f}")[0]
-            if "template_range_deg" in g:
-                tr = float(np.nanmean(g["template_range_deg"].to_numpy(np.float64)))
+            if "template_peak_deg" in g:
+                tr = float(np.nanmean(g["template_peak_deg"].to_numpy(np.float64)))
                 if np.isfinite(tr):
                     ax.axhline(tr, color=line.get_color(), lw=0.8, ls=(0, (1, 2)))
             drawn = True
         if drawn:
             ax.legend(fontsize=7, loc="best", title="key joint (dotted: template)", title_fontsize=7)
-    if not drawn and "mean_session_range_deg" in rows:
-        y = pd.to_numeric(rows["mean_session_range_deg"], errors="coerce").to_numpy(np.float64)
+    if not drawn and "mean_session_peak_deg" in rows:
+        y = pd.to_numeric(rows["mean_session_peak_deg"], errors="coerce").to_numpy(np.float64)
         ax.plot(x, y, "o-", color="black", label="patient (mean of key joints)")
-        if "mean_template_range_deg" in rows:
-            ax.plot(x, pd.to_numeric(rows["mean_template_range_deg"], errors="coerce").to_numpy(np.float64),
+        if "mean_template_peak_deg" in rows:
+            ax.plot(x, pd.to_numeric(rows["mean_template_peak_deg"], errors="coerce").to_numpy(np.float64),
                     ":", color="0.4", label="template")
         ax.legend(fontsize=7)
-    ax.set_ylabel("range of motion (degrees)")
+    ax.set_ylabel("range of motion: peak from rest (degrees)")
     ax.set_title("Range of motion of the key joints", fontsize=9)
     ax.grid(alpha=0.3)
     for a in axes[2:]:

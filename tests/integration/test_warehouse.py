@@ -221,7 +221,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
     rom = []
     for seg in range(spec["n_segments"]):
         for k, (j, a, m) in enumerate(KEY_JOINTS[ex]):
-            session_range = spec["rom"] + 5 * k + float(rng.uniform(-2, 2))
+            session_peak = spec["rom"] + 5 * k + float(rng.uniform(-2, 2))  # from neutral
             rom.append(
                 {
                     "session_id": sid,
@@ -233,11 +233,13 @@ def write_results(root: Path, spec: dict, version: str) -> None:
                     "joint": j,
                     "anatomical": a,
                     "measure": m,
+                    "template_neutral_deg": 5.0,
+                    "session_neutral_deg": 5.0 + k,
+                    "template_peak_deg": 90.0 + 5 * k,
+                    "session_peak_deg": session_peak,
                     "template_range_deg": 90.0 + 5 * k,
-                    "session_range_deg": session_range,
-                    "template_peak_deg": 95.0,
-                    "session_peak_deg": session_range + 5,
-                    "deficit_deg": 90.0 + 5 * k - session_range,
+                    "session_range_deg": session_peak - float(rng.uniform(0, 3)),  # bottom short of neutral
+                    "deficit_deg": 90.0 + 5 * k - session_peak,
                 }
             )
     _write(root, res.format("range_of_motion"), sid, rom, lake.RANGE_OF_MOTION)
@@ -254,6 +256,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
                 "joint": KEY_JOINTS[ex][0][1],
                 "skeleton_joint": KEY_JOINTS[ex][0][0],
                 "degrees": 10.0 + i,
+                "threshold_deg": 10.0,
                 "text": f"Bend your {KEY_JOINTS[ex][0][1]} {10 + i} degrees more",
                 "kind": "range",
             }
@@ -485,36 +488,40 @@ def test_patient_progress_matches_pandas(loaded, lake_root, specs):
         assert row["n_feedback"] == (fb.session_id == sid).sum()
         ro = rom[(rom.session_id == sid) & (rom.exercise == r["exercise"])]
         if ro.empty:
-            assert pd.isna(row["mean_session_range_deg"]) and pd.isna(row["mean_deficit_deg"])
+            assert pd.isna(row["mean_session_peak_deg"]) and pd.isna(row["mean_deficit_deg"])
         else:
-            per_joint = ro.groupby("joint")[
-                ["session_range_deg", "template_range_deg", "deficit_deg"]
-            ].mean()
-            assert row["mean_session_range_deg"] == pytest.approx(
-                per_joint.session_range_deg.mean()
-            )
-            assert row["mean_template_range_deg"] == pytest.approx(
-                per_joint.template_range_deg.mean()
-            )
+            cols = ["session_peak_deg", "template_peak_deg", "session_range_deg", "template_range_deg"]
+            per_joint = ro.groupby("joint")[[*cols, "deficit_deg"]].mean()
+            for col in cols:
+                assert row[f"mean_{col}"] == pytest.approx(per_joint[col].mean()), col
             assert row["mean_deficit_deg"] == pytest.approx(per_joint.deficit_deg.mean())
             assert row["n_repetitions"] == ro.segment.nunique()
             assert row["n_key_joints"] == ro.joint.nunique()
+
+
+#: the per-joint means of range_of_motion_progress: the peaks from neutral and the deficit
+#: (the range of motion), the neutral poses, and each repetition's sweep (peak minus bottom)
+ROM_MEANS = (
+    "session_peak_deg", "template_peak_deg", "deficit_deg", "session_neutral_deg",
+    "template_neutral_deg", "session_range_deg", "template_range_deg",
+)
 
 
 def test_range_of_motion_progress_per_joint(loaded, lake_root):
     got = run_sql(loaded, "SELECT * FROM range_of_motion_progress ORDER BY session_id, anatomical")
     rom = read_lake(lake_root, "range_of_motion")
     expected = (
-        rom.groupby(["session_id", "anatomical"])[
-            ["session_range_deg", "template_range_deg", "deficit_deg"]
-        ]
+        rom.groupby(["session_id", "anatomical"])[list(ROM_MEANS)]
         .mean()
         .reset_index()
         .sort_values(["session_id", "anatomical"], ignore_index=True)
     )
     assert len(got) == len(expected)
-    for col in ("session_range_deg", "template_range_deg", "deficit_deg"):
-        np.testing.assert_allclose(got[col], expected[col])
+    for col in ROM_MEANS:
+        np.testing.assert_allclose(got[col], expected[col], err_msg=col)
+    best = rom.groupby(["session_id", "anatomical"])["session_peak_deg"].max().reset_index()
+    best = best.sort_values(["session_id", "anatomical"], ignore_index=True)
+    np.testing.assert_allclose(got["best_session_peak_deg"], best["session_peak_deg"])
     assert list(got.session_id) == list(expected.session_id)
     assert {"patient_id", "exercise", "recorded_on", "anatomical"} <= set(got.columns)
 

@@ -25,7 +25,7 @@ from schemas.lake import JOINT_DEVIATIONS, RANGE_OF_MOTION
 from tests.conftest import real_file
 from tests.unit.test_anatomy import paper_motion, paper_values
 
-#: the first release's default reference range, which these tests were written against
+#: the first release's default reference range
 COVERED = CompareConfig(rom_reference="covered")
 
 SPAN = (300, 399)
@@ -141,55 +141,122 @@ def test_output_fits_the_lake_schemas(dance):
 
 # ------------------------------------------------------------------------------- range of motion
 
-REP = 60  # frames per repetition
+REP = 240  # frames per repetition: 2 s at the paper skeleton's 120 fps
+REST = 120  # frames standing still before and after
 
 
-def elbow_reps(peaks: list[float], *, rest: int = 0) -> np.ndarray:
-    """Left elbow flexion curve (0 -> peak -> 0 per repetition) on the paper skeleton."""
+def elbow_curve(peaks: list[float], *, rest: float = 0.0, bottoms: list[float] | None = None) -> np.ndarray:
+    """Left elbow rotation (degrees about -Y) per frame: ``REST`` frames at ``rest``, one
+    raised-sine repetition per peak (from ``rest`` or the previous bottom to the peak and down
+    to the next bottom), ``REST`` frames at ``rest`` again."""
     t = np.linspace(0.0, np.pi, REP)
-    curve = np.concatenate([np.zeros(rest)] + [p * np.sin(t) for p in peaks])
-    return paper_values([{"LeftForeArm": (0.0, -v, 0.0)} for v in curve])
+    lows = [rest] + list(bottoms or [rest] * (len(peaks) - 1)) + [rest]
+    parts = [np.full(REST, rest)]
+    for k, p in enumerate(peaks):
+        up = lows[k] + (p - lows[k]) * np.sin(t[: REP // 2])
+        down = lows[k + 1] + (p - lows[k + 1]) * np.sin(t[REP // 2 :])
+        parts += [up, down]
+    parts.append(np.full(REST, rest))
+    return np.concatenate(parts)
+
+
+def elbow_motion(curve: np.ndarray) -> Motion:
+    return paper_motion(values=paper_values([{"LeftForeArm": (0.0, -v, 0.0)} for v in curve]))
+
+
+def pose_path(session: Motion, template: Motion) -> np.ndarray:
+    """Pose-similarity alignment (FINDINGS 7): each session frame is matched to the template frame
+    with the closest elbow flexion on the same side of the peak (rising or falling)."""
+    t_flex = flexion_angles(template)["left elbow"]
+    s_flex = flexion_angles(session)["left elbow"]
+    peak = int(np.argmax(t_flex))
+    rising = np.concatenate([[True], np.diff(s_flex) >= 0])
+    path = np.empty(session.n_frames, dtype=np.int64)
+    for f in range(session.n_frames):
+        side = np.arange(0, peak + 1) if rising[f] else np.arange(peak, template.n_frames)
+        path[f] = side[np.argmin(np.abs(t_flex[side] - s_flex[f]))]
+    return path
 
 
 def test_rom_deficit_hidden_from_frame_deviations_is_reported():
-    template = paper_motion(values=elbow_reps([90.0]))
-    session = paper_motion(values=elbow_reps([45.0, 45.0, 45.0]))
-    # Pose-similarity alignment (FINDINGS 7): each session frame is matched to the template frame
-    # with the same flexion on the same side of the peak, so frame deviations are ~0.
-    t_flex = flexion_angles(template)["left elbow"]
-    s_flex = flexion_angles(session)["left elbow"]
-    path = np.empty(session.n_frames, dtype=np.int64)
-    for f in range(session.n_frames):
-        rising = (f % REP) < REP // 2
-        side = np.arange(REP // 2) if rising else np.arange(REP // 2, REP)
-        path[f] = side[np.argmin(np.abs(t_flex[side] - s_flex[f]))]
+    template = elbow_motion(elbow_curve([90.0]))
+    session = elbow_motion(elbow_curve([45.0, 45.0, 45.0]))
+    path = pose_path(session, template)
     dev = joint_deviations(session, template, path)
-    assert np.nanmax(np.abs(dev["flexion_deg"])) < 5
-    rom = range_of_motion(session, template, path, exercise="elbow curl", config=COVERED)
+    assert np.nanmax(np.abs(dev["flexion_deg"])) < 5  # the frames match: the deficit is hidden there
+    rom = range_of_motion(session, template, path, exercise="elbow curl")
     elbow = rom[rom["joint"] == "LeftForeArm"]
     assert elbow["segment"].tolist() == [0, 1, 2]
-    assert elbow[["frame_start", "frame_end"]].values.tolist() == [[0, 59], [60, 119], [120, 179]]
+    for row, k in zip(elbow.itertuples(), range(3), strict=True):
+        # within the 0.2 s the measures are smoothed over
+        assert abs(row.frame_start - (REST + k * REP)) <= 24 and abs(row.frame_end - (REST + (k + 1) * REP - 1)) <= 24
     assert (elbow["measure"] == "flexion").all()
-    np.testing.assert_allclose(elbow["template_range_deg"], 90.0, atol=0.2)
-    np.testing.assert_allclose(elbow["session_range_deg"], 45.0, atol=0.2)
-    np.testing.assert_allclose(elbow["deficit_deg"], 45.0, atol=0.3)
+    np.testing.assert_allclose(elbow["template_neutral_deg"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(elbow["session_neutral_deg"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(elbow["template_peak_deg"], 90.0, atol=0.01)
+    np.testing.assert_allclose(elbow["session_peak_deg"], 45.0, atol=0.01)
+    np.testing.assert_allclose(elbow["deficit_deg"], 45.0, atol=0.02)
+    np.testing.assert_allclose(elbow["session_range_deg"], elbow["session_peak_deg"], atol=0.01)  # back to rest
     assert set(rom["joint"]) == {"LeftForeArm"}  # key joints default: only the elbow moves
     msgs = feedback_messages(dev, rom)
     assert msgs["kind"].tolist() == ["range"]
     m = msgs.iloc[0]
     assert m.text == "Bend your left elbow 45 degrees further at the top of each repetition"
-    assert (m.frame_start, m.frame_end) == (0, 179)
-    assert m.degrees == pytest.approx(45.0, abs=0.3)
+    assert (m.frame_start, m.frame_end) == (elbow.frame_start.iloc[0], elbow.frame_end.iloc[-1])
+    assert m.degrees == pytest.approx(45.0, abs=0.02) and m.threshold_deg == 10.0
 
 
-def test_rom_overshoot_says_less():
-    template = paper_motion(values=elbow_reps([60.0]))
-    session = paper_motion(values=elbow_reps([100.0, 100.0]))
-    path = np.tile(np.arange(REP), 2)
-    rom = range_of_motion(session, template, path, exercise="elbow curl", key_joints=["LeftForeArm"], config=COVERED)
-    np.testing.assert_allclose(rom["deficit_deg"], -40.0, atol=0.3)
-    msgs = feedback_messages(joint_deviations(session, template, path, unsure=np.ones(2 * REP, bool)), rom)
+def test_rom_overshoot_says_less_and_no_pose_message_repeats_it():
+    template = elbow_motion(elbow_curve([60.0]))
+    session = elbow_motion(elbow_curve([100.0, 100.0]))
+    path = pose_path(session, template)
+    rom = range_of_motion(session, template, path, exercise="elbow curl", key_joints=["LeftForeArm"])
+    np.testing.assert_allclose(rom["deficit_deg"], -40.0, atol=0.02)
+    dev = joint_deviations(session, template, path)
+    assert (np.abs(dev.loc[dev.joint == "LeftForeArm", "flexion_deg"]) > 30).any()  # the path runs out of template
+    msgs = feedback_messages(dev, rom)
     assert msgs["text"].tolist() == ["Bend your left elbow 40 degrees less far at the top of each repetition"]
+
+
+def test_peaks_are_measured_from_each_recordings_own_neutral():
+    # the patient stands with the elbow bent 20 degrees and bends it 90 further, as the template
+    template = elbow_motion(elbow_curve([90.0]))
+    session = elbow_motion(elbow_curve([110.0, 110.0], rest=20.0))
+    rom = range_of_motion(session, template, pose_path(session, template), exercise="curl", key_joints=["LeftForeArm"])
+    np.testing.assert_allclose(rom["session_neutral_deg"], 20.0, atol=1e-6)
+    np.testing.assert_allclose(rom["template_neutral_deg"], 0.0, atol=1e-6)
+    np.testing.assert_allclose(rom["session_peak_deg"], 90.0, atol=0.01)
+    np.testing.assert_allclose(rom["deficit_deg"], 0.0, atol=0.02)
+
+
+def test_a_repetition_that_stops_short_of_neutral_has_a_high_bottom():
+    template = elbow_motion(elbow_curve([90.0]))
+    session = elbow_motion(elbow_curve([90.0, 90.0, 90.0], bottoms=[30.0, 30.0]))
+    path = pose_path(session, template)
+    rom = range_of_motion(session, template, path, exercise="curl", key_joints=["LeftForeArm"])
+    assert len(rom) == 3
+    np.testing.assert_allclose(rom["deficit_deg"], 0.0, atol=0.02)
+    np.testing.assert_allclose(rom["session_peak_deg"] - rom["session_range_deg"], 30.0, atol=0.05)  # the bottoms
+    msgs = feedback_messages(joint_deviations(session, template, path), rom)
+    assert msgs["text"].tolist() == ["Straighten your left elbow 30 degrees further at the bottom of each repetition"]
+
+
+def test_a_capture_glitch_makes_no_peak():
+    curve = elbow_curve([90.0])
+    template = elbow_motion(curve)
+    values = elbow_motion(elbow_curve([60.0])).values.copy()
+    j = template.skeleton.joints[template.skeleton.index("LeftForeArm")]
+    values[60:66, j.channel_start : j.channel_start + 3] = [170.0, -150.0, 80.0]  # 50 ms of nonsense at rest
+    session = Motion(skeleton=template.skeleton, frame_time=template.frame_time, values=values)
+    rom = range_of_motion(session, template, pose_path(session, template), exercise="curl", key_joints=["LeftForeArm"])
+    np.testing.assert_allclose(rom["session_peak_deg"], 60.0, atol=0.05)
+    np.testing.assert_allclose(rom["session_neutral_deg"], 0.0, atol=1e-6)
+
+
+def test_noisy_runs_need_the_same_time_at_every_frame_rate():
+    cfg = CompareConfig()
+    assert [cfg.min_fault_frames_at(fps) for fps in (30, 60, 120)] == [9, 18, 36]
+    assert [cfg.frames_at(cfg.max_gap_s, fps) for fps in (30, 120)] == [2, 8]
 
 
 def test_segments_split_on_wraps_and_idle_runs():
@@ -231,3 +298,5 @@ def test_bad_inputs(dance):
         range_of_motion(dance, dance, np.arange(n), exercise="")
     with pytest.raises(ParameterError, match="non-integer"):
         joint_deviations(dance, dance, np.arange(n) + 0.5)
+    with pytest.raises(ParameterError, match=r"smooth_s=-1, must be a number of seconds in \[0, 10\]"):
+        joint_deviations(dance, dance, np.arange(n), smooth_s=-1)

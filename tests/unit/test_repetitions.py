@@ -2,7 +2,8 @@
 
 Measured against ground truth: synthetic sessions (pipeline.synth, known repetition bounds) and a
 real take repeated at three tempos. A segment must overlap its repetition by IoU >= 0.8 and its
-session range must be within 5 degrees of the forward-kinematics range over the true repetition.
+session peak (from its rest pose) within 3 degrees of the repetition's true peak (the real take:
+of the template's own peak, which it repeats).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import pytest
 from pipeline.align import align
 from pipeline.bvh import Motion, read_bvh
 from pipeline.config import CompareConfig
-from pipeline.deviations import joint_series, range_of_motion
+from pipeline.deviations import range_of_motion
 from pipeline.repetitions import repetitions as segments
 from pipeline.synth import EXERCISES, make_session, make_template
 from pipeline.warps import Warp, warp_motion
@@ -110,11 +111,10 @@ def test_synthetic_repetitions_match_the_truth(elbow_template, case):
     rom = range_of_motion(session, elbow_template, a.viterbi_path, exercise="x", unsure=a.unsure, config=CompareConfig(rom_reference="active"))
     elbow = rom[rom["joint"] == "LeftForeArm"]
     assert len(elbow) == truth.n_reps
-    flex = joint_series(session)["LeftForeArm"][2]
-    for row, (b0, b1) in zip(elbow.itertuples(), truth.rep_bounds, strict=False):
+    peak = -spec.peak("LeftForeArm", "Y")  # the elbow's hinge turns this far at full range
+    for row, (b0, b1), rom_k in zip(elbow.itertuples(), truth.rep_bounds, truth.rep_rom, strict=False):
         assert iou((row.frame_start, row.frame_end), (b0, b1)) >= 0.8
-        clean = truth.label[b0:b1] == "rep"  # the truth's range leaves the glitch frames out
-        assert row.session_range_deg == pytest.approx(np.ptp(flex[b0:b1][clean]), abs=5.0)
+        assert row.session_peak_deg == pytest.approx(peak * rom_k, abs=3.0)
     assert (elbow["frame_start"].to_numpy()[1:] > elbow["frame_end"].to_numpy()[:-1]).all()
 
 
@@ -133,10 +133,10 @@ def test_real_take_repeated_three_times_gives_three_repetitions():
     session = Motion(skeleton=take.skeleton, frame_time=take.frame_time, values=np.concatenate(parts))
     a = align(take, session)
     rom = range_of_motion(session, take, a.viterbi_path, exercise="raise", unsure=a.unsure, config=CompareConfig(rom_reference="active"))
-    series = joint_series(session)
     for joint in ("UpperArm_L", "UpperArm_R"):
         rows = rom[rom["joint"] == joint]
         assert len(rows) == 3, rows[["frame_start", "frame_end"]]
         for row, (b0, b1) in zip(rows.itertuples(), bounds, strict=False):
             assert iou((row.frame_start, row.frame_end), (b0, b1)) >= 0.8
-            assert row.session_range_deg == pytest.approx(np.ptp(series[joint][2][b0:b1]), abs=5.0)
+            # each repetition is the template itself (warped in time, 0.5 degrees of noise)
+            assert row.template_peak_deg > 60 and abs(row.deficit_deg) <= 3.0

@@ -243,13 +243,13 @@ def test_progress_report(tmp_path):
         "patient_id": "p1", "exercise": ["squat"] * 3 + [None], "recorded_on": list(days) + [days[-1]],
         "session_id": ["a", "b", "c", "d"], "coverage": [0.6, 0.8, 0.95, np.nan],
         "mean_confidence": [0.05, 0.2, 0.4, np.nan], "unsure_share": [0.3, 0.1, 0.05, np.nan],
-        "mean_deviation_deg": [18.0, 12.0, 8.0, np.nan], "mean_session_range_deg": [60.0, 75.0, 88.0, np.nan],
-        "mean_template_range_deg": [95.0] * 3 + [np.nan], "n_feedback": [5, 3, 1, 0],
+        "mean_deviation_deg": [18.0, 12.0, 8.0, np.nan], "mean_session_peak_deg": [60.0, 75.0, 88.0, np.nan],
+        "mean_template_peak_deg": [95.0] * 3 + [np.nan], "n_feedback": [5, 3, 1, 0],
     })
     rom = pd.DataFrame({
         "session_id": list("aabbcc"), "recorded_on": np.repeat(days, 2), "exercise": "squat",
         "joint": ["LeftLeg", "RightLeg"] * 3, "anatomical": ["left knee", "right knee"] * 3,
-        "session_range_deg": [55, 65, 70, 80, 85, 91], "template_range_deg": [95.0, 96.0] * 3,
+        "session_peak_deg": [55, 65, 70, 80, 85, 91], "template_peak_deg": [95.0, 96.0] * 3,
     })
     path = R.write_progress_report(R.ProgressReportData("p1", sessions, rom), tmp_path / "p.html")
     page = path.read_text()

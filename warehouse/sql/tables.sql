@@ -95,22 +95,25 @@ CREATE TABLE IF NOT EXISTS joint_deviations (
     unsure          BOOLEAN NOT NULL
 );
 
--- one row per session, aligned segment (repetition) and key joint
+-- one row per session, aligned segment (repetition) and key joint: the range of motion,
+-- the peak each recording reaches from its own neutral (rest) pose
 CREATE TABLE IF NOT EXISTS range_of_motion (
-    session_id         VARCHAR NOT NULL,
-    analysis_version    VARCHAR NOT NULL,
-    exercise           VARCHAR NOT NULL,
-    segment            INTEGER NOT NULL,       -- repetition / aligned segment, 0-based
-    frame_start        INTEGER NOT NULL,
-    frame_end          INTEGER NOT NULL,
-    joint              VARCHAR NOT NULL,
-    anatomical         VARCHAR,
-    measure            VARCHAR NOT NULL,       -- 'flexion' or 'rotation'
-    template_range_deg DOUBLE  NOT NULL,       -- degrees
-    session_range_deg  DOUBLE  NOT NULL,       -- degrees
-    template_peak_deg  DOUBLE,                 -- degrees
-    session_peak_deg   DOUBLE,                 -- degrees
-    deficit_deg        DOUBLE  NOT NULL        -- template minus session range, degrees (> 0: too little)
+    session_id           VARCHAR NOT NULL,
+    analysis_version     VARCHAR NOT NULL,
+    exercise             VARCHAR NOT NULL,
+    segment              INTEGER NOT NULL,     -- repetition / aligned segment, 0-based
+    frame_start          INTEGER NOT NULL,
+    frame_end            INTEGER NOT NULL,
+    joint                VARCHAR NOT NULL,
+    anatomical           VARCHAR,
+    measure              VARCHAR NOT NULL,     -- 'flexion'/'extension', 'elevation'/'lowering' or 'rotation'
+    template_neutral_deg DOUBLE,               -- degrees: flexion/elevation at rest; NULL for rotation
+    session_neutral_deg  DOUBLE,               -- degrees
+    template_peak_deg    DOUBLE  NOT NULL,     -- degrees from the template's neutral pose
+    session_peak_deg     DOUBLE  NOT NULL,     -- degrees from the session's neutral pose
+    template_range_deg   DOUBLE  NOT NULL,     -- degrees: peak minus the repetition's bottom
+    session_range_deg    DOUBLE  NOT NULL,     -- degrees
+    deficit_deg          DOUBLE  NOT NULL      -- template minus session peak, degrees (> 0: too little)
 );
 
 -- one row per corrective message

@@ -7,7 +7,9 @@
 -- CREATE OR REPLACE makes this file idempotent.
 
 -- one row per session and key joint: range of motion averaged over the session's
--- aligned segments (repetitions)
+-- aligned segments (repetitions). The range of motion is the peak a joint reaches from the
+-- recording's own neutral (rest) pose (*_peak_deg); the deficit is template minus session
+-- peak; *_range_deg is each repetition's sweep, peak minus its bottom.
 CREATE OR REPLACE VIEW range_of_motion_progress AS
 WITH
 current_rom AS (                                   -- ROM rows of the current analysis only
@@ -25,11 +27,16 @@ per_joint AS (                                     -- mean over repetitions, deg
         joint,
         anatomical,
         measure,
-        count(*)                AS n_segments,
-        avg(session_range_deg)  AS session_range_deg,
-        avg(template_range_deg) AS template_range_deg,
-        avg(deficit_deg)        AS deficit_deg,         -- > 0: the patient moved too little
-        max(session_range_deg)  AS best_session_range_deg
+        count(*)                  AS n_segments,
+        avg(session_peak_deg)     AS session_peak_deg,      -- from the session's neutral pose
+        avg(template_peak_deg)    AS template_peak_deg,     -- from the template's neutral pose
+        avg(deficit_deg)          AS deficit_deg,           -- > 0: the patient moved too little
+        max(session_peak_deg)     AS best_session_peak_deg,
+        avg(session_neutral_deg)  AS session_neutral_deg,   -- flexion/elevation at rest; NULL: rotation
+        avg(template_neutral_deg) AS template_neutral_deg,
+        avg(session_range_deg)    AS session_range_deg,     -- sweep: peak minus the bottom
+        avg(template_range_deg)   AS template_range_deg,
+        max(session_range_deg)    AS best_session_range_deg
     FROM current_rom
     GROUP BY session_id, analysis_version, exercise, joint, anatomical, measure
 )
@@ -43,9 +50,14 @@ SELECT
     pj.joint,
     pj.measure,
     pj.n_segments,
+    pj.session_peak_deg,
+    pj.template_peak_deg,
+    pj.deficit_deg,
+    pj.best_session_peak_deg,
+    pj.session_neutral_deg,
+    pj.template_neutral_deg,
     pj.session_range_deg,
     pj.template_range_deg,
-    pj.deficit_deg,
     pj.best_session_range_deg,
     pj.analysis_version
 FROM per_joint AS pj
@@ -77,9 +89,11 @@ rom_joint AS (                                     -- key joints of the recognis
         rom.session_id,
         rom.joint,
         count(*)                AS n_segments,
-        avg(rom.session_range_deg)  AS session_range_deg,   -- degrees, mean over repetitions
+        avg(rom.session_peak_deg)   AS session_peak_deg,    -- degrees from neutral, mean over repetitions
+        avg(rom.template_peak_deg)  AS template_peak_deg,
+        avg(rom.session_range_deg)  AS session_range_deg,   -- degrees, sweep: peak minus bottom
         avg(rom.template_range_deg) AS template_range_deg,
-        avg(rom.deficit_deg)        AS deficit_deg
+        avg(rom.deficit_deg)        AS deficit_deg          -- template minus session peak
     FROM range_of_motion AS rom
     JOIN recognitions AS rec
       ON rec.session_id = rom.session_id
@@ -92,6 +106,8 @@ rom AS (                                           -- each key joint weighs the 
         session_id,
         max(n_segments)         AS n_repetitions,
         count(*)                AS n_key_joints,
+        avg(session_peak_deg)   AS mean_session_peak_deg,
+        avg(template_peak_deg)  AS mean_template_peak_deg,
         avg(session_range_deg)  AS mean_session_range_deg,
         avg(template_range_deg) AS mean_template_range_deg,
         avg(deficit_deg)        AS mean_deficit_deg
@@ -122,9 +138,11 @@ SELECT
     d.mean_deviation_deg,                           -- degrees
     r.n_repetitions,
     r.n_key_joints,
-    r.mean_session_range_deg,                       -- degrees
+    r.mean_session_peak_deg,                        -- degrees: range of motion from neutral
+    r.mean_template_peak_deg,                       -- degrees
+    r.mean_session_range_deg,                       -- degrees: sweep, peak minus bottom
     r.mean_template_range_deg,                      -- degrees
-    r.mean_deficit_deg,                             -- degrees, > 0: too little range
+    r.mean_deficit_deg,                             -- degrees, template minus session peak (> 0: too little)
     coalesce(m.n_feedback, 0)                       AS n_feedback,
     rec.model,                                      -- 'default' or 'paper'
     rec.analysis_version,                           -- which analysis judged the session:
