@@ -117,13 +117,21 @@ def compare(
     """Deviations, range of motion and feedback of an aligned session (sections 7, 8.4).
 
     ``path`` is the matched template frame per session frame (original template frames).
-    ``config`` (default :class:`~pipeline.config.CompareConfig`) holds the range reference, the
-    speaking threshold and the shortest fault (seconds, at the session's frame rate).
+    ``config`` (default :class:`~pipeline.config.CompareConfig`) holds the range-of-motion rules,
+    the speaking threshold and the pose faults' smoothing, shortest run and longest gap (seconds,
+    turned into frames at the session's frame rate).
     """
     config = config or CompareConfig()
-    dev = joint_deviations(session, template, path, unsure=unsure)
+    fps = session.fps
+    dev = joint_deviations(session, template, path, unsure=unsure, smooth_s=config.pose_smooth_s)
     rom = range_of_motion(session, template, path, exercise=exercise, key_joints=key_joints, unsure=unsure, config=config)
-    fb = feedback_messages(dev, rom, threshold_deg=config.threshold_deg, min_frames=config.min_fault_frames_at(session.fps))
+    fb = feedback_messages(
+        dev,
+        rom,
+        threshold_deg=config.threshold_deg,
+        min_frames=config.min_fault_frames_at(fps),
+        max_gap=config.frames_at(config.max_gap_s, fps),
+    )
     return dev, rom, fb
 
 

@@ -3,32 +3,49 @@
 Public API
 ----------
 - :func:`feedback_messages` : one message per fault (FEEDBACK columns without ``session_id`` and
-  ``analysis_version``): ``"Bend your left elbow 45 degrees more"``, ``"Straighten your right knee
-  by 25 degrees"``, ``"Raise your left arm 30 degrees higher"``, ``"Bend your left elbow 40
-  degrees further at the top of each repetition"``, ...
+  ``analysis_version``): ``"Bend your left elbow 45 degrees further at the top of each
+  repetition"``, ``"Raise your left arm 30 degrees higher at the top of each repetition"``,
+  ``"Turn your lower back closer to the template (off by 15 degrees)"``, ...
 - :func:`summarise` : a short list of strings for the CLI.
 - :func:`round_degrees` : the rounding used in the text (nearest 5, at least 5).
 - :data:`FEEDBACK_COLUMNS`, :data:`KINDS`.
 
-Faults
-------
-Pose faults come from :func:`pipeline.deviations.joint_deviations` rows that are not ``unsure``:
+Range faults
+------------
+From :func:`pipeline.deviations.range_of_motion`, one message per key joint and session:
+
+- the peak: ``deficit_deg`` (template peak minus session peak, each from its recording's own
+  neutral pose), median over the repetitions, spoken when at least the threshold; the sign
+  gives the direction ("further" / "less far") and the row's ``measure`` the verb (flexion:
+  bend, extension: straighten, elevation: raise, lowering: lower, rotation: move);
+- the bottom: only when the session's repetitions truly stop short of where the template's
+  return to (the bottom, ``peak - range``, higher than the template's by at least the threshold,
+  median over the repetitions): "Straighten your left elbow 20 degrees further at the bottom of
+  each repetition".
+
+``degrees`` is that median (exact, a positive magnitude: the direction is in the text), the text
+rounds it to the nearest 5, and ``threshold_deg`` is the threshold it passed.
+
+Pose faults
+-----------
+From :func:`pipeline.deviations.joint_deviations` rows that are not ``unsure`` (compared on
+rotations median-filtered over ``CompareConfig.pose_smooth_s``, so capture jitter is no fault):
 
 - elbows/knees (``flexion_deg`` = session minus template flexion): ``< -threshold`` -> bend more,
-  ``> threshold`` -> straighten;
-- shoulders/hips (``flexion_deg`` holds the elevation difference there): ``< -threshold`` ->
-  raise the arm/leg, ``> threshold`` -> lower it;
-- any joint whose measure is within the threshold (or that has none) but whose rotation differs
-  by more than the threshold (``angle_deg``): turn it closer to the template.
+  ``> threshold`` -> straighten; shoulders/hips (``flexion_deg`` holds the elevation difference
+  there): raise / lower;
+- the part of the rotation difference that the measure does not explain (``sqrt(angle^2 -
+  flexion^2)``: another plane, a twist), or the whole rotation difference of any other joint (a
+  compensation such as a trunk lean): turn it closer to the template.
 
-Consecutive frames with the same fault (same skeleton joint, same direction; gaps of up to
-``max_gap`` frames bridged) merge into one message spanning ``frame_start..frame_end``; runs with
-fewer than ``min_frames`` faulty frames are dropped. ``degrees`` is the median size of the fault
-over the run (exact); the text rounds it to the nearest 5.
-
-Range faults come from :func:`pipeline.deviations.range_of_motion` rows with
-``|deficit_deg| >= threshold``; consecutive segments with the same fault merge. ``degrees`` is
-always a positive magnitude: the direction is in the text.
+Range speaks for its joints: a joint with range-of-motion rows gets no bend/straighten/raise/
+lower pose message (the alignment pairs similar poses, so those frame differences are timing,
+and the range says the real number), and a joint with a range message gets no pose message at
+all. Consecutive frames with the same fault (same joint and direction; gaps of up to ``max_gap``
+frames bridged) merge into one message spanning ``frame_start..frame_end``; runs of fewer than
+``min_frames`` faulty frames are dropped (``pipeline.analysis.compare`` converts the seconds of
+:class:`~pipeline.config.CompareConfig` to frames, so a noisy run lasts as long at every frame
+rate). ``degrees`` is the median size of the fault over the run.
 """
 
 from __future__ import annotations
@@ -40,13 +57,14 @@ from pipeline.errors import ParameterError
 
 __all__ = ["FEEDBACK_COLUMNS", "KINDS", "feedback_messages", "summarise", "round_degrees"]
 
-FEEDBACK_COLUMNS = ("frame_start", "frame_end", "joint", "skeleton_joint", "degrees", "text", "kind")
+FEEDBACK_COLUMNS = ("frame_start", "frame_end", "joint", "skeleton_joint", "degrees", "threshold_deg", "text", "kind")
 KINDS = frozenset({"range", "pose"})
 
 _DEV_NEEDED = {"frame", "joint", "anatomical", "angle_deg", "flexion_deg", "unsure"}
 _ROM_NEEDED = {"segment", "frame_start", "frame_end", "joint", "anatomical", "measure",
                "template_peak_deg", "session_peak_deg", "template_range_deg", "session_range_deg",
                "deficit_deg"}
+_MEASURE_DIRECTIONS = ("bend", "straighten", "raise", "lower")
 
 
 def round_degrees(deg: float) -> int:
@@ -83,25 +101,39 @@ def _pose_text(direction: str, anat: str, deg: float) -> str:
     return f"Turn your {anat} closer to the template (off by {n} degrees)"
 
 
-def _range_text(direction: str, anat: str, deg: float) -> str:
-    n = round_degrees(deg)
-    texts = {
-        "bend+": f"Bend your {anat} {n} degrees further at the top of each repetition",
-        "bend-": f"Bend your {anat} {n} degrees less far at the top of each repetition",
-        "straighten+": f"Straighten your {anat} {n} degrees further at the bottom of each repetition",
-        "straighten-": f"Straighten your {anat} {n} degrees less far at the bottom of each repetition",
-        "move+": f"Move your {anat} {n} degrees further in each repetition",
-        "move-": f"Move your {anat} {n} degrees less far in each repetition",
-    }
-    if direction in texts:
-        return texts[direction]
-    limb = _limb(anat)
-    return {
-        "raise+": f"Raise your {limb} {n} degrees higher at the top of each repetition",
-        "raise-": f"Raise your {limb} {n} degrees less high at the top of each repetition",
-        "lower+": f"Lower your {limb} {n} degrees further at the bottom of each repetition",
-        "lower-": f"Lower your {limb} {n} degrees less far at the bottom of each repetition",
-    }[direction]
+def _peak_text(measure: str, anat: str, joint: str, deficit: float) -> str:
+    """The range message for a peak fault: ``deficit > 0`` too little, ``< 0`` too far."""
+    n = round_degrees(deficit)
+    more = deficit > 0
+    if measure in ("elevation", "lowering") and _kind_of(anat) != "elevation":
+        measure = "rotation"
+    name = anat if isinstance(anat, str) else joint
+    if measure == "flexion":
+        return f"Bend your {name} {n} degrees {'further' if more else 'less far'} at the top of each repetition"
+    if measure == "extension":
+        return f"Straighten your {name} {n} degrees {'further' if more else 'less far'} in each repetition"
+    if measure == "elevation":
+        return f"Raise your {_limb(name)} {n} degrees {'higher' if more else 'less high'} at the top of each repetition"
+    if measure == "lowering":
+        return f"Lower your {_limb(name)} {n} degrees {'further' if more else 'less far'} in each repetition"
+    return f"Move your {name} {n} degrees {'further' if more else 'less far'} in each repetition"
+
+
+def _bottom_text(measure: str, anat: str, joint: str, gap: float) -> str:
+    """The range message for a repetition that stops ``gap`` degrees short of the template's bottom."""
+    n = round_degrees(gap)
+    if measure in ("elevation", "lowering") and _kind_of(anat) != "elevation":
+        measure = "rotation"
+    name = anat if isinstance(anat, str) else joint
+    if measure == "flexion":
+        return f"Straighten your {name} {n} degrees further at the bottom of each repetition"
+    if measure == "elevation":
+        return f"Lower your {_limb(name)} {n} degrees further at the bottom of each repetition"
+    if measure == "extension":
+        return f"Bend your {name} {n} degrees further between repetitions"
+    if measure == "lowering":
+        return f"Raise your {_limb(name)} {n} degrees higher between repetitions"
+    return f"Return your {name} {n} degrees closer to rest between repetitions"
 
 
 def _runs(frames: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
@@ -113,27 +145,32 @@ def _runs(frames: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def _pose_faults(dev: pd.DataFrame, threshold: float) -> pd.DataFrame:
+def _pose_faults(dev: pd.DataFrame, threshold: float, measured: set, ranged: set) -> pd.DataFrame:
     d = dev.loc[~dev["unsure"].astype(bool)]
     kind = d["anatomical"].map(_kind_of)
     flex = d["flexion_deg"].to_numpy(dtype=float)
     ang = d["angle_deg"].to_numpy(dtype=float)
     has = ~np.isnan(flex)
-    big = has & (np.abs(np.nan_to_num(flex)) >= threshold)
+    f0 = np.nan_to_num(flex)
+    big = has & (np.abs(f0) >= threshold)
     hinge = (kind == "hinge").to_numpy()
     elev = (kind == "elevation").to_numpy()
     direction = np.full(len(d), "", dtype=object)
     size = np.zeros(len(d))
-    direction[big & hinge & (flex < 0)] = "bend"
-    direction[big & hinge & (flex > 0)] = "straighten"
-    direction[big & elev & (flex < 0)] = "raise"
-    direction[big & elev & (flex > 0)] = "lower"
-    size[big] = np.abs(flex[big])
-    turn = ~big & (ang >= threshold)
+    direction[big & hinge & (f0 < 0)] = "bend"
+    direction[big & hinge & (f0 > 0)] = "straighten"
+    direction[big & elev & (f0 < 0)] = "raise"
+    direction[big & elev & (f0 > 0)] = "lower"
+    size[big] = np.abs(f0[big])
+    # the rotation difference the measure leaves unexplained: another plane, a twist
+    off = np.sqrt(np.maximum(ang**2 - np.where(has, f0, 0.0) ** 2, 0.0))
+    turn = (direction == "") & (off >= threshold)
     direction[turn] = "turn"
-    size[turn] = ang[turn]
+    size[turn] = off[turn]
+    joint = d["joint"].to_numpy()
+    drop = np.isin(joint, list(ranged)) | (np.isin(joint, list(measured)) & np.isin(direction, _MEASURE_DIRECTIONS))
     out = d.assign(direction=direction, size=size)
-    return out.loc[out["direction"] != ""]
+    return out.loc[(out["direction"] != "") & ~drop]
 
 
 def _merge(df: pd.DataFrame, order_col: str, max_gap: int, min_count: int) -> list[dict]:
@@ -147,6 +184,28 @@ def _merge(df: pd.DataFrame, order_col: str, max_gap: int, min_count: int) -> li
                 continue
             rows.append({"joint_name": joint, "direction": direction, "part": part})
     return rows
+
+
+def _range_faults(rom: pd.DataFrame, threshold: float) -> list[dict]:
+    out = []
+    for joint, g in rom.groupby("joint", sort=False):
+        anat = g["anatomical"].iloc[0]
+        measure = str(g["measure"].iloc[0])
+        name = anat if isinstance(anat, str) else joint
+        span = (int(g["frame_start"].min()), int(g["frame_end"].max()))
+        deficit = float(np.median(g["deficit_deg"].to_numpy(dtype=float)))
+        s_bottom = g["session_peak_deg"].to_numpy(dtype=float) - g["session_range_deg"].to_numpy(dtype=float)
+        t_bottom = g["template_peak_deg"].to_numpy(dtype=float) - g["template_range_deg"].to_numpy(dtype=float)
+        bottom = float(np.median(s_bottom - t_bottom))
+        found = []
+        if abs(deficit) >= threshold:  # the peak: either way
+            found.append((abs(deficit), _peak_text(measure, anat, joint, deficit)))
+        if bottom >= threshold:  # the bottom: only a repetition that stops short of it
+            found.append((bottom, _bottom_text(measure, anat, joint, bottom)))
+        for deg, text in found:
+            out.append({"frame_start": span[0], "frame_end": span[1], "joint": name, "skeleton_joint": joint,
+                        "degrees": deg, "threshold_deg": threshold, "text": text, "kind": "range"})  # fmt: skip
+    return out
 
 
 def feedback_messages(
@@ -166,9 +225,10 @@ def feedback_messages(
     rom_df : DataFrame, optional
         :func:`pipeline.deviations.range_of_motion` output.
     threshold_deg : float
-        Faults smaller than this (degrees) are not reported.
+        Faults smaller than this (degrees) are not reported: the range deficit after the
+        median over repetitions, the pose difference of a frame.
     min_frames : int
-        Fewest faulty frames a pose message needs (e.g. ``round(0.1 * fps)``).
+        Fewest faulty frames a pose message needs (``CompareConfig.min_fault_frames_at(fps)``).
     max_gap : int
         Frames without the fault that may interrupt one run.
 
@@ -176,7 +236,9 @@ def feedback_messages(
     -------
     DataFrame
         Columns :data:`FEEDBACK_COLUMNS`; ``joint`` is the anatomical name (the skeleton joint's
-        name when unmapped), ``kind`` is ``"range"`` or ``"pose"``; ordered by ``frame_start``.
+        name when unmapped), ``kind`` is ``"range"`` or ``"pose"``, ``degrees`` the size of the
+        fault the threshold was held to, ``threshold_deg`` that threshold; ordered by
+        ``frame_start``.
     """
     if not np.isfinite(threshold_deg) or threshold_deg <= 0:
         raise ParameterError(f"threshold_deg={threshold_deg!r}, must be > 0")
@@ -192,8 +254,11 @@ def feedback_messages(
         if missing:
             raise ParameterError(f"rom_df lacks columns {sorted(missing)}; expected range_of_motion output")
 
-    out = []
-    faults = _pose_faults(deviations_df, threshold_deg)
+    threshold = float(threshold_deg)
+    out = _range_faults(rom_df, threshold) if rom_df is not None and len(rom_df) else []
+    measured = set(rom_df["joint"]) if rom_df is not None else set()
+    ranged = {m["skeleton_joint"] for m in out}
+    faults = _pose_faults(deviations_df, threshold, measured, ranged)
     for r in _merge(faults, "frame", int(max_gap), int(min_frames)):
         part = r["part"]
         anat = part["anatomical"].iloc[0]
@@ -206,44 +271,14 @@ def feedback_messages(
                 "joint": name,
                 "skeleton_joint": r["joint_name"],
                 "degrees": deg,
+                "threshold_deg": threshold,
                 "text": _pose_text(r["direction"], name, deg),
                 "kind": "pose",
             }
         )
-
-    if rom_df is not None and len(rom_df):
-        rom = rom_df.loc[np.abs(rom_df["deficit_deg"].to_numpy(dtype=float)) >= threshold_deg].copy()
-        directions = []
-        for row in rom.itertuples(index=False):
-            sign = "+" if row.deficit_deg > 0 else "-"
-            top_gap = row.template_peak_deg - row.session_peak_deg
-            at_top = (top_gap >= row.deficit_deg / 2.0) if row.deficit_deg > 0 else (top_gap <= row.deficit_deg / 2.0)
-            if row.measure == "flexion":
-                directions.append(("bend" if at_top else "straighten") + sign)
-            elif row.measure == "elevation" and _kind_of(row.anatomical) == "elevation":
-                directions.append(("raise" if at_top else "lower") + sign)
-            else:
-                directions.append("move" + sign)
-        rom["direction"] = directions
-        for r in _merge(rom, "segment", 0, 1):
-            part = r["part"]
-            anat = part["anatomical"].iloc[0]
-            name = anat if isinstance(anat, str) else r["joint_name"]
-            deg = float(np.median(np.abs(part["deficit_deg"].to_numpy(dtype=float))))
-            out.append(
-                {
-                    "frame_start": int(part["frame_start"].iloc[0]),
-                    "frame_end": int(part["frame_end"].iloc[-1]),
-                    "joint": name,
-                    "skeleton_joint": r["joint_name"],
-                    "degrees": deg,
-                    "text": _range_text(r["direction"], name, deg),
-                    "kind": "range",
-                }
-            )
     df = pd.DataFrame(out, columns=list(FEEDBACK_COLUMNS))
     df = df.sort_values(["frame_start", "kind", "joint"], kind="stable").reset_index(drop=True)
-    return df.astype({"frame_start": np.int32, "frame_end": np.int32, "degrees": np.float64})
+    return df.astype({"frame_start": np.int32, "frame_end": np.int32, "degrees": np.float64, "threshold_deg": np.float64})
 
 
 def summarise(messages: pd.DataFrame, *, max_items: int = 6) -> list[str]:

@@ -197,7 +197,8 @@ FEEDBACK = _schema(
     pa.field("frame_end", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),  # anatomical name
     pa.field("skeleton_joint", pa.string()),
-    pa.field("degrees", pa.float64(), nullable=False),
+    pa.field("degrees", pa.float64(), nullable=False),  # the fault's size the threshold was held to
+    pa.field("threshold_deg", pa.float64(), nullable=False),  # the speaking threshold it passed
     pa.field("text", pa.string(), nullable=False),
     pa.field("kind", pa.string(), nullable=False),  # "range" or "pose"
     doc="one row per corrective message",

@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
             "joint": m.joint,
             "skeleton_joint": m.skeleton_joint,
             "degrees": round(float(m.degrees), 2),
+            "threshold_deg": float(m.threshold_deg),
             "text": m.text,
             "kind": m.kind,
         }

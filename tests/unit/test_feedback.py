@@ -152,32 +152,92 @@ def test_rounding_and_schema():
     pa.Table.from_pandas(msgs.assign(session_id="s" * 16, analysis_version="v1"), schema=FEEDBACK, preserve_index=False)
 
 
-def test_range_wording():
-    base = {
+def rom_rows(rows: list[dict], **base) -> pd.DataFrame:
+    """RANGE_OF_MOTION-like rows: each dict's peaks and deficit, the rest from ``base``."""
+    defaults = {
         "exercise": "curl", "joint": "LeftForeArm", "anatomical": "left elbow", "measure": "flexion",
-        "template_range_deg": 90.0, "template_peak_deg": 90.0,
+        "template_neutral_deg": 5.0, "session_neutral_deg": 5.0, "template_peak_deg": 90.0,
     }
-    rows = pd.DataFrame(
-        [
-            {**base, "segment": 0, "frame_start": 0, "frame_end": 59, "session_range_deg": 50.0, "session_peak_deg": 50.0, "deficit_deg": 40.0},
-            {**base, "segment": 1, "frame_start": 60, "frame_end": 119, "session_range_deg": 50.0, "session_peak_deg": 50.0, "deficit_deg": 40.0},
-            # Never straightens: the deficit is at the bottom.
-            {**base, "segment": 2, "frame_start": 120, "frame_end": 179, "session_range_deg": 60.0, "session_peak_deg": 90.0, "deficit_deg": 30.0},
-            {**base, "joint": "LeftArm", "anatomical": "left shoulder", "measure": "elevation", "segment": 0,
-             "frame_start": 0, "frame_end": 59, "session_range_deg": 60.0, "session_peak_deg": 60.0, "deficit_deg": 30.0},
-            {**base, "joint": "Neck", "anatomical": "neck", "measure": "rotation", "segment": 0,
-             "frame_start": 0, "frame_end": 59, "session_range_deg": 110.0, "session_peak_deg": 110.0, "deficit_deg": -20.0},
-        ]
-    )
-    msgs = feedback_messages(frame_rows(np.zeros(5)), rows)
-    assert set(msgs["kind"]) == {"range"}
-    texts = dict(zip(msgs["text"], zip(msgs["frame_start"], msgs["frame_end"], strict=True), strict=True))
-    assert texts == {
-        "Bend your left elbow 40 degrees further at the top of each repetition": (0, 119),
-        "Straighten your left elbow 30 degrees further at the bottom of each repetition": (120, 179),
-        "Raise your left arm 30 degrees higher at the top of each repetition": (0, 59),
-        "Move your neck 20 degrees less far in each repetition": (0, 59),
-    }
+    out = []
+    for k, r in enumerate(rows):
+        row = {**defaults, **base, "segment": k, "frame_start": 60 * k, "frame_end": 60 * k + 59, **r}
+        row.setdefault("session_peak_deg", row["template_peak_deg"] - row.get("deficit_deg", 0.0))
+        row.setdefault("deficit_deg", row["template_peak_deg"] - row["session_peak_deg"])
+        row.setdefault("template_range_deg", row["template_peak_deg"])
+        row.setdefault("session_range_deg", row["session_peak_deg"])
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def test_range_wording_follows_the_corrected_number():
+    none = frame_rows(np.zeros(5))
+    cases = [
+        (dict(), [{"deficit_deg": 40.0}, {"deficit_deg": 38.0}, {"deficit_deg": 44.0}],
+         "Bend your left elbow 40 degrees further at the top of each repetition", 40.0),
+        (dict(), [{"deficit_deg": -22.0}], "Bend your left elbow 20 degrees less far at the top of each repetition", 22.0),
+        (dict(joint="LeftArm", anatomical="left shoulder", measure="elevation"), [{"deficit_deg": 31.0}],
+         "Raise your left arm 30 degrees higher at the top of each repetition", 31.0),
+        (dict(joint="LeftArm", anatomical="left shoulder", measure="elevation"), [{"deficit_deg": -12.5}],
+         "Raise your left arm 10 degrees less high at the top of each repetition", 12.5),
+        (dict(joint="RightLeg", anatomical="right knee", measure="extension"), [{"deficit_deg": 15.0}],
+         "Straighten your right knee 15 degrees further in each repetition", 15.0),
+        (dict(joint="Neck", anatomical="neck", measure="rotation", template_neutral_deg=None, session_neutral_deg=None),
+         [{"deficit_deg": -20.0}], "Move your neck 20 degrees less far in each repetition", 20.0),
+    ]
+    for base, rows, text, degrees in cases:
+        msgs = feedback_messages(none, rom_rows(rows, **base))
+        assert msgs["text"].tolist() == [text]
+        m = msgs.iloc[0]
+        assert m.kind == "range" and m.degrees == pytest.approx(degrees) and m.threshold_deg == 10.0
+        assert (m.frame_start, m.frame_end) == (0, 60 * len(rows) - 1)
+
+
+def test_range_threshold_acts_on_the_median_over_repetitions():
+    none = frame_rows(np.zeros(5))
+    # one repetition past the threshold, the session's median below it: nothing to say
+    assert len(feedback_messages(none, rom_rows([{"deficit_deg": 6.0}, {"deficit_deg": 14.0}, {"deficit_deg": 8.0}]))) == 0
+    got = feedback_messages(none, rom_rows([{"deficit_deg": 6.0}, {"deficit_deg": 14.0}, {"deficit_deg": 8.0}]), threshold_deg=7.5)
+    assert got["degrees"].tolist() == [8.0] and got["threshold_deg"].tolist() == [7.5]
+
+
+def test_bottom_only_when_it_truly_differs():
+    none = frame_rows(np.zeros(5))
+    # same peak, but the elbow stops 30 degrees short of straight between repetitions
+    stuck = [{"deficit_deg": 0.0, "session_range_deg": 60.0}] * 3
+    assert feedback_messages(none, rom_rows(stuck))["text"].tolist() == [
+        "Straighten your left elbow 30 degrees further at the bottom of each repetition"
+    ]
+    arm = dict(joint="LeftArm", anatomical="left shoulder", measure="elevation")
+    assert feedback_messages(none, rom_rows([{"deficit_deg": 0.0, "session_range_deg": 70.0}], **arm))["text"].tolist() == [
+        "Lower your left arm 20 degrees further at the bottom of each repetition"
+    ]
+    # a smaller peak is not a bottom fault, and a bottom lower than the template's is none
+    assert feedback_messages(none, rom_rows([{"deficit_deg": 25.0}]))["text"].tolist() == [
+        "Bend your left elbow 25 degrees further at the top of each repetition"
+    ]
+    deeper = [{"deficit_deg": 0.0, "template_range_deg": 70.0}]  # the template stops 20 short, the session does not
+    assert len(feedback_messages(none, rom_rows(deeper))) == 0
+
+
+def test_a_range_fault_is_not_repeated_as_pose_faults():
+    flex = np.zeros(60)
+    flex[10:40] = -30.0  # frames far below the template's flexion: "bend more"...
+    dev = frame_rows(flex)
+    lean = frame_rows(np.full(60, np.nan), joint="LowerBack", anat="lower back", angle=np.where(np.arange(60) >= 20, 15.0, 0.0))
+    both = pd.concat([dev, lean], ignore_index=True)
+    msgs = feedback_messages(both, rom_rows([{"deficit_deg": 30.0}]))
+    # ...the range says it once, and the compensation the range cannot see stays
+    assert msgs["text"].tolist() == [
+        "Bend your left elbow 30 degrees further at the top of each repetition",
+        "Turn your lower back closer to the template (off by 15 degrees)",
+    ]
+    # a key joint with no range fault gets no bend/raise pose message either: the range speaks for it
+    assert feedback_messages(dev, rom_rows([{"deficit_deg": 4.0}]))["kind"].tolist() == []
+    # but a different plane (rotation the flexion does not explain) is said
+    twist = frame_rows(np.full(60, 3.0), angle=np.full(60, 20.0))
+    assert feedback_messages(twist, rom_rows([{"deficit_deg": 4.0}]))["text"].tolist() == [
+        "Turn your left elbow closer to the template (off by 20 degrees)"
+    ]
 
 
 def test_summarise():

@@ -124,7 +124,8 @@ CREATE TABLE IF NOT EXISTS feedback (
     frame_end       INTEGER NOT NULL,
     joint           VARCHAR NOT NULL,          -- anatomical name
     skeleton_joint  VARCHAR,
-    degrees         DOUBLE  NOT NULL,
+    degrees         DOUBLE  NOT NULL,          -- the fault's size, degrees (what the threshold judged)
+    threshold_deg   DOUBLE  NOT NULL,          -- the speaking threshold it passed, degrees
     text            VARCHAR NOT NULL,
     kind            VARCHAR NOT NULL           -- 'range' or 'pose'
 );
