@@ -472,6 +472,13 @@ class CompareConfig(_Config):
     edge_s, edge_fraction : float
         A repetition's edges grow while a key joint's excursion changes by more than
         ``edge_fraction`` of the template's peak (at least 1 degree) over ``edge_s`` seconds.
+    rep_enter_share, rep_leave_share : float
+        Excursions of the main key joint: a run of frames above ``rep_leave_share`` of the
+        recording's largest excursion (and above ``key_tol_deg``) that rises above
+        ``rep_enter_share`` of it. When the template makes one such excursion and the session
+        more than the alignment path's repetitions, each excursion is a repetition (a patient
+        who reaches a third of the template's range takes the path through too little of the
+        template for it to count the passes).
     repetitions : RepetitionConfig
     """
 
@@ -491,6 +498,8 @@ class CompareConfig(_Config):
     glitch_step_deg: float = 20.0
     edge_s: float = 0.3
     edge_fraction: float = 0.03
+    rep_enter_share: float = 0.5
+    rep_leave_share: float = 0.25
     repetitions: RepetitionConfig = field(default_factory=RepetitionConfig)
 
     def _check(self) -> None:
@@ -511,6 +520,12 @@ class CompareConfig(_Config):
         _finite("glitch_step_deg", self.glitch_step_deg, lo=0.0, hi=180.0)
         _finite("edge_s", self.edge_s, lo=0.0, hi=10.0, lo_open=True)
         _share("edge_fraction", self.edge_fraction)
+        _share("rep_enter_share", self.rep_enter_share)
+        _share("rep_leave_share", self.rep_leave_share)
+        if self.rep_leave_share > self.rep_enter_share:
+            raise ParameterError(
+                f"rep_leave_share={self.rep_leave_share!r}, must be <= rep_enter_share={self.rep_enter_share!r}"
+            )
         if not isinstance(self.repetitions, RepetitionConfig):
             raise ParameterError(f"repetitions={self.repetitions!r}, must be a RepetitionConfig")
 

@@ -480,6 +480,37 @@ def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_t
     return out & ~corrupt
 
 
+def _excursions(x: np.ndarray, config: CompareConfig, skip: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """Runs ``(first, last)`` of frames whose excursion ``x`` is above ``config.rep_leave_share``
+    of its largest value (and above ``config.key_tol_deg``) and that rise above
+    ``config.rep_enter_share`` of it: one per movement away from neutral and back. ``skip``:
+    frames left out of the largest value (corrupt)."""
+    ok = x if skip is None or not skip.any() or skip.all() else x[~skip]
+    top = float(ok.max()) if ok.size else 0.0
+    if top <= config.key_tol_deg:
+        return []
+    leave = max(config.rep_leave_share * top, config.key_tol_deg)
+    enter = max(config.rep_enter_share * top, leave)
+    m = np.concatenate([[False], x > leave, [False]])
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return [(int(a), int(b) - 1) for a, b in zip(d[::2], d[1::2], strict=True) if x[a:b].max() > enter]
+
+
+def _by_excursion(x: np.ndarray, runs: list[tuple[int, int]], config: CompareConfig) -> list[tuple[int, int]]:
+    """One segment per excursion run: from where the joint leaves neutral (``key_tol_deg``)
+    before the first to where it is back after the last, split at the lowest frame between
+    two runs."""
+    n = x.shape[0]
+    rest = x <= config.key_tol_deg
+    before = np.flatnonzero(rest[: runs[0][0]])
+    after = np.flatnonzero(rest[runs[-1][1] + 1 :])
+    cuts = [int(before[-1]) + 1 if before.size else 0]
+    for (_, e0), (s1, _) in zip(runs[:-1], runs[1:], strict=True):
+        cuts.append(e0 + 1 + int(np.argmin(x[e0 + 1 : s1])) if s1 > e0 + 1 else s1)
+    end = runs[-1][1] + int(after[0]) if after.size else n - 1
+    return [(c, cuts[k + 1] - 1) for k, c in enumerate(cuts[:-1])] + [(cuts[-1], end)]
+
+
 def _widen(segs: list[tuple[int, int]], moving: np.ndarray) -> list[tuple[int, int]]:
     """Segments grown into the idle frames around them while the session is still moving.
 
@@ -577,7 +608,11 @@ def range_of_motion(
     Notes
     -----
     Repetitions come from the alignment path; each one's edges are grown into the idle frames
-    next to it while a key joint's excursion is still changing. A run of frames where some
+    next to it while a key joint's excursion is still changing. When the template's main key
+    joint (largest peak) makes one excursion from neutral and the session's more than the path
+    gives repetitions (``config.rep_enter_share``, ``config.rep_leave_share``), each session
+    excursion is a repetition instead: a patient who reaches a third of the range takes the
+    path through too little of the template for its passes to count. A run of frames where some
     joint turns faster than ``config.max_speed_deg_s`` (and by at least
     ``config.glitch_step_deg`` in one frame) is a capture glitch when it holds an unsure frame:
     its frames take the measure of the frame before the run. The bottom of a repetition is the
@@ -640,6 +675,11 @@ def range_of_motion(
     a0, a1 = active
     band = config.peak_band
     t_peaks = {n: _peak(t_tracks[n][3], a0, a1, band)[0] for n in keys}
+    if keys:  # the path can miss passes a patient makes through a small part of the range
+        main = max(keys, key=lambda n: t_peaks[n])
+        s_runs = _excursions(s_tracks[main].excursion, config, corrupt)
+        if len(s_runs) > len(segs) and len(_excursions(t_tracks[main][3].excursion, config)) == 1:
+            segs = _by_excursion(s_tracks[main].excursion, s_runs, config)
     moving = _moving([(s_tracks[n].excursion, t_peaks[n]) for n in keys], corrupt, session.frame_time, config)
     widened = _widen(segs, moving)
     per_joint = {}

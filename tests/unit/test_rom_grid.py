@@ -139,6 +139,18 @@ def test_repetitions_are_counted(results):
     assert {k: r["n_segments"] for k, r in results.items()} == {k: r["n_reps"] for k, r in results.items()}
 
 
+def test_a_third_of_the_range_still_counts_every_repetition(tmp_path):
+    # The grid case the path alone cut into one repetition: the session reaches 30 of the
+    # template's 90 degrees, so pose-similarity alignment walks a sixth of the template and
+    # back; each excursion of the elbow from neutral is a repetition.
+    case = RomCase(skeleton="cmu", movement="elbow_flexion", deficit_deg=60.0, noise_deg=3.0, n_reps=3, speed=1.3, seed=71)
+    r = judge(case, tmp_path)
+    assert r["n_segments"] == 3
+    measured, truth = r["per_rep"]
+    np.testing.assert_allclose(measured, truth, atol=2.0)
+    assert r["mine"]["text"].tolist() == ["Bend your left elbow 60 degrees further at the top of each repetition"]
+
+
 # ------------------------------------------------------------------------------ the generator
 
 
