@@ -480,20 +480,34 @@ def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_t
     return out & ~corrupt
 
 
-def _excursions(x: np.ndarray, config: CompareConfig, skip: np.ndarray | None = None) -> list[tuple[int, int]]:
-    """Runs ``(first, last)`` of frames whose excursion ``x`` is above ``config.rep_leave_share``
-    of its largest value (and above ``config.key_tol_deg``) and that rise above
-    ``config.rep_enter_share`` of it: one per movement away from neutral and back. ``skip``:
-    frames left out of the largest value (corrupt)."""
+def _leave_level(x: np.ndarray, config: CompareConfig, skip: np.ndarray | None = None) -> float:
+    """The excursion a joint must pass to be away from neutral: ``config.rep_leave_share`` of
+    its largest (``skip``: frames left out of that, corrupt ones), at least ``key_tol_deg``."""
+    ok = x if skip is None or not skip.any() or skip.all() else x[~skip]
+    top = float(ok.max()) if ok.size else 0.0
+    return max(config.rep_leave_share * top, config.key_tol_deg)
+
+
+def _excursions(x: np.ndarray, config: CompareConfig, min_gap: int, skip: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """Runs ``(first, last)`` of frames whose excursion ``x`` is above :func:`_leave_level`
+    and that rise above ``config.rep_enter_share`` of the largest: one per movement away from
+    neutral and back. Runs apart by fewer than ``min_gap`` frames are one (capture noise
+    on a small movement dips under the level for a moment)."""
+    leave = _leave_level(x, config, skip)
     ok = x if skip is None or not skip.any() or skip.all() else x[~skip]
     top = float(ok.max()) if ok.size else 0.0
     if top <= config.key_tol_deg:
         return []
-    leave = max(config.rep_leave_share * top, config.key_tol_deg)
     enter = max(config.rep_enter_share * top, leave)
     m = np.concatenate([[False], x > leave, [False]])
     d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return [(int(a), int(b) - 1) for a, b in zip(d[::2], d[1::2], strict=True) if x[a:b].max() > enter]
+    runs: list[tuple[int, int]] = []
+    for a, b in zip(d[::2], d[1::2], strict=True):
+        if runs and a - runs[-1][1] - 1 < min_gap:
+            runs[-1] = (runs[-1][0], int(b) - 1)
+        else:
+            runs.append((int(a), int(b) - 1))
+    return [(a, b) for a, b in runs if x[a : b + 1].max() > enter]
 
 
 def _by_excursion(x: np.ndarray, runs: list[tuple[int, int]], config: CompareConfig) -> list[tuple[int, int]]:
@@ -677,9 +691,15 @@ def range_of_motion(
     t_peaks = {n: _peak(t_tracks[n][3], a0, a1, band)[0] for n in keys}
     if keys:  # the path can miss passes a patient makes through a small part of the range
         main = max(keys, key=lambda n: t_peaks[n])
-        s_runs = _excursions(s_tracks[main].excursion, config, corrupt)
-        if len(s_runs) > len(segs) and len(_excursions(t_tracks[main][3].excursion, config)) == 1:
-            segs = _by_excursion(s_tracks[main].excursion, s_runs, config)
+        x = s_tracks[main].excursion
+        # a pass of the path in which the main joint never leaves neutral is no repetition
+        level = _leave_level(x, config, corrupt)
+        segs = [(f0, f1) for f0, f1 in segs if float(x[f0 : f1 + 1].max()) > level]
+        s_gap = max(1, int(round(rc.min_segment_s / session.frame_time)))
+        t_gap = max(1, int(round(rc.min_segment_s / template.frame_time)))
+        s_runs = _excursions(x, config, s_gap, corrupt)
+        if len(s_runs) > len(segs) and len(_excursions(t_tracks[main][3].excursion, config, t_gap)) == 1:
+            segs = _by_excursion(x, s_runs, config)
     moving = _moving([(s_tracks[n].excursion, t_peaks[n]) for n in keys], corrupt, session.frame_time, config)
     widened = _widen(segs, moving)
     per_joint = {}
