@@ -376,16 +376,22 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         described = ""
     else:
         best, take, accepted, reason, described, n_bouts, scores, margin = _decide_by_motion(session, library, config, stats)
-    # the exercise's span: confident frames in the exercise, within the session's active span
-    # (idle standing before and after matches the template's rest frames confidently)
+    # the exercise's span (paper rule): confident frames in the exercise, within the session's
+    # active span (idle standing before and after matches the template's rest frames confidently)
     ks = np.array([t.exercise == best for t in library.templates])
     in_best = ks[out["which"]]
     a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
     span = np.zeros(session.n_frames, dtype=bool)
     span[a0:a1] = True
-    frames_in = np.flatnonzero(in_best & (out["conf"] >= config.align.confidence_threshold) & span)
-    if len(frames_in) == 0:
-        frames_in = np.flatnonzero(in_best)
+    if config.rule == "paper":
+        frames_in = np.flatnonzero(in_best & (out["conf"] >= config.align.confidence_threshold) & span)
+        if len(frames_in) == 0:
+            frames_in = np.flatnonzero(in_best)
+    else:
+        # the motion rule judged the whole active session (every bout), so the exercise spans it:
+        # the HMM path may wander into a like template for a repetition or two, which would cut
+        # repetitions off the alignment
+        frames_in = np.array([a0, a1 - 1]) if a1 > a0 else np.flatnonzero(in_best)
     return Recognition(
         exercise=best if accepted else None,
         best_candidate=best,
