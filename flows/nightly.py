@@ -859,7 +859,12 @@ def night(
     settings = get_settings()
     summary = NightlySummary(prefect=prefect)
     t_start = time.perf_counter()
+    # every path absolute against the caller's working directory before it reaches a worker
+    # (a `dask worker` elsewhere has its own); the lake's fsspec URL stays as it is
+    inbox, templates, warehouse = (os.path.abspath(os.fspath(p)) for p in (inbox, templates, warehouse))
     lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
+    if lake_p.local:
+        lake_p = LakeFS(os.path.abspath(lake_p.root))
     lake = str(lake_p.root) if lake_p.local else lake
     try:
         with night_lock(warehouse, lake_p, wait_s=settings.lock_wait_s, file_mode=settings.file_mode,

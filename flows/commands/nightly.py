@@ -24,7 +24,7 @@ from pathlib import Path
 from flows.commands._common import add_warehouse_argument
 from pipeline.storage import lake_root
 
-__all__ = ["add_parser", "add_common_options", "flow_parameters", "quiet_prefect", "run"]
+__all__ = ["absolute", "add_parser", "add_common_options", "flow_parameters", "quiet_prefect", "run"]
 
 
 def add_common_options(p: argparse.ArgumentParser) -> None:
@@ -56,8 +56,10 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         s = s.model_copy(update={"data_dir": Path(data_dir)})
 
     def pick(name: str) -> str:
+        # absolute against this process's working directory: workers (on another machine, or
+        # started in another folder) never see the caller's cwd
         v = getattr(args, name, None)
-        return str(v if v is not None else s.path(name))
+        return absolute(v if v is not None else s.path(name))
 
     workers = args.workers if args.workers is not None else s.workers
     if not 1 <= workers <= 1024:
@@ -79,6 +81,14 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "site": s.nightly_site if getattr(args, "site", None) is None else bool(args.site),
         "site_dir": str(s.site) if s.site is not None else None,
     }
+
+
+def absolute(path) -> str:
+    """``path`` made absolute against the current working directory (``..`` folded, symbolic
+    links kept); an fsspec URL (``s3://...``) is returned unchanged."""
+    from pipeline.storage import is_url
+
+    return str(path) if is_url(path) else os.path.abspath(os.fspath(path))
 
 
 def quiet_prefect(settings=None, *, warehouse=None) -> None:

@@ -1,0 +1,69 @@
+"""Issue 13 (store): a night's paths, its exit status, the inbox index and reload size.
+
+- relative ``--inbox``/``--lake``/``--warehouse``/``--templates`` resolve against the caller's
+  working directory, never a Dask worker's (workers here are made to start in another folder,
+  as ``dask worker`` processes on an external cluster do);
+- a night whose every input failed exits non-zero with a one-line reason; one with some good
+  inputs exits 0.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from flows.cli import main
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+
+@pytest.fixture(autouse=True)
+def _env(monkeypatch, tmp_path):
+    for k in list(os.environ):
+        if k.startswith(("PREFECT_API", "VTRAINER_")):
+            monkeypatch.delenv(k)
+    monkeypatch.setenv("PREFECT_HOME", str(tmp_path / "prefect-home"))
+
+
+def _clinic(root: Path) -> dict:
+    from flows.demo_clinic import make_demo_clinic
+
+    return make_demo_clinic(root, n_patients=1, n_weeks=1, seed=3)
+
+
+def test_relative_paths_resolve_against_the_callers_folder_not_the_workers(tmp_path, monkeypatch, capsys):
+    manifest = _clinic(tmp_path / "clinic")
+    good = [e for e in manifest["sessions"] if not e["bad"]]
+    assert good
+    # every worker process starts in another folder (as `dask worker` on another machine does)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    preload = tmp_path / "chdir_preload.py"
+    preload.write_text(f"import os\nos.chdir({str(elsewhere)!r})\n")
+    monkeypatch.setenv("DASK_DISTRIBUTED__WORKER__PRELOAD", json.dumps([str(preload)]))
+    monkeypatch.chdir(tmp_path)
+    rc = main(["nightly", "--inbox", "clinic/inbox", "--templates", "clinic/templates", "--lake", "clinic/lake",
+               "--warehouse", "clinic/clinic.duckdb", "--workers", "1", "--no-site", "--json"])  # fmt: skip
+    out = capsys.readouterr().out
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["ingested_new"] == len(good), out
+    assert summary["analysed"] == len(good), out
+    assert rc == 0, out
+    assert not list(elsewhere.iterdir())  # nothing written beside the workers
+
+
+def test_flow_parameters_are_absolute_against_the_callers_folder(tmp_path, monkeypatch):
+    from flows.cli import build_parser
+    from flows.commands.nightly import flow_parameters
+
+    monkeypatch.chdir(tmp_path)
+    args = build_parser().parse_args(["nightly", "--inbox", "in", "--templates", "t", "--lake", "a/../lake",
+                                      "--warehouse", "w.duckdb"])  # fmt: skip
+    got = flow_parameters(args)
+    assert got["inbox"] == str(tmp_path / "in") and got["templates"] == str(tmp_path / "t")
+    assert got["lake"] == str(tmp_path / "lake") and got["warehouse"] == str(tmp_path / "w.duckdb")
+    args = build_parser().parse_args(["nightly", "--lake", "s3://bucket/lake", "--warehouse", "w.duckdb"])
+    assert flow_parameters(args)["lake"] == "s3://bucket/lake"
