@@ -105,6 +105,7 @@ __all__ = [
     "prefect_api",
     "record_errors",
     "run_nightly",
+    "every_input_failed",
     "summary_ok",
     "tally_analysis",
     "tally_ingest",
@@ -209,6 +210,8 @@ class NightlySummary:
         ]
         if self.fatal:
             lines.insert(1, f"  STOPPED           {self.fatal}")
+        elif (reason := every_input_failed(asdict(self))) is not None:
+            lines.insert(1, f"  FAILED            {reason}")
         for p in self.problems[:20]:
             lines.append(f"  ! {p}")
         if len(self.problems) > 20:
@@ -218,12 +221,28 @@ class NightlySummary:
 
 def summary_ok(summary: dict) -> bool:
     """Whether a night's summary (as the flow returns it) is a success: the library loaded,
-    nothing stopped the night, and every failed analysis is recorded."""
+    nothing stopped the night, every failed analysis is recorded, and not every input failed
+    (:func:`every_input_failed`)."""
     return (
         summary.get("library_error") is None
         and summary.get("fatal") is None
         and summary.get("analysis_failed", 0) == summary.get("analysis_errors_new", 0)
+        and every_input_failed(summary) is None
     )
+
+
+def every_input_failed(summary: dict) -> str | None:
+    """One line when the night had input and all of it failed, else None: every inbox file an
+    ingest error (at least one file), or every analysis tried tonight failed (at least one).
+    Recorded or not, such a night did nothing useful and exits non-zero, so the scheduler's
+    alert fires (a relative inbox on another machine, a budget below every session)."""
+    seen = summary.get("files_seen", 0)
+    if seen and not summary.get("ingested_new", 0) and not summary.get("already_known", 0):
+        return f"every input failed: all {seen} inbox file(s) are ingest errors (see ingest_errors)"
+    analysed, failed = summary.get("analysed", 0), summary.get("analysis_failed", 0)
+    if failed and not analysed:
+        return f"every input failed: all {failed} analysis(es) tried tonight failed (see analysis_errors)"
+    return None
 
 
 # ------------------------------------------------------------------------------ tasks

@@ -6,9 +6,10 @@ without a Prefect server, unless ``PREFECT_API_URL`` names one (checked to answe
 are checked (inbox and templates are folders, the lake and the warehouse's folder can be
 written) and a one-line error names what is wrong.
 
-Exit status: 0 when the night's work completed (files that fail to ingest are data problems,
+Exit status: 0 when the night's work completed and some of its input succeeded (files that fail to ingest are data problems,
 recorded in ``ingest_errors``; analyses that fail are recorded in ``analysis_errors``); 1 when
-the template library could not be loaded, the night was stopped (the lake cannot be written,
+the template library could not be loaded, every input failed (every inbox file an ingest error,
+or every analysis tried tonight failed, with at least one), the night was stopped (the lake cannot be written,
 the warehouse stayed busy, the Dask scheduler or Prefect API does not answer) or an analysis
 failed without being recorded (tried again next night); 2 for bad paths or options; 75 when
 another night holds the same lake or warehouse.
@@ -199,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     except NightLockedError as exc:
         print(f"nightly: {exc}", file=sys.stderr)
         return EXIT_LOCKED
-    from flows.nightly import summary_ok
+    from flows.nightly import every_input_failed, summary_ok
 
     if getattr(args, "json", False):
         import json
@@ -207,6 +208,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({k: v for k, v in summary.items() if k != "analysed_sessions"}, default=str))
     if summary.get("fatal"):
         print(f"error: {summary['fatal']}", file=sys.stderr)
+        return 1
+    reason = every_input_failed(summary)
+    if reason is not None:
+        print(f"nightly: {reason}", file=sys.stderr)
         return 1
     if not summary_ok(summary):
         print("nightly: finished with problems (see above)", file=sys.stderr)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+from dataclasses import asdict
 from collections import Counter
 from pathlib import Path
 
@@ -337,6 +338,7 @@ def test_tally_analysis_recorded_failures_keep_the_night_ok():
     from flows.nightly import summary_ok
 
     s, tasks, done = NightlySummary(), Counter(), {}
+    tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, done, "default", tasks)
     tally_analysis(s, {"session_id": "c" * 16, "error": "LibraryError: no joint in common", "kind": "error",
                        "recorded": True, "seconds": {}}, done, "default", tasks)  # fmt: skip
     assert s.analysis_failed == s.analysis_errors_new == 1 and s.ok
@@ -379,3 +381,24 @@ def test_a_night_that_finds_another_running_ends_with_fatal(tmp_path):
         holder.kill()
         holder.wait(timeout=30)
     assert s["fatal"].startswith(f"another night (pid {holder.pid}") and s["files_seen"] == 0
+
+
+def test_a_night_whose_every_input_failed_is_not_ok():
+    """Issue 13: every inbox file an ingest error, or every analysis tried tonight failed
+    (recorded or not), with at least one: not ok, with a one-line reason; some good input: ok."""
+    from flows.nightly import every_input_failed, summary_ok
+
+    base = {"library_error": None, "fatal": None}
+    all_bad = {**base, "files_seen": 3, "failed": 3, "ingested_new": 0, "already_known": 0}
+    assert every_input_failed(all_bad) == "every input failed: all 3 inbox file(s) are ingest errors (see ingest_errors)"
+    assert not summary_ok(all_bad)
+    assert summary_ok({**all_bad, "ingested_new": 1}) and summary_ok({**all_bad, "already_known": 1})
+    s = NightlySummary(files_seen=1, already_known=1)
+    tally_analysis(s, {"session_id": "c" * 16, "error": "analysis refused: needs about 9 MiB", "kind": "memory",
+                       "recorded": True, "seconds": {}}, {}, "default", Counter())  # fmt: skip
+    assert not s.ok and "every input failed: all 1 analysis(es) tried tonight failed" in s.format()
+    assert "\n" not in every_input_failed(asdict(s))
+    tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, {}, "default", Counter())
+    assert s.ok and every_input_failed(asdict(s)) is None
+    # nothing to do is not a failure: an empty inbox, or only sessions analysed before
+    assert summary_ok({**base, "files_seen": 0}) and summary_ok({**base, "files_seen": 2, "already_known": 2})

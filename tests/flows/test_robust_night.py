@@ -246,13 +246,15 @@ def test_memory_budget_and_a_dead_worker_fail_their_sessions_alone(tmp_path, cap
     assert "its worker process died" in out
 
     # a new analysis version (one setting changed) under a budget below every session: each is
-    # refused before it runs, recorded, the night exits 0; the older analysis stays in view
+    # refused before it runs, recorded; every analysis tried failed, so the night exits 1 with
+    # one line (issue 13); the older analysis stays in view
     monkeypatch.delenv("VTRAINER_TEST_KILL_WORKER_FOR")
     cfg = tmp_path / "analysis.toml"
     cfg.write_text("[compare]\nthreshold_deg = 12.0\n")
     monkeypatch.setenv("VTRAINER_ANALYSIS_MEMORY_MB", "1")
-    assert nightly(tmp_path, "--config", str(cfg)) == 0
-    out = capsys.readouterr().out
+    assert nightly(tmp_path, "--config", str(cfg)) == 1
+    out, err = capsys.readouterr()
+    assert f"nightly: every input failed: all {len(good)} analysis(es) tried tonight failed" in err
     assert rows(wh, "SELECT DISTINCT kind FROM analysis_errors") == [("memory",)]
     assert rows(wh, "SELECT count(*) FROM analysis_errors")[0][0] == len(good)
     assert "over the budget of 1 MiB per analysis" in out

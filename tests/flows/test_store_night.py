@@ -67,3 +67,23 @@ def test_flow_parameters_are_absolute_against_the_callers_folder(tmp_path, monke
     assert got["lake"] == str(tmp_path / "lake") and got["warehouse"] == str(tmp_path / "w.duckdb")
     args = build_parser().parse_args(["nightly", "--lake", "s3://bucket/lake", "--warehouse", "w.duckdb"])
     assert flow_parameters(args)["lake"] == "s3://bucket/lake"
+
+
+def test_a_night_whose_every_file_failed_exits_non_zero_with_one_line(tmp_path, capsys):
+    """Every inbox file an ingest error: exit 1 and one line saying so (a night with some good
+    files beside a bad one exits 0: the relative-paths night above)."""
+    from flows.demo_clinic import make_demo_clinic
+
+    make_demo_clinic(tmp_path, n_patients=1, n_weeks=1, seed=3)
+    inbox = tmp_path / "inbox"
+    for p in inbox.rglob("*"):
+        if p.is_file():
+            p.unlink()
+    (inbox / "p001" / "2025-03-03.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")  # truncated
+    (inbox / "top-level.bvh").write_text("HIERARCHY\n")  # outside the layout
+    rc = main(["nightly", "--inbox", str(inbox), "--templates", str(tmp_path / "templates"), "--lake", str(tmp_path / "lake"),
+               "--warehouse", str(tmp_path / "clinic.duckdb"), "--workers", "1", "--no-site"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 1, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("nightly:")]
+    assert lines == ["nightly: every input failed: all 2 inbox file(s) are ingest errors (see ingest_errors)"], err
