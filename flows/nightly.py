@@ -12,7 +12,8 @@ Public API
 - :class:`NightlySummary` : what one night did (printed at the end, returned by the flow).
 - Tasks :func:`ingest_files`, :func:`analyse_one`, :func:`load_warehouse`: each a few
   lines around :mod:`pipeline.lake`, :mod:`pipeline.analysis` and :mod:`warehouse.loader`.
-- Steps of the flow, plain functions testable without Prefect: :func:`hash_inbox`,
+- Steps of the flow, plain functions testable without Prefect: :func:`hash_inbox` (with the
+  inbox index),
   :func:`plan_ingest` (-> :class:`IngestPlan`), :func:`ingest_chunks`, :func:`tally_ingest`,
   :func:`plan_stale_errors`, :func:`plan_analysis`, :func:`tally_analysis`, :func:`plan_load`.
   What the lake and the warehouse hold comes from :mod:`flows.state`; the Prefect API and the
@@ -23,7 +24,9 @@ Steps
 1. Discover ``<inbox>/<patient_id>/<YYYY-MM-DD>[_<anything>].bvh`` (:mod:`flows.inbox`); a
    path that does not fit (a FIFO or device included) becomes an ingest error row, never a
    crash or a hang.
-2. Hash every file (the session id is its content hash): files already in the lake, or
+2. Hash every new or changed file (the session id is its content hash; a file whose size and
+   modification time equal its entry in the lake's inbox index, :mod:`pipeline.inbox_index`,
+   keeps the hash recorded there and is not read): files already in the lake, or
    already recorded as failed with the same bytes at the same path, are not parsed again;
    duplicates within the night are ingested once (first path in sorted order wins). A lake
    session whose file now sits elsewhere or has a new sidecar gets its current place and
@@ -139,6 +142,8 @@ class NightError(PipelineError):
 class NightlySummary:
     """What one night did. Times are wall-clock seconds in the flow process, except
     ``task_seconds`` (summed over the workers' tasks: where the CPU time goes).
+    ``inbox_hashing`` counts the inbox files read to hash them (``hashed``) and those whose
+    hash came from the inbox index unchanged (``from_index``).
 
     ``analysis_failed`` counts tonight's failed analyses; ``analysis_errors_new`` those of
     them recorded in ``analysis_errors`` (retried only by a new analysis version or a larger
@@ -175,6 +180,7 @@ class NightlySummary:
     stage_seconds: dict[str, float] = field(default_factory=dict)
     task_seconds: dict[str, float] = field(default_factory=dict)
     n_workers: int = 0
+    inbox_hashing: dict[str, int] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     analysed_sessions: list[dict] = field(default_factory=list)
 
@@ -468,20 +474,59 @@ class IngestPlan:
     ok_paths: set[str] = field(default_factory=set)
 
 
-def hash_inbox(found: list[InboxFile], *, max_bytes: int | None = None) -> dict[str, str | None]:
+def hash_inbox(found: list[InboxFile], *, max_bytes: int | None = None, index: dict | None = None,
+               stats: Counter | None = None) -> dict[str, str | None]:  # fmt: skip
     """``{path: sha256}`` of every inbox file (the session id is the hash's first 16 digits);
     None for one that cannot be read as a regular file (its ingest records why). Files outside
     the layout are hashed too, so their error rows name their bytes, but never through a
-    symbolic link; at most ``max_bytes`` are read of any file."""
+    symbolic link; at most ``max_bytes`` are read of any file.
+
+    With ``index`` (``{path: IndexEntry}``, :mod:`pipeline.inbox_index`), a regular file whose
+    size and modification time equal its entry keeps the entry's hash without being read; the
+    others are hashed and ``index`` is updated in place (entries of files no longer found are
+    dropped). ``stats`` counts ``hashed`` and ``from_index`` files."""
+    from pipeline.inbox_index import RACY_NS, IndexEntry
+
+    stats = stats if stats is not None else Counter()
     hashes: dict[str, str | None] = {}
     for f in found:
         if not f.ok and f.path.is_symlink():
             continue
+        src = str(f.path)
+        before = _regular_stat(f.path) if index is not None else None
+        if before is not None:
+            entry = index.get(src)
+            if entry is not None and (entry.size, entry.mtime_ns) == before:
+                hashes[src] = entry.sha256
+                stats["from_index"] += 1
+                continue
+        stats["hashed"] += 1
         try:
-            hashes[str(f.path)] = file_sha256(f.path, max_bytes=max_bytes)
+            hashes[src] = file_sha256(f.path, max_bytes=max_bytes)
         except (OSError, PipelineError):
-            hashes[str(f.path)] = None
+            hashes[src] = None
+        if index is not None:
+            # kept only when the file did not change while it was read, and not in the last tick
+            if hashes[src] is not None and before is not None and _regular_stat(f.path) == before \
+                    and before[1] < time.time_ns() - RACY_NS:  # fmt: skip
+                index[src] = IndexEntry(before[0], before[1], hashes[src])
+            else:
+                index.pop(src, None)
+    if index is not None:
+        for gone in set(index) - set(hashes):
+            del index[gone]
     return hashes
+
+
+def _regular_stat(path: Path) -> tuple[int, int] | None:
+    """``(size, mtime_ns)`` of a regular file (never through a symbolic link), else None."""
+    import stat as _stat
+
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return (st.st_size, st.st_mtime_ns) if _stat.S_ISREG(st.st_mode) else None
 
 
 def _meta_differs(row: dict, src: str, meta: dict) -> bool:
@@ -907,9 +952,26 @@ def night(
     return summary.to_json()
 
 
+def _read_inbox_index(lake_p, summary: NightlySummary):
+    """``(index, its file)`` of a local lake (:mod:`pipeline.inbox_index`); ``({}, file)`` when
+    it cannot be read (a problem line; every file is hashed and the index rewritten); ``(None,
+    None)`` for a lake that is not local (every file hashed, as before)."""
+    from pipeline.inbox_index import index_path, read_index
+
+    if not lake_p.local:
+        return None, None
+    path = index_path(lake_p.root)
+    try:
+        return read_index(path), path
+    except PipelineError as exc:
+        summary.problems.append(str(exc))
+        return {}, path
+
+
 def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, settings, summary: NightlySummary,
            *, workers: int, dask_address: str | None, prefect: bool) -> None:  # fmt: skip
     """The steps of :func:`night`, filling ``summary``; raises :class:`PipelineError` to stop."""
+    from pipeline.inbox_index import write_index
     from pipeline.lake import list_sessions, remove_files, session_exists, update_session
 
     fmode, dmode = settings.file_mode, settings.dir_mode
@@ -922,10 +984,15 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
     t0 = time.perf_counter()
     found = discover(inbox_p)
     summary.files_seen = len(found)
-    hashes = hash_inbox(found, max_bytes=settings.max_bytes)
+    index, index_file = _read_inbox_index(lake_p, summary)
+    hashing = Counter()
+    hashes = hash_inbox(found, max_bytes=settings.max_bytes, index=index, stats=hashing)
+    summary.inbox_hashing = {"hashed": hashing["hashed"], "from_index": hashing["from_index"]}
     plan = plan_ingest(found, hashes, in_lake=partial(session_exists, lake_p),
                        known_error=partial(known_error, lake_p), lake_rows=sessions_in_lake(lake_p))  # fmt: skip
     try:
+        if index_file is not None:
+            write_index(index_file, index, **modes)
         record_errors(lake_p, plan.new_errors, hashes=hashes, **modes)
         for sid, src, meta in plan.to_update:
             change = update_session(lake_p, sid, source_path=src, meta=meta, **modes)

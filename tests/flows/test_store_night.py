@@ -87,3 +87,39 @@ def test_a_night_whose_every_file_failed_exits_non_zero_with_one_line(tmp_path, 
     assert rc == 1, err
     lines = [ln for ln in err.splitlines() if ln.startswith("nightly:")]
     assert lines == ["nightly: every input failed: all 2 inbox file(s) are ingest errors (see ingest_errors)"], err
+
+
+def test_a_second_night_reads_only_new_or_changed_inbox_files(tmp_path, capsys):
+    """The inbox index in the lake: a night over an unchanged inbox hashes nothing; a changed
+    file is hashed (and ingested) again. (No template library: the nights only ingest.)"""
+    import time
+
+    from flows.demo_clinic import make_demo_clinic
+    from pipeline.inbox_index import index_path, read_index
+
+    manifest = make_demo_clinic(tmp_path, n_patients=1, n_weeks=1, seed=3)
+    files = sorted((tmp_path / "inbox").rglob("*.bvh"))
+    old = time.time_ns() - 3600 * 10**9
+    for p in files:
+        os.utime(p, ns=(old, old))
+    (tmp_path / "empty-templates").mkdir()
+
+    def night() -> dict:
+        main(["nightly", "--inbox", str(tmp_path / "inbox"), "--templates", str(tmp_path / "empty-templates"),
+              "--lake", str(tmp_path / "lake"), "--warehouse", str(tmp_path / "clinic.duckdb"), "--workers", "1",
+              "--no-site", "--json"])  # fmt: skip
+        return json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+
+    good = [e for e in manifest["sessions"] if not e["bad"]]
+    s1 = night()
+    assert s1["inbox_hashing"] == {"hashed": len(files), "from_index": 0} and s1["ingested_new"] == len(good)
+    assert set(read_index(index_path(tmp_path / "lake"))) == {str(p) for p in files}
+    s2 = night()
+    assert s2["inbox_hashing"] == {"hashed": 0, "from_index": len(files)}, s2
+    assert s2["ingested_new"] == 0 and s2["already_known"] == len(good) and s2["failed"] == len(files) - len(good)
+    changed = tmp_path / good[0]["path"]
+    changed.write_bytes(changed.read_bytes().rstrip(b"\n") + b"\n\n")  # the same motion, other bytes
+    os.utime(changed, ns=(old + 10**9, old + 10**9))
+    s3 = night()
+    assert s3["inbox_hashing"] == {"hashed": 1, "from_index": len(files) - 1}, s3
+    assert s3["ingested_new"] == 1, s3
