@@ -403,9 +403,12 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
 def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
                    file_mode: int, dir_mode: int, wait_s: float = 0.0) -> dict:  # fmt: skip
     """The single writer: one connection (waiting up to ``wait_s`` for readers to let go), the
-    sessions in batches (one transaction each), then ingest and analysis errors."""
+    sessions in batches (one transaction each), then ingest and analysis errors; then, when a
+    quarter of the file is free blocks (a full reload), the file rewritten compact
+    (:func:`warehouse.loader.compact_warehouse`)."""
     from pipeline.storage import LakeFS
     from warehouse.loader import (
+        compact_warehouse,
         load_analysis_errors,
         load_batch,
         load_errors,
@@ -429,6 +432,12 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_v
             n_errors = load_errors(warehouse, lake, mode=file_mode, con=con)
             if analysis_version:
                 n_failed = load_analysis_errors(warehouse, lake, analysis_version=analysis_version, con=con)
+    # a reload of many sessions (a new library or setting) leaves the file about half free
+    # blocks that DuckDB never gives back: rewrite it compact then (a fresh file, swapped in)
+    compacted = compact_warehouse(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s,
+                                  log=lambda m: _say(f"nightly: {m}")) if session_ids else None  # fmt: skip
+    if compacted:
+        _say(f"nightly: warehouse compacted from {compacted[0] / 2**20:.1f} MiB to {compacted[1] / 2**20:.1f} MiB")
     return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors, "n_analysis_errors": n_failed}
 
 

@@ -78,6 +78,7 @@ __all__ = [
     "SchemaMismatchError",
     "WarehouseError",
     "check_schema",
+    "compact_warehouse",
     "init_warehouse",
     "set_aside_outdated",
     "load_batch",
@@ -393,6 +394,58 @@ def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
     if wal.exists():
         os.replace(wal, moved.with_name(moved.name + ".wal"))
     return moved
+
+
+#: a warehouse whose file is at least this share free blocks (a full reload leaves about half)
+#: is rewritten compact by :func:`compact_warehouse`
+COMPACT_FREE_SHARE = 0.25
+
+
+def compact_warehouse(
+    path: str | os.PathLike[str],
+    *,
+    mode: int = 0o660,
+    dir_mode: int = 0o770,
+    wait_s: float = 0.0,
+    log: Callable[[str], None] | None = None,
+    min_free_share: float = COMPACT_FREE_SHARE,
+) -> tuple[int, int] | None:
+    """Rewrite the warehouse into a fresh file beside it and swap it in, when at least
+    ``min_free_share`` of its blocks are free; ``(bytes before, bytes after)``, or None when
+    it was left as it is.
+
+    DuckDB reuses the blocks that deleted rows free, but never gives them back: a full reload
+    (a new template library or setting re-analyses every session) doubles the file and
+    ``CHECKPOINT`` does not shrink it. The copy (``COPY FROM DATABASE``, the same tables,
+    views and rows) is made by the single writer; it replaces the file with ``os.replace``
+    (whole or not at all; a reader that has the old file open goes on reading it), keeping its
+    permission bits. A copy left by a process killed meanwhile is removed by the next call.
+    """
+    import duckdb
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    tmp = path.with_name(f".{path.name}.compact-tmp")
+    for leftover in (tmp, tmp.with_name(tmp.name + ".wal")):
+        leftover.unlink(missing_ok=True)
+    before = path.stat().st_size
+    with writer(path, mode=mode, dir_mode=dir_mode, wait_s=wait_s, log=log) as con:
+        con.execute("CHECKPOINT")
+        total, free = con.execute("SELECT total_blocks, free_blocks FROM pragma_database_size()").fetchone()
+        if not total or free / total < min_free_share:
+            return None
+        db = con.execute("SELECT current_database()").fetchone()[0]
+        try:
+            con.execute(f"ATTACH '{str(tmp).replace(chr(39), chr(39) * 2)}' AS vtrainer_compact")
+            con.execute(f'COPY FROM DATABASE "{db}" TO vtrainer_compact')
+            con.execute("DETACH vtrainer_compact")
+        except duckdb.Error as exc:
+            tmp.unlink(missing_ok=True)
+            raise WarehouseError(f"cannot compact warehouse {str(path)!r} into {str(tmp)!r}: {exc}") from exc
+    os.chmod(tmp, stat.S_IMODE(path.stat().st_mode))
+    os.replace(tmp, path)
+    return before, path.stat().st_size
 
 
 # ------------------------------------------------------------------ loading
