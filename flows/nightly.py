@@ -12,7 +12,8 @@ Public API
 - :class:`NightlySummary` : what one night did (printed at the end, returned by the flow).
 - Tasks :func:`ingest_files`, :func:`analyse_one`, :func:`load_warehouse`: each a few
   lines around :mod:`pipeline.lake`, :mod:`pipeline.analysis` and :mod:`warehouse.loader`.
-- Steps of the flow, plain functions testable without Prefect: :func:`hash_inbox`,
+- Steps of the flow, plain functions testable without Prefect: :func:`hash_inbox` (with the
+  inbox index),
   :func:`plan_ingest` (-> :class:`IngestPlan`), :func:`ingest_chunks`, :func:`tally_ingest`,
   :func:`plan_stale_errors`, :func:`plan_analysis`, :func:`tally_analysis`, :func:`plan_load`.
   What the lake and the warehouse hold comes from :mod:`flows.state`; the Prefect API and the
@@ -23,7 +24,9 @@ Steps
 1. Discover ``<inbox>/<patient_id>/<YYYY-MM-DD>[_<anything>].bvh`` (:mod:`flows.inbox`); a
    path that does not fit (a FIFO or device included) becomes an ingest error row, never a
    crash or a hang.
-2. Hash every file (the session id is its content hash): files already in the lake, or
+2. Hash every new or changed file (the session id is its content hash; a file whose size and
+   modification time equal its entry in the lake's inbox index, :mod:`pipeline.inbox_index`,
+   keeps the hash recorded there and is not read): files already in the lake, or
    already recorded as failed with the same bytes at the same path, are not parsed again;
    duplicates within the night are ingested once (first path in sorted order wins). A lake
    session whose file now sits elsewhere or has a new sidecar gets its current place and
@@ -105,6 +108,7 @@ __all__ = [
     "prefect_api",
     "record_errors",
     "run_nightly",
+    "every_input_failed",
     "summary_ok",
     "tally_analysis",
     "tally_ingest",
@@ -138,6 +142,8 @@ class NightError(PipelineError):
 class NightlySummary:
     """What one night did. Times are wall-clock seconds in the flow process, except
     ``task_seconds`` (summed over the workers' tasks: where the CPU time goes).
+    ``inbox_hashing`` counts the inbox files read to hash them (``hashed``) and those whose
+    hash came from the inbox index unchanged (``from_index``).
 
     ``analysis_failed`` counts tonight's failed analyses; ``analysis_errors_new`` those of
     them recorded in ``analysis_errors`` (retried only by a new analysis version or a larger
@@ -174,6 +180,7 @@ class NightlySummary:
     stage_seconds: dict[str, float] = field(default_factory=dict)
     task_seconds: dict[str, float] = field(default_factory=dict)
     n_workers: int = 0
+    inbox_hashing: dict[str, int] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     analysed_sessions: list[dict] = field(default_factory=list)
 
@@ -209,6 +216,8 @@ class NightlySummary:
         ]
         if self.fatal:
             lines.insert(1, f"  STOPPED           {self.fatal}")
+        elif (reason := every_input_failed(asdict(self))) is not None:
+            lines.insert(1, f"  FAILED            {reason}")
         for p in self.problems[:20]:
             lines.append(f"  ! {p}")
         if len(self.problems) > 20:
@@ -218,12 +227,28 @@ class NightlySummary:
 
 def summary_ok(summary: dict) -> bool:
     """Whether a night's summary (as the flow returns it) is a success: the library loaded,
-    nothing stopped the night, and every failed analysis is recorded."""
+    nothing stopped the night, every failed analysis is recorded, and not every input failed
+    (:func:`every_input_failed`)."""
     return (
         summary.get("library_error") is None
         and summary.get("fatal") is None
         and summary.get("analysis_failed", 0) == summary.get("analysis_errors_new", 0)
+        and every_input_failed(summary) is None
     )
+
+
+def every_input_failed(summary: dict) -> str | None:
+    """One line when the night had input and all of it failed, else None: every inbox file an
+    ingest error (at least one file), or every analysis tried tonight failed (at least one).
+    Recorded or not, such a night did nothing useful and exits non-zero, so the scheduler's
+    alert fires (a relative inbox on another machine, a budget below every session)."""
+    seen = summary.get("files_seen", 0)
+    if seen and not summary.get("ingested_new", 0) and not summary.get("already_known", 0):
+        return f"every input failed: all {seen} inbox file(s) are ingest errors (see ingest_errors)"
+    analysed, failed = summary.get("analysed", 0), summary.get("analysis_failed", 0)
+    if failed and not analysed:
+        return f"every input failed: all {failed} analysis(es) tried tonight failed (see analysis_errors)"
+    return None
 
 
 # ------------------------------------------------------------------------------ tasks
@@ -378,9 +403,12 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
 def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
                    file_mode: int, dir_mode: int, wait_s: float = 0.0) -> dict:  # fmt: skip
     """The single writer: one connection (waiting up to ``wait_s`` for readers to let go), the
-    sessions in batches (one transaction each), then ingest and analysis errors."""
+    sessions in batches (one transaction each), then ingest and analysis errors; then, when a
+    quarter of the file is free blocks (a full reload), the file rewritten compact
+    (:func:`warehouse.loader.compact_warehouse`)."""
     from pipeline.storage import LakeFS
     from warehouse.loader import (
+        compact_warehouse,
         load_analysis_errors,
         load_batch,
         load_errors,
@@ -404,6 +432,12 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_v
             n_errors = load_errors(warehouse, lake, mode=file_mode, con=con)
             if analysis_version:
                 n_failed = load_analysis_errors(warehouse, lake, analysis_version=analysis_version, con=con)
+    # a reload of many sessions (a new library or setting) leaves the file about half free
+    # blocks that DuckDB never gives back: rewrite it compact then (a fresh file, swapped in)
+    compacted = compact_warehouse(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s,
+                                  log=lambda m: _say(f"nightly: {m}")) if session_ids else None  # fmt: skip
+    if compacted:
+        _say(f"nightly: warehouse compacted from {compacted[0] / 2**20:.1f} MiB to {compacted[1] / 2**20:.1f} MiB")
     return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors, "n_analysis_errors": n_failed}
 
 
@@ -449,20 +483,59 @@ class IngestPlan:
     ok_paths: set[str] = field(default_factory=set)
 
 
-def hash_inbox(found: list[InboxFile], *, max_bytes: int | None = None) -> dict[str, str | None]:
+def hash_inbox(found: list[InboxFile], *, max_bytes: int | None = None, index: dict | None = None,
+               stats: Counter | None = None) -> dict[str, str | None]:  # fmt: skip
     """``{path: sha256}`` of every inbox file (the session id is the hash's first 16 digits);
     None for one that cannot be read as a regular file (its ingest records why). Files outside
     the layout are hashed too, so their error rows name their bytes, but never through a
-    symbolic link; at most ``max_bytes`` are read of any file."""
+    symbolic link; at most ``max_bytes`` are read of any file.
+
+    With ``index`` (``{path: IndexEntry}``, :mod:`pipeline.inbox_index`), a regular file whose
+    size and modification time equal its entry keeps the entry's hash without being read; the
+    others are hashed and ``index`` is updated in place (entries of files no longer found are
+    dropped). ``stats`` counts ``hashed`` and ``from_index`` files."""
+    from pipeline.inbox_index import RACY_NS, IndexEntry
+
+    stats = stats if stats is not None else Counter()
     hashes: dict[str, str | None] = {}
     for f in found:
         if not f.ok and f.path.is_symlink():
             continue
+        src = str(f.path)
+        before = _regular_stat(f.path) if index is not None else None
+        if before is not None:
+            entry = index.get(src)
+            if entry is not None and (entry.size, entry.mtime_ns) == before:
+                hashes[src] = entry.sha256
+                stats["from_index"] += 1
+                continue
+        stats["hashed"] += 1
         try:
-            hashes[str(f.path)] = file_sha256(f.path, max_bytes=max_bytes)
+            hashes[src] = file_sha256(f.path, max_bytes=max_bytes)
         except (OSError, PipelineError):
-            hashes[str(f.path)] = None
+            hashes[src] = None
+        if index is not None:
+            # kept only when the file did not change while it was read, and not in the last tick
+            if hashes[src] is not None and before is not None and _regular_stat(f.path) == before \
+                    and before[1] < time.time_ns() - RACY_NS:  # fmt: skip
+                index[src] = IndexEntry(before[0], before[1], hashes[src])
+            else:
+                index.pop(src, None)
+    if index is not None:
+        for gone in set(index) - set(hashes):
+            del index[gone]
     return hashes
+
+
+def _regular_stat(path: Path) -> tuple[int, int] | None:
+    """``(size, mtime_ns)`` of a regular file (never through a symbolic link), else None."""
+    import stat as _stat
+
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return (st.st_size, st.st_mtime_ns) if _stat.S_ISREG(st.st_mode) else None
 
 
 def _meta_differs(row: dict, src: str, meta: dict) -> bool:
@@ -859,7 +932,12 @@ def night(
     settings = get_settings()
     summary = NightlySummary(prefect=prefect)
     t_start = time.perf_counter()
+    # every path absolute against the caller's working directory before it reaches a worker
+    # (a `dask worker` elsewhere has its own); the lake's fsspec URL stays as it is
+    inbox, templates, warehouse = (os.path.abspath(os.fspath(p)) for p in (inbox, templates, warehouse))
     lake_p = LakeFS(lake)  # a path or an fsspec URL, resolved once; tasks get the string
+    if lake_p.local:
+        lake_p = LakeFS(os.path.abspath(lake_p.root))
     lake = str(lake_p.root) if lake_p.local else lake
     try:
         with night_lock(warehouse, lake_p, wait_s=settings.lock_wait_s, file_mode=settings.file_mode,
@@ -883,9 +961,26 @@ def night(
     return summary.to_json()
 
 
+def _read_inbox_index(lake_p, summary: NightlySummary):
+    """``(index, its file)`` of a local lake (:mod:`pipeline.inbox_index`); ``({}, file)`` when
+    it cannot be read (a problem line; every file is hashed and the index rewritten); ``(None,
+    None)`` for a lake that is not local (every file hashed, as before)."""
+    from pipeline.inbox_index import index_path, read_index
+
+    if not lake_p.local:
+        return None, None
+    path = index_path(lake_p.root)
+    try:
+        return read_index(path), path
+    except PipelineError as exc:
+        summary.problems.append(str(exc))
+        return {}, path
+
+
 def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, settings, summary: NightlySummary,
            *, workers: int, dask_address: str | None, prefect: bool) -> None:  # fmt: skip
     """The steps of :func:`night`, filling ``summary``; raises :class:`PipelineError` to stop."""
+    from pipeline.inbox_index import write_index
     from pipeline.lake import list_sessions, remove_files, session_exists, update_session
 
     fmode, dmode = settings.file_mode, settings.dir_mode
@@ -898,10 +993,15 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
     t0 = time.perf_counter()
     found = discover(inbox_p)
     summary.files_seen = len(found)
-    hashes = hash_inbox(found, max_bytes=settings.max_bytes)
+    index, index_file = _read_inbox_index(lake_p, summary)
+    hashing = Counter()
+    hashes = hash_inbox(found, max_bytes=settings.max_bytes, index=index, stats=hashing)
+    summary.inbox_hashing = {"hashed": hashing["hashed"], "from_index": hashing["from_index"]}
     plan = plan_ingest(found, hashes, in_lake=partial(session_exists, lake_p),
                        known_error=partial(known_error, lake_p), lake_rows=sessions_in_lake(lake_p))  # fmt: skip
     try:
+        if index_file is not None:
+            write_index(index_file, index, **modes)
         record_errors(lake_p, plan.new_errors, hashes=hashes, **modes)
         for sid, src, meta in plan.to_update:
             change = update_session(lake_p, sid, source_path=src, meta=meta, **modes)

@@ -6,9 +6,10 @@ without a Prefect server, unless ``PREFECT_API_URL`` names one (checked to answe
 are checked (inbox and templates are folders, the lake and the warehouse's folder can be
 written) and a one-line error names what is wrong.
 
-Exit status: 0 when the night's work completed (files that fail to ingest are data problems,
+Exit status: 0 when the night's work completed and some of its input succeeded (files that fail to ingest are data problems,
 recorded in ``ingest_errors``; analyses that fail are recorded in ``analysis_errors``); 1 when
-the template library could not be loaded, the night was stopped (the lake cannot be written,
+the template library could not be loaded, every input failed (every inbox file an ingest error,
+or every analysis tried tonight failed, with at least one), the night was stopped (the lake cannot be written,
 the warehouse stayed busy, the Dask scheduler or Prefect API does not answer) or an analysis
 failed without being recorded (tried again next night); 2 for bad paths or options; 75 when
 another night holds the same lake or warehouse.
@@ -24,7 +25,7 @@ from pathlib import Path
 from flows.commands._common import add_warehouse_argument
 from pipeline.storage import lake_root
 
-__all__ = ["add_parser", "add_common_options", "flow_parameters", "quiet_prefect", "run"]
+__all__ = ["absolute", "add_parser", "add_common_options", "flow_parameters", "quiet_prefect", "run"]
 
 
 def add_common_options(p: argparse.ArgumentParser) -> None:
@@ -56,8 +57,10 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         s = s.model_copy(update={"data_dir": Path(data_dir)})
 
     def pick(name: str) -> str:
+        # absolute against this process's working directory: workers (on another machine, or
+        # started in another folder) never see the caller's cwd
         v = getattr(args, name, None)
-        return str(v if v is not None else s.path(name))
+        return absolute(v if v is not None else s.path(name))
 
     workers = args.workers if args.workers is not None else s.workers
     if not 1 <= workers <= 1024:
@@ -79,6 +82,14 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "site": s.nightly_site if getattr(args, "site", None) is None else bool(args.site),
         "site_dir": str(s.site) if s.site is not None else None,
     }
+
+
+def absolute(path) -> str:
+    """``path`` made absolute against the current working directory (``..`` folded, symbolic
+    links kept); an fsspec URL (``s3://...``) is returned unchanged."""
+    from pipeline.storage import is_url
+
+    return str(path) if is_url(path) else os.path.abspath(os.fspath(path))
 
 
 def quiet_prefect(settings=None, *, warehouse=None) -> None:
@@ -189,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
     except NightLockedError as exc:
         print(f"nightly: {exc}", file=sys.stderr)
         return EXIT_LOCKED
-    from flows.nightly import summary_ok
+    from flows.nightly import every_input_failed, summary_ok
 
     if getattr(args, "json", False):
         import json
@@ -197,6 +208,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({k: v for k, v in summary.items() if k != "analysed_sessions"}, default=str))
     if summary.get("fatal"):
         print(f"error: {summary['fatal']}", file=sys.stderr)
+        return 1
+    reason = every_input_failed(summary)
+    if reason is not None:
+        print(f"nightly: {reason}", file=sys.stderr)
         return 1
     if not summary_ok(summary):
         print("nightly: finished with problems (see above)", file=sys.stderr)
