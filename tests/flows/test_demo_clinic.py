@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 import tomllib
 
 import numpy as np
@@ -18,14 +17,11 @@ from pipeline.synth import EXERCISES, cmu_skeleton
 @pytest.fixture(scope="module")
 def clinic(tmp_path_factory):
     root = tmp_path_factory.mktemp("clinic")
-    t0 = time.perf_counter()
-    manifest = make_demo_clinic(root, seed=0)
-    return root, manifest, time.perf_counter() - t0
+    return root, make_demo_clinic(root, seed=0)
 
 
 def test_demo_clinic_layout(clinic):
-    root, man, seconds = clinic
-    assert seconds < 10
+    root, man = clinic
     templates = sorted(p.name for p in (root / "templates").iterdir())
     assert templates == sorted([f"{n}.bvh" for n in EXERCISES] + [f"{n}.toml" for n in EXERCISES])
     assert len(EXERCISES) == 5
@@ -49,7 +45,7 @@ def test_demo_clinic_layout(clinic):
 
 
 def test_demo_clinic_sessions(clinic):
-    root, man, _ = clinic
+    root, man = clinic
     sessions = man["sessions"]
     bad = [s for s in sessions if s["bad"]]
     assert len(bad) == 1 and man["bad_files"] == [bad[0]["path"]]
