@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 __all__ = ["add_parser", "run"]
 
@@ -63,10 +64,9 @@ def run(args: argparse.Namespace) -> int:
             r = recognize(session, library, cfg.recognition)
         except CommandError as exc:  # one unreadable file: say so, go on with the others
             status = 1
-            if args.json:
-                print(json.dumps({"session": path, "error": str(exc)}))
-            else:
-                print(f"error: {exc}")
+            print(f"error: {exc}", file=sys.stderr)
+            if args.json:  # the line stays in step with the sessions given
+                print(json.dumps({"session": path, "error": str(exc)}), flush=True)
             continue
         if args.json:
             print(json.dumps({"session": path, **r.to_json(), "library_version": library.version}), flush=True)
