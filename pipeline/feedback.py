@@ -101,13 +101,19 @@ def _pose_text(direction: str, anat: str, deg: float) -> str:
     return f"Turn your {anat} closer to the template (off by {n} degrees)"
 
 
+def _worded(measure: str, anat: str, joint: str) -> tuple[str, str]:
+    """The measure a message may name (elevation words only for a limb that elevates) and the
+    joint's name in it (its anatomical name, else the skeleton's)."""
+    if measure in ("elevation", "lowering") and _kind_of(anat) != "elevation":
+        measure = "rotation"
+    return measure, anat if isinstance(anat, str) else joint
+
+
 def _peak_text(measure: str, anat: str, joint: str, deficit: float) -> str:
     """The range message for a peak fault: ``deficit > 0`` too little, ``< 0`` too far."""
     n = round_degrees(deficit)
     more = deficit > 0
-    if measure in ("elevation", "lowering") and _kind_of(anat) != "elevation":
-        measure = "rotation"
-    name = anat if isinstance(anat, str) else joint
+    measure, name = _worded(measure, anat, joint)
     if measure == "flexion":
         return f"Bend your {name} {n} degrees {'further' if more else 'less far'} at the top of each repetition"
     if measure == "extension":
@@ -122,9 +128,7 @@ def _peak_text(measure: str, anat: str, joint: str, deficit: float) -> str:
 def _bottom_text(measure: str, anat: str, joint: str, gap: float) -> str:
     """The range message for a repetition that stops ``gap`` degrees short of the template's bottom."""
     n = round_degrees(gap)
-    if measure in ("elevation", "lowering") and _kind_of(anat) != "elevation":
-        measure = "rotation"
-    name = anat if isinstance(anat, str) else joint
+    measure, name = _worded(measure, anat, joint)
     if measure == "flexion":
         return f"Straighten your {name} {n} degrees further at the bottom of each repetition"
     if measure == "elevation":
