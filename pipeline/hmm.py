@@ -752,13 +752,7 @@ def _check_block(arr, n, width, t0):
         raise ParameterError(
             f"difference block at frame {t0} shape={a.shape!r}, must be ({n}, {width})"
         )
-    if a.dtype not in _DTYPES:
-        a = a.astype(np.float64)
-    if not np.all(np.isfinite(a)):
-        raise ParameterError(f"difference block at frame {t0} contains NaN or inf, must be finite")
-    if a.min() < 0:
-        raise ParameterError(f"difference block at frame {t0} min={float(a.min())!r}, must be >= 0")
-    return np.ascontiguousarray(a)
+    return _check_difference(a, name=f"difference block at frame {t0}")
 
 
 def forward_viterbi(
