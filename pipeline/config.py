@@ -510,6 +510,12 @@ class RepetitionConfig(_Config):
         share of the span are bridged (a capture glitch throws the path about).
     min_cover : float
         Smallest share of the span a kept repetition's path must cover.
+    rest_deg_s, rest_s : float
+        A rest ends a repetition: a freeze (every joint slower than ``rest_deg_s`` degrees per
+        second over 0.2 s, for at least ``rest_s``: :func:`pipeline.motion.freezes`, the freeze
+        recognition cuts bouts at) in which the main key joint is at neutral (within its level
+        of leaving neutral, ``CompareConfig.rep_leave_share``). A hold at the top of a raise is
+        no rest. ``rest_deg_s = 0``: no rests.
     """
 
     smooth_s: float = 0.3
@@ -519,10 +525,14 @@ class RepetitionConfig(_Config):
     park: float = 0.05
     bridge: float = 0.2
     min_cover: float = 0.3
+    rest_deg_s: float = 5.0
+    rest_s: float = 0.3
 
     def _check(self) -> None:
         for name in ("smooth_s", "gap_s", "min_segment_s"):
             _finite(name, getattr(self, name), lo=0.0, hi=60.0)
+        _finite("rest_deg_s", self.rest_deg_s, lo=0.0, hi=360.0)
+        _finite("rest_s", self.rest_s, lo=0.0, hi=60.0, lo_open=True)
         for name in ("back_jump", "park", "bridge", "min_cover"):
             _share(name, getattr(self, name))
 
@@ -580,6 +590,11 @@ class CompareConfig(_Config):
         more than the alignment path's repetitions, each excursion is a repetition (a patient
         who reaches a third of the template's range takes the path through too little of the
         template for it to count the passes).
+    cycle_reversals, cycle_deg : int, float
+        A template is cyclic (a walk, a wave, a take of several raises) when some key joint's
+        excursion turns back at least ``cycle_reversals`` times by ``cycle_deg`` degrees or more
+        (a raise turns back once; the excursion is smoothed, so capture noise does not count). A repetition of a cyclic template is a stretch between rests,
+        however many cycles the patient makes in it (``RepetitionConfig.rest_deg_s``).
     repetitions : RepetitionConfig
     """
 
@@ -601,6 +616,8 @@ class CompareConfig(_Config):
     edge_fraction: float = 0.03
     rep_enter_share: float = 0.5
     rep_leave_share: float = 0.25
+    cycle_reversals: int = 3
+    cycle_deg: float = 10.0
     repetitions: RepetitionConfig = field(default_factory=RepetitionConfig)
 
     def _check(self) -> None:
@@ -623,6 +640,9 @@ class CompareConfig(_Config):
         _share("edge_fraction", self.edge_fraction)
         _share("rep_enter_share", self.rep_enter_share)
         _share("rep_leave_share", self.rep_leave_share)
+        if isinstance(self.cycle_reversals, bool) or not isinstance(self.cycle_reversals, int) or self.cycle_reversals < 1:
+            raise ParameterError(f"cycle_reversals={self.cycle_reversals!r}, must be an integer >= 1")
+        _finite("cycle_deg", self.cycle_deg, lo=0.0, hi=360.0, lo_open=True)
         if self.rep_leave_share > self.rep_enter_share:
             raise ParameterError(
                 f"rep_leave_share={self.rep_leave_share!r}, must be <= rep_enter_share={self.rep_enter_share!r}"

@@ -52,6 +52,7 @@ from pipeline.config import CompareConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints, rotating_joints
 from pipeline.kinematics import forward_kinematics, kinematics
+from pipeline.motion import freezes, reversals
 from pipeline.repetitions import _odd, repetitions
 from pipeline.rotations import median_rotation, quat_angle
 
@@ -480,6 +481,14 @@ def _moving(series: list[tuple[np.ndarray, float]], corrupt: np.ndarray, frame_t
     return out & ~corrupt
 
 
+def _cyclic(excursions: list[np.ndarray], config: CompareConfig) -> bool:
+    """Whether a template's movement is cyclic: some key joint's excursion (over the active
+    span) turns back at least ``config.cycle_reversals`` times by ``config.cycle_deg`` or more.
+    A raise turns back once (up, then down); a wave, a walk or a take of several raises does it
+    again and again."""
+    return any(x.size and reversals(x, config.cycle_deg) >= config.cycle_reversals for x in excursions)
+
+
 def _leave_level(x: np.ndarray, config: CompareConfig, skip: np.ndarray | None = None) -> float:
     """The excursion a joint must pass to be away from neutral: ``config.rep_leave_share`` of
     its largest (``skip``: frames left out of that, corrupt ones), at least ``key_tol_deg``."""
@@ -672,7 +681,28 @@ def range_of_motion(
         anat, kind, sign, _ = t_tracks[name]
         s_tracks[name] = _track(session, name, anat, kind, session.fps, config, corrupt=corrupt, sign=sign)[0]
 
+    a0, a1 = active
+    band = config.peak_band
+    t_peaks = {n: _peak(t_tracks[n][3], a0, a1, band)[0] for n in keys}
     rc = config.repetitions
+    s_gap = max(1, int(round(rc.min_segment_s / session.frame_time)))
+    t_gap = max(1, int(round(rc.min_segment_s / template.frame_time)))
+    rests: list[tuple[int, int]] = []
+    t_excursions = 1
+    cyclic = _cyclic([t_tracks[n][3].excursion[a0 : a1 + 1] for n in keys], config)
+    if keys:
+        main = max(keys, key=lambda n: t_peaks[n])
+        t_excursions = len(_excursions(t_tracks[main][3].excursion, config, t_gap))
+        # the session's repetitions are counted on the key joint the patient moves most (one
+        # who raises the forearms instead of the whole arm still makes each repetition)
+        moved = max(keys, key=lambda n: _leave_level(s_tracks[n].excursion, config, corrupt))
+        x = s_tracks[moved].excursion
+        level = _leave_level(x, config, corrupt)
+        if rc.rest_deg_s > 0:
+            # a freeze in a cyclic movement is a pause; in a single movement only at neutral
+            # (a hold at the top of a raise is no rest)
+            rests = [(f0, f1) for f0, f1 in freezes(session, still_deg_s=rc.rest_deg_s, min_still_s=rc.rest_s)
+                     if cyclic or float(np.median(x[f0:f1])) <= level]  # fmt: skip
     segs = repetitions(
         p,
         unsure=u,
@@ -685,20 +715,17 @@ def range_of_motion(
         park=rc.park,
         bridge=rc.bridge,
         back_jump_share=rc.back_jump,
+        rests=rests,
+        one_per_stretch=cyclic,
     )
-    a0, a1 = active
-    band = config.peak_band
-    t_peaks = {n: _peak(t_tracks[n][3], a0, a1, band)[0] for n in keys}
     if keys:  # the path can miss passes a patient makes through a small part of the range
-        main = max(keys, key=lambda n: t_peaks[n])
-        x = s_tracks[main].excursion
         # a pass of the path in which the main joint never leaves neutral is no repetition
-        level = _leave_level(x, config, corrupt)
         segs = [(f0, f1) for f0, f1 in segs if float(x[f0 : f1 + 1].max()) > level]
-        s_gap = max(1, int(round(rc.min_segment_s / session.frame_time)))
-        t_gap = max(1, int(round(rc.min_segment_s / template.frame_time)))
+        if cyclic:  # a stretch between rests: from where the joint leaves neutral to where it is back
+            segs = [(f0 + int(away[0]), f0 + int(away[-1])) for f0, f1 in segs
+                    if (away := np.flatnonzero(x[f0 : f1 + 1] > level)).size]  # fmt: skip
         s_runs = _excursions(x, config, s_gap, corrupt)
-        if len(s_runs) > len(segs) and len(_excursions(t_tracks[main][3].excursion, config, t_gap)) == 1:
+        if not cyclic and len(s_runs) > len(segs) and t_excursions == 1:
             segs = _by_excursion(x, s_runs, config)
     moving = _moving([(s_tracks[n].excursion, t_peaks[n]) for n in keys], corrupt, session.frame_time, config)
     widened = _widen(segs, moving)
@@ -708,8 +735,8 @@ def range_of_motion(
         peaks = [_peak(st, f0, f1, band) for f0, f1 in widened]
         per_joint[name] = (peaks, _bottoms(st, [f for _, f in peaks], band))
     rows = []
-    for k, ((g0, g1), (f0, f1)) in enumerate(zip(segs, widened, strict=True)):
-        covered = p[g0 : g1 + 1][p[g0 : g1 + 1] >= 0]
+    for k, (f0, f1) in enumerate(widened):
+        covered = p[f0 : f1 + 1][p[f0 : f1 + 1] >= 0]
         t0, t1 = (int(covered.min()), int(covered.max())) if reference == "covered" and covered.size else active
         for name in keys:
             anat, kind, sign, tt = t_tracks[name]

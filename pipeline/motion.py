@@ -6,6 +6,8 @@ Public API
   elbows, wrists, hips, knees, ankles) relative to the pelvis in the body's heading frame and
   in body sizes, the pelvis velocity in that frame and the heading.
 - :func:`activity_bouts` : the stretches of a recording between freezes (every joint still).
+- :func:`freezes` : the freezes themselves.
+- :func:`reversals` : changes of direction of a series (with hysteresis).
 - :func:`signature` : :class:`MotionSignature` of a stretch: which limbs move, how far, how high,
   how often they change direction, how fast and which way the body travels and turns, how long.
 - :func:`structure` : :class:`Structure`, the categorical part of a signature (which limbs are
@@ -55,6 +57,8 @@ __all__ = [
     "Structure",
     "body_frame",
     "activity_bouts",
+    "freezes",
+    "reversals",
     "signature",
     "structure",
 ]
@@ -229,22 +233,18 @@ def body_frame(motion: Motion, *, smooth_s: float = 0.2) -> BodyFrame:
     return out
 
 
-def activity_bouts(
-    motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.3, min_bout_s: float = 0.6
-) -> list[tuple[int, int]]:
-    """Stretches ``[start, stop)`` of ``motion`` between freezes.
+def freezes(motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.3) -> list[tuple[int, int]]:
+    """Runs ``[start, stop)`` of ``motion`` in which every rotating joint is still.
 
-    A freeze is a run of at least ``min_still_s`` in which every rotating joint turns slower
-    than ``still_deg_s`` degrees per second, rotations averaged over 0.2 s against capture
-    jitter: a patient pausing between repetitions or sets. A person holding the top of a raise
-    still breathes and sways, and is not that still; a noise-free hold (synthetic data) is
-    a freeze and splits its repetition. Stretches shorter than ``min_bout_s`` are dropped; a
-    recording without freezes is one bout.
+    Still: slower than ``still_deg_s`` degrees per second, rotations averaged over 0.2 s against
+    capture jitter, for at least ``min_still_s``. The averaging blurs a freeze's edges by its
+    window; each run is grown by the window on both sides to take them back, so a jump right
+    after a freeze (the next take of a set) falls inside it.
     """
     joints = [motion.skeleton.index(n) for n in rotating_joints(motion)]
     n = motion.n_frames
     if not joints or n < 3:
-        return [(0, n)]
+        return []
     w = max(1, int(round(0.2 * motion.fps)))
     q = smooth_quaternions(motion.quaternions()[:, joints], w)
     speed = np.zeros(n)
@@ -252,9 +252,25 @@ def activity_bouts(
     cut = np.zeros(n, dtype=bool)
     for a, b in _runs(speed < still_deg_s):
         if b - a >= min_still_s * motion.fps:
-            # the averaging blurs the freeze's edges by its window: the cut takes them back, so
-            # a jump right after a freeze (the next take of a set) falls into no bout
             cut[max(0, a - w) : b + w] = True
+    return _runs(cut)
+
+
+def activity_bouts(
+    motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.3, min_bout_s: float = 0.6
+) -> list[tuple[int, int]]:
+    """Stretches ``[start, stop)`` of ``motion`` between freezes (:func:`freezes`).
+
+    A freeze is a run of at least ``min_still_s`` in which every rotating joint turns slower
+    than ``still_deg_s`` degrees per second: a patient pausing between repetitions or sets. A
+    person holding the top of a raise still breathes and sways, and is not that still; a
+    noise-free hold (synthetic data) is a freeze and splits its repetition. Stretches shorter
+    than ``min_bout_s`` are dropped; a recording without freezes is one bout.
+    """
+    n = motion.n_frames
+    cut = np.zeros(n, dtype=bool)
+    for a, b in freezes(motion, still_deg_s=still_deg_s, min_still_s=min_still_s):
+        cut[a:b] = True
     out = [(a, b) for a, b in _runs(~cut) if b - a >= min_bout_s * motion.fps]
     return out or [(0, n)]
 
@@ -265,7 +281,7 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(d[::2].tolist(), d[1::2].tolist(), strict=True))
 
 
-def _reversals(x: np.ndarray, threshold: float) -> int:
+def reversals(x: np.ndarray, threshold: float) -> int:
     """Changes of direction of ``x`` that undo at least ``threshold`` (hysteresis)."""
     count, direction = 0, 0
     extreme = float(x[0])
@@ -295,7 +311,7 @@ def _joint_reversals(quat: np.ndarray, fps: float, threshold_deg: float) -> int:
         return 0
     _, _, vt = np.linalg.svd(x, full_matrices=False)
     ys = x @ vt.T
-    return max(_reversals(ys[:, k], threshold_deg) for k in range(ys.shape[1]))
+    return max(reversals(ys[:, k], threshold_deg) for k in range(ys.shape[1]))
 
 
 def _repetitions(track: np.ndarray, share: float) -> int:
@@ -312,7 +328,7 @@ def _repetitions(track: np.ndarray, share: float) -> int:
     _, _, vt = np.linalg.svd(x, full_matrices=False)
     y = x @ vt[0]
     rng = float(np.percentile(y, 95) - np.percentile(y, 5))
-    return max(1, (_reversals(y, share * rng) + 1) // 2) if rng > 0 else 1
+    return max(1, (reversals(y, share * rng) + 1) // 2) if rng > 0 else 1
 
 
 @dataclass(frozen=True)

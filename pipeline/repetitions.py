@@ -103,6 +103,8 @@ def repetitions(
     park: float = RepetitionConfig.park,
     bridge: float = RepetitionConfig.bridge,
     back_jump_share: float = RepetitionConfig.back_jump,
+    rests=(),
+    one_per_stretch: bool = False,
 ) -> list[tuple[int, int]]:
     """Split an alignment path into aligned repetitions.
 
@@ -126,6 +128,13 @@ def repetitions(
     4. pieces whose smoothed path covers less than ``min_cover`` of the active span, or shorter
        than ``min_frames`` frames, are dropped (idle stretches, fragments).
 
+    ``rests`` (the patient at rest between repetitions) end a repetition as a long unmatched
+    run does, and their frames belong to no segment. With ``one_per_stretch`` the path's
+    restarts do not cut, and its cover and idle edges are not asked for: each stretch between
+    rests and long unmatched runs at least ``min_frames`` long is one repetition. A cyclic template, such as a walk or a wave, is passed more or fewer
+    times, or through any part of it, as the patient makes more or fewer cycles than the
+    therapist did; only a rest says that one repetition ended.
+
     Parameters
     ----------
     path : ndarray [shape=(n_frames,)], int
@@ -146,6 +155,10 @@ def repetitions(
         Median filter width, frames (made odd; default ``gap_frames``).
     min_cover : float
         Smallest fraction of the active span a kept segment's path must cover.
+    rests : sequence of (int, int)
+        Session frame ranges ``[start, stop)`` at rest.
+    one_per_stretch : bool
+        Each stretch between rests and long unmatched runs is one repetition at most.
     park, bridge, back_jump_share : float
         Shares of the active span (:class:`~pipeline.config.RepetitionConfig`).
 
@@ -168,16 +181,13 @@ def repetitions(
     tol = max(1.0, park * span)
     gap = max(1, int(gap_frames))
 
-    unmatched = p < 0
-    blocks = []  # stretches between long unmatched runs
-    f0 = 0
-    for r0, r1 in _runs(unmatched):
+    gone = np.zeros(n, dtype=bool)  # frames of no segment: long unmatched runs, rests
+    for r0, r1 in _runs(p < 0):
         if r1 - r0 >= gap:
-            if r0 > f0:
-                blocks.append((f0, r0))
-            f0 = r1
-    if f0 < n:
-        blocks.append((f0, n))
+            gone[r0:r1] = True
+    for r0, r1 in rests:
+        gone[max(0, int(r0)) : max(0, min(n, int(r1)))] = True
+    blocks = _runs(~gone)
 
     out: list[tuple[int, int]] = []
     for b0, b1 in blocks:
@@ -193,6 +203,12 @@ def repetitions(
         # path walking on through them is parked at the span's start / end.
         q = np.clip(q, a0, a1)
         sm = median_filter(q, size=w, mode="nearest") if w > 1 and len(q) > 1 else q
+        if one_per_stretch:
+            # a cyclic movement may pass any part of the template any number of times, or stay
+            # on one of its cycles: the stretch is the repetition
+            if b1 - b0 >= min_frames:
+                out.append((b0, b1 - 1))
+            continue
         bounds = [0, *_restarts(sm, back_jump), len(sm)]
         for s, e in zip(bounds[:-1], bounds[1:], strict=False):
             seg = _trim(sm, s, e - 1, tol, gap)

@@ -11,9 +11,9 @@ from pipeline.errors import ParameterError
 from pipeline.motion import (
     KEY_POINTS,
     _repetitions,
-    _reversals,
     activity_bouts,
     body_frame,
+    reversals,
     signature,
     structure,
 )
@@ -62,9 +62,9 @@ def test_body_frame_needs_a_whole_body():
 
 def test_reversals_count_changes_of_direction_past_the_threshold():
     t = np.linspace(0, 5 * 2 * np.pi, 500)
-    assert _reversals(10 * np.sin(t), 5.0) == 10
-    assert _reversals(2 * np.sin(t), 5.0) == 0  # smaller than the hysteresis: noise, no reversal
-    assert _reversals(np.linspace(0, 90, 50), 5.0) == 0
+    assert reversals(10 * np.sin(t), 5.0) == 10
+    assert reversals(2 * np.sin(t), 5.0) == 0  # smaller than the hysteresis: noise, no reversal
+    assert reversals(np.linspace(0, 90, 50), 5.0) == 0
 
 
 def test_repetitions_are_full_range_passes_of_the_main_axis():

@@ -140,3 +140,78 @@ def test_real_take_repeated_three_times_gives_three_repetitions():
             assert iou((row.frame_start, row.frame_end), (b0, b1)) >= 0.8
             # each repetition is the template itself (warped in time, 0.5 degrees of noise)
             assert row.template_peak_deg > 60 and abs(row.deficit_deg) <= 3.0
+
+
+# ------------------------------------------------------------------------------- rests, cycles
+
+
+def test_rests_end_a_repetition_and_their_frames_belong_to_none():
+    # a pass, a rest matched to the template's end, and a pass that starts too far on for the
+    # path's fall to be a restart (38 of the span's 107 frames; a restart needs 40 %)
+    path = np.concatenate([ramp(37, 143, 60), np.full(15, 143), ramp(105, 143, 30)])
+    assert len(segments(path, **SPAN)) == 1
+    got = segments(path, rests=[(60, 75)], **SPAN)
+    assert len(got) == 2
+    assert got[0][1] < 60 and got[1][0] >= 75  # the rest's frames are in neither
+
+
+def test_one_per_stretch_counts_stretches_between_rests_not_passes():
+    cycle = np.concatenate([ramp(37, 143, 25), ramp(37, 143, 25)])  # two passes of a cyclic template
+    stuck = np.full(60, 90)  # and a stretch whose path stays on one cycle
+    path = np.concatenate([cycle, cycle, np.full(15, 143), stuck, np.full(15, 143), cycle])
+    rests = [(100, 115), (175, 190)]
+    assert len(segments(path, rests=rests, **SPAN)) == 6  # passes: 4, then none, then 2
+    got = segments(path, rests=rests, one_per_stretch=True, **SPAN)
+    assert got == [(0, 99), (115, 174), (190, 239)]
+
+
+def test_a_cyclic_template_is_one_whose_key_joint_turns_back_again_and_again():
+    from pipeline.deviations import _cyclic
+
+    t = np.linspace(0, 1, 120)
+    cfg = CompareConfig()
+    raise_ = 90 * np.sin(np.pi * t) ** 2  # up and down: turns back once
+    wave = 60 + 15 * np.sin(2 * np.pi * 4 * t)  # an arm held up, the forearm waving 4 times
+    small = 60 + 3 * np.sin(2 * np.pi * 4 * t)  # the same, smaller than cycle_deg: a tremor
+    two = 90 * np.sin(2 * np.pi * t) ** 2  # two raises in the take: up, down, up, down
+    assert not _cyclic([raise_], cfg) and not _cyclic([small, raise_], cfg)
+    assert _cyclic([raise_, wave], cfg) and _cyclic([two], cfg)
+
+
+def _composed(takes: list[Motion], hold: int = 15) -> Motion:
+    """The takes back to back as the Bandai protocol composes them: each next take's root
+    path shifted in X/Z to go on from the last frame, ``hold`` frames holding the last pose."""
+    sk = takes[0].skeleton
+    cols = [(j.column("Xposition"), j.column("Zposition")) for j in sk.joints if j.has_position]
+    parts = [takes[0].values]
+    for take in takes[1:]:
+        v = take.values.copy()
+        for cx, cz in cols:
+            v[:, cx] += parts[-1][-1, cx] - v[0, cx]
+            v[:, cz] += parts[-1][-1, cz] - v[0, cz]
+        parts += [np.repeat(parts[-1][-1:], hold, axis=0), v]
+    return Motion(skeleton=sk, frame_time=takes[0].frame_time, values=np.concatenate(parts))
+
+
+@pytest.mark.parametrize(
+    "content, style",
+    [
+        ("wave-left-hand", "masculine"),  # the path jumps among the wave's cycles (16 counted before)
+        ("walk-turn-left", "elderly"),  # a take walks the template through almost twice (17 before)
+        ("raise-up-both-hands", "feminine"),  # raises the forearms, not the arms (5 before)
+    ],
+)
+def test_three_real_takes_back_to_back_are_three_repetitions(content, style):
+    from pipeline.analysis import analyse_session
+    from pipeline.library import load_library
+    from tests.conftest import bandai_file
+
+    bandai_file("templates/walk.bvh")
+    lib = load_library(bandai_file("templates/walk.bvh").parent)
+    a, b = (read_bvh(bandai_file(f"sessions/{content}/{style}_{n}.bvh")) for n in ("002", "003"))
+    want = content.replace("-", "_")
+    for session, n in ((a, 1), (_composed([a, b, a]), 3)):
+        res = analyse_session(session, lib, session_id="s" * 16)
+        assert res.recognition.exercise == want
+        rom = res.tables["range_of_motion"].to_pandas()
+        assert rom.groupby("joint").size().tolist() == [n] * rom["joint"].nunique()
