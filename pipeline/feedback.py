@@ -83,6 +83,14 @@ def _kind_of(anatomical) -> str:
     return "other"
 
 
+def _kinds(anatomical: pd.Series) -> np.ndarray:
+    """:func:`_kind_of` per row, computed once per distinct name (a session has ~80,000 rows
+    and a few dozen joints)."""
+    cat = pd.Categorical(anatomical)
+    kinds = np.array([_kind_of(c) for c in cat.categories] + ["other"], dtype=object)
+    return kinds[cat.codes]  # code -1 (a missing name) takes the last: "other"
+
+
 def _limb(anatomical: str) -> str:
     side, part = anatomical.rsplit(" ", 1)
     return f"{side} {'arm' if part == 'shoulder' else 'leg'}"
@@ -151,14 +159,14 @@ def _runs(frames: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
 
 def _pose_faults(dev: pd.DataFrame, threshold: float, measured: set, ranged: set) -> pd.DataFrame:
     d = dev.loc[~dev["unsure"].astype(bool)]
-    kind = d["anatomical"].map(_kind_of)
+    kind = _kinds(d["anatomical"])
     flex = d["flexion_deg"].to_numpy(dtype=float)
     ang = d["angle_deg"].to_numpy(dtype=float)
     has = ~np.isnan(flex)
     f0 = np.nan_to_num(flex)
     big = has & (np.abs(f0) >= threshold)
-    hinge = (kind == "hinge").to_numpy()
-    elev = (kind == "elevation").to_numpy()
+    hinge = kind == "hinge"
+    elev = kind == "elevation"
     direction = np.full(len(d), "", dtype=object)
     size = np.zeros(len(d))
     direction[big & hinge & (f0 < 0)] = "bend"

@@ -263,3 +263,10 @@ def test_bad_inputs():
         feedback_messages(rows, pd.DataFrame({"segment": [0]}))
     with pytest.raises(ParameterError, match="max_items=0"):
         summarise(feedback_messages(rows, None), max_items=0)
+
+
+def test_message_kinds_per_row_equal_the_rule_per_name():
+    from pipeline.feedback import _kind_of, _kinds
+
+    names = pd.Series(["left elbow", None, "right hip", "head", "left elbow", np.nan, "right knee", "left shoulder"] * 50)
+    np.testing.assert_array_equal(_kinds(names), names.map(_kind_of).to_numpy())
