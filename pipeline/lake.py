@@ -195,7 +195,6 @@ def _skeleton_table(skeleton: Skeleton) -> pa.Table:
 def _frames_table(motion: Motion) -> pa.Table:
     n_f, n_j = motion.n_frames, motion.n_joints
     euler = motion.euler_xyz().reshape(n_f * n_j, 3)
-    quat = motion.quaternions().reshape(n_f * n_j, 4)  # scalar-last
     pos = np.stack([motion.positions(j) for j in range(n_j)], axis=1).reshape(n_f * n_j, 3)
     names = np.array(motion.skeleton.names, dtype=object)
 
@@ -210,10 +209,6 @@ def _frames_table(motion: Motion) -> pa.Table:
         "rot_x": col(euler[:, 0]),
         "rot_y": col(euler[:, 1]),
         "rot_z": col(euler[:, 2]),
-        "qw": pa.array(quat[:, 3]),
-        "qx": pa.array(quat[:, 0]),
-        "qy": pa.array(quat[:, 1]),
-        "qz": pa.array(quat[:, 2]),
         "pos_x": col(pos[:, 0]),
         "pos_y": col(pos[:, 1]),
         "pos_z": col(pos[:, 2]),
@@ -493,12 +488,4 @@ def read_motion(lake: str | os.PathLike, session_id: str) -> Motion:
             values[:, joint.channel_start + k] = cols[f"{kind}_{ch[0].lower()}"][:, j]
     values.setflags(write=False)
     motion = Motion(skeleton=skeleton, frame_time=sess["frame_time"], values=values, source=sess["source_path"], sha256=sess["sha256"])
-    # The quaternions ingest stored (Motion.quaternions of these values, float64) are carried on
-    # the Motion, so the analysis does not compute them again (issue 13). Only lossless columns
-    # are used: anything else leaves Motion.quaternions to recompute them from the angles.
-    names = ("qx", "qy", "qz", "qw")
-    if all(n in frames.column_names and frames.schema.field(n).type == pa.float64() for n in names):
-        quat = np.stack([frames.column(n).to_numpy(zero_copy_only=False).reshape(n_f, n_j) for n in names], axis=-1)
-        quat.setflags(write=False)
-        motion._cache["quaternions"] = quat
     return motion

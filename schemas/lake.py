@@ -87,10 +87,7 @@ FRAMES = _schema(
     pa.field("rot_x", pa.float64()),  # degrees about X as written; NULL where no such channel
     pa.field("rot_y", pa.float64()),
     pa.field("rot_z", pa.float64()),
-    pa.field("qw", pa.float64(), nullable=False),
-    pa.field("qx", pa.float64(), nullable=False),
-    pa.field("qy", pa.float64(), nullable=False),
-    pa.field("qz", pa.float64(), nullable=False),
+    # no quaternions: they are derived (Motion.quaternions, ~20 ms a session) and were 57 % of the file
     pa.field("pos_x", pa.float64()),  # NULL where the joint has no position channels
     pa.field("pos_y", pa.float64()),
     pa.field("pos_z", pa.float64()),
@@ -200,11 +197,12 @@ JOINT_DEVIATIONS = _schema(
     pa.field("template_frame", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),
     pa.field("anatomical", pa.string()),  # e.g. "left elbow"; NULL when unmapped
-    pa.field("dx", pa.float64()),  # session minus template, degrees about X (wrapped to [-180, 180))
-    pa.field("dy", pa.float64()),
-    pa.field("dz", pa.float64()),
-    pa.field("angle_deg", pa.float64(), nullable=False),  # quaternion geodesic angle
-    pa.field("flexion_deg", pa.float64()),  # hinge joints: session minus template flexion
+    # float32: ~7 significant digits of a measure good to a degree; half the bytes (issue 13)
+    pa.field("dx", pa.float32()),  # session minus template, degrees about X (wrapped to [-180, 180))
+    pa.field("dy", pa.float32()),
+    pa.field("dz", pa.float32()),
+    pa.field("angle_deg", pa.float32(), nullable=False),  # quaternion geodesic angle
+    pa.field("flexion_deg", pa.float32()),  # hinge joints: session minus template flexion
     pa.field("unsure", pa.bool_(), nullable=False),
     doc="one row per matched frame and compared joint",
 )

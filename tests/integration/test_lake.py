@@ -34,8 +34,8 @@ def test_every_real_file_ingests_with_manifest_counts(row, tmp_path):
     assert back.skeleton.skeleton_id == motion.skeleton.skeleton_id
     np.testing.assert_allclose(back.values, motion.values, atol=1e-3, rtol=0)
     np.testing.assert_array_equal(back.values, motion.values)  # stored as parsed: exact
-    # the stored quaternions ride on the Motion (not recomputed) and equal a recomputation
-    assert "quaternions" in back._cache
+    # the lake keeps no quaternions (derived): the rebuilt Motion's equal the file's exactly
+    assert "quaternions" not in back._cache
     np.testing.assert_array_equal(back.quaternions(), motion.quaternions())
     frames = pq.read_table(tmp_path / "frames" / f"{r.session_id}.parquet")
     assert frames.num_rows == row["frames"] * row["joints"]
@@ -93,9 +93,9 @@ def test_duckdb_reads_every_dataset(tmp_path):
     assert con.execute(f"select n_joints from read_parquet('{lake}/sessions/**/*.parquet')").fetchone()[0] == 4
     rows = con.execute(f"select joint, parent_index, rotation_order from read_parquet('{lake}/skeletons/**/*.parquet') order by joint_index").fetchall()
     assert rows == [("Hips", -1, "ZYX"), ("Chest", 0, "XYZ"), ("Arm", 1, "YXZ"), ("Leg", 0, "X")]
-    # NULL where the joint has no such channel; quaternions present for every joint
-    leg = con.execute(f"select rot_x, rot_y, pos_x, qw from read_parquet('{lake}/frames/**/*.parquet') where joint='Leg' and frame=1").fetchone()
-    assert leg[0] == -90 and leg[1] is None and leg[2] is None and leg[3] == pytest.approx(np.cos(np.radians(45)))
+    # NULL where the joint has no such channel
+    leg = con.execute(f"select rot_x, rot_y, pos_x from read_parquet('{lake}/frames/**/*.parquet') where joint='Leg' and frame=1").fetchone()
+    assert leg[0] == -90 and leg[1] is None and leg[2] is None
 
 
 def test_lake_files_are_private_and_no_temp_files_left(tmp_path):

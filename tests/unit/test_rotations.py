@@ -110,3 +110,12 @@ def test_mean_median_and_rest_rotation():
     assert quat_angle(rest_rotation(series, fps=30.0), t_pose[0]) < 1e-9
     sm = smooth_quaternions(np.vstack([q, -q]), 3)
     np.testing.assert_allclose(np.linalg.norm(sm, axis=-1), 1.0)
+
+
+@pytest.mark.parametrize("order", [*sorted(EULER_ORDERS), "X", "Z", "YX", "ZX"])
+def test_equals_scipy_from_euler_sign_and_all(order, rng):
+    from scipy.spatial.transform import Rotation
+
+    angles = rng.uniform(-360, 360, size=(7, 11, len(order)))
+    want = Rotation.from_euler(order, angles.reshape(-1, len(order)), degrees=True).as_quat().reshape(7, 11, 4)
+    np.testing.assert_allclose(euler_to_quat(angles, order), want, rtol=0, atol=1e-15)

@@ -91,11 +91,11 @@ CREATE TABLE IF NOT EXISTS joint_deviations (
     template_frame  INTEGER NOT NULL,
     joint           VARCHAR NOT NULL,          -- skeleton joint name
     anatomical      VARCHAR,                   -- e.g. 'left elbow'; NULL when unmapped
-    dx              DOUBLE,                    -- session minus template, degrees about X, [-180, 180)
-    dy              DOUBLE,                    -- degrees about Y
-    dz              DOUBLE,                    -- degrees about Z
-    angle_deg       DOUBLE NOT NULL,           -- quaternion geodesic angle, degrees
-    flexion_deg     DOUBLE,                    -- hinge joints: session minus template flexion, degrees
+    dx              FLOAT,                     -- session minus template, degrees about X, [-180, 180)
+    dy              FLOAT,                     -- degrees about Y (FLOAT: 7 digits, half the bytes)
+    dz              FLOAT,                     -- degrees about Z
+    angle_deg       FLOAT NOT NULL,            -- quaternion geodesic angle, degrees
+    flexion_deg     FLOAT,                     -- hinge joints: session minus template flexion, degrees
     unsure          BOOLEAN NOT NULL
 );
 
