@@ -100,7 +100,7 @@ def main(argv=None) -> int:
              f"{n} synthetic sessions, {bvh / mb:.2f} MB of BVH each on average (CMU 31 joints, 30 fps); "
              "one night each, the same inbox, `--no-site`. MB per session:", "",
              "| | lake | warehouse | lake + warehouse / BVH | load s per session |", "|---|---:|---:|---:|---:|"]  # fmt: skip
-    for label, repo, s, m in rows:
+    for label, _repo, s, m in rows:
         load = s.get("stage_seconds", {}).get("load", float("nan")) / max(1, s.get("analysed", n) or n)
         lines.append(f"| {label} | {m['lake'] / mb:.2f} | {m['warehouse'] / mb:.2f} | {(m['lake'] + m['warehouse']) / bvh:.2f}x | {load:.3f} |")
     keys = sorted({k for *_, m in rows for k in m["lake_by"]})
