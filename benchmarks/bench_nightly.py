@@ -1,13 +1,13 @@
-"""Nightly job throughput: a night of synthetic sessions through ``vtrainer nightly``'s flow.
+"""Nightly job cost: CPU per session by stage, fixed cost per night, peak memory, storage.
 
-A five-exercise library and ``--sessions`` sessions of about ``--frames`` frames each
-(pipeline.synth: CMU 31-joint skeleton, 30 fps, repetitions of the five exercises plus idle
-time), one fresh lake and warehouse per worker count, all in one process with one Prefect API.
-Reports sessions per minute (analysis stage and end to end), where the time goes (ingest,
-library, analysis per stage summed over tasks, warehouse load) and writes a Markdown table.
+For each night ``SESSIONSxFRAMES`` (synthetic sessions of pipeline.synth: CMU 31 joints,
+30 fps, five exercises plus idle time) a fresh lake and warehouse, one ``vtrainer nightly``
+as a child process (what a clinic runs), then a second night with nothing new (the fixed cost
+every night pays). ``--baseline DIR`` runs another checkout (a worktree of the previous
+release) on the same inbox in the same run, so the two rows compare under the same load.
 
-    python benchmarks/bench_nightly.py                                  # 200 x ~3000 frames, 1 and 2 workers
-    python benchmarks/bench_nightly.py --sessions 24 --frames 1500      # smaller
+    python benchmarks/bench_nightly.py                                   # 25/100/400 x 3k, 12k, 48k frames
+    python benchmarks/bench_nightly.py --nights 25x3000 --baseline /tmp/prev
 """
 
 from __future__ import annotations
@@ -52,80 +52,111 @@ def make_night(root: Path, n_sessions: int, n_frames: int, seed: int = 7) -> int
     return total
 
 
+def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict, float, float, int]:
+    """One ``vtrainer nightly --no-site --json`` of ``repo`` as a child process: (summary, wall
+    seconds, CPU seconds of the whole process tree, peak RSS of its largest process in KiB).
+    The tree's CPU is read from ``RUSAGE_CHILDREN``: the flow process and every process it
+    waited for (the local cluster's workers), so nothing the night spent is missed."""
+    import json
+    import resource
+    import subprocess
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(out / "prefect-home")}
+    cmd = [str(REPO / ".venv" / "bin" / "vtrainer"), "nightly", "--inbox", str(data / "inbox"),
+           "--templates", str(data / "templates"), "--lake", str(out / "lake"), "--warehouse", str(out / "clinic.duckdb"),
+           "--workers", str(workers), "--no-site", "--json"]  # fmt: skip
+    t = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if r.returncode:
+        raise SystemExit(f"vtrainer nightly exited {r.returncode}:\n{r.stderr[-3000:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return json.loads(r.stdout.strip().splitlines()[-1]), wall, cpu, after.ru_maxrss
+
+
+def _size(p: Path) -> int:
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else (p.stat().st_size if p.exists() else 0)
+
+
+def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path = REPO) -> dict:
+    """A night of ``n_sessions`` new sessions, then a night with nothing new (the fixed cost)."""
+    data = work / f"clinic-{n_sessions}x{n_frames}"
+    if not (data / "inbox").is_dir():
+        make_night(data, n_sessions, n_frames)
+    out = work / f"out-{n_sessions}x{n_frames}-{repo.name}"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    s, wall, cpu, rss = _night(data, out, workers, repo)
+    s2, wall2, cpu2, _ = _night(data, out, workers, repo)  # nothing new: what every night pays
+    ts = s["task_seconds"]
+    if "analysis_cpu" not in ts:  # a release before the tasks counted their CPU: their wall time
+        ts = {**ts, "ingest_cpu": ts.get("ingest", 0.0),
+              "analysis_cpu": sum(ts.get(k, 0.0) for k in ("library", "read", "analyse", "write"))}  # fmt: skip
+    task_cpu = ts["ingest_cpu"] + ts["analysis_cpu"]
+    load = s["stage_seconds"].get("load", 0.0)
+    n = max(1, s["analysed"])
+    bvh = _size(data / "inbox")
+    return {
+        "sessions": n_sessions, "frames": n_frames, "analysed": s["analysed"], "wall": wall, "cpu": cpu,
+        "ingest_cpu": ts.get("ingest_cpu", float("nan")) / n, "analysis_cpu": ts.get("analysis_cpu", float("nan")) / n,
+        "load": load / n, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu,
+        "fixed_wall": wall2, "fixed_cpu": cpu2, "peak_mib": rss / 1024, "cores_used": cpu / wall / workers,
+        "storage": (_size(out / "lake") + _size(out / "clinic.duckdb")) / bvh, "bvh_mb": bvh / n_sessions / 1e6,
+    }  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sessions", type=int, default=200)
-    ap.add_argument("--frames", type=int, default=3000, help="approximate frames per session")
-    ap.add_argument("--workers", default="1,2", help="comma-separated worker counts (default 1,2)")
+    ap.add_argument("--nights", default="25x3000,100x3000,400x3000,4x12000,2x48000",
+                    help="comma-separated SESSIONSxFRAMES nights (default: 25, 100, 400 sessions of 3k frames; 12k and 48k frames)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--baseline", type=Path, help="another checkout (the previous release) measured beside this one")
     ap.add_argument("--work", type=Path, default=REPO / "benchmarks" / "_work" / "nightly")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "nightly.md")
     args = ap.parse_args(argv)
 
-    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
-    os.environ.setdefault("PREFECT_SERVER_LOGGING_LEVEL", "WARNING")
-    os.environ.setdefault("PREFECT_HOME", str(args.work / "prefect-home"))
-    shutil.rmtree(args.work, ignore_errors=True)
-    data = args.work / "clinic"
-    t0 = time.perf_counter()
-    total_frames = make_night(data, args.sessions, args.frames)
-    gen_s = time.perf_counter() - t0
-    print(f"bench: {args.sessions} sessions, {total_frames} frames ({total_frames / args.sessions:.0f} per session) "
-          f"generated in {gen_s:.0f} s", flush=True)  # fmt: skip
-
-    from flows.nightly import nightly_flow, prefect_api
-
     rows = []
-    with prefect_api():
-        for w in [int(x) for x in args.workers.split(",")]:
-            out = args.work / f"w{w}"
-            t = time.perf_counter()
-            s = nightly_flow(str(data / "inbox"), str(data / "templates"), str(out / "lake"),
-                             str(out / "clinic.duckdb"), workers=w)  # fmt: skip
-            wall = time.perf_counter() - t
-            rows.append((w, s, wall))
+    for spec in args.nights.split(","):
+        n_s, n_f = (int(x) for x in spec.lower().split("x"))
+        for label, repo in [("previous", args.baseline), ("this", REPO)]:
+            if repo is None:
+                continue
+            m = measure(args.work, n_s, n_f, args.workers, repo.resolve())
+            rows.append((label, m))
+            print(f"bench: {label} {n_s} x {n_f}: {m}", flush=True)
 
-    cpu = os.cpu_count()
     try:
         load = " ".join(f"{x:.1f}" for x in os.getloadavg())
     except OSError:
         load = "n/a"
     lines = [
-        "# Nightly job throughput",
+        "# Nightly job: CPU, fixed cost, memory and storage per session",
         "",
-        f"`python benchmarks/bench_nightly.py --sessions {args.sessions} --frames {args.frames} --workers {args.workers}`",
+        f"`python benchmarks/bench_nightly.py --nights {args.nights} --workers {args.workers}`"
+        + (" `--baseline <previous release>`" if args.baseline else ""),
         "",
-        f"{args.sessions} synthetic sessions ({total_frames / args.sessions:.0f} frames each on average, CMU 31 joints, "
-        f"30 fps) against a five-exercise library; {platform.processor() or platform.machine()}, {cpu} CPUs, "
-        f"load average at the end {load}; {dt.date.today()}. Fresh lake and warehouse per row; the same "
-        "Prefect API (temporary local server) for all rows.",
+        f"Synthetic sessions (CMU 31 joints, 30 fps, five exercises) through `vtrainer nightly --no-site`, "
+        f"{args.workers} local workers; {platform.machine()}, {os.cpu_count()} CPUs, load average at the end {load}; "
+        f"{dt.date.today()}. CPU seconds come from the whole process tree (flow, scheduler, workers); "
+        "per-session figures are the tasks' own CPU; orchestration = tree CPU minus task CPU, the load and "
+        "the fixed cost, over tree CPU; fixed cost = a second night with nothing new.",
         "",
-        "| workers | end to end s | sessions/min end to end | analyse stage s | sessions/min analysing | ingest s | library s | load s | other s |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for w, s, wall in rows:
-        st = s["stage_seconds"]
-        other = wall - sum(st.values())
+        "| code | sessions x frames | wall s | tree CPU s | ingest CPU s/session | analysis CPU s/session | load s/session "
+        "| orchestration | fixed cost s (wall / CPU) | peak MiB (largest process) | CPU / wall / workers | lake + warehouse / BVH |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]  # fmt: skip
+    for label, m in rows:
         lines.append(
-            f"| {w} | {wall:.1f} | {s['analysed'] / wall * 60:.1f} | {st['analyse']:.1f} | "
-            f"{s['analysed'] / st['analyse'] * 60 if st['analyse'] else float('nan'):.1f} | {st['ingest']:.1f} | "
-            f"{st['library']:.1f} | {st['load']:.1f} | {other + st.get('discover', 0):.1f} |"
-        )
-    lines += ["", "Where the workers' time goes (seconds summed over tasks, per session in brackets):", "",
-              "| workers | " + " | ".join(sorted(rows[0][1]["task_seconds"])) + " |",
-              "|---:|" + "---:|" * len(rows[0][1]["task_seconds"])]  # fmt: skip
-    for w, s, _ in rows:
-        ts = s["task_seconds"]
-        n = max(1, s["analysed"])
-        lines.append(f"| {w} | " + " | ".join(f"{ts[k]:.1f} ({ts[k] / (n if k != 'ingest' else max(1, s['ingested_new'])):.2f})" for k in sorted(ts)) + " |")
-    lines += ["", "Recognised (last row): " + ", ".join(f"{k} {v}" for k, v in rows[-1][1]["recognised"].items())
-              + f"; not recognised {rows[-1][1]['not_recognised']}.", ""]  # fmt: skip
-    text = "\n".join(lines)
+            f"| {label} | {m['sessions']} x {m['frames']} | {m['wall']:.1f} | {m['cpu']:.1f} | {m['ingest_cpu']:.3f} | "
+            f"{m['analysis_cpu']:.3f} | {m['load']:.3f} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
+            f"{m['peak_mib']:.0f} | {m['cores_used']:.2f} | {m['storage']:.2f}x |"
+        )  # fmt: skip
+    text = "\n".join(lines) + "\n"
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    if args.out.exists() and "## What limits it" in args.out.read_text():
-        notes = args.out.read_text().split("## What limits it", 1)[1]
-        text += "\n## What limits it" + notes
-    args.out.write_text(text if text.endswith("\n") else text + "\n")
+    args.out.write_text(text)
     return 0
 
 

@@ -141,7 +141,8 @@ class NightError(PipelineError):
 @dataclass
 class NightlySummary:
     """What one night did. Times are wall-clock seconds in the flow process, except
-    ``task_seconds`` (summed over the workers' tasks: where the CPU time goes).
+    ``task_seconds`` (summed over the workers' tasks: where the time goes; ``ingest_cpu`` and
+    ``analysis_cpu`` are the tasks' own CPU seconds, the rest wall seconds).
     ``inbox_hashing`` counts the inbox files read to hash them (``hashed``) and those whose
     hash came from the inbox index unchanged (``from_index``).
 
@@ -266,10 +267,10 @@ def ingest_files(items: list[dict], lake: str, max_bytes: int, file_mode: int, d
 
     out = []
     for item in items:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         r = ingest_file(item["path"], lake, max_bytes=max_bytes, meta=item["meta"], fps_range=fps_range,
                         file_mode=file_mode, dir_mode=dir_mode)  # fmt: skip
-        out.append({**r.to_json(), "seconds": time.perf_counter() - t0})
+        out.append({**r.to_json(), "seconds": time.perf_counter() - t0, "cpu": time.thread_time() - c0})
     return out
 
 
@@ -341,6 +342,7 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
     modes = {"file_mode": file_mode, "dir_mode": dir_mode}
     t: dict[str, float] = {}
     version = cfg = None
+    c0 = time.thread_time()  # this thread's CPU: the task's own work, not the worker's other threads
     try:
         t0 = time.perf_counter()
         cfg = AnalysisConfig.from_dict(config)
@@ -362,7 +364,7 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
         write_results(analysis, lake, **modes)
         remove_files(lake, [analysis_error_path(lake, version, session_id)])  # a retry that worked
         t4 = time.perf_counter()
-        t = {"library": t1 - t0, "read": t2 - t1, "analyse": t3 - t2, "write": t4 - t3}
+        t = {"library": t1 - t0, "read": t2 - t1, "analyse": t3 - t2, "write": t4 - t3, "analysis_cpu": time.thread_time() - c0}
     except OSError as exc:
         # the lake or the templates could not be read or written: not the session's fault, so
         # nothing is recorded and the next night tries again
@@ -668,6 +670,7 @@ def tally_ingest(summary: NightlySummary, results: list[dict], tasks: Counter, o
     (and the paths that ingested cleanly into ``ok_paths``)."""
     for r in results:
         tasks["ingest"] += r["seconds"]
+        tasks["ingest_cpu"] += r.get("cpu", 0.0)
         if r["status"] == "ok":
             if ok_paths is not None:
                 ok_paths.add(r["path"])
