@@ -284,6 +284,66 @@ def test_dask_address_equals_local_run(prefect_server, clinic, dask_cluster, tmp
     assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
 
 
+def test_external_cluster_with_relative_paths_survives_a_worker_lost_mid_night(clinic, tmp_path_factory, reference):
+    """``vtrainer nightly --dask-address`` run from the clinic's parent folder with relative
+    paths, on ``dask worker`` processes started in another folder (as on other machines); one
+    worker is killed (SIGKILL, with its nanny) after it wrote a session's results and before
+    it returned them. The scheduler gives its tasks to the other worker: every session is
+    analysed, nothing is written beside the workers, and the warehouse equals the local night's."""
+    root, manifest = clinic
+    tmp = tmp_path_factory.mktemp("lost")
+    elsewhere, marker = tmp / "elsewhere", tmp / "hang"
+    elsewhere.mkdir()
+    marker.mkdir()
+    env = subprocess_env(tmp)
+    sched_file = tmp / "scheduler.json"
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", str(free_port()),
+             "--no-dashboard", "--scheduler-file", str(sched_file)],
+            # a clinic's own scheduler keeps Dask's default: a task whose worker is lost is tried
+            # again elsewhere (the night's local cluster fails it at once: flows.runtime.QUIET_ENV)
+            cwd=elsewhere, env=env | {"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "3"}, start_new_session=True,
+            stdout=subprocess.DEVNULL, stderr=open(tmp / "scheduler.log", "w")))  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not sched_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        for k in range(2):  # the first one hangs after its first session's results
+            wenv = env | ({"VTRAINER_TEST_HANG_AFTER_RESULTS": str(marker)} if k == 0 else {})
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--nworkers", "1",
+                 "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{k}"],
+                cwd=elsewhere, env=wenv, start_new_session=True,
+                stdout=subprocess.DEVNULL, stderr=open(tmp / f"worker{k}.log", "w")))  # fmt: skip
+        from distributed import Client
+
+        with Client(address, timeout=60) as c:
+            c.wait_for_workers(2, timeout=120)
+        rel = os.path.relpath(tmp, root.parent)
+        cmd = [sys.executable, "-m", "flows.cli", "nightly", "--inbox", f"{root.name}/inbox",
+               "--templates", f"{root.name}/templates", "--lake", f"{rel}/lake", "--warehouse", f"{rel}/clinic.duckdb",
+               "--dask-address", address, "--no-site", "--json"]  # fmt: skip
+        night = subprocess.Popen(cmd, cwd=root.parent, env=env | {"PYTHONPATH": str(REPO)}, start_new_session=True,
+                                 stdout=subprocess.PIPE, stderr=open(tmp / "night.log", "w"), text=True)  # fmt: skip
+        procs.append(night)
+        deadline = time.monotonic() + 300
+        while not any(marker.iterdir()) and time.monotonic() < deadline and night.poll() is None:
+            time.sleep(0.2)
+        assert any(marker.iterdir()), (tmp / "night.log").read_text()[-3000:]
+        os.killpg(procs[1].pid, signal.SIGKILL)  # the hanging worker and its nanny: lost
+        out, _ = night.communicate(timeout=600)
+        assert night.returncode == 0, (tmp / "night.log").read_text()[-3000:]
+    finally:
+        stop(procs)
+    summary = json.loads(out.strip().splitlines()[-1])
+    n_good = sum(1 for e in manifest["sessions"] if not e["bad"])
+    assert summary["analysed"] == n_good and summary["analysis_failed"] == 0, summary["problems"]
+    assert not list(elsewhere.iterdir())  # nothing resolved against the workers' folder
+    assert_same(snapshot(tmp / "clinic.duckdb", timestamps=False), reference.plain)
+
+
 def test_sigkill_mid_analysis_then_rerun_equals_clean_run(clinic, tmp_path_factory, reference):
     root, manifest = clinic
     out = tmp_path_factory.mktemp("K")
