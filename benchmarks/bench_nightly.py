@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import math
 import os
 import platform
 import shutil
@@ -91,17 +92,17 @@ def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path
     s, wall, cpu, rss = _night(data, out, workers, repo)
     s2, wall2, cpu2, _ = _night(data, out, workers, repo)  # nothing new: what every night pays
     ts = s["task_seconds"]
-    if "analysis_cpu" not in ts:  # a release before the tasks counted their CPU: their wall time
-        ts = {**ts, "ingest_cpu": ts.get("ingest", 0.0),
-              "analysis_cpu": sum(ts.get(k, 0.0) for k in ("library", "read", "analyse", "write"))}  # fmt: skip
+    nan = float("nan")
+    if "analysis_cpu" not in ts:  # a release before the tasks counted their own CPU: not known
+        ts = {**ts, "ingest_cpu": nan, "analysis_cpu": nan}
     task_cpu = ts["ingest_cpu"] + ts["analysis_cpu"]
     load = s["stage_seconds"].get("load", 0.0)
     n = max(1, s["analysed"])
     bvh = _size(data / "inbox")
     return {
         "sessions": n_sessions, "frames": n_frames, "analysed": s["analysed"], "wall": wall, "cpu": cpu,
-        "ingest_cpu": ts.get("ingest_cpu", float("nan")) / n, "analysis_cpu": ts.get("analysis_cpu", float("nan")) / n,
-        "load": load / n, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu,
+        "ingest_cpu": ts["ingest_cpu"] / n, "analysis_cpu": ts["analysis_cpu"] / n,
+        "load": load / n, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu if not math.isnan(task_cpu) else nan,
         "fixed_wall": wall2, "fixed_cpu": cpu2, "peak_mib": rss / 1024, "cores_used": cpu / wall / workers,
         "storage": (_size(out / "lake") + _size(out / "clinic.duckdb")) / bvh, "bvh_mb": bvh / n_sessions / 1e6,
     }  # fmt: skip
