@@ -112,12 +112,20 @@ def connect_dask(address: str, *, timeout_s: float = 20.0):
                                 f"({type(exc).__name__}: {' '.join(str(exc).split())[:200]})") from None  # fmt: skip
 
 
+#: one thread per worker process for every native pool (numba's, BLAS's, OpenMP's): the local
+#: cluster runs one single-threaded worker per core, and pools sized to every core oversubscribe
+#: the machine (idle BLAS threads spin on the cores the other workers need).
+WORKER_THREAD_ENV = {name: "1" for name in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                            "MKL_NUM_THREADS")}  # fmt: skip
+
+
 def _cluster_kwargs(workers: int) -> dict:
     return {
         "n_workers": int(workers),
         "threads_per_worker": 1,
         "processes": True,
         "dashboard_address": ":0",  # a free port: never collides with another cluster
+        "env": dict(WORKER_THREAD_ENV),
     }
 
 
