@@ -14,36 +14,13 @@ stage (seconds per session, CPU-bound and noisy: the ratio between the two rows 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
-
-
-def _size(p: Path) -> int:
-    if p.is_file():
-        return p.stat().st_size
-    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else 0
-
-
-def night(repo: Path, data: Path, out: Path, workers: int) -> dict:
-    """One ``vtrainer nightly`` of ``repo`` (its own code first on the path) into ``out``."""
-    shutil.rmtree(out, ignore_errors=True)
-    out.mkdir(parents=True)
-    exe = REPO / ".venv" / "bin" / "vtrainer"
-    env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(out / "prefect-home")}
-    cmd = [str(exe), "nightly", "--inbox", str(data / "inbox"), "--templates", str(data / "templates"),
-           "--lake", str(out / "lake"), "--warehouse", str(out / "clinic.duckdb"), "--workers", str(workers),
-           "--no-site", "--json"]  # fmt: skip
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
-    if r.returncode:
-        raise SystemExit(f"{repo}: vtrainer nightly exited {r.returncode}:\n{r.stderr[-3000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+from bench_nightly import _night, _size, make_night  # noqa: E402  (the same inbox, night and sizes)
 
 
 def measure(out: Path, n: int) -> dict:
@@ -76,8 +53,6 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "storage.md")
     args = ap.parse_args(argv)
 
-    from bench_nightly import make_night
-
     shutil.rmtree(args.work, ignore_errors=True)
     data = args.work / "clinic"
     make_night(data, args.sessions, args.frames)
@@ -88,7 +63,8 @@ def main(argv=None) -> int:
         if repo is None:
             continue
         out = args.work / label.replace(" ", "-")
-        summary = night(repo.resolve(), data, out, args.workers)
+        out.mkdir(parents=True)
+        summary = _night(data, out, args.workers, repo.resolve())[0]
         m = measure(out, n)
         rows.append((label, repo, summary, m))
         print(f"{label}: lake {m['lake'] / 1e6:.2f} MB, warehouse {m['warehouse'] / 1e6:.2f} MB per session "
