@@ -377,10 +377,15 @@ def decode(
     """Evidence from D, the Gaussian band, forward filter and Viterbi (analysis rate).
 
     ``D`` is the ``[n_states, n_frames]`` difference matrix (degrees) or a
-    :class:`DifferenceBlocks` that makes it a block of frames at a time. Either way evidence
-    and backpointers are streamed within ``memory_budget`` bytes
+    :class:`DifferenceBlocks` that makes it a block of frames at a time (made whole first when
+    that takes under a quarter of ``memory_budget`` at 8 bytes a cell). Either way evidence and
+    backpointers are streamed within ``memory_budget`` bytes
     (:func:`pipeline.hmm.forward_viterbi`): the same results as the whole-matrix decoders.
     """
+    if isinstance(D, DifferenceBlocks) and 8 * D.n_states * D.n_frames <= memory_budget // 4:
+        # small enough to make once: the tau pass and the decode then read one matrix instead of
+        # making it twice (its cells are the same either way: DifferenceBlocks is D bit for bit)
+        D = D.materialise()
     n_states = D.n_states if isinstance(D, DifferenceBlocks) else np.shape(D)[0]
     band = transition_gaussian(
         n_states,
