@@ -98,11 +98,12 @@ def _has_recordings(inbox: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from flows.commands.nightly import flow_parameters, quiet_prefect
+    from flows.commands.nightly import absolute, flow_parameters, quiet_prefect
     from flows.settings import get_settings
 
     settings = get_settings()
-    data = Path(args.data) if args.data is not None else settings.data_dir
+    # absolute as flow_parameters makes the inbox and templates, so the two compare
+    data = Path(absolute(args.data if args.data is not None else settings.data_dir))
     ns = argparse.Namespace(inbox=None, templates=None, lake=None, warehouse=None, workers=args.workers,
                             dask_address=None, reports=False, paper=False, site=None)  # fmt: skip
     if args.data is not None:  # --data wins over VTRAINER_INBOX etc.

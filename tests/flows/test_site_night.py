@@ -138,17 +138,20 @@ def test_a_second_build_rewrites_nothing(night):
 
 
 def test_make_run_ends_with_the_index_page(tmp_path, capsys, monkeypatch):
-    """``make run`` is ``vtrainer demo --run``: on a fresh data folder its last line names the
-    clinic site's index, which exists (the issue: a therapist must be told where to look)."""
+    """``make run`` is ``vtrainer demo --run`` in the checkout, with the default ``./data``: on a
+    fresh data folder its last line names the clinic site's index, which exists (the issue: a
+    therapist must be told where to look). The default is relative; the night's paths are made
+    absolute (a fresh clone's `make run` once stopped there, comparing the two)."""
     from prefect.testing.utilities import prefect_test_harness
 
     from flows.cli import main
 
     for k in [k for k in os.environ if k.startswith("VTRAINER_")]:
         monkeypatch.delenv(k)
+    monkeypatch.chdir(tmp_path)
     data = tmp_path / "data"
     with prefect_test_harness(server_startup_timeout=120):
-        rc = main(["demo", "--run", "--data", str(data), "--patients", "1", "--weeks", "1", "--workers", "1"])
+        rc = main(["demo", "--run", "--patients", "1", "--weeks", "1", "--workers", "1"])
     out = capsys.readouterr().out
     assert rc == 0, out
     last = out.strip().splitlines()[-1]
