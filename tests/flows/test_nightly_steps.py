@@ -162,12 +162,12 @@ def test_ingest_chunks_about_four_per_worker(n_items, n_workers, sizes):
 def test_tally_ingest():
     s, tasks = NightlySummary(), Counter()
     tally_ingest(s, [
-        {"status": "ok", "new": True, "error": None, "seconds": 1.0},
-        {"status": "ok", "new": False, "error": None, "seconds": 0.5},
-        {"status": "failed", "new": False, "error": "x.bvh:3: bad", "seconds": 0.25},
+        {"status": "ok", "new": True, "error": None, "seconds": 1.0, "cpu": 0.75},
+        {"status": "ok", "new": False, "error": None, "seconds": 0.5, "cpu": 0.25},
+        {"status": "failed", "new": False, "error": "x.bvh:3: bad", "seconds": 0.25},  # an older worker: no cpu
     ], tasks)  # fmt: skip
     assert (s.ingested_new, s.already_known, s.failed, s.failed_new) == (1, 1, 1, 1)
-    assert s.problems == ["x.bvh:3: bad"] and tasks == {"ingest": 1.75}
+    assert s.problems == ["x.bvh:3: bad"] and tasks == {"ingest": 1.75, "ingest_cpu": 1.0}
 
 
 # ------------------------------------------------------------------------------ analysis
