@@ -694,10 +694,11 @@ def range_of_motion(
         main = max(keys, key=lambda n: t_peaks[n])
         t_excursions = len(_excursions(t_tracks[main][3].excursion, config, t_gap))
         # the session's repetitions are counted on the key joint the patient moves most (one
-        # who raises the forearms instead of the whole arm still makes each repetition)
-        moved = max(keys, key=lambda n: _leave_level(s_tracks[n].excursion, config, corrupt))
-        x = s_tracks[moved].excursion
-        level = _leave_level(x, config, corrupt)
+        # who raises the forearms instead of the whole arm still makes each repetition); the
+        # level of leaving neutral grows with the joint's largest excursion
+        levels = {n: _leave_level(s_tracks[n].excursion, config, corrupt) for n in keys}
+        moved = max(keys, key=levels.__getitem__)
+        x, level = s_tracks[moved].excursion, levels[moved]
         if rc.rest_deg_s > 0:
             # a freeze in a cyclic movement is a pause; in a single movement only at neutral
             # (a hold at the top of a raise is no rest)

@@ -241,6 +241,9 @@ def freezes(motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.
     window; each run is grown by the window on both sides to take them back, so a jump right
     after a freeze (the next take of a set) falls inside it.
     """
+    key = ("freezes", float(still_deg_s), float(min_still_s))
+    if key in motion._cache:  # recognition and range of motion both ask, with the same settings
+        return list(motion._cache[key])
     joints = [motion.skeleton.index(n) for n in rotating_joints(motion)]
     n = motion.n_frames
     if not joints or n < 3:
@@ -253,7 +256,8 @@ def freezes(motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.
     for a, b in _runs(speed < still_deg_s):
         if b - a >= min_still_s * motion.fps:
             cut[max(0, a - w) : b + w] = True
-    return _runs(cut)
+    motion._cache[key] = tuple(_runs(cut))
+    return list(motion._cache[key])
 
 
 def activity_bouts(

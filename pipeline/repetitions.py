@@ -191,6 +191,12 @@ def repetitions(
 
     out: list[tuple[int, int]] = []
     for b0, b1 in blocks:
+        if one_per_stretch:
+            # a cyclic movement may pass any part of the template any number of times, or stay
+            # on one of its cycles: the stretch is the repetition
+            if b1 - b0 >= min_frames:
+                out.append((b0, b1 - 1))
+            continue
         pb, ub = p[b0:b1], u[b0:b1]
         # Unmatched frames, and unsure frames whose path departs from the trusted path around
         # them by a large fraction of the span (a glitch throws the path about), are bridged.
@@ -203,12 +209,6 @@ def repetitions(
         # path walking on through them is parked at the span's start / end.
         q = np.clip(q, a0, a1)
         sm = median_filter(q, size=w, mode="nearest") if w > 1 and len(q) > 1 else q
-        if one_per_stretch:
-            # a cyclic movement may pass any part of the template any number of times, or stay
-            # on one of its cycles: the stretch is the repetition
-            if b1 - b0 >= min_frames:
-                out.append((b0, b1 - 1))
-            continue
         bounds = [0, *_restarts(sm, back_jump), len(sm)]
         for s, e in zip(bounds[:-1], bounds[1:], strict=False):
             seg = _trim(sm, s, e - 1, tol, gap)

@@ -206,7 +206,6 @@ def test_three_real_takes_back_to_back_are_three_repetitions(content, style):
     from pipeline.library import load_library
     from tests.conftest import bandai_file
 
-    bandai_file("templates/walk.bvh")
     lib = load_library(bandai_file("templates/walk.bvh").parent)
     a, b = (read_bvh(bandai_file(f"sessions/{content}/{style}_{n}.bvh")) for n in ("002", "003"))
     want = content.replace("-", "_")
