@@ -77,8 +77,18 @@ def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict
     return json.loads(r.stdout.strip().splitlines()[-1]), wall, cpu, after.ru_maxrss
 
 
-def _size(p: Path) -> int:
-    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else (p.stat().st_size if p.exists() else 0)
+def _size(*paths: Path, seen: set | None = None) -> int:
+    """Bytes on disk under ``paths``, each file once: a hard link (the warehouse's links to the
+    lake's joint_deviations files) counts where it was first seen, in ``seen`` when given."""
+    seen = set() if seen is None else seen
+    total = 0
+    for p in paths:
+        for f in (p.rglob("*") if p.is_dir() else [p] if p.exists() else []):
+            st = f.stat()
+            if f.is_file() and (st.st_dev, st.st_ino) not in seen:
+                seen.add((st.st_dev, st.st_ino))
+                total += st.st_size
+    return total
 
 
 def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path = REPO) -> dict:
@@ -104,7 +114,7 @@ def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path
         "ingest_cpu": ts["ingest_cpu"] / n, "analysis_cpu": ts["analysis_cpu"] / n,
         "load": load / n, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu if not math.isnan(task_cpu) else nan,
         "fixed_wall": wall2, "fixed_cpu": cpu2, "peak_mib": rss / 1024, "cores_used": cpu / wall / workers,
-        "storage": (_size(out / "lake") + _size(out / "clinic.duckdb")) / bvh, "bvh_mb": bvh / n_sessions / 1e6,
+        "storage": _size(out / "lake", out / "clinic.duckdb", out / "clinic.duckdb.files") / bvh, "bvh_mb": bvh / n_sessions / 1e6,
     }  # fmt: skip
 
 

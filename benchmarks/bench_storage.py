@@ -40,7 +40,10 @@ def measure(out: Path, n: int) -> dict:
         blocks = con.execute(f"SELECT count(DISTINCT block_id) FROM pragma_storage_info('{name}') WHERE block_id >= 0").fetchone()[0]
         tables[name] = blocks * 262144 / n
     con.close()
-    return {"lake": _size(lake) / n, "lake_by": by_dataset, "warehouse": _size(out / "clinic.duckdb") / n, "tables": tables}
+    seen: set = set()
+    lake_bytes = _size(lake, seen=seen)  # the warehouse's hard links into the lake count there
+    wh_bytes = _size(out / "clinic.duckdb", out / "clinic.duckdb.files", seen=seen)
+    return {"lake": lake_bytes / n, "lake_by": by_dataset, "warehouse": wh_bytes / n, "tables": tables}
 
 
 def main(argv=None) -> int:

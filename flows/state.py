@@ -143,12 +143,15 @@ def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]]
         con = connect_readonly(warehouse)
     except (PipelineError, OSError, duckdb.Error):
         return None  # busy or unreadable: load everything (the loader is idempotent)
+    from warehouse.loader import SchemaMismatchError, check_schema
+
     try:
+        check_schema(con)  # one made by an older release is set aside and rebuilt: load all
         rows = con.execute(
             "SELECT s.session_id, r.analysis_version, r.model "
             "FROM sessions AS s LEFT JOIN recognitions AS r USING (session_id)"
         ).fetchall()
-    except duckdb.Error:
+    except (duckdb.Error, SchemaMismatchError):
         return None  # tables missing or older: the loader's DDL and checks decide
     finally:
         con.close()

@@ -2,9 +2,10 @@
 
 Tables (one row per ...): ``sessions`` (recording), ``recognitions`` (session: its newest
 analysis), ``recognition_scores`` (session and candidate exercise), ``frame_paths``
-(session frame), ``joint_deviations`` (matched frame and joint), ``range_of_motion``
+(session frame), ``joint_deviation_summary`` (session and joint), ``range_of_motion``
 (session, repetition and key joint), ``feedback`` (message), ``ingest_errors`` (failed
-file). Views: ``patient_progress`` (session, week by week) and
+file). Views: ``joint_deviations`` (matched frame and joint: the lake's files, read in place
+from the warehouse's ``files_folder``), ``patient_progress`` (session, week by week) and
 ``range_of_motion_progress`` (session and key joint). See ``docs/warehouse.md``.
 
 Public API
@@ -17,6 +18,7 @@ connect_readonly(path) -> duckdb.DuckDBPyConnection
 run_sql(path, sql, params=None) -> pandas.DataFrame
 progress(path, patient_id, *, exercise=None) -> pandas.DataFrame
 default_warehouse_path() -> Path
+files_folder(path) -> Path
 validate_session_id(session_id) -> str
 LoadResult, WarehouseError, LoadError, SchemaMismatchError, WarehouseNotFoundError,
 ReadOnlyError, QueryError
@@ -30,6 +32,7 @@ from warehouse.loader import (
     LoadResult,
     SchemaMismatchError,
     WarehouseError,
+    files_folder,
     init_warehouse,
     load_batch,
     load_errors,
@@ -55,6 +58,7 @@ __all__ = [
     "WarehouseNotFoundError",
     "connect_readonly",
     "default_warehouse_path",
+    "files_folder",
     "init_warehouse",
     "load_batch",
     "load_errors",

@@ -20,6 +20,9 @@ writer(path, *, mode, dir_mode, wait_s=0, log=None)
     a logged back-off while readers hold the file.
 waiting_marker(path) -> Path
     the file that tells readers the nightly load is waiting for them.
+files_folder(path) -> Path
+    ``<warehouse>.files``: the Parquet files the warehouse's views read (``joint_deviations``),
+    part of the warehouse as its ``.duckdb`` file is.
 validate_session_id(session_id) -> str
 validate_analysis_version(analysis_version) -> str
     the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
@@ -39,7 +42,16 @@ exists and that analysis is at least as new as the one in the warehouse ("newer"
 later ``decided_at``, then the greater ``analysis_version``; reloading the warehouse's own
 version always replaces it), deletes the session's rows from every result table and
 inserts them again from exactly that session's files. A session whose warehouse analysis
-is newer keeps it. Ingest errors are upserted in the same transaction. A process killed
+is newer keeps it. Ingest errors are upserted in the same transaction.
+
+``joint_deviations`` (91,500 rows a session, 0.07 s of a 0.086 s load when it was copied) is
+not copied: the batch hard-links each replaced session's lake file into
+``files_folder(path)/joint_deviations/<session_id>.parquet`` (a copy where the lake is on
+another file system or remote) and the view of that name reads them in place; the batch
+stores their summary per joint in ``joint_deviation_summary`` (what ``patient_progress``
+reads). The links are placed inside the transaction, before it commits: a batch killed
+before the commit left its sessions unloaded, the next night loads them again and places
+the same links. A process killed
 mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
 transaction back), so a rerun ends equal to a clean run.
 
@@ -68,7 +80,8 @@ from pipeline.errors import ParameterError, PipelineError
 from pipeline.files import make_dirs, set_mode
 from pipeline.ids import validate_session_id, validate_version
 from pipeline.storage import LakeFS
-from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
+from schemas.lake import JOINT_DEVIATIONS
+from schemas.warehouse import LINKED_TABLES, SESSION_TABLES, WAREHOUSE_TABLES
 from warehouse.lakefs import register_lake
 
 __all__ = [
@@ -85,6 +98,7 @@ __all__ = [
     "load_errors",
     "load_analysis_errors",
     "validate_analysis_version",
+    "files_folder",
     "waiting_marker",
     "writer",
     "validate_session_id",
@@ -174,13 +188,22 @@ def check_schema(con, *, tables: Iterable[str] | None = None) -> None:
         "FROM information_schema.columns WHERE table_schema = 'main'"
     ).fetchall()
     found = {(t, c): (ty, nullable) for t, c, ty, nullable in rows}
+    kinds = dict(con.execute(
+        "SELECT table_name, table_type FROM information_schema.tables WHERE table_schema = 'main'"
+    ).fetchall())  # fmt: skip
     problems = []
     only = None if tables is None else set(tables)
     for table, columns in WAREHOUSE_TABLES.items():
         if only is not None and table not in only:
             continue
+        linked = table in LINKED_TABLES
+        if linked and kinds.get(table, "VIEW") != "VIEW":
+            problems.append(f"{table} is a table, expected a view over the lake's files")
+            continue
         for col in columns:
             got = found.get((table, col.name))
+            if got is not None and linked:  # a view's columns are all nullable to DuckDB
+                got = (got[0], col.nullable)
             if got is None:
                 problems.append(f"{table}.{col.name} is missing")
             elif got != (col.type, col.nullable):
@@ -317,6 +340,7 @@ def writer(
         try:
             if created:
                 os.chmod(path, mode)  # a new file holds only DuckDB's header so far
+            _prepare_files(con, path, fresh=created, mode=mode, dir_mode=dir_mode)
             for name, sql in _ddl():
                 try:
                     con.execute(sql)
@@ -331,6 +355,49 @@ def writer(
                 set_mode(path.with_name(path.name + ".wal"), stat.S_IMODE(path.stat().st_mode))
     finally:
         os.umask(old_umask)
+
+
+def files_folder(path: str | os.PathLike[str]) -> Path:
+    """``<warehouse>.files``, the folder of the Parquet files the warehouse's views read
+    (``joint_deviations/<session_id>.parquet``): move, copy or back up the warehouse file
+    and this folder together."""
+    path = Path(path)
+    return path.with_name(path.name + ".files")
+
+
+#: the file that gives a linked view its columns while no session has rows (no rows itself)
+_SCHEMA_FILE = "_schema.parquet"
+
+
+def _sql_text(value: str) -> str:
+    return "'" + value.replace("'", "''") + "'"
+
+
+def _prepare_files(con, path: Path, *, fresh: bool, mode: int, dir_mode: int) -> None:
+    """Make ``files_folder(path)`` with its schema files and point the connection's relative
+    paths at it (``file_search_path``): the views name their files relative to that folder,
+    so the warehouse and its folder can move together. A new warehouse file starts with no
+    links (a folder left by a warehouse deleted by hand is emptied)."""
+    from pipeline.storage import write_parquet
+
+    folder = files_folder(path).absolute()
+    schemas = {"joint_deviations": JOINT_DEVIATIONS}
+    for table in LINKED_TABLES:
+        sub = folder / table
+        make_dirs(sub, dir_mode)
+        if fresh:
+            for old in sub.glob("*.parquet"):
+                if old.name != _SCHEMA_FILE:
+                    old.unlink()
+        schema_file = sub / _SCHEMA_FILE
+        if not schema_file.is_file():
+            import pyarrow as pa
+
+            from pipeline.files import write_atomic
+
+            empty = pa.Table.from_pylist([], schemas[table])
+            write_atomic(schema_file, lambda f, t=empty: write_parquet(t, f), file_mode=mode, dir_mode=dir_mode)
+    con.execute(f"SET file_search_path = {_sql_text(str(folder))}")
 
 
 def init_warehouse(
@@ -393,6 +460,8 @@ def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
     wal = path.with_name(path.name + ".wal")
     if wal.exists():
         os.replace(wal, moved.with_name(moved.name + ".wal"))
+    if files_folder(path).is_dir():  # its views' files go with it; the rebuild links anew
+        os.replace(files_folder(path), files_folder(moved))
     return moved
 
 
@@ -500,6 +569,79 @@ def _insert_rows(con, table: str, files: list[str]) -> None:
     if files:
         cols = _columns(table)
         con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM {_read()}", {"files": files})
+
+
+#: the per-session result tables whose rows are copied into the DuckDB file
+_COPIED_TABLES = tuple(t for t in SESSION_TABLES if t not in LINKED_TABLES)
+
+
+def _check_file_stats(con, table: str, files: list[str], analysis_version: str) -> None:
+    """:func:`_check_files` from the files' footers: every row group's session_id and
+    analysis_version statistics must be the one value the file's name and the batch give.
+    Reads no rows; a file whose statistics are missing, or say otherwise, is checked row by
+    row (which raises :class:`LoadError` for a wrong row)."""
+    doubtful = con.execute(
+        """
+        SELECT DISTINCT file_name
+        FROM parquet_metadata($files)
+        WHERE path_in_schema IN ('session_id', 'analysis_version') AND row_group_num_rows > 0
+          AND (stats_min_value IS NULL OR stats_max_value IS NULL
+               OR stats_min_value <> stats_max_value
+               OR stats_min_value <> CASE path_in_schema WHEN 'session_id'
+                                          THEN parse_filename(file_name, true) ELSE $version END)
+        """,
+        {"files": files, "version": analysis_version},
+    ).fetchall()
+    if doubtful:
+        _check_files(con, table, [r[0] for r in doubtful], analysis_version)
+
+
+def _insert_summary(con, files: list[str]) -> None:
+    """``joint_deviation_summary`` rows of the batch's ``joint_deviations`` files."""
+    if not files:
+        return
+    cols = _columns("joint_deviation_summary")
+    con.execute(
+        f"""
+        INSERT INTO joint_deviation_summary ({cols})
+        SELECT
+            session_id, analysis_version, joint, any_value(anatomical),
+            CAST(count(*) AS INTEGER),
+            CAST(count(*) FILTER (WHERE NOT unsure) AS INTEGER),
+            avg(angle_deg) FILTER (WHERE NOT unsure),
+            max(angle_deg) FILTER (WHERE NOT unsure),
+            avg(flexion_deg) FILTER (WHERE NOT unsure)
+        FROM {_read()}
+        GROUP BY session_id, analysis_version, joint
+        """,
+        {"files": files},
+    )
+
+
+def _place_files(root: LakeFS, folder: Path, files: list[str], sessions: Iterable[str]) -> None:
+    """Make ``folder/<session_id>.parquet`` the lake file of each of ``sessions`` in ``files``
+    (a hard link: no bytes copied; a copy when the lake is on another file system or remote)
+    and remove the file of a session with none, each by an atomic rename."""
+    import shutil
+
+    by_session = {LakeFS.stem(f): f for f in files}
+    for sid in sessions:
+        dst = folder / f"{sid}.parquet"
+        src = by_session.get(sid)
+        if src is None:
+            dst.unlink(missing_ok=True)
+            continue
+        tmp = folder / f".{sid}.parquet.tmp"
+        tmp.unlink(missing_ok=True)
+        if root.local:
+            try:
+                os.link(src, tmp)
+            except OSError:  # another file system, or one without hard links
+                shutil.copyfile(src, tmp)
+        else:
+            with root.fs.open(src, "rb") as r, open(tmp, "wb") as w:
+                shutil.copyfileobj(r, w)
+        os.replace(tmp, dst)
 
 
 def _upsert_errors(con, lake_root: LakeFS) -> int:
@@ -659,20 +801,24 @@ def load_batch(
             dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES}
             for table, files in dataset_files.items():
                 if files:
-                    _check_files(con, table, files, analysis_version)
+                    check = _check_file_stats if table in LINKED_TABLES else _check_files
+                    check(con, table, files, analysis_version)
             # replace: delete the batch's rows, then insert them again from the lake
             if ids:
                 _delete_rows(con, "sessions", ids)
             if winners:
-                for table in SESSION_TABLES:
+                for table in (*_COPIED_TABLES, "joint_deviation_summary"):
                     _delete_rows(con, table, winners)
             if ids:
                 _pause_hook()
             _insert_rows(con, "sessions", sessions_files)
             _replace_history(con, root, ids)
-            for table in SESSION_TABLES:
+            for table in _COPIED_TABLES:
                 _insert_rows(con, table, dataset_files[table])
+            _insert_summary(con, dataset_files["joint_deviations"])
             n_errors = _upsert_errors(con, root)
+            for table in LINKED_TABLES:  # last: a failure above rolls back with nothing placed
+                _place_files(root, files_folder(path) / table, dataset_files[table], winners)
     return LoadResult(
         sessions=tuple(ids),
         analysed=tuple(s for s in ids if s in replace),

@@ -15,7 +15,11 @@ WarehouseNotFoundError, ReadOnlyError, QueryError
 
 Readers never change the warehouse: the connection is ``read_only=True`` and
 ``enable_external_access`` is off and locked, so a query can neither write the file nor
-read or write other files (``COPY ... TO``, ``ATTACH``, ``read_csv``). DuckDB lets one
+read or write other files (``COPY ... TO``, ``ATTACH``, ``read_csv``). The one folder it may
+read is the warehouse's own :func:`warehouse.loader.files_folder` (the lake's
+``joint_deviations`` files the view of that name reads in place); :func:`run_sql` runs only
+statements that read (``SELECT``, ``EXPLAIN``, ``PRAGMA``, ``CALL``: ``DESCRIBE``, ``SHOW``
+and ``SUMMARIZE`` are SELECTs), so nothing is written into that folder either. DuckDB lets one
 process write or several read; while the nightly load runs, readers get a
 :class:`WarehouseError` saying the warehouse is busy.
 """
@@ -27,7 +31,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from pipeline.errors import ParameterError
-from warehouse.loader import WarehouseError
+from schemas.warehouse import LINKED_TABLES
+from warehouse.loader import WarehouseError, files_folder
 
 __all__ = [
     "DEFAULT_WAREHOUSE",
@@ -93,11 +98,7 @@ def connect_readonly(path: str | os.PathLike[str]):
             f"--warehouse / ${ENV_WAREHOUSE})"
         )
     try:
-        return duckdb.connect(
-            str(path),
-            read_only=True,
-            config={"enable_external_access": False, "lock_configuration": True},
-        )
+        con = duckdb.connect(str(path), read_only=True)
     except duckdb.IOException as exc:
         text = str(exc)
         if "lock" in text.lower():
@@ -106,6 +107,42 @@ def connect_readonly(path: str | os.PathLike[str]):
                 "try again when the load has finished"
             ) from exc
         raise WarehouseError(f"cannot open warehouse {str(path)!r}: {text}") from exc
+    try:
+        folder = files_folder(path).absolute()
+        # the views name their files relative to the folder; DuckDB checks a path as written
+        # (relative) and as resolved (absolute), so both spellings are allowed, nothing else
+        allowed = [f"{folder}{os.sep}", *(f"{t}/" for t in LINKED_TABLES)]
+        con.execute("SET file_search_path = $folder", {"folder": str(folder)})
+        con.execute("SET allowed_directories = $allowed", {"allowed": allowed})
+        con.execute("SET enable_external_access = false")
+        con.execute("SET lock_configuration = true")
+    except BaseException:
+        con.close()
+        raise
+    return con
+
+
+#: statement types :func:`run_sql` runs: they only read (DESCRIBE, SHOW, SUMMARIZE are SELECTs)
+_READING = frozenset({"SELECT", "EXPLAIN", "PRAGMA", "CALL"})
+
+
+def _check_reads_only(sql: str) -> None:
+    """Raise :class:`ReadOnlyError` for a statement that is not a read; DuckDB's own
+    read-only mode refuses changes to the file, this also refuses ``COPY ... TO``,
+    ``EXPORT`` and ``ATTACH`` into the one folder the connection may read."""
+    import duckdb
+
+    try:
+        statements = duckdb.extract_statements(sql)
+    except duckdb.Error as exc:
+        raise QueryError(_one_line(exc)) from exc
+    for st in statements:
+        kind = st.type.name
+        if kind not in _READING:
+            raise ReadOnlyError(
+                f"the warehouse is read-only here; the query is a {kind} statement, "
+                f"only {', '.join(sorted(_READING))} statements run"
+            )
 
 
 def _one_line(exc: Exception) -> str:
@@ -146,6 +183,7 @@ def run_sql(
     """
     import duckdb
 
+    _check_reads_only(sql)
     con = connect_readonly(path)
     try:
         try:

@@ -37,7 +37,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 TABLES = ("sessions", "recognitions", "recognition_scores", "frame_paths", "joint_deviations",
-          "range_of_motion", "feedback", "ingest_errors")  # fmt: skip
+          "joint_deviation_summary", "range_of_motion", "feedback", "ingest_errors")  # fmt: skip
 TIMESTAMPS = frozenset({"ingested_at", "decided_at", "seen_at"})
 
 pytestmark = [
@@ -53,9 +53,9 @@ pytestmark = [
 
 def snapshot(warehouse: Path, *, timestamps: bool = True, replace: dict[str, str] | None = None) -> dict:
     """Every warehouse table as a sorted DataFrame (optionally without timestamps)."""
-    import duckdb
+    from warehouse.query import connect_readonly
 
-    con = duckdb.connect(str(warehouse), read_only=True)
+    con = connect_readonly(warehouse)
     try:
         out = {}
         for t in TABLES:
@@ -79,9 +79,9 @@ def assert_same(a: dict, b: dict) -> None:
 
 
 def count(warehouse: Path, sql: str):
-    import duckdb
+    from warehouse.query import connect_readonly
 
-    con = duckdb.connect(str(warehouse), read_only=True)
+    con = connect_readonly(warehouse)
     try:
         return con.execute(sql).fetchall()
     finally:
@@ -257,6 +257,19 @@ def test_full_run(clinic, reference):
     errors = count(wh, "SELECT source_path, error FROM ingest_errors")
     assert [Path(p).relative_to(root).as_posix() for p, _ in errors] == manifest["bad_files"]
     assert "declared" in errors[0][1]
+    # joint_deviations, read in place from the lake, is the current analysis of every session,
+    # and its stored summary is the pandas reference of it
+    from tests.integration.test_warehouse import deviation_summary
+    from warehouse.query import run_sql
+
+    dev = run_sql(wh, "SELECT * FROM joint_deviations")
+    pairs = run_sql(wh, "SELECT DISTINCT session_id, analysis_version FROM joint_deviations ORDER BY ALL")
+    rec = run_sql(wh, "SELECT session_id, analysis_version FROM recognitions WHERE session_id IN "
+                      "(SELECT session_id FROM joint_deviations) ORDER BY ALL")  # fmt: skip
+    assert len(dev) > 0 and pairs.equals(rec) and dev.flexion_deg.notna().any()
+    got = run_sql(wh, "SELECT * FROM joint_deviation_summary ORDER BY session_id, joint")
+    want = deviation_summary(dev).sort_values(["session_id", "joint"], ignore_index=True)
+    pd.testing.assert_frame_equal(got, want, check_dtype=False, rtol=1e-9)
     side = [e for e in manifest["sessions"] if e["sidecar"]]
     notes = count(wh, "SELECT notes, prescribed_exercise FROM sessions WHERE notes IS NOT NULL")
     assert len(notes) == len(side) == 1 and notes[0][1] == json.loads((root / side[0]["sidecar"]).read_text())["prescribed_exercise"]

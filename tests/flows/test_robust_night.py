@@ -41,9 +41,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 def snapshot(warehouse: Path) -> dict:
-    import duckdb
+    from warehouse.query import connect_readonly
 
-    con = duckdb.connect(str(warehouse), read_only=True)
+    con = connect_readonly(warehouse)
     try:
         out = {}
         for t in TABLES:

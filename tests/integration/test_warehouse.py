@@ -27,7 +27,13 @@ import pytest
 
 from flows.cli import main
 from schemas import lake
-from schemas.warehouse import TABLE_SOURCES, WAREHOUSE_TABLES, duckdb_type, table_columns
+from schemas.warehouse import (
+    LINKED_TABLES,
+    TABLE_SOURCES,
+    WAREHOUSE_TABLES,
+    duckdb_type,
+    table_columns,
+)
 from warehouse import (
     LoadError,
     QueryError,
@@ -35,6 +41,7 @@ from warehouse import (
     WarehouseError,
     WarehouseNotFoundError,
     connect_readonly,
+    files_folder,
     init_warehouse,
     load_batch,
     load_errors,
@@ -371,6 +378,7 @@ def loaded(tmp_path, lake_root, base_warehouse) -> Path:
     path = tmp_path / "wh" / "clinic.duckdb"
     path.parent.mkdir()
     shutil.copy2(base_warehouse, path)
+    shutil.copytree(files_folder(base_warehouse), files_folder(path))  # its views' files
     return path
 
 
@@ -392,9 +400,26 @@ def assert_same(a: dict, b: dict) -> None:
 
 
 def read_lake(root: Path, dataset: str, version: str = LIB1) -> pd.DataFrame:
+    if dataset == "joint_deviation_summary":
+        return deviation_summary(read_lake(root, "joint_deviations", version))
     folder = root / ("sessions" if dataset == "sessions" else f"results/{dataset}/{version}")
     files = sorted(folder.glob("*.parquet"))
     return pd.concat([pq.read_table(f).to_pandas() for f in files], ignore_index=True)
+
+
+def deviation_summary(dev: pd.DataFrame) -> pd.DataFrame:
+    """The obvious pandas reference of ``joint_deviation_summary``."""
+    rows = []
+    for (sid, version, joint), g in dev.groupby(["session_id", "analysis_version", "joint"]):
+        sure = g[~g.unsure]
+        rows.append({
+            "session_id": sid, "analysis_version": version, "joint": joint,
+            "anatomical": g.anatomical.iloc[0], "n_frames": len(g), "n_sure": len(sure),
+            "mean_angle_deg": sure.angle_deg.astype(float).mean(),  # NaN: no sure frame
+            "max_angle_deg": sure.angle_deg.astype(float).max(),
+            "mean_flexion_deg": sure.flexion_deg.astype(float).mean(),  # NaN: not a hinge
+        })  # fmt: skip
+    return pd.DataFrame(rows)
 
 
 # ------------------------------------------------------------------ schema twin
@@ -417,7 +442,12 @@ def test_warehouse_schema_is_the_lake_schema_in_duckdb(tmp_path, loaded):
                 "WHERE table_name = ? ORDER BY ordinal_position",
                 [table],
             ).fetchall()
-            assert got[: len(columns)] == [tuple(c) for c in columns], table
+            if table in LINKED_TABLES:  # a view: DuckDB calls every column nullable
+                assert got[: len(columns)] == [(c.name, c.type, True) for c in columns], table
+            else:
+                assert got[: len(columns)] == [tuple(c) for c in columns], table
+        kinds = dict(con.execute("SELECT table_name, table_type FROM information_schema.tables").fetchall())
+        assert {t for t in WAREHOUSE_TABLES if kinds[t] == "VIEW"} == set(LINKED_TABLES)
     finally:
         con.close()
 
@@ -702,12 +732,96 @@ def test_readonly_connection_refuses_changes(loaded):
         run_sql(loaded, "DROP TABLE sessions")
     with pytest.raises(ReadOnlyError, match="read-only"):
         run_sql(loaded, "INSERT INTO ingest_errors VALUES ('x', NULL, 'e', now())")
-    with pytest.raises(ReadOnlyError, match="only the warehouse"):
+    with pytest.raises(ReadOnlyError, match="COPY statement"):
         run_sql(loaded, f"COPY sessions TO '{loaded.parent / 'leak.csv'}'")
     assert not (loaded.parent / "leak.csv").exists()
     with pytest.raises(QueryError, match="no_such_table"):
         run_sql(loaded, "SELECT * FROM no_such_table")
     assert run_sql(loaded, "SELECT count(*) AS n FROM sessions").n[0] == 9
+
+
+def test_readers_read_the_linked_files_and_nothing_else(loaded, lake_root, specs):
+    folder = files_folder(loaded) / "joint_deviations"
+    sid = specs[0]["session_id"]
+    # the one folder a reader may read, and only through statements that read
+    got = run_sql(loaded, "SELECT count(*) AS n FROM joint_deviations WHERE session_id = ?", [sid]).n[0]
+    lake_dev = read_lake(lake_root, "joint_deviations")
+    assert got == (lake_dev.session_id == sid).sum() > 0
+    for sql in [
+        f"COPY sessions TO '{folder / 'leak.parquet'}'",
+        "COPY sessions TO 'joint_deviations/leak.parquet'",
+        f"EXPORT DATABASE '{folder}'",
+        f"ATTACH '{folder / 'other.duckdb'}'",
+        "SELECT 1; COPY sessions TO 'joint_deviations/leak.csv'",
+    ]:
+        with pytest.raises(ReadOnlyError, match="statement"):
+            run_sql(loaded, sql)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(
+        ["_schema.parquet", *(f"{s}.parquet" for s in lake_dev.session_id.unique())]
+    )
+    # other files, the lake's own included, stay out of reach, however they are spelled
+    lake_file = next((lake_root / "sessions").glob("*.parquet"))
+    for sql in [
+        f"SELECT * FROM read_parquet('{lake_file}')",
+        f"SELECT * FROM read_parquet('{folder}/../../../lake/sessions/*.parquet')",
+        "SELECT * FROM read_parquet('joint_deviations/../../lake/sessions/*.parquet')",
+        "SELECT * FROM read_csv('/etc/passwd')",
+    ]:
+        with pytest.raises(ReadOnlyError, match="only the warehouse"):
+            run_sql(loaded, sql)
+    con = connect_readonly(loaded)
+    try:
+        for sql in ["SET enable_external_access = true", "SET allowed_directories = ['/']",
+                    "SET file_search_path = '/'"]:  # fmt: skip
+            with pytest.raises(duckdb.Error, match="locked"):
+                con.execute(sql)
+    finally:
+        con.close()
+
+
+def test_the_warehouse_and_its_folder_move_together(tmp_path, loaded):
+    # the view names its files relative to the folder: a moved pair reads the same rows
+    before = run_sql(loaded, "SELECT * FROM joint_deviations ORDER BY ALL")
+    moved = tmp_path / "elsewhere" / "copy.duckdb"
+    moved.parent.mkdir()
+    os.replace(loaded, moved)
+    os.replace(files_folder(loaded), files_folder(moved))
+    pd.testing.assert_frame_equal(run_sql(moved, "SELECT * FROM joint_deviations ORDER BY ALL"), before)
+    assert len(before) > 0
+
+
+def test_linked_files_take_no_room_and_follow_each_reload(loaded, lake_root, specs):
+    sid = specs[1]["session_id"]
+    linked = files_folder(loaded) / "joint_deviations" / f"{sid}.parquet"
+    lake_file = lake_root / "results" / "joint_deviations" / LIB1 / f"{sid}.parquet"
+    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
+    assert os.path.samefile(linked, lake_file)  # a hard link: the lake's bytes, not a copy
+    write_session(lake_root, dict(specs[1], n_frames=40, seed=7))  # rewritten (a new file)
+    assert not os.path.samefile(linked, lake_file)
+    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
+    assert os.path.samefile(linked, lake_file)
+    got = run_sql(loaded, "SELECT * FROM joint_deviations WHERE session_id = ? ORDER BY frame, joint", [sid])
+    want = pq.read_table(lake_file).to_pandas().sort_values(["frame", "joint"], ignore_index=True)
+    pd.testing.assert_frame_equal(got, want, check_dtype=False)
+
+
+def test_linked_files_are_copied_across_file_systems(loaded, lake_root, specs, monkeypatch):
+    def no_link(src, dst):
+        raise OSError(18, "Invalid cross-device link")
+
+    monkeypatch.setattr(os, "link", no_link)
+    sid = specs[1]["session_id"]
+    linked = files_folder(loaded) / "joint_deviations" / f"{sid}.parquet"
+    linked.unlink()
+    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
+    lake_file = lake_root / "results" / "joint_deviations" / LIB1 / f"{sid}.parquet"
+    assert not os.path.samefile(linked, lake_file) and linked.read_bytes() == lake_file.read_bytes()
+
+
+def test_summary_is_the_per_joint_reference(loaded, lake_root):
+    got = run_sql(loaded, "SELECT * FROM joint_deviation_summary ORDER BY session_id, joint")
+    want = read_lake(lake_root, "joint_deviation_summary").sort_values(["session_id", "joint"], ignore_index=True)
+    pd.testing.assert_frame_equal(got, want, check_dtype=False, rtol=1e-9)
 
 
 def test_missing_warehouse_is_a_clear_error(tmp_path):
@@ -939,6 +1053,32 @@ def test_an_outdated_warehouse_is_set_aside_and_rebuilt(tmp_path):
     cols = {r[0] for r in con.execute("DESCRIBE recognitions").fetchall()}
     con.close()
     assert {"analysis_version", "library_version", "config_digest", "code_version", "config"} <= cols
+
+
+def test_a_warehouse_with_copied_deviations_is_rebuilt_whole_by_the_night(tmp_path, loaded, lake_root, ids):
+    """The previous release copied joint_deviations into a table: the night sees an outdated
+    warehouse (so it plans to load every session), sets it aside and rebuilds it."""
+    import duckdb
+
+    from flows.nightly import load_warehouse, plan_load
+    from flows.state import warehouse_state
+
+    wh = tmp_path / "old" / "clinic.duckdb"
+    load_batch(wh, lake_root, ids, analysis_version=LIB1)
+    con = duckdb.connect(str(wh))
+    con.execute(f"SET file_search_path = '{files_folder(wh)}'")
+    con.execute("CREATE TABLE copied AS SELECT * FROM joint_deviations")
+    con.execute("DROP VIEW joint_deviations")
+    con.execute("ALTER TABLE copied RENAME TO joint_deviations")
+    con.execute("DROP TABLE joint_deviation_summary")
+    con.close()
+    shutil.rmtree(files_folder(wh))
+    assert warehouse_state(wh) is None
+    assert plan_load(ids, warehouse_state(wh), {}, LIB1) == ids
+    load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750)
+    assert_same(snapshot(wh), snapshot(loaded))
+    kept = [p for p in wh.parent.iterdir() if p.name.startswith("clinic.outdated-")]
+    assert len(kept) == 1 and kept[0].suffix == ".duckdb"
 
 
 # ------------------------------------------------------------------ issue 12: readers, modes, error rows

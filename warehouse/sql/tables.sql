@@ -83,20 +83,18 @@ CREATE TABLE IF NOT EXISTS frame_paths (
     unsure                  BOOLEAN NOT NULL
 );
 
--- one row per matched frame and compared joint
-CREATE TABLE IF NOT EXISTS joint_deviations (
-    session_id      VARCHAR NOT NULL,
+-- joint_deviations (one row per matched frame and compared joint) is a view over Parquet
+-- files, not a table: see views.sql. Its summary per session and joint is stored:
+CREATE TABLE IF NOT EXISTS joint_deviation_summary (
+    session_id       VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,
-    frame           INTEGER NOT NULL,
-    template_frame  INTEGER NOT NULL,
-    joint           VARCHAR NOT NULL,          -- skeleton joint name
-    anatomical      VARCHAR,                   -- e.g. 'left elbow'; NULL when unmapped
-    dx              FLOAT,                     -- session minus template, degrees about X, [-180, 180)
-    dy              FLOAT,                     -- degrees about Y (FLOAT: 7 digits, half the bytes)
-    dz              FLOAT,                     -- degrees about Z
-    angle_deg       FLOAT NOT NULL,            -- quaternion geodesic angle, degrees
-    flexion_deg     FLOAT,                     -- hinge joints: session minus template flexion, degrees
-    unsure          BOOLEAN NOT NULL
+    joint            VARCHAR NOT NULL,         -- skeleton joint name
+    anatomical       VARCHAR,                  -- e.g. 'left elbow'; NULL when unmapped
+    n_frames         INTEGER NOT NULL,         -- matched frames compared
+    n_sure           INTEGER NOT NULL,         -- of them, frames the alignment is sure of
+    mean_angle_deg   DOUBLE,                   -- mean geodesic angle over the sure frames, degrees
+    max_angle_deg    DOUBLE,                   -- degrees
+    mean_flexion_deg DOUBLE                    -- hinge joints: mean signed flexion difference, degrees
 );
 
 -- one row per session, aligned segment (repetition) and key joint: the range of motion,

@@ -1,10 +1,34 @@
 -- Views for therapists: progress per patient, exercise and week.
 --
--- Both views read only the current analysis of each session: the detail rows whose
+-- The progress views read only the current analysis of each session: the detail rows whose
 -- analysis_version (template library, settings and code) matches the session's row in
--- recognitions.
+-- recognitions. joint_deviations holds only the current analysis by construction.
 -- Units: degrees for angles and ranges, shares in [0, 1], weeks start on Monday (ISO).
 -- CREATE OR REPLACE makes this file idempotent.
+
+-- one row per matched frame and compared joint: the lake's own joint_deviations files,
+-- read in place (never copied into this file). The loader keeps one hard link per session
+-- to the file of its current analysis in the folder beside the warehouse
+-- (clinic.duckdb.files/joint_deviations/<session_id>.parquet); the path below is relative
+-- to it: `vtrainer sql` sets it up, the duckdb shell needs
+--     SET file_search_path = 'data/clinic.duckdb.files';
+-- session_id comes from the file name, so a filter on it reads only that session's file.
+-- _schema.parquet holds no rows: it gives the view its columns before the first session.
+CREATE OR REPLACE VIEW joint_deviations AS
+SELECT
+    parse_filename(filename, true) AS session_id,
+    analysis_version,
+    frame,
+    template_frame,
+    joint,
+    anatomical,
+    dx,
+    dy,
+    dz,
+    angle_deg,
+    flexion_deg,
+    unsure
+FROM read_parquet('joint_deviations/*.parquet', filename = true);
 
 -- one row per session and key joint: range of motion averaged over the session's
 -- aligned segments (repetitions). The range of motion is the peak a joint reaches from the
@@ -80,8 +104,8 @@ deviations AS (                                    -- pose error on frames the a
     SELECT
         session_id,
         analysis_version,
-        avg(angle_deg) FILTER (WHERE NOT unsure)          AS mean_deviation_deg  -- degrees
-    FROM joint_deviations
+        sum(mean_angle_deg * n_sure) / nullif(sum(n_sure), 0) AS mean_deviation_deg  -- degrees
+    FROM joint_deviation_summary
     GROUP BY session_id, analysis_version
 ),
 rom_joint AS (                                     -- key joints of the recognised exercise
