@@ -32,6 +32,7 @@ import ast
 import hashlib
 import json
 import math
+import time
 import tomllib
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
@@ -785,17 +786,57 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     return tree
 
 
+def _tree_digest(f: Path) -> str:
+    """sha256 of one module's syntax tree, docstrings and comments left out."""
+    tree = _strip_docstrings(ast.parse(f.read_text(encoding="utf-8"), filename=str(f)))
+    return hashlib.sha256(ast.dump(tree, annotate_fields=False).encode()).hexdigest()
+
+
+#: per-module tree digests kept between processes, beside Python's own bytecode cache
+_DIGEST_CACHE = Path("__pycache__") / "vtrainer-source-digests.json"
+#: a module modified less than this long ago is parsed every time (as git's racy entries)
+_RACY_NS = 2_000_000_000
+
+
 def source_digest(root: Path, *, skip: frozenset = frozenset()) -> str:
     """sha256 (hex) over the syntax trees of every ``*.py`` below ``root`` in path order, with
     docstrings and comments left out; top-level names in ``skip`` (modules or packages) are
-    not read."""
+    not read.
+
+    Parsing every module takes 1-2 s, paid by the night and by each of its workers: each
+    module's tree digest is kept in ``root/__pycache__/vtrainer-source-digests.json`` under its
+    size and modification time (nanoseconds) and parsed again only when either changes; a
+    cache that cannot be read or written is ignored (the digest is computed in full).
+    """
+    root = Path(root)
+    cache_file = root / _DIGEST_CACHE
+    try:
+        cache = json.loads(cache_file.read_text(encoding="utf-8"))
+        if not isinstance(cache, dict):
+            cache = {}
+    except (OSError, ValueError):
+        cache = {}
+    fresh: dict[str, list] = {}
+    now_ns = time.time_ns()
     h = hashlib.sha256()
-    for f in sorted(Path(root).rglob("*.py")):
+    for f in sorted(root.rglob("*.py")):
         rel = f.relative_to(root)
         if rel.parts[0].removesuffix(".py") in skip:
             continue
-        tree = _strip_docstrings(ast.parse(f.read_text(encoding="utf-8"), filename=str(f)))
-        h.update(rel.as_posix().encode() + b"\0" + ast.dump(tree, annotate_fields=False).encode() + b"\0")
+        st = f.stat()
+        key, stamp = rel.as_posix(), [st.st_size, st.st_mtime_ns]
+        hit = cache.get(key)
+        digest = hit[2] if isinstance(hit, list) and len(hit) == 3 and hit[:2] == stamp else _tree_digest(f)
+        if now_ns - st.st_mtime_ns > _RACY_NS:  # a file changed this very moment is not kept:
+            fresh[key] = [*stamp, digest]  # a second edit in the same clock tick keeps its mtime
+        h.update(key.encode() + b"\0" + digest.encode() + b"\0")
+    if fresh != cache:
+        try:
+            from pipeline.files import write_bytes_atomic
+
+            write_bytes_atomic(cache_file, json.dumps(fresh, sort_keys=True).encode())
+        except OSError:
+            pass  # a read-only install: computed in full each time
     return h.hexdigest()
 
 
