@@ -34,8 +34,10 @@ Steps
 3. Ingest the rest in parallel, a few files per task (:func:`pipeline.lake.ingest_file`:
    regular files only, size counted while reading, frame rate within the settings' range).
    Error records of paths that now ingest cleanly are removed.
-4. Load the template library once in the flow process; its content hash is the
-   ``library_version``.
+4. The template library's content hash (``library_version``, from its files' bytes:
+   :func:`pipeline.library.library_version`); the library is read and checked once in the
+   flow process when a session is left to analyse at that version. The local cluster starts
+   when the first task needs it: a night with nothing new starts no worker.
 5. Analyse, one task per session, every session of the lake with neither results nor a
    recorded failure for this analysis version: read the motion from the lake, check its
    estimated memory against the budget, analyse under the time budget, write the results
@@ -69,12 +71,9 @@ from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
-from flows.runtime import DaskRunner, prefect_api, quiet_defaults, task_runner
+from flows.runtime import DaskRunner, prefect_api, quiet_defaults, step, task_runner
 
 quiet_defaults()  # before prefect and distributed are imported (the environment wins when set)
-
-from prefect import flow, task  # noqa: E402
-from prefect.cache_policies import NO_CACHE  # noqa: E402
 
 from flows.inbox import InboxFile, discover, file_sha256  # noqa: E402
 from flows.state import (  # noqa: E402
@@ -86,6 +85,7 @@ from flows.state import (  # noqa: E402
     warehouse_state,
 )
 from pipeline.config import MODELS  # noqa: E402  (the analysis models --paper picks between)
+from pipeline.config import analysis_version as stored_analysis_version  # noqa: E402
 from pipeline.errors import PipelineError  # noqa: E402
 
 __all__ = [
@@ -99,7 +99,7 @@ __all__ = [
     "ingest_files",
     "load_warehouse",
     "night",
-    "nightly_flow",
+    "nightly_flow",  # noqa: F822  (made on first use: the module's __getattr__)
     "open_library",
     "plan_analysis",
     "plan_ingest",
@@ -259,7 +259,7 @@ def _say(text: str) -> None:
     print(text, flush=True)
 
 
-@task(name="ingest-files", cache_policy=NO_CACHE, retries=0)
+@step(name="ingest-files", retries=0)
 def ingest_files(items: list[dict], lake: str, max_bytes: int, file_mode: int, dir_mode: int,
                  fps_range: tuple[float, float] | None = None) -> list[dict]:  # fmt: skip
     """Ingest a few inbox files into the lake; one small dict per file (IngestResult JSON)."""
@@ -316,7 +316,7 @@ def _record_failure(lake, session_id: str, version: str, model: str, kind: str, 
         return False, f"{error} (and its analysis error could not be recorded: {exc.strerror or exc})"
 
 
-@task(name="analyse-session", cache_policy=NO_CACHE, retries=0)
+@step(name="analyse-session", retries=0)
 def analyse_one(session_id: str, lake: str, templates: str, library_version: str, config: dict,
                 file_mode: int = 0o660, dir_mode: int = 0o770, memory_budget_mb: int | None = None,
                 time_budget_s: float | None = None, hard_timeout: bool = False) -> dict:  # fmt: skip
@@ -401,7 +401,7 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
     }
 
 
-@task(name="load-warehouse", cache_policy=NO_CACHE, retries=0)
+@step(name="load-warehouse", retries=0)
 def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
                    file_mode: int, dir_mode: int, wait_s: float = 0.0) -> dict:  # fmt: skip
     """The single writer: one connection (waiting up to ``wait_s`` for readers to let go), the
@@ -1023,7 +1023,6 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
         runner_cm = DaskRunner(workers, dask_address, connect_timeout_s=settings.dask_connect_timeout_s)
     with runner_cm as runner:
         summary.n_workers = len(runner.client.nthreads()) if dask_address else int(workers)
-        summary.memory_budget_mb = _memory_budget(runner, settings.analysis_memory_mb)
         summary.time_budget_s = settings.analysis_timeout_s
 
         # 3. ingest in parallel, a few files per task; then drop the errors that went stale
@@ -1035,30 +1034,42 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
         summary.errors_cleared = remove_files(lake_p, stale)
         stage["ingest"] = time.perf_counter() - t0
 
-        # 4. the library, once
+        # 4. the library, once: its version from the files' bytes; read and checked in full
+        #    only when a session is left to analyse at that version (or the bytes cannot tell)
         t0 = time.perf_counter()
-        library = open_library(templates, summary, cfg.templates)
+        try:
+            from pipeline.library import library_version
+
+            library_id = library_version(templates)
+        except (PipelineError, OSError):
+            library_id = None  # the full read below says what is wrong
+        version = stored_analysis_version(library_id, cfg) if library_id else None
+        done: dict[str, str] = results_in_lake(lake_p, version) if version else {}
+        if version is None or any(done.get(s) != model for s in sessions):
+            library = open_library(templates, summary, cfg.templates)
+            if (library.version if library is not None else None) != library_id:  # changed meanwhile
+                library_id = library.version if library is not None else None
+                version = stored_analysis_version(library_id, cfg) if library_id else None
+                done = results_in_lake(lake_p, version) if version else {}
+        else:
+            summary.library_version = library_id
         stage["library"] = time.perf_counter() - t0
 
         # 5. analyse what this analysis version has neither done nor seen fail
         t0 = time.perf_counter()
-        done: dict[str, str] = {}
-        version = None
-        if library is not None:
-            from pipeline.analysis import stored_version
-
-            version = stored_version(library, cfg)
+        if version is not None:
             summary.analysis_version = version
             summary.config_digest = cfg.digest()
-            done = results_in_lake(lake_p, version)
             failed = failures_in_lake(lake_p, version)
+            if any(done.get(s) != model for s in sessions):  # asks the cluster: started if local
+                summary.memory_budget_mb = _memory_budget(runner, settings.analysis_memory_mb)
             budgets = {"memory_budget_mb": summary.memory_budget_mb, "time_budget_s": summary.time_budget_s}
             todo = plan_analysis(sessions, done, model, failed, **budgets)
             summary.analysis_errors_known = sum(1 for s in sessions if done.get(s) != model) - len(todo)
             if todo:
                 _say(f"nightly: analysing {len(todo)} session(s) with analysis version {version} "
                      f"on {summary.n_workers} worker(s)")  # fmt: skip
-            params = {"lake": lake, "templates": str(templates), "library_version": library.version,
+            params = {"lake": lake, "templates": str(templates), "library_version": library_id,
                       "config": cfg.to_dict(), **modes, **budgets, "hard_timeout": not dask_address}  # fmt: skip
             _run_analysis(runner, todo, params, summary, done, model, tasks, t0, version)
         stage["analyse"] = time.perf_counter() - t0
@@ -1066,7 +1077,7 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
     # 6. one writer: load what differs from the lake
     t0 = time.perf_counter()
     to_load = plan_load(sessions, warehouse_state(wh_p), done, version, changed=[u[0] for u in plan.to_update])
-    load = load_warehouse if prefect else load_warehouse.fn
+    load = load_warehouse.task if prefect else load_warehouse.fn
     result = load(str(wh_p), lake, to_load, version, fmode, dmode, settings.warehouse_wait_s)
     summary.loaded_sessions = result["sessions"]
     summary.ingest_errors_in_warehouse = result["n_errors"]
@@ -1077,7 +1088,19 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
 
 #: The Prefect flow (``vtrainer serve`` runs it, and ``vtrainer nightly`` with an API): :func:`night`
 #: itself, so the flow's parameters are the night's, with ``prefect=True``.
-nightly_flow = flow(name="vtrainer-nightly", log_prints=False, validate_parameters=True)(night)
+_FLOW = []
+
+
+def __getattr__(name: str):
+    """``nightly_flow``, made (and prefect imported) when first asked for: a night without an
+    API, and its workers, never import prefect."""
+    if name == "nightly_flow":
+        if not _FLOW:
+            from prefect import flow
+
+            _FLOW.append(flow(name="vtrainer-nightly", log_prints=False, validate_parameters=True)(night))
+        return _FLOW[0]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _write_session_reports(warehouse: Path, lake, templates: Path, folder: Path, session_ids: list[str]) -> int:
@@ -1121,15 +1144,38 @@ def run_nightly(inbox, templates, lake, warehouse, **options) -> dict:
                     dir_mode=settings.dir_mode, log=_say):  # fmt: skip
         if os.environ.get("PREFECT_API_URL") or settings.ephemeral_api or _profile_api_url():
             with prefect_api(start_timeout_s=settings.prefect_start_s, on_server=note_server):
-                return nightly_flow(*args, **options)
+                return __getattr__("nightly_flow")(*args, **options)
         return night(*args, **options, prefect=False)
 
 
 def _profile_api_url() -> str | None:
-    """``PREFECT_API_URL`` of the active Prefect profile (``prefect config set``), if any."""
+    """``PREFECT_API_URL`` of the active Prefect profile (``prefect config set``) or settings
+    file, if any. Prefect is imported to ask only when one of the places it reads settings
+    from could hold one (:func:`_settings_may_name_an_api`): importing it costs 3-4 s."""
+    if not _settings_may_name_an_api():
+        return None
     from prefect.settings import PREFECT_API_URL
 
     return PREFECT_API_URL.value() or None
+
+
+def _settings_may_name_an_api(cwd: Path | None = None) -> bool:
+    """False only when none of Prefect 3's settings files can name an API: the profiles file
+    (``$PREFECT_PROFILES_PATH``, else ``$PREFECT_HOME/profiles.toml``, else
+    ``~/.prefect/profiles.toml``) and ``.env`` do not mention ``PREFECT_API_URL``, and the
+    working folder has no ``prefect.toml`` and no ``[tool.prefect]`` in ``pyproject.toml``."""
+    cwd = Path.cwd() if cwd is None else cwd
+    home = Path(os.environ.get("PREFECT_HOME") or Path.home() / ".prefect").expanduser()
+    profiles = Path(os.environ.get("PREFECT_PROFILES_PATH") or home / "profiles.toml").expanduser()
+
+    def mentions(path: Path, text: str) -> bool:
+        try:
+            return text in path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return False
+
+    return (mentions(profiles, "PREFECT_API_URL") or mentions(cwd / ".env", "PREFECT_API_URL")
+            or (cwd / "prefect.toml").exists() or mentions(cwd / "pyproject.toml", "tool.prefect"))  # fmt: skip
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -18,6 +18,9 @@ Public API
 - :func:`connect_dask` : a client on ``dask_address``, or a one-line :class:`RuntimeSetupError`.
 - :func:`time_limit` : a time budget for the code of one task (:class:`TimeLimitExceeded`).
 - :class:`RuntimeSetupError` : the API or the cluster cannot be reached (one line).
+- :func:`step` : a decorator that makes a function one of the flow's steps: the plain function
+  as ``.fn`` (what a night without Prefect runs), the Prefect task as ``.task``, made on first
+  use (importing prefect costs 3-4 s of CPU a process: the night's and each worker's).
 
 Why a night can run without Prefect: Prefect 3 cannot run a flow without an API (with
 ``PREFECT_API_URL`` unset and ephemeral mode off, the first task raises "No Prefect API URL
@@ -50,6 +53,7 @@ __all__ = [
     "prefect_api",
     "prefect_home_default",
     "quiet_defaults",
+    "step",
     "task_runner",
     "time_limit",
     "watch",
@@ -129,6 +133,46 @@ def _cluster_kwargs(workers: int) -> dict:
     }
 
 
+class Step:
+    """One step of the flow: ``fn`` the plain function, ``task`` its Prefect task (made, and
+    prefect imported, on first use); calling the step calls the task. See :func:`step`."""
+
+    def __init__(self, fn, options: dict):
+        self.fn = fn
+        self._options = options
+        self._task = None
+        self.__name__ = fn.__name__
+        self.__qualname__ = fn.__qualname__
+        self.__doc__ = fn.__doc__
+        self.__wrapped__ = fn
+
+    @property
+    def task(self):
+        if self._task is None:
+            from prefect import task
+            from prefect.cache_policies import NO_CACHE
+
+            self._task = task(**{"cache_policy": NO_CACHE, **self._options})(self.fn)
+        return self._task
+
+    def __call__(self, *args, **kwargs):
+        return self.task(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"Step({self.fn.__module__}.{self.fn.__qualname__})"
+
+
+def step(**options):
+    """``@step(name=..., retries=0)``: the function as a :class:`Step` of the flow, its Prefect
+    task made with ``options`` only when a Prefect night asks for it. ``cache_policy`` is
+    Prefect's NO_CACHE unless given (every step writes files: its result is never reused)."""
+
+    def wrap(fn) -> Step:
+        return Step(fn, options)
+
+    return wrap
+
+
 def task_runner(workers: int, dask_address: str | None, *, connect_timeout_s: float = 20.0):
     """A DaskTaskRunner on the scheduler at ``dask_address`` (checked to answer first), else
     on a new LocalCluster of ``workers`` single-threaded processes; ``.as_completed`` is
@@ -142,6 +186,8 @@ def task_runner(workers: int, dask_address: str | None, *, connect_timeout_s: fl
     else:
         runner = DaskTaskRunner(cluster_kwargs=_cluster_kwargs(workers))
     runner.as_completed = as_completed
+    submit = runner.submit
+    runner.submit = lambda task, parameters, **kw: submit(getattr(task, "task", task), parameters, **kw)
     return runner
 
 
@@ -150,27 +196,38 @@ class DaskRunner:
     plain function (``task.fn``) on a worker and returns a :class:`distributed.Future`.
 
     The same cluster as :func:`task_runner` (a LocalCluster of ``workers`` single-threaded
-    processes, or the scheduler at ``dask_address``), the same submit / as_completed /
-    ``client`` interface the flow's steps use."""
+    processes, started when first needed, or the scheduler at ``dask_address``, connected to at
+    once), the same submit / as_completed / ``client`` interface the flow's steps use."""
 
     def __init__(self, workers: int, dask_address: str | None, *, connect_timeout_s: float = 20.0):
         self.workers, self.address, self.timeout = int(workers), dask_address, connect_timeout_s
-        self.client = None
+        self._client = None
         self._cluster = None
 
     def __enter__(self) -> DaskRunner:
-        from distributed import Client, LocalCluster
-
-        if self.address:
-            self.client = connect_dask(self.address, timeout_s=self.timeout)
-        else:
-            self._cluster = LocalCluster(**_cluster_kwargs(self.workers))
-            self.client = Client(self._cluster)
+        if self.address:  # asked at once: a scheduler that does not answer stops the night early
+            self._client = connect_dask(self.address, timeout_s=self.timeout)
         return self
 
+    @property
+    def started(self) -> bool:
+        """Whether a client exists (the local cluster starts on first use of :attr:`client`)."""
+        return self._client is not None
+
+    @property
+    def client(self):
+        """The :class:`distributed.Client`; the local cluster is started on first use, so a
+        night with nothing to ingest or analyse never starts one (2-3 s of its fixed cost)."""
+        if self._client is None:
+            from distributed import Client, LocalCluster
+
+            self._cluster = LocalCluster(**_cluster_kwargs(self.workers))
+            self._client = Client(self._cluster)
+        return self._client
+
     def __exit__(self, *exc) -> None:
-        if self.client is not None:
-            self.client.close()
+        if self._client is not None:
+            self._client.close()
         if self._cluster is not None:
             self._cluster.close()
 

@@ -3,6 +3,7 @@
 Public API
 ----------
 - :func:`load_library` : read a template folder into a :class:`Library`.
+- :func:`library_version` : the version :func:`load_library` gives a folder, from its bytes alone.
 - :class:`Library`, :class:`Template`, :class:`TemplateSettings`.
 - :func:`active_span` : the frames of a recording between its idle lead-in and idle tail.
 
@@ -261,19 +262,9 @@ def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
     )
 
 
-def load_library(path: str | Path, *, max_bytes: int | None = None, config: TemplateConfig | None = None) -> Library:
-    """Read every ``<exercise>.bvh`` and ``<exercise>/*.bvh`` in ``path`` as the library.
-
-    ``config`` says how idle lead-ins and tails are trimmed (default :class:`TemplateConfig`).
-    Hidden files and folders (``.name``) are ignored.
-
-    Raises
-    ------
-    LibraryError
-        Naming the file, for an empty folder, a bad BVH, a bad sidecar or templates of
-        different skeleton families (no joint in common).
-    """
-    root = Path(path)
+def _template_files(root: Path) -> list[tuple[Path, str, str]]:
+    """``(file, template name, exercise)`` of every template, by name; LibraryError for a
+    missing or empty folder and an exercise that is both a file and a folder of takes."""
     if not root.is_dir():
         raise LibraryError(f"{root}: template folder not found")
 
@@ -288,6 +279,54 @@ def load_library(path: str | Path, *, max_bytes: int | None = None, config: Temp
     files.sort(key=lambda x: x[1])  # exercises and their takes by name, files and folders alike
     if not files:
         raise LibraryError(f"{root}: no <exercise>.bvh templates (or <exercise>/*.bvh takes) found")
+    return files
+
+
+def _sidecar(root: Path, f: Path, name: str, exercise: str) -> Path | None:
+    """The sidecar of template ``f``: its own ``.toml``/``.json``; for a take in a folder, else
+    the exercise's."""
+    candidates = [f.with_suffix(ext) for ext in (".toml", ".json")]
+    if name != exercise:
+        candidates += [root / f"{exercise}{ext}" for ext in (".toml", ".json")]
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def library_version(path: str | Path) -> str:
+    """The :attr:`Library.version` :func:`load_library` would give ``path``, from the files'
+    bytes alone: nothing is parsed or checked (a night with nothing to analyse asks only this).
+
+    Raises
+    ------
+    LibraryError
+        the folder is missing or holds no template (as :func:`load_library`).
+    """
+    from pipeline.bvh import DEFAULT_MAX_BYTES
+    from pipeline.files import sha256_regular
+
+    root = Path(path)
+    h = hashlib.sha256()
+    for f, name, exercise in _template_files(root):
+        side = _sidecar(root, f, name, exercise)
+        raw = side.read_bytes() if side is not None else b""
+        digest = sha256_regular(f, max_bytes=DEFAULT_MAX_BYTES)
+        h.update(f"{name}\n{digest}\n".encode() + hashlib.sha256(raw).digest())
+    return h.hexdigest()[:12]
+
+
+def load_library(path: str | Path, *, max_bytes: int | None = None, config: TemplateConfig | None = None) -> Library:
+    """Read every ``<exercise>.bvh`` and ``<exercise>/*.bvh`` in ``path`` as the library.
+
+    ``config`` says how idle lead-ins and tails are trimmed (default :class:`TemplateConfig`).
+    Hidden files and folders (``.name``) are ignored.
+
+    Raises
+    ------
+    LibraryError
+        Naming the file, for an empty folder, a bad BVH, a bad sidecar or templates of
+        different skeleton families (no joint in common).
+    """
+    root = Path(path)
+    files = _template_files(root)
     config = config or TemplateConfig()
     h = hashlib.sha256()
     templates = []
@@ -297,14 +336,10 @@ def load_library(path: str | Path, *, max_bytes: int | None = None, config: Temp
         except BvhError as exc:
             raise LibraryError(f"template {exc}") from exc
         data, raw, where = {}, b"", f
-        candidates = [f.with_suffix(ext) for ext in (".toml", ".json")]
-        if name != exercise:  # a take in a folder: its own sidecar, else the exercise's
-            candidates += [root / f"{exercise}{ext}" for ext in (".toml", ".json")]
-        for side in candidates:
-            if side.is_file():
-                data, raw = _read_sidecar(side)
-                where = side
-                break
+        side = _sidecar(root, f, name, exercise)
+        if side is not None:
+            data, raw = _read_sidecar(side)
+            where = side
         settings = _settings(data, where, motion)
         trim = {"threshold_deg": config.trim_threshold_deg, "margin_s": config.trim_margin_s, "rest_s": config.trim_rest_s}
         start, stop = active_span(motion, **trim) if settings.trim_idle else (0, motion.n_frames)

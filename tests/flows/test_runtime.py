@@ -222,3 +222,74 @@ def test_an_unreachable_dask_scheduler_is_one_line():
         connect_dask(address, timeout_s=2)
     assert time.monotonic() - t0 < 30
     assert address in str(info.value) and "\n" not in str(info.value)
+
+
+# ------------------------------------------------------------------------------ prefect on demand
+
+_NO_PREFECT_PROBE = """
+import json, os, sys
+os.environ["PREFECT_HOME"] = sys.argv[1]
+import flows.cli, flows.nightly
+from flows.nightly import _profile_api_url, load_warehouse
+api = _profile_api_url()
+print(json.dumps({"api": api, "prefect": sorted(m for m in sys.modules if m.split(".")[0] == "prefect"),
+                  "fn": load_warehouse.fn.__name__}))
+"""
+
+
+def test_a_night_without_an_api_never_imports_prefect(tmp_path):
+    # the flow's module, the CLI and the API check: a night on Dask alone (and its workers,
+    # which import the steps' module) skip prefect's 3-4 s import
+    p = subprocess.run([sys.executable, "-c", _NO_PREFECT_PROBE, str(tmp_path / "home")], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=120,
+                       env={k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")})  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    assert got == {"api": None, "prefect": [], "fn": "load_warehouse"}
+
+
+def test_steps_become_prefect_tasks_on_demand():
+    from prefect import Flow, Task
+    from prefect.cache_policies import NO_CACHE
+
+    import flows.nightly as nightly
+
+    for step, name in [(nightly.ingest_files, "ingest-files"), (nightly.analyse_one, "analyse-session"),
+                       (nightly.load_warehouse, "load-warehouse")]:  # fmt: skip
+        assert isinstance(step.task, Task) and step.task.name == name
+        assert step.task.cache_policy is NO_CACHE and step.task.retries == 0
+        assert step.task.fn is step.fn and step.task is step.task  # made once
+    assert isinstance(nightly.nightly_flow, Flow) and nightly.nightly_flow.name == "vtrainer-nightly"
+    assert nightly.nightly_flow.fn is nightly.night
+    with pytest.raises(AttributeError, match="no_such_thing"):
+        nightly.no_such_thing  # noqa: B018
+
+
+def test_prefect_is_asked_only_where_its_settings_could_name_an_api(tmp_path, monkeypatch):
+    from flows.nightly import _settings_may_name_an_api
+
+    home, cwd = tmp_path / "home", tmp_path / "cwd"
+    home.mkdir()
+    cwd.mkdir()
+    for var in ("PREFECT_PROFILES_PATH",):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("PREFECT_HOME", str(home))
+    assert not _settings_may_name_an_api(cwd)
+    (home / "profiles.toml").write_text('active = "ephemeral"\n[profiles.ephemeral]\nPREFECT_SERVER_ALLOW_EPHEMERAL_MODE = "true"\n')
+    (cwd / "pyproject.toml").write_text("[project]\nname = 'x'\n")
+    (cwd / ".env").write_text("OTHER=1\n")
+    assert not _settings_may_name_an_api(cwd)
+    for make in [
+        lambda: (home / "profiles.toml").write_text('[profiles.x]\nPREFECT_API_URL = "http://h:4200/api"\n'),
+        lambda: (cwd / ".env").write_text("PREFECT_API_URL=http://h:4200/api\n"),
+        lambda: (cwd / "prefect.toml").write_text('[api]\nurl = "http://h:4200/api"\n'),
+        lambda: (cwd / "pyproject.toml").write_text('[tool.prefect.api]\nurl = "http://h:4200/api"\n'),
+    ]:
+        make()
+        assert _settings_may_name_an_api(cwd)
+        for f in (home / "profiles.toml", cwd / ".env", cwd / "prefect.toml", cwd / "pyproject.toml"):
+            f.unlink(missing_ok=True)
+    other = tmp_path / "elsewhere.toml"
+    other.write_text('[profiles.y]\nPREFECT_API_URL = "http://h:4200/api"\n')
+    monkeypatch.setenv("PREFECT_PROFILES_PATH", str(other))
+    assert _settings_may_name_an_api(cwd)

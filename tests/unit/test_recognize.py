@@ -12,7 +12,7 @@ import pytest
 from pipeline.bvh import read_bvh
 from pipeline.bvh_write import write_bvh
 from pipeline.errors import PipelineError
-from pipeline.library import active_span, load_library
+from pipeline.library import LibraryError, active_span, load_library
 from pipeline.recognize import RecognitionConfig, recognize
 from pipeline.synth import EXERCISES, make_session, make_template
 from tests.conftest import SHARED_BVH, real_file
@@ -276,6 +276,29 @@ def test_an_exercise_recorded_in_several_takes(tmp_path):
     r = recognize(s, lib)
     assert r.exercise == "elbow_flexion" and r.template in {t.name for t in lib.takes("elbow_flexion")}
     assert set(r.scores) == {"elbow_flexion", "squat"}
+
+
+def test_library_version_from_bytes_is_the_loaded_version(tmp_path):
+    # single files, a folder of takes with the exercise's sidecar and one with its own, JSON
+    from pipeline.library import library_version
+
+    (tmp_path / "elbow_flexion").mkdir()
+    write_bvh(make_template(SPECS["elbow_flexion"], seed=1), tmp_path / "elbow_flexion" / "a.bvh")
+    write_bvh(make_template(SPECS["elbow_flexion"], n_reps=2, seed=2), tmp_path / "elbow_flexion" / "b.bvh")
+    (tmp_path / "elbow_flexion.toml").write_text('description = "Elbow"\n')
+    (tmp_path / "elbow_flexion" / "b.json").write_text('{"description": "Elbow, twice"}')
+    write_bvh(make_template(SPECS["squat"], seed=1), tmp_path / "squat.bvh")
+    versions = []
+    for change in [lambda: None,
+                   lambda: (tmp_path / "elbow_flexion.toml").write_text('description = "Elbow bend"\n'),
+                   lambda: (tmp_path / "squat.json").write_text('{"key_joints": ["LeftLeg"]}'),
+                   lambda: write_bvh(make_template(SPECS["squat"], seed=3), tmp_path / "squat.bvh")]:  # fmt: skip
+        change()
+        assert library_version(tmp_path) == load_library(tmp_path).version
+        versions.append(library_version(tmp_path))
+    assert len(set(versions)) == 4
+    with pytest.raises(LibraryError, match="not found"):
+        library_version(tmp_path / "none")
 
 
 def test_real_bandai_mirror_and_style():
