@@ -236,6 +236,8 @@ class DaskRunner:
 
     @staticmethod
     def as_completed(futures):
+        if not futures:  # nothing submitted: no client to ask (the cluster may never start)
+            return iter(())
         from distributed import as_completed
 
         return as_completed(futures)

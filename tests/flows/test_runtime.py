@@ -293,3 +293,14 @@ def test_prefect_is_asked_only_where_its_settings_could_name_an_api(tmp_path, mo
     other.write_text('[profiles.y]\nPREFECT_API_URL = "http://h:4200/api"\n')
     monkeypatch.setenv("PREFECT_PROFILES_PATH", str(other))
     assert _settings_may_name_an_api(cwd)
+
+
+def test_the_local_cluster_starts_with_the_first_task_only():
+    from flows.runtime import DaskRunner
+
+    with DaskRunner(1, None) as runner:
+        assert list(runner.as_completed([])) == [] and not runner.started  # a night with nothing to do
+    assert not runner.started
+    with DaskRunner(1, None) as runner:
+        fut = runner.submit(lambda x: x + 1, {"x": 41})
+        assert runner.started and [f.result() for f in runner.as_completed([fut])] == [42]
