@@ -831,6 +831,30 @@ def write_night_reports(warehouse: Path, lake, templates: Path, folder: Path, su
         summary.problems.append(f"reports not written: {type(exc).__name__}: {exc}")
 
 
+async def _flush_prefect_services() -> bool:
+    """On a worker: send its queued Prefect events and run logs, then stop those services (the
+    next task starts new ones); False when the worker never ran a Prefect task."""
+    if "prefect.events.worker" not in sys.modules:
+        return False
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    await APILogWorker.drain_all(timeout=10, at_exit=False)
+    await EventsWorker.drain_all(timeout=10, at_exit=False)
+    return True
+
+
+def _flush_worker_prefect(runner) -> None:
+    """After a Prefect night's tasks: every worker sends what it holds to tonight's API and
+    drops its events and log services. Prefect keeps one of each per process, bound to the API
+    of the night that first used it; long-lived workers (``--dask-address``) sent every later
+    night's task runs to the first night's (temporary) API, and they were lost."""
+    try:
+        runner.client.run(_flush_prefect_services)
+    except Exception as exc:  # best effort (Prefect internals, a worker gone): results are written
+        _say(f"nightly: the workers' Prefect events were not flushed ({type(exc).__name__}: {exc})")
+
+
 def _memory_budget(runner, configured: int | None) -> int | None:
     """The analysis memory budget, MiB: ``configured``, else half the smallest worker memory
     limit the cluster reports (half the machine's memory per worker on a local cluster)."""
@@ -1073,6 +1097,8 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
                       "config": cfg.to_dict(), **modes, **budgets, "hard_timeout": not dask_address}  # fmt: skip
             _run_analysis(runner, todo, params, summary, done, model, tasks, t0, version)
         stage["analyse"] = time.perf_counter() - t0
+        if prefect:
+            _flush_worker_prefect(runner)
 
     # 6. one writer: load what differs from the lake
     t0 = time.perf_counter()
@@ -1151,8 +1177,10 @@ def run_nightly(inbox, templates, lake, warehouse, **options) -> dict:
 def _profile_api_url() -> str | None:
     """``PREFECT_API_URL`` of the active Prefect profile (``prefect config set``) or settings
     file, if any. Prefect is imported to ask only when one of the places it reads settings
-    from could hold one (:func:`_settings_may_name_an_api`): importing it costs 3-4 s."""
-    if not _settings_may_name_an_api():
+    from could hold one (:func:`_settings_may_name_an_api`): importing it costs 3-4 s. A
+    program that imported prefect already (and may have set an API in its settings context,
+    as ``prefect_test_harness`` does) is asked directly."""
+    if "prefect.settings" not in sys.modules and not _settings_may_name_an_api():
         return None
     from prefect.settings import PREFECT_API_URL
 

@@ -297,6 +297,40 @@ def test_dask_address_equals_local_run(prefect_server, clinic, dask_cluster, tmp
     assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
 
 
+def _task_runs(expected: int, timeout_s: float = 120.0) -> dict[str, int]:
+    """Task runs by name on the current Prefect API, once ``expected`` have arrived (the server
+    records them from events, a moment after the tasks end) or the time is up."""
+    from collections import Counter as _Counter
+
+    from prefect.client.orchestration import get_client
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with get_client(sync_client=True) as client:
+            runs = client.read_task_runs(limit=200)
+        got = _Counter(r.name.rsplit("-", 1)[0] for r in runs)
+        if sum(got.values()) >= expected or time.monotonic() > deadline:
+            return dict(got)
+        time.sleep(1.0)
+
+
+def test_prefect_records_every_night_on_long_lived_workers(clinic, dask_cluster, tmp_path_factory):
+    """Two Prefect nights, each with its own temporary API, on the same ``dask worker``s: each
+    API holds every task run of its night. (Prefect binds a process's events service to the API
+    of the night that first used it; the workers' second night went to the first's, gone.)"""
+    from prefect.testing.utilities import prefect_test_harness
+
+    root, _ = clinic
+    for night in ("first", "second"):
+        out = tmp_path_factory.mktemp(f"api-{night}")
+        with prefect_test_harness(server_startup_timeout=300):
+            s = run(root, out, dask_address=dask_cluster)
+            assert s["prefect"] is True and s["analysed"] > 0, night
+            got = _task_runs(s["analysed"] + 2)  # and at least one ingest, one load
+        assert got.get("analyse-session") == s["analysed"], (night, got)
+        assert got.get("ingest-files", 0) >= 1 and got.get("load-warehouse") == 1, (night, got)
+
+
 def test_external_cluster_with_relative_paths_survives_a_worker_lost_mid_night(clinic, tmp_path_factory, reference):
     """``vtrainer nightly --dask-address`` run from the clinic's parent folder with relative
     paths, on ``dask worker`` processes started in another folder (as on other machines); one
