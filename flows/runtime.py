@@ -62,11 +62,19 @@ __all__ = [
 #: environment defaults that keep the night quiet (set before prefect and distributed import).
 #: ``allowed-failures 0``: a task whose worker dies (out of memory, a hard time limit) fails at
 #: once instead of being retried on three more workers and killing each of them.
+#: The last three keep Dask's own bookkeeping out of the night's CPU (measured on a 25-session
+#: night: 27 of 111 CPU-s outside the tasks, 15 of 96 with them): the workers' statistical
+#: profiler samples every thread 100 times a second for a dashboard nobody reads; the event-loop
+#: tick (a blocked-loop warning) runs every 20 ms and the system monitor every 0.5 s in the
+#: scheduler, the nannies and each worker.
 QUIET_ENV = {
     "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
     "DASK_LOGGING__DISTRIBUTED": "error",
     "DASK_DISTRIBUTED__WORKER__DAEMON": "false",
     "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0",
+    "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False",
+    "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s",
+    "DASK_DISTRIBUTED__ADMIN__SYSTEM_MONITOR__INTERVAL": "5s",
 }
 
 

@@ -304,3 +304,20 @@ def test_the_local_cluster_starts_with_the_first_task_only():
     with DaskRunner(1, None) as runner:
         fut = runner.submit(lambda x: x + 1, {"x": 41})
         assert runner.started and [f.result() for f in runner.as_completed([fut])] == [42]
+
+
+def test_local_workers_skip_dasks_own_bookkeeping():
+    # the profiler (100 samples a second of every thread) and the 20 ms tick cost a quarter of a
+    # night's CPU outside the tasks on a 25-session night; the environment still wins when set
+    import flows.nightly  # noqa: F401  (sets the defaults before distributed is used)
+    from flows.runtime import DaskRunner
+
+    def settings():
+        import dask
+
+        return (dask.config.get("distributed.worker.profile.enabled"), dask.config.get("distributed.admin.tick.interval"),
+                dask.config.get("distributed.admin.system-monitor.interval"))  # fmt: skip
+
+    with DaskRunner(1, None) as runner:
+        got = list(runner.client.run(settings).values())
+    assert len(got) == 1 and got[0][0] in (False, "False") and got[0][1] == "1s" and got[0][2] == "5s"
