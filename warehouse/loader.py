@@ -42,18 +42,18 @@ exists and that analysis is at least as new as the one in the warehouse ("newer"
 later ``decided_at``, then the greater ``analysis_version``; reloading the warehouse's own
 version always replaces it), deletes the session's rows from every result table and
 inserts them again from exactly that session's files. A session whose warehouse analysis
-is newer keeps it. Ingest errors are upserted in the same transaction.
+is newer keeps it. Ingest errors are upserted in the same transaction. A process killed
+mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
+transaction back), so a rerun ends equal to a clean run.
 
 ``joint_deviations`` (91,500 rows a session, 0.07 s of a 0.086 s load when it was copied) is
 not copied: the batch hard-links each replaced session's lake file into
 ``files_folder(path)/joint_deviations/<session_id>.parquet`` (a copy where the lake is on
 another file system or remote) and the view of that name reads them in place; the batch
 stores their summary per joint in ``joint_deviation_summary`` (what ``patient_progress``
-reads). The links are placed inside the transaction, before it commits: a batch killed
-before the commit left its sessions unloaded, the next night loads them again and places
-the same links. A process killed
-mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
-transaction back), so a rerun ends equal to a clean run.
+reads). The links are placed last inside the transaction, each by an atomic rename: a batch
+killed before its commit leaves its sessions unloaded (the next night loads them again and
+places the same links), one that fails earlier places none.
 
 The lake
 --------
@@ -80,8 +80,7 @@ from pipeline.errors import ParameterError, PipelineError
 from pipeline.files import make_dirs, set_mode
 from pipeline.ids import validate_session_id, validate_version
 from pipeline.storage import LakeFS
-from schemas.lake import JOINT_DEVIATIONS
-from schemas.warehouse import LINKED_TABLES, SESSION_TABLES, WAREHOUSE_TABLES
+from schemas.warehouse import LINKED_TABLES, SESSION_TABLES, TABLE_SOURCES, WAREHOUSE_TABLES
 from warehouse.lakefs import register_lake
 
 __all__ = [
@@ -381,7 +380,6 @@ def _prepare_files(con, path: Path, *, fresh: bool, mode: int, dir_mode: int) ->
     from pipeline.storage import write_parquet
 
     folder = files_folder(path).absolute()
-    schemas = {"joint_deviations": JOINT_DEVIATIONS}
     for table in LINKED_TABLES:
         sub = folder / table
         make_dirs(sub, dir_mode)
@@ -395,7 +393,7 @@ def _prepare_files(con, path: Path, *, fresh: bool, mode: int, dir_mode: int) ->
 
             from pipeline.files import write_atomic
 
-            empty = pa.Table.from_pylist([], schemas[table])
+            empty = pa.Table.from_pylist([], TABLE_SOURCES[table])
             write_atomic(schema_file, lambda f, t=empty: write_parquet(t, f), file_mode=mode, dir_mode=dir_mode)
     con.execute(f"SET file_search_path = {_sql_text(str(folder))}")
 

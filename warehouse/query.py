@@ -80,7 +80,10 @@ def connect_readonly(path: str | os.PathLike[str]):
     Returns
     -------
     duckdb.DuckDBPyConnection
-        read-only, external (file-system) access disabled and locked.
+        read-only, external (file-system) access disabled and locked but for the warehouse's
+        :func:`~warehouse.loader.files_folder` (its views read the lake's files there). DuckDB
+        lets such a connection also write into that folder (``COPY ... TO``): run SQL that
+        comes from a user through :func:`run_sql`, which runs only reading statements.
 
     Raises
     ------
