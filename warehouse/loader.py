@@ -573,22 +573,24 @@ def _insert_rows(con, table: str, files: list[str]) -> None:
 _COPIED_TABLES = tuple(t for t in SESSION_TABLES if t not in LINKED_TABLES)
 
 
-def _check_file_stats(con, table: str, files: list[str], analysis_version: str) -> None:
-    """:func:`_check_files` from the files' footers: every row group's session_id and
-    analysis_version statistics must be the one value the file's name and the batch give.
-    Reads no rows; a file whose statistics are missing, or say otherwise, is checked row by
-    row (which raises :class:`LoadError` for a wrong row)."""
+def _check_file_stats(con, table: str, files: list[str], analysis_version: str | None) -> None:
+    """:func:`_check_files` from the files' footers: every row group's session_id (and, with
+    ``analysis_version``, analysis_version) statistics must be the one value the file's name
+    and the batch give. Reads no rows (0.4 of a 4 s load of 100 sessions read them); a file
+    whose statistics are missing, or say otherwise, is checked row by row (which raises
+    :class:`LoadError` for a wrong row)."""
+    columns = ["session_id"] + (["analysis_version"] if analysis_version is not None else [])
     doubtful = con.execute(
         """
         SELECT DISTINCT file_name
         FROM parquet_metadata($files)
-        WHERE path_in_schema IN ('session_id', 'analysis_version') AND row_group_num_rows > 0
+        WHERE list_contains($columns, path_in_schema) AND row_group_num_rows > 0
           AND (stats_min_value IS NULL OR stats_max_value IS NULL
                OR stats_min_value <> stats_max_value
                OR stats_min_value <> CASE path_in_schema WHEN 'session_id'
                                           THEN parse_filename(file_name, true) ELSE $version END)
         """,
-        {"files": files, "version": analysis_version},
+        {"files": files, "version": analysis_version, "columns": columns},
     ).fetchall()
     if doubtful:
         _check_files(con, table, [r[0] for r in doubtful], analysis_version)
@@ -679,7 +681,7 @@ def _replace_history(con, root: LakeFS, ids: list[str]) -> None:
         files = [f for f in (f"{folder}/{s}.parquet" for s in ids) if f in present]
     _delete_rows(con, "session_history", ids)
     if files:
-        _check_files(con, "session_history", files, None)
+        _check_file_stats(con, "session_history", files, None)
         _insert_rows(con, "session_history", files)
 
 
@@ -793,14 +795,13 @@ def load_batch(
         with _transaction(con):
             sessions_files = [str(f) for f in session_files]
             if ids:
-                _check_files(con, "sessions", sessions_files, None)
+                _check_file_stats(con, "sessions", sessions_files, None)
             replace, keep = _current_analyses(con, rec_files, analysis_version)
             winners = sorted(replace)
             dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES}
             for table, files in dataset_files.items():
                 if files:
-                    check = _check_file_stats if table in LINKED_TABLES else _check_files
-                    check(con, table, files, analysis_version)
+                    _check_file_stats(con, table, files, analysis_version)
             # replace: delete the batch's rows, then insert them again from the lake
             if ids:
                 _delete_rows(con, "sessions", ids)

@@ -670,6 +670,42 @@ def test_lake_inconsistencies_change_nothing(loaded, lake_root, ids):
     assert_same(before, snapshot(loaded))
 
 
+def _rewrite(path: Path, change=None, *, statistics: bool = True) -> None:
+    table = pq.read_table(path)
+    if change is not None:
+        table = change(table)
+    pq.write_table(table, path, write_statistics=statistics)
+
+
+@pytest.mark.parametrize("statistics", [True, False])
+def test_wrong_rows_are_found_from_the_footers_or_row_by_row(loaded, lake_root, ids, statistics):
+    """The loader checks a file's session and version from its row groups' statistics; where a
+    writer left none it reads the rows: a wrong file is refused either way, a right one loads."""
+    import pyarrow as pa
+
+    before = snapshot(loaded)
+
+    def setter(name, value):
+        return lambda t: t.set_column(t.schema.get_field_index(name), name, pa.array([value] * len(t), t.schema.field(name).type))
+
+    cases = [
+        (f"results/joint_deviations/{LIB1}/{ids[0]}.parquet", setter("session_id", ids[1]), f"session_id='{ids[1]}'"),
+        (f"results/frame_paths/{LIB1}/{ids[0]}.parquet", setter("analysis_version", LIB2), f"analysis_version='{LIB2}'"),
+        (f"sessions/{ids[0]}.parquet", setter("session_id", ids[1]), f"session_id='{ids[1]}'"),
+    ]
+    for rel, change, message in cases:
+        path = lake_root / rel
+        good = path.read_bytes()
+        _rewrite(path, change, statistics=statistics)
+        with pytest.raises(LoadError, match=re.escape(message)):
+            load_batch(loaded, lake_root, ids[:2], analysis_version=LIB1)
+        assert_same(before, snapshot(loaded))
+        path.write_bytes(good)
+        _rewrite(path, statistics=statistics)  # the same rows, with or without statistics: loads
+    load_batch(loaded, lake_root, ids, analysis_version=LIB1)
+    assert_same(before, snapshot(loaded))
+
+
 def test_file_permissions(tmp_path, lake_root, ids):
     path = tmp_path / "new" / "dir" / "clinic.duckdb"
     init_warehouse(path)
