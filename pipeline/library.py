@@ -291,6 +291,12 @@ def _sidecar(root: Path, f: Path, name: str, exercise: str) -> Path | None:
     return next((c for c in candidates if c.is_file()), None)
 
 
+def _version_entry(name: str, file_sha256: str, sidecar: bytes) -> bytes:
+    """One template's share of :attr:`Library.version` (both :func:`load_library` and
+    :func:`library_version` hash these, in name order)."""
+    return f"{name}\n{file_sha256}\n".encode() + hashlib.sha256(sidecar).digest()
+
+
 def library_version(path: str | Path) -> str:
     """The :attr:`Library.version` :func:`load_library` would give ``path``, from the files'
     bytes alone: nothing is parsed or checked (a night with nothing to analyse asks only this).
@@ -309,7 +315,7 @@ def library_version(path: str | Path) -> str:
         side = _sidecar(root, f, name, exercise)
         raw = side.read_bytes() if side is not None else b""
         digest = sha256_regular(f, max_bytes=DEFAULT_MAX_BYTES)
-        h.update(f"{name}\n{digest}\n".encode() + hashlib.sha256(raw).digest())
+        h.update(_version_entry(name, digest, raw))
     return h.hexdigest()[:12]
 
 
@@ -344,7 +350,7 @@ def load_library(path: str | Path, *, max_bytes: int | None = None, config: Temp
         trim = {"threshold_deg": config.trim_threshold_deg, "margin_s": config.trim_margin_s, "rest_s": config.trim_rest_s}
         start, stop = active_span(motion, **trim) if settings.trim_idle else (0, motion.n_frames)
         templates.append(Template(name, motion, settings, start, stop, exercise))
-        h.update(f"{name}\n{motion.sha256}\n".encode() + hashlib.sha256(raw).digest())
+        h.update(_version_entry(name, motion.sha256, raw))
     names = [set(t.motion.skeleton.names) for t in templates]
     if not set.intersection(*names):
         raise LibraryError(f"{root}: templates share no joint; keep one skeleton family per library")
