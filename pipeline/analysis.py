@@ -36,7 +36,7 @@ from pipeline.align import (
 )
 from pipeline.bvh import Motion, check_frame_rate
 from pipeline.config import MODELS, AnalysisConfig, CompareConfig, analysis_version, code_version
-from pipeline.deviations import joint_deviations, range_of_motion
+from pipeline.deviations import deviation_summary, joint_deviations, range_of_motion
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.library import Library, Template
@@ -311,6 +311,8 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
             }
         )
     best = rec.scores[rec.best_candidate]
+    confidence = frame_paths["confidence"].to_numpy(dtype=np.float64)
+    finite = np.isfinite(confidence)
     recog = pd.DataFrame(
         [
             {
@@ -325,6 +327,8 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
                 "cost_per_frame": best["cost_per_frame"],
                 "start_frame": rec.start_frame,
                 "end_frame": rec.end_frame,
+                "path_mean_confidence": float(confidence[finite].mean()) if finite.any() else None,
+                "path_unsure_share": float(frame_paths["unsure"].mean()) if n else None,
                 "reason": rec.reason,
                 "library_version": library.version,
                 "config_digest": config.digest(),
@@ -346,6 +350,8 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
         "recognition_scores": _table(scores, "recognition_scores", sid, version),
         "frame_paths": _table(frame_paths, "frame_paths", sid, version),
         "joint_deviations": _table(dev if dev is not None else empty["joint_deviations"], "joint_deviations", sid, version),
+        "joint_deviation_summary": _table(deviation_summary(dev if dev is not None else empty["joint_deviations"]),
+                                          "joint_deviation_summary", sid, version),  # fmt: skip
         "range_of_motion": _table(rom if rom is not None else empty["range_of_motion"], "range_of_motion", sid, version),
         "feedback": _table(fb if fb is not None else empty["feedback"], "feedback", sid, version),
     }

@@ -7,8 +7,10 @@ Public API
 - :func:`range_of_motion` : per aligned repetition and key joint, the peak the joint reaches
   from each recording's own neutral pose, session against template (RANGE_OF_MOTION columns
   without the two ids).
+- :func:`deviation_summary` : the deviations summed up per compared joint (JOINT_DEVIATION_SUMMARY
+  columns without the two ids): what a session's progress row reads instead of every frame.
 - :func:`joint_series` : each joint's measure per frame (flexion, elevation or rotation).
-- :data:`DEVIATION_COLUMNS`, :data:`ROM_COLUMNS`, :data:`MEASURES`.
+- :data:`DEVIATION_COLUMNS`, :data:`SUMMARY_COLUMNS`, :data:`ROM_COLUMNS`, :data:`MEASURES`.
 
 Inputs
 ------
@@ -58,8 +60,10 @@ from pipeline.rotations import median_rotation, quat_angle
 
 __all__ = [
     "DEVIATION_COLUMNS",
+    "SUMMARY_COLUMNS",
     "ROM_COLUMNS",
     "MEASURES",
+    "deviation_summary",
     "joint_deviations",
     "range_of_motion",
     "joint_series",
@@ -67,6 +71,9 @@ __all__ = [
 
 DEVIATION_COLUMNS = (
     "frame", "template_frame", "joint", "anatomical", "dx", "dy", "dz", "angle_deg", "flexion_deg", "unsure",
+)
+SUMMARY_COLUMNS = (
+    "joint", "anatomical", "n_frames", "n_sure", "mean_angle_deg", "max_angle_deg", "mean_flexion_deg",
 )
 ROM_COLUMNS = (
     "exercise", "segment", "frame_start", "frame_end", "joint", "anatomical", "measure",
@@ -240,6 +247,53 @@ def joint_deviations(
             "unsure": np.repeat(u[frames], n_j),
         },
         columns=list(DEVIATION_COLUMNS),
+    )
+
+
+def deviation_summary(dev: pd.DataFrame) -> pd.DataFrame:
+    """Per compared joint of :func:`joint_deviations` rows, the pose error over the session.
+
+    Parameters
+    ----------
+    dev : DataFrame
+        columns :data:`DEVIATION_COLUMNS` (more are ignored), one session's rows.
+
+    Returns
+    -------
+    DataFrame
+        Columns :data:`SUMMARY_COLUMNS`, one row per joint in order of first appearance:
+        ``n_frames`` rows, ``n_sure`` of them not ``unsure``; over those sure rows the mean and
+        maximum ``angle_deg`` and the mean ``flexion_deg`` (NaN where none, or where the joint
+        has no flexion reading); ``anatomical`` of the joint's first row. The angles are taken
+        as the lake stores them (float32), so the summary is the one computed from its rows.
+    """
+    codes, joints = pd.factorize(dev["joint"], sort=False)
+    k = len(joints)
+    sure = ~dev["unsure"].to_numpy(dtype=bool)
+    angle = dev["angle_deg"].to_numpy(dtype=np.float32).astype(np.float64)
+    flexion = dev["flexion_deg"].to_numpy(dtype=np.float32, na_value=np.nan).astype(np.float64)
+    flexed = sure & np.isfinite(flexion)
+    n_frames = np.bincount(codes, minlength=k)
+    n_sure = np.bincount(codes[sure], minlength=k)
+    n_flexed = np.bincount(codes[flexed], minlength=k)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_angle = np.bincount(codes[sure], weights=angle[sure], minlength=k) / n_sure
+        mean_flexion = np.bincount(codes[flexed], weights=flexion[flexed], minlength=k) / n_flexed
+    max_angle = np.full(k, -np.inf)
+    np.maximum.at(max_angle, codes[sure], angle[sure])
+    max_angle[n_sure == 0] = np.nan
+    first = np.unique(codes, return_index=True)[1]
+    return pd.DataFrame(
+        {
+            "joint": np.asarray(joints, dtype=object),
+            "anatomical": dev["anatomical"].to_numpy(dtype=object)[first],
+            "n_frames": n_frames.astype(np.int32),
+            "n_sure": n_sure.astype(np.int32),
+            "mean_angle_deg": mean_angle,
+            "max_angle_deg": max_angle,
+            "mean_flexion_deg": mean_flexion,
+        },
+        columns=list(SUMMARY_COLUMNS),
     )
 
 

@@ -30,6 +30,7 @@ __all__ = [
     "RECOGNITION_SCORES",
     "FRAME_PATHS",
     "JOINT_DEVIATIONS",
+    "JOINT_DEVIATION_SUMMARY",
     "RANGE_OF_MOTION",
     "FEEDBACK",
     "RESULT_DATASETS",
@@ -154,6 +155,9 @@ RECOGNITIONS = _schema(
     pa.field("cost_per_frame", pa.float64()),  # degrees
     pa.field("start_frame", pa.int32()),
     pa.field("end_frame", pa.int32()),
+    # the session's frame_paths summed up (what patient_progress reads instead of every frame):
+    pa.field("path_mean_confidence", pa.float64()),  # mean of its finite confidences, frames^-2
+    pa.field("path_unsure_share", pa.float64()),  # share of its frames marked unsure (1: not recognised)
     pa.field("reason", pa.string()),  # why rejected, or "accepted"
     pa.field("model", pa.string(), nullable=False),  # "default" or "paper"
     pa.field("decided_at", _ts, nullable=False),
@@ -207,6 +211,19 @@ JOINT_DEVIATIONS = _schema(
     doc="one row per matched frame and compared joint",
 )
 
+JOINT_DEVIATION_SUMMARY = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("joint", pa.string(), nullable=False),
+    pa.field("anatomical", pa.string()),
+    pa.field("n_frames", pa.int32(), nullable=False),  # matched frames compared
+    pa.field("n_sure", pa.int32(), nullable=False),  # of them, frames the alignment is sure of
+    pa.field("mean_angle_deg", pa.float64()),  # over the sure frames; NULL when none
+    pa.field("max_angle_deg", pa.float64()),
+    pa.field("mean_flexion_deg", pa.float64()),  # hinge joints, signed; NULL otherwise
+    doc="one row per session and compared joint: its joint_deviations summed up",
+)
+
 RANGE_OF_MOTION = _schema(
     pa.field("session_id", pa.string(), nullable=False),
     pa.field("analysis_version", pa.string(), nullable=False),
@@ -247,6 +264,7 @@ RESULT_DATASETS: dict[str, pa.Schema] = {
     "recognition_scores": RECOGNITION_SCORES,
     "frame_paths": FRAME_PATHS,
     "joint_deviations": JOINT_DEVIATIONS,
+    "joint_deviation_summary": JOINT_DEVIATION_SUMMARY,
     "range_of_motion": RANGE_OF_MOTION,
     "feedback": FEEDBACK,
 }

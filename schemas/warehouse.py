@@ -7,13 +7,10 @@ can read them; this module derives what they must contain from :mod:`schemas.lak
 Public API
 ----------
 TABLE_SOURCES
-    warehouse table name -> the lake schema it is loaded from (for a derived table, the
-    schema of what the loader computes from the lake).
-DERIVED_TABLES
-    tables the loader computes from lake datasets (``joint_deviation_summary``).
+    warehouse table name -> the lake schema it is loaded from.
 LINKED_TABLES
     lake datasets the warehouse shows as a view over its own links to the lake's files
-    (``joint_deviations``): read in place, never copied into the DuckDB file.
+    (``frame_paths``, ``joint_deviations``): read in place, never copied into the DuckDB file.
 PRIMARY_KEYS
     warehouse table name -> primary-key columns (tables without one are keyed by the loader).
 SESSION_TABLES
@@ -39,8 +36,6 @@ from schemas import lake
 
 __all__ = [
     "Column",
-    "DERIVED_TABLES",
-    "JOINT_DEVIATION_SUMMARY",
     "LINKED_TABLES",
     "TABLE_SOURCES",
     "PRIMARY_KEYS",
@@ -50,29 +45,11 @@ __all__ = [
     "table_columns",
 ]
 
-#: per session and compared joint, the pose error over the matched frames: what
-#: ``patient_progress`` and cross-session questions read instead of every frame's row
-JOINT_DEVIATION_SUMMARY = pa.schema(
-    [
-        pa.field("session_id", pa.string(), nullable=False),
-        pa.field("analysis_version", pa.string(), nullable=False),
-        pa.field("joint", pa.string(), nullable=False),
-        pa.field("anatomical", pa.string()),
-        pa.field("n_frames", pa.int32(), nullable=False),  # matched frames compared
-        pa.field("n_sure", pa.int32(), nullable=False),  # of them, frames the alignment is sure of
-        pa.field("mean_angle_deg", pa.float64()),  # over the sure frames; NULL when none
-        pa.field("max_angle_deg", pa.float64()),
-        pa.field("mean_flexion_deg", pa.float64()),  # hinge joints, signed; NULL otherwise
-    ],
-    metadata={"doc": "one row per session and compared joint: joint_deviations summed up"},
-)
-
-#: tables computed by the loader from the lake (name -> schema)
-DERIVED_TABLES: dict[str, pa.Schema] = {"joint_deviation_summary": JOINT_DEVIATION_SUMMARY}
-
-#: lake datasets shown as views over the warehouse's links to the lake's own files: 91,500
-#: rows a session, 0.07 s of a 0.086 s load per session when copied into DuckDB (issue 13)
-LINKED_TABLES: tuple[str, ...] = ("joint_deviations",)
+#: lake datasets shown as views over the warehouse's links to the lake's own files, never
+#: copied into DuckDB: joint_deviations (91,500 rows a session, 0.07 s of a 0.086 s load per
+#: session when copied) and frame_paths (3,000 rows, 5 ms of a 40 ms load); what the
+#: progress views need of them is in joint_deviation_summary and recognitions (issue 13)
+LINKED_TABLES: tuple[str, ...] = ("frame_paths", "joint_deviations")
 
 #: warehouse table -> lake schema it is loaded from (column for column)
 TABLE_SOURCES: dict[str, pa.Schema] = {
@@ -81,12 +58,12 @@ TABLE_SOURCES: dict[str, pa.Schema] = {
     "recognition_scores": lake.RECOGNITION_SCORES,
     "frame_paths": lake.FRAME_PATHS,
     "joint_deviations": lake.JOINT_DEVIATIONS,
+    "joint_deviation_summary": lake.JOINT_DEVIATION_SUMMARY,
     "range_of_motion": lake.RANGE_OF_MOTION,
     "feedback": lake.FEEDBACK,
     "ingest_errors": lake.ERRORS,
     "session_history": lake.HISTORY,
     "analysis_errors": lake.ANALYSIS_ERRORS,
-    **DERIVED_TABLES,
 }
 
 #: primary keys declared in the DDL. ``ingest_errors`` is keyed by (source_path, sha256)
@@ -102,6 +79,7 @@ SESSION_TABLES: tuple[str, ...] = (
     "recognition_scores",
     "frame_paths",
     "joint_deviations",
+    "joint_deviation_summary",
     "range_of_motion",
     "feedback",
 )

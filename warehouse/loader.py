@@ -46,14 +46,19 @@ is newer keeps it. Ingest errors are upserted in the same transaction. A process
 mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
 transaction back), so a rerun ends equal to a clean run.
 
-``joint_deviations`` (91,500 rows a session, 0.07 s of a 0.086 s load when it was copied) is
-not copied: the batch hard-links each replaced session's lake file into
-``files_folder(path)/joint_deviations/<session_id>.parquet`` (a copy where the lake is on
-another file system or remote) and the view of that name reads them in place; the batch
-stores their summary per joint in ``joint_deviation_summary`` (what ``patient_progress``
-reads). The links are placed last inside the transaction, each by an atomic rename: a batch
-killed before its commit leaves its sessions unloaded (the next night loads them again and
-places the same links), one that fails earlier places none.
+``frame_paths`` and ``joint_deviations`` (3,000 and 91,500 rows a session; copying them was
+most of the load) are not copied: the batch hard-links each replaced session's lake file into
+``files_folder(path)/<table>/<session_id>.parquet`` (a copy where the lake is on another file
+system or remote) and the views of those names read them in place; what the progress views
+need of them the analysis stored beside them (``recognitions.path_*``, the
+``joint_deviation_summary`` dataset), and those are copied. The links are placed last inside
+the transaction, each by an atomic rename: a batch killed before its commit leaves its
+sessions unloaded (the next night loads them again and places the same links), one that fails
+earlier places none.
+
+Every file is checked as it is loaded: a row of another session than the file's name gives,
+or of another analysis version, raises :class:`LoadError` and rolls the batch back (the
+linked files, whose rows the load does not read, from their footers' statistics).
 
 The lake
 --------
@@ -80,7 +85,7 @@ from pipeline.errors import ParameterError, PipelineError
 from pipeline.files import make_dirs, set_mode
 from pipeline.ids import validate_session_id, validate_version
 from pipeline.storage import LakeFS
-from schemas.warehouse import LINKED_TABLES, SESSION_TABLES, TABLE_SOURCES, WAREHOUSE_TABLES
+from schemas.warehouse import LINKED_TABLES, SESSION_TABLES, WAREHOUSE_TABLES
 from warehouse.lakefs import register_lake
 
 __all__ = [
@@ -377,8 +382,6 @@ def _prepare_files(con, path: Path, *, fresh: bool, mode: int, dir_mode: int) ->
     paths at it (``file_search_path``): the views name their files relative to that folder,
     so the warehouse and its folder can move together. A new warehouse file starts with no
     links (a folder left by a warehouse deleted by hand is emptied)."""
-    from pipeline.storage import write_parquet
-
     folder = files_folder(path).absolute()
     for table in LINKED_TABLES:
         sub = folder / table
@@ -388,13 +391,12 @@ def _prepare_files(con, path: Path, *, fresh: bool, mode: int, dir_mode: int) ->
                 if old.name != _SCHEMA_FILE:
                     old.unlink()
         schema_file = sub / _SCHEMA_FILE
-        if not schema_file.is_file():
-            import pyarrow as pa
-
-            from pipeline.files import write_atomic
-
-            empty = pa.Table.from_pylist([], TABLE_SOURCES[table])
-            write_atomic(schema_file, lambda f, t=empty: write_parquet(t, f), file_mode=mode, dir_mode=dir_mode)
+        if not schema_file.is_file():  # written by DuckDB: no rows, the table's column types
+            tmp = sub / f".{_SCHEMA_FILE}.tmp"
+            cols = ", ".join(f"CAST(NULL AS {c.type}) AS {_quoted([c.name])}" for c in WAREHOUSE_TABLES[table])
+            con.execute(f"COPY (SELECT {cols} LIMIT 0) TO {_sql_text(str(tmp))} (FORMAT parquet)")
+            os.chmod(tmp, mode)
+            os.replace(tmp, schema_file)
     con.execute(f"SET file_search_path = {_sql_text(str(folder))}")
 
 
@@ -563,10 +565,72 @@ def _delete_rows(con, table: str, session_ids: list[str]) -> None:
     )
 
 
-def _insert_rows(con, table: str, files: list[str]) -> None:
-    if files:
-        cols = _columns(table)
-        con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM {_read()}", {"files": files})
+#: the marker of the error a wrong row raises inside a load statement (see :func:`_checked_read`)
+_WRONG_ROW = "vtrainer-wrong-row:"
+
+
+def _checked_read(table: str, analysis_version: str | None) -> str:
+    """``SELECT <table's columns> FROM`` the files ``$files`` that raises, as it reads them, on
+    a row whose session_id is not the one its file's name gives (or, with ``analysis_version``
+    (``$version``), whose analysis_version is another): one pass over the files checks and
+    loads them (the check cost nothing measurable; reading the footers for it first was a
+    tenth of the load). :func:`_wrong_row` turns that error into a :class:`LoadError`."""
+    cols = _columns(table)
+    wrong = "session_id IS DISTINCT FROM parse_filename(filename, true)"
+    what = "'file': filename, 'session_id': session_id"
+    if analysis_version is not None:
+        wrong += " OR analysis_version IS DISTINCT FROM $version"
+        what += ", 'analysis_version': analysis_version"
+    return f"""
+        SELECT {cols}
+        FROM read_parquet($files, union_by_name = true, filename = true)
+        WHERE CASE WHEN {wrong} THEN error('{_WRONG_ROW}' || to_json({{{what}}})) ELSE true END
+    """
+
+
+def _wrong_row(exc: Exception, table: str, analysis_version: str | None) -> LoadError | None:
+    """The :class:`LoadError` for the wrong row a :func:`_checked_read` statement met, or None
+    when ``exc`` is another error."""
+    import json
+
+    text = str(exc)
+    at = text.find(_WRONG_ROW)
+    if at < 0:
+        return None
+    try:
+        row = json.JSONDecoder().raw_decode(text, at + len(_WRONG_ROW))[0]
+    except ValueError:
+        return None
+    return LoadError(
+        f"{table}: file {row.get('file')!r} holds a row of session_id={row.get('session_id')!r}"
+        + (f", analysis_version={row.get('analysis_version')!r}" if analysis_version else "")
+        + ", expected the session its name gives"
+        + (f" and analysis_version={analysis_version!r}" if analysis_version else "")
+    )
+
+
+def _execute_checked(con, sql: str, params: dict, table: str, analysis_version: str | None) -> None:
+    import duckdb
+
+    try:
+        con.execute(sql, params)
+    except duckdb.Error as exc:
+        wrong = _wrong_row(exc, table, analysis_version)
+        if wrong is None:
+            raise
+        raise wrong from None
+
+
+def _insert_rows(con, table: str, files: list[str], analysis_version: str | None = None) -> None:
+    """Insert the rows of ``files`` into ``table``, each file checked as it is read
+    (:func:`_checked_read`): a wrong row raises :class:`LoadError` and the batch rolls back."""
+    if not files:
+        return
+    params: dict[str, object] = {"files": files}
+    if analysis_version is not None:
+        params["version"] = analysis_version
+    sql = f"INSERT INTO {table} ({_columns(table)}) {_checked_read(table, analysis_version)}"
+    _execute_checked(con, sql, params, table, analysis_version)
 
 
 #: the per-session result tables whose rows are copied into the DuckDB file
@@ -574,11 +638,10 @@ _COPIED_TABLES = tuple(t for t in SESSION_TABLES if t not in LINKED_TABLES)
 
 
 def _check_file_stats(con, table: str, files: list[str], analysis_version: str | None) -> None:
-    """:func:`_check_files` from the files' footers: every row group's session_id (and, with
-    ``analysis_version``, analysis_version) statistics must be the one value the file's name
-    and the batch give. Reads no rows (0.4 of a 4 s load of 100 sessions read them); a file
-    whose statistics are missing, or say otherwise, is checked row by row (which raises
-    :class:`LoadError` for a wrong row)."""
+    """:func:`_check_files` from the files' footers, for the linked files (whose rows the load
+    never reads): every row group's session_id and analysis_version statistics must be the one
+    value the file's name and the batch give. A file whose statistics are missing, or say
+    otherwise, is checked row by row (which raises :class:`LoadError` for a wrong row)."""
     columns = ["session_id"] + (["analysis_version"] if analysis_version is not None else [])
     doubtful = con.execute(
         """
@@ -594,28 +657,6 @@ def _check_file_stats(con, table: str, files: list[str], analysis_version: str |
     ).fetchall()
     if doubtful:
         _check_files(con, table, [r[0] for r in doubtful], analysis_version)
-
-
-def _insert_summary(con, files: list[str]) -> None:
-    """``joint_deviation_summary`` rows of the batch's ``joint_deviations`` files."""
-    if not files:
-        return
-    cols = _columns("joint_deviation_summary")
-    con.execute(
-        f"""
-        INSERT INTO joint_deviation_summary ({cols})
-        SELECT
-            session_id, analysis_version, joint, any_value(anatomical),
-            CAST(count(*) AS INTEGER),
-            CAST(count(*) FILTER (WHERE NOT unsure) AS INTEGER),
-            avg(angle_deg) FILTER (WHERE NOT unsure),
-            max(angle_deg) FILTER (WHERE NOT unsure),
-            avg(flexion_deg) FILTER (WHERE NOT unsure)
-        FROM {_read()}
-        GROUP BY session_id, analysis_version, joint
-        """,
-        {"files": files},
-    )
 
 
 def _place_files(root: LakeFS, folder: Path, files: list[str], sessions: Iterable[str]) -> None:
@@ -680,9 +721,7 @@ def _replace_history(con, root: LakeFS, ids: list[str]) -> None:
         present = {str(p) for p in root.glob(folder, "*.parquet")}
         files = [f for f in (f"{folder}/{s}.parquet" for s in ids) if f in present]
     _delete_rows(con, "session_history", ids)
-    if files:
-        _check_file_stats(con, "session_history", files, None)
-        _insert_rows(con, "session_history", files)
+    _insert_rows(con, "session_history", files)
 
 
 def _pause_hook() -> None:
@@ -692,10 +731,15 @@ def _pause_hook() -> None:
         time.sleep(600)
 
 
+#: the batch's recognition rows, read (and checked) once for the decision and the insert
+_BATCH_RECOGNITIONS = "vtrainer_batch_recognitions"
+
+
 def _current_analyses(con, rec_files: list[str], analysis_version: str) -> tuple[set, set]:
-    """Split sessions with a recognition file into (replace, keep newer)."""
-    if not rec_files:
-        return set(), set()
+    """Read the batch's recognition files into :data:`_BATCH_RECOGNITIONS` (checked as they
+    are read) and split their sessions into (replace, keep newer)."""
+    sql = f"CREATE OR REPLACE TEMP TABLE {_BATCH_RECOGNITIONS} AS {_checked_read('recognitions', analysis_version)}"
+    _execute_checked(con, sql, {"files": rec_files, "version": analysis_version}, "recognitions", analysis_version)
     rows = con.execute(
         f"""
         SELECT
@@ -705,10 +749,9 @@ def _current_analyses(con, rec_files: list[str], analysis_version: str) -> tuple
             OR i.decided_at > c.decided_at                          -- newer decision
             OR (i.decided_at = c.decided_at AND i.analysis_version > c.analysis_version)
                 AS replace
-        FROM {_read()} AS i
+        FROM {_BATCH_RECOGNITIONS} AS i
         LEFT JOIN recognitions AS c USING (session_id)
-        """,
-        {"files": rec_files},
+        """
     ).fetchall()
     counts: dict[str, int] = {}
     for sid, _ in rows:
@@ -793,28 +836,34 @@ def load_batch(
     with _maybe_writer(con, path, mode=mode, dir_mode=dir_mode) as con:
         register_lake(con, root)
         with _transaction(con):
-            sessions_files = [str(f) for f in session_files]
-            if ids:
-                _check_file_stats(con, "sessions", sessions_files, None)
-            replace, keep = _current_analyses(con, rec_files, analysis_version)
+            replace, keep = _current_analyses(con, rec_files, analysis_version) if rec_files else (set(), set())
             winners = sorted(replace)
             dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES}
-            for table, files in dataset_files.items():
-                if files:
-                    _check_file_stats(con, table, files, analysis_version)
-            # replace: delete the batch's rows, then insert them again from the lake
+            for table in LINKED_TABLES:  # their rows are not read: checked from the footers
+                if dataset_files[table]:
+                    _check_file_stats(con, table, dataset_files[table], analysis_version)
+            # replace: delete the batch's rows, then insert them again from the lake (each
+            # file checked as it is read: a wrong row rolls the whole batch back)
             if ids:
                 _delete_rows(con, "sessions", ids)
             if winners:
-                for table in (*_COPIED_TABLES, "joint_deviation_summary"):
+                for table in _COPIED_TABLES:
                     _delete_rows(con, table, winners)
             if ids:
                 _pause_hook()
-            _insert_rows(con, "sessions", sessions_files)
+            _insert_rows(con, "sessions", [str(f) for f in session_files])
             _replace_history(con, root, ids)
+            if winners:
+                con.execute(
+                    f"INSERT INTO recognitions ({_columns('recognitions')}) SELECT {_columns('recognitions')} "
+                    f"FROM {_BATCH_RECOGNITIONS} WHERE session_id IN (SELECT unnest($ids))",
+                    {"ids": winners},
+                )
+            if rec_files:
+                con.execute(f"DROP TABLE {_BATCH_RECOGNITIONS}")
             for table in _COPIED_TABLES:
-                _insert_rows(con, table, dataset_files[table])
-            _insert_summary(con, dataset_files["joint_deviations"])
+                if table != "recognitions":
+                    _insert_rows(con, table, dataset_files[table], analysis_version)
             n_errors = _upsert_errors(con, root)
             for table in LINKED_TABLES:  # last: a failure above rolls back with nothing placed
                 _place_files(root, files_folder(path) / table, dataset_files[table], winners)

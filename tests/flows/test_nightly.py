@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -257,9 +258,9 @@ def test_full_run(clinic, reference):
     errors = count(wh, "SELECT source_path, error FROM ingest_errors")
     assert [Path(p).relative_to(root).as_posix() for p, _ in errors] == manifest["bad_files"]
     assert "declared" in errors[0][1]
-    # joint_deviations, read in place from the lake, is the current analysis of every session,
-    # and its stored summary is the pandas reference of it
-    from tests.integration.test_warehouse import deviation_summary
+    # frame_paths and joint_deviations, read in place from the lake, are the current analysis
+    # of every session, and what is stored of them is the pandas reference of their rows
+    from tests.unit.reference import deviation_summary_ref
     from warehouse.query import run_sql
 
     dev = run_sql(wh, "SELECT * FROM joint_deviations")
@@ -268,8 +269,17 @@ def test_full_run(clinic, reference):
                       "(SELECT session_id FROM joint_deviations) ORDER BY ALL")  # fmt: skip
     assert len(dev) > 0 and pairs.equals(rec) and dev.flexion_deg.notna().any()
     got = run_sql(wh, "SELECT * FROM joint_deviation_summary ORDER BY session_id, joint")
-    want = deviation_summary(dev).sort_values(["session_id", "joint"], ignore_index=True)
+    want = deviation_summary_ref(dev).sort_values(["session_id", "joint"], ignore_index=True)
     pd.testing.assert_frame_equal(got, want, check_dtype=False, rtol=1e-9)
+    paths = run_sql(wh, "SELECT session_id, analysis_version, confidence, unsure FROM frame_paths")
+    paths["confidence"] = paths.confidence.where(np.isfinite(paths.confidence))
+    want = paths.groupby(["session_id", "analysis_version"]).agg(
+        path_mean_confidence=("confidence", "mean"), path_unsure_share=("unsure", "mean")).reset_index()  # fmt: skip
+    got = run_sql(wh, "SELECT session_id, analysis_version, path_mean_confidence, path_unsure_share, "
+                      "exercise IS NULL AS rejected FROM recognitions ORDER BY session_id")  # fmt: skip
+    assert len(got) == len(good) and (got.path_unsure_share[got.rejected] == 1).all()
+    pd.testing.assert_frame_equal(got.drop(columns="rejected"), want.sort_values("session_id", ignore_index=True),
+                                  check_dtype=False, rtol=1e-9)  # fmt: skip
     side = [e for e in manifest["sessions"] if e["sidecar"]]
     notes = count(wh, "SELECT notes, prescribed_exercise FROM sessions WHERE notes IS NOT NULL")
     assert len(notes) == len(side) == 1 and notes[0][1] == json.loads((root / side[0]["sidecar"]).read_text())["prescribed_exercise"]

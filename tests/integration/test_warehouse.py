@@ -26,6 +26,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from flows.cli import main
+from pipeline.deviations import deviation_summary as pipeline_deviation_summary
 from schemas import lake
 from schemas.warehouse import (
     LINKED_TABLES,
@@ -34,6 +35,7 @@ from schemas.warehouse import (
     duckdb_type,
     table_columns,
 )
+from tests.unit.reference import deviation_summary_ref
 from warehouse import (
     LoadError,
     QueryError,
@@ -125,34 +127,26 @@ def write_results(root: Path, spec: dict, version: str) -> None:
     rng = np.random.default_rng(int(sid, 16) % 2**32 + spec.get("seed", 0))
     res = f"results/{{}}/{version}"
     cand = ex or spec["prescribed"]
-    _write(
-        root,
-        res.format("recognitions"),
-        sid,
-        [
-            {
-                "session_id": sid,
-                "analysis_version": version,
-                "library_version": version.split("-")[0],
-                "config_digest": "0123abcd",
-                "code_version": "89ab4567",
-                "config": '{"model":"default"}',
-                "exercise": ex,
-                "best_candidate": cand,
-                "score": float(rng.uniform(0, 1)),
-                "margin": 0.2,
-                "coverage": float(rng.uniform(0.5, 1)),
-                "confident_share": 0.8,
-                "cost_per_frame": 12.0,
-                "start_frame": 0,
-                "end_frame": n - 1,
-                "reason": "accepted" if ex else "coverage below 0.5",
-                "model": "default",
-                "decided_at": spec.get("decided_at", T0),
-            }
-        ],
-        lake.RECOGNITIONS,
-    )
+    recognition = {
+        "session_id": sid,
+        "analysis_version": version,
+        "library_version": version.split("-")[0],
+        "config_digest": "0123abcd",
+        "code_version": "89ab4567",
+        "config": '{"model":"default"}',
+        "exercise": ex,
+        "best_candidate": cand,
+        "score": float(rng.uniform(0, 1)),
+        "margin": 0.2,
+        "coverage": float(rng.uniform(0.5, 1)),
+        "confident_share": 0.8,
+        "cost_per_frame": 12.0,
+        "start_frame": 0,
+        "end_frame": n - 1,
+        "reason": "accepted" if ex else "coverage below 0.5",
+        "model": "default",
+        "decided_at": spec.get("decided_at", T0),
+    }
     _write(
         root,
         res.format("recognition_scores"),
@@ -198,6 +192,10 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         ],
         lake.FRAME_PATHS,
     )
+    # what the analysis stores of the path beside it (pipeline.analysis)
+    recognition["path_mean_confidence"] = float(confidence[np.isfinite(confidence)].mean())
+    recognition["path_unsure_share"] = float(unsure.mean())
+    _write(root, res.format("recognitions"), sid, [recognition], lake.RECOGNITIONS)
     joints = [(j, a) for j, a, _ in KEY_JOINTS.get(cand, [])] + OTHER_JOINTS
     _write(
         root,
@@ -223,6 +221,10 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         ],
         lake.JOINT_DEVIATIONS,
     )
+    dev = pq.read_table(root / res.format("joint_deviations") / f"{sid}.parquet").to_pandas()
+    summary = pipeline_deviation_summary(dev).assign(session_id=sid, analysis_version=version)
+    summary = pa.Table.from_pandas(summary, schema=lake.JOINT_DEVIATION_SUMMARY, preserve_index=False)
+    _write(root, res.format("joint_deviation_summary"), sid, summary.to_pylist(), lake.JOINT_DEVIATION_SUMMARY)
     if ex is None:
         return  # nothing to measure or say: no ROM or feedback files at all
     rom = []
@@ -401,25 +403,10 @@ def assert_same(a: dict, b: dict) -> None:
 
 def read_lake(root: Path, dataset: str, version: str = LIB1) -> pd.DataFrame:
     if dataset == "joint_deviation_summary":
-        return deviation_summary(read_lake(root, "joint_deviations", version))
+        return deviation_summary_ref(read_lake(root, "joint_deviations", version))
     folder = root / ("sessions" if dataset == "sessions" else f"results/{dataset}/{version}")
     files = sorted(folder.glob("*.parquet"))
     return pd.concat([pq.read_table(f).to_pandas() for f in files], ignore_index=True)
-
-
-def deviation_summary(dev: pd.DataFrame) -> pd.DataFrame:
-    """The obvious pandas reference of ``joint_deviation_summary``."""
-    rows = []
-    for (sid, version, joint), g in dev.groupby(["session_id", "analysis_version", "joint"]):
-        sure = g[~g.unsure]
-        rows.append({
-            "session_id": sid, "analysis_version": version, "joint": joint,
-            "anatomical": g.anatomical.iloc[0], "n_frames": len(g), "n_sure": len(sure),
-            "mean_angle_deg": sure.angle_deg.astype(float).mean(),  # NaN: no sure frame
-            "max_angle_deg": sure.angle_deg.astype(float).max(),
-            "mean_flexion_deg": sure.flexion_deg.astype(float).mean(),  # NaN: not a hinge
-        })  # fmt: skip
-    return pd.DataFrame(rows)
 
 
 # ------------------------------------------------------------------ schema twin
@@ -1091,9 +1078,11 @@ def test_an_outdated_warehouse_is_set_aside_and_rebuilt(tmp_path):
     assert {"analysis_version", "library_version", "config_digest", "code_version", "config"} <= cols
 
 
-def test_a_warehouse_with_copied_deviations_is_rebuilt_whole_by_the_night(tmp_path, loaded, lake_root, ids):
-    """The previous release copied joint_deviations into a table: the night sees an outdated
-    warehouse (so it plans to load every session), sets it aside and rebuilds it."""
+@pytest.mark.parametrize("copied", LINKED_TABLES)
+def test_a_warehouse_with_copied_rows_is_rebuilt_whole_by_the_night(tmp_path, loaded, lake_root, ids, copied):
+    """Earlier releases copied joint_deviations, then frame_paths (without recognitions' path
+    columns), into tables: the night sees an outdated warehouse (so it plans to load every
+    session), sets it aside and rebuilds it."""
     import duckdb
 
     from flows.nightly import load_warehouse, plan_load
@@ -1103,9 +1092,11 @@ def test_a_warehouse_with_copied_deviations_is_rebuilt_whole_by_the_night(tmp_pa
     load_batch(wh, lake_root, ids, analysis_version=LIB1)
     con = duckdb.connect(str(wh))
     con.execute(f"SET file_search_path = '{files_folder(wh)}'")
-    con.execute("CREATE TABLE copied AS SELECT * FROM joint_deviations")
-    con.execute("DROP VIEW joint_deviations")
-    con.execute("ALTER TABLE copied RENAME TO joint_deviations")
+    con.execute(f"CREATE TABLE copied AS SELECT * FROM {copied}")
+    con.execute(f"DROP VIEW {copied}")
+    con.execute(f"ALTER TABLE copied RENAME TO {copied}")
+    if copied == "frame_paths":
+        con.execute("ALTER TABLE recognitions DROP COLUMN path_unsure_share")
     con.execute("DROP TABLE joint_deviation_summary")
     con.close()
     shutil.rmtree(files_folder(wh))

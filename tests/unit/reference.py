@@ -150,3 +150,25 @@ def dtw_ref(D, open_begin=True, open_end=True):
         else:
             r = r - 1
     return path, cost
+
+
+# ---------------------------------------------------------------- summaries
+
+
+def deviation_summary_ref(dev):
+    """Per (session, version, joint) of joint_deviations rows, by a loop over the groups: rows,
+    sure rows, mean and max angle and mean flexion over the sure rows (NaN where none)."""
+    import pandas as pd
+
+    keys = [k for k in ("session_id", "analysis_version") if k in dev.columns] + ["joint"]
+    rows = []
+    for key, g in dev.groupby(keys, sort=False):
+        sure = g[~g.unsure.astype(bool)]
+        rows.append({
+            **dict(zip(keys, key, strict=True)),
+            "anatomical": g.anatomical.iloc[0], "n_frames": len(g), "n_sure": len(sure),
+            "mean_angle_deg": sure.angle_deg.astype(float).mean(),  # NaN: no sure frame
+            "max_angle_deg": sure.angle_deg.astype(float).max(),
+            "mean_flexion_deg": sure.flexion_deg.astype(float).mean(),  # NaN: not a hinge
+        })  # fmt: skip
+    return pd.DataFrame(rows)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
@@ -15,6 +16,7 @@ from pipeline.lake import results_complete, write_results
 from pipeline.library import load_library
 from pipeline.synth import EXERCISES, EXTRA_ACTIONS, make_session, make_template
 from schemas import lake as schema
+from tests.unit.reference import deviation_summary_ref
 
 
 @pytest.fixture(scope="module")
@@ -54,6 +56,13 @@ def test_tables_conform_and_report_the_range_deficit(library, tmp_path):
     assert len(rng) >= 1 and rng.text.str.startswith("Bend your left elbow").all()
     dev = a.tables["joint_deviations"].to_pandas()
     assert set(dev.joint) >= {"LeftForeArm"} and len(dev) == s.n_frames * dev.joint.nunique()
+    # what the warehouse's progress views read instead of every frame: the stored rows summed up
+    summary = a.tables["joint_deviation_summary"].to_pandas()
+    pd.testing.assert_frame_equal(summary, deviation_summary_ref(dev)[summary.columns], check_dtype=False, rtol=1e-9)
+    rec = a.tables["recognitions"].to_pylist()[0]
+    conf = fp.confidence[np.isfinite(fp.confidence)]
+    assert rec["path_mean_confidence"] == pytest.approx(conf.mean(), rel=1e-12)
+    assert rec["path_unsure_share"] == pytest.approx(fp.unsure.mean(), rel=1e-12) and 0 <= rec["path_unsure_share"] < 1
 
 
 def test_unrecognised_session_keeps_one_row_per_frame(library, tmp_path):
@@ -65,6 +74,7 @@ def test_unrecognised_session_keeps_one_row_per_frame(library, tmp_path):
     rec = a.tables["recognitions"].to_pylist()[0]
     assert rec["exercise"] is None and rec["best_candidate"] in library.names and rec["reason"] != "accepted"
     assert a.tables["feedback"].num_rows == 0 and a.tables["joint_deviations"].num_rows == 0
+    assert a.tables["joint_deviation_summary"].num_rows == 0 and rec["path_unsure_share"] == 1.0
 
 
 def test_write_results_atomic_and_complete(library, tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pytest
 from scipy.spatial.transform import Rotation
@@ -300,3 +301,31 @@ def test_bad_inputs(dance):
         joint_deviations(dance, dance, np.arange(n) + 0.5)
     with pytest.raises(ParameterError, match=r"smooth_s=-1, must be a number of seconds in \[0, 10\]"):
         joint_deviations(dance, dance, np.arange(n), smooth_s=-1)
+
+
+def test_summary_is_the_per_joint_reference_on_a_real_take(dance):
+    """deviation_summary against the loop over joints, on a real take matched to an edited copy
+    of itself: hinge joints (flexion), other joints (none), sure and unsure frames, unmatched
+    frames and one joint with no sure frame at all."""
+    from pipeline.deviations import SUMMARY_COLUMNS, deviation_summary
+    from schemas.lake import JOINT_DEVIATION_SUMMARY
+    from tests.unit.reference import deviation_summary_ref
+
+    edited = with_flexion_change(dance, "left elbow", 30.0, np.arange(*SPAN))
+    path = np.arange(dance.n_frames)
+    path[:5] = -1
+    unsure = np.random.default_rng(3).uniform(size=dance.n_frames) < 0.3
+    dev = joint_deviations(edited, dance, path, unsure=unsure, joints=["LeftForeArm", "RightUpLeg", "Head", "LeftLeg"])
+    dev.loc[dev.joint == "Head", "unsure"] = True
+    got = deviation_summary(dev)
+    assert tuple(got.columns) == SUMMARY_COLUMNS
+    want = deviation_summary_ref(dev.assign(angle_deg=dev.angle_deg.astype(np.float32),
+                                            flexion_deg=dev.flexion_deg.astype(np.float32)))  # fmt: skip
+    pd.testing.assert_frame_equal(got, want[list(SUMMARY_COLUMNS)], check_dtype=False, rtol=1e-12)
+    head = got.set_index("joint").loc["Head"]
+    assert head.n_sure == 0 and np.isnan(head.mean_angle_deg) and np.isnan(head.max_angle_deg)
+    elbow = got.set_index("joint").loc["LeftForeArm"]
+    assert elbow.anatomical == "left elbow" and elbow.mean_flexion_deg > 0 and elbow.n_frames == dance.n_frames - 5
+    ids = {"session_id": "s" * 16, "analysis_version": "v1"}
+    pa.Table.from_pandas(got.assign(**ids), schema=JOINT_DEVIATION_SUMMARY, preserve_index=False)
+    assert deviation_summary(dev.iloc[:0]).empty

@@ -48,6 +48,8 @@ CREATE TABLE IF NOT EXISTS recognitions (
     cost_per_frame  DOUBLE,                    -- degrees
     start_frame     INTEGER,
     end_frame       INTEGER,
+    path_mean_confidence DOUBLE,               -- mean finite confidence of its frame_paths, frames^-2
+    path_unsure_share    DOUBLE,               -- share [0, 1] of its frames marked unsure (1: not recognised)
     reason          VARCHAR,                   -- why rejected, or 'accepted'
     model           VARCHAR NOT NULL,          -- 'default' or 'paper'
     decided_at      TIMESTAMPTZ NOT NULL
@@ -67,24 +69,9 @@ CREATE TABLE IF NOT EXISTS recognition_scores (
     cost_per_frame  DOUBLE                     -- degrees
 );
 
--- one row per session frame: where in the template the patient was
-CREATE TABLE IF NOT EXISTS frame_paths (
-    session_id              VARCHAR NOT NULL,
-    analysis_version         VARCHAR NOT NULL,
-    frame                   INTEGER NOT NULL,  -- 0-based session frame
-    time_s                  DOUBLE  NOT NULL,  -- seconds from the first frame
-    exercise                VARCHAR,
-    template_frame          INTEGER,           -- Viterbi (hindsight) path
-    filtered_template_frame INTEGER,           -- forward-filter argmax
-    dtw_template_frame      INTEGER,           -- classic DTW baseline
-    confidence              DOUBLE,            -- 1 / variance of the state index, frames^-2
-    max_probability         DOUBLE,            -- [0, 1]
-    difference              DOUBLE,            -- D at (template_frame, frame), degrees
-    unsure                  BOOLEAN NOT NULL
-);
-
--- joint_deviations (one row per matched frame and compared joint) is a view over Parquet
--- files, not a table: see views.sql. Its summary per session and joint is stored:
+-- frame_paths (one row per session frame) and joint_deviations (one row per matched frame and
+-- compared joint) are views over Parquet files, not tables: see views.sql. What the progress
+-- views need of them is stored: per session in recognitions (path_*), per joint here:
 CREATE TABLE IF NOT EXISTS joint_deviation_summary (
     session_id       VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,

@@ -2,18 +2,34 @@
 --
 -- The progress views read only the current analysis of each session: the detail rows whose
 -- analysis_version (template library, settings and code) matches the session's row in
--- recognitions. joint_deviations holds only the current analysis by construction.
+-- recognitions. frame_paths and joint_deviations hold only the current analysis by construction.
 -- Units: degrees for angles and ranges, shares in [0, 1], weeks start on Monday (ISO).
 -- CREATE OR REPLACE makes this file idempotent.
 
--- one row per matched frame and compared joint: the lake's own joint_deviations files,
--- read in place (never copied into this file). The loader keeps one hard link per session
--- to the file of its current analysis in the folder beside the warehouse
--- (clinic.duckdb.files/joint_deviations/<session_id>.parquet); the path below is relative
--- to it: `vtrainer sql` sets it up, the duckdb shell needs
+-- frame_paths (one row per session frame) and joint_deviations (one row per matched frame and
+-- compared joint) are the lake's own files, read in place (never copied into this file). The
+-- loader keeps one hard link per session to the file of its current analysis in the folder
+-- beside the warehouse (clinic.duckdb.files/<table>/<session_id>.parquet); the paths below are
+-- relative to it: `vtrainer sql` sets it up, the duckdb shell needs
 --     SET file_search_path = 'data/clinic.duckdb.files';
 -- session_id comes from the file name, so a filter on it reads only that session's file.
--- _schema.parquet holds no rows: it gives the view its columns before the first session.
+-- _schema.parquet holds no rows: it gives a view its columns before the first session.
+CREATE OR REPLACE VIEW frame_paths AS
+SELECT
+    parse_filename(filename, true) AS session_id,
+    analysis_version,
+    frame,                                          -- 0-based session frame
+    time_s,                                         -- seconds from the first frame
+    exercise,
+    template_frame,                                 -- Viterbi (hindsight) path
+    filtered_template_frame,                        -- forward-filter argmax
+    dtw_template_frame,                             -- classic DTW baseline
+    confidence,                                     -- 1 / variance of the state index, frames^-2
+    max_probability,                                -- [0, 1]
+    difference,                                     -- D at (template_frame, frame), degrees
+    unsure
+FROM read_parquet('frame_paths/*.parquet', filename = true);
+
 CREATE OR REPLACE VIEW joint_deviations AS
 SELECT
     parse_filename(filename, true) AS session_id,
@@ -90,16 +106,6 @@ JOIN sessions AS s USING (session_id);
 -- one row per session, ready to plot week by week
 CREATE OR REPLACE VIEW patient_progress AS
 WITH
-paths AS (                                         -- alignment quality per session
-    SELECT
-        session_id,
-        analysis_version,
-        count(*)                                          AS n_path_frames,
-        avg(confidence) FILTER (WHERE isfinite(confidence)) AS mean_confidence,  -- frames^-2
-        avg(CAST(unsure AS INTEGER))                      AS unsure_share        -- [0, 1]
-    FROM frame_paths
-    GROUP BY session_id, analysis_version
-),
 deviations AS (                                    -- pose error on frames the alignment is sure of
     SELECT
         session_id,
@@ -163,8 +169,8 @@ SELECT
     rec.reason,
     rec.score,
     rec.coverage,                                   -- [0, 1]
-    p.mean_confidence,
-    p.unsure_share,                                 -- [0, 1]
+    rec.path_mean_confidence                        AS mean_confidence,  -- frames^-2
+    rec.path_unsure_share                           AS unsure_share,     -- [0, 1]
     d.mean_deviation_deg,                           -- degrees
     r.n_repetitions,
     r.n_key_joints,
@@ -190,8 +196,6 @@ FROM sessions AS s
 LEFT JOIN recognitions AS rec USING (session_id)
 LEFT JOIN failures AS ae                            -- (an older analysis, if any, is still shown)
        ON ae.session_id = s.session_id AND ae.analysis_version IS DISTINCT FROM rec.analysis_version
-LEFT JOIN paths AS p
-       ON p.session_id = s.session_id AND p.analysis_version = rec.analysis_version
 LEFT JOIN deviations AS d
        ON d.session_id = s.session_id AND d.analysis_version = rec.analysis_version
 LEFT JOIN rom AS r
