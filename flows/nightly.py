@@ -82,7 +82,7 @@ from flows.state import (  # noqa: E402
     known_error,
     results_in_lake,
     sessions_in_lake,
-    warehouse_state,
+    warehouse_rows,
 )
 from pipeline.config import MODELS  # noqa: E402  (the analysis models --paper picks between)
 from pipeline.config import analysis_version as stored_analysis_version  # noqa: E402
@@ -403,29 +403,39 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
 
 @step(name="load-warehouse", retries=0)
 def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
-                   file_mode: int, dir_mode: int, wait_s: float = 0.0) -> dict:  # fmt: skip
+                   file_mode: int, dir_mode: int, wait_s: float = 0.0,
+                   done: dict[str, str] | None = None, changed: list[str] = ()) -> dict:  # fmt: skip
     """The single writer: one connection (waiting up to ``wait_s`` for readers to let go), the
     sessions in batches (one transaction each), then ingest and analysis errors; then, when a
     quarter of the file is free blocks (a full reload), the file rewritten compact
-    (:func:`warehouse.loader.compact_warehouse`)."""
+    (:func:`warehouse.loader.compact_warehouse`).
+
+    ``done`` (``{session_id: model}`` analysed at ``analysis_version``) and ``changed`` (sessions
+    moved or given new metadata tonight): only the sessions of ``session_ids`` whose warehouse
+    rows differ are loaded (:func:`plan_load`, asked on the writer's own connection); without
+    ``done``, every one. A warehouse made by an older release is set aside and rebuilt."""
     from pipeline.storage import LakeFS
     from warehouse.loader import (
+        COMPACT_FREE_SHARE,
         compact_warehouse,
+        free_share,
         load_analysis_errors,
         load_batch,
         load_errors,
-        set_aside_outdated,
         writer,
     )
 
-    moved = set_aside_outdated(warehouse)
-    if moved is not None:
+    def set_aside(moved):
         _say(f"nightly: the warehouse was made by an older release; kept it as {moved} and rebuild it from the lake")
+
     analysed = 0
     version = analysis_version or "none"
     n_errors = n_failed = 0
     lake_there = LakeFS(lake).is_dir()
-    with writer(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s, log=lambda m: _say(f"nightly: {m}")) as con:
+    with writer(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s,
+                log=lambda m: _say(f"nightly: {m}"), outdated=set_aside) as con:  # fmt: skip
+        if done is not None:
+            session_ids = plan_load(session_ids, warehouse_rows(con), done, analysis_version, changed=changed)
         for i in range(0, len(session_ids), LOAD_BATCH):
             r = load_batch(warehouse, lake, session_ids[i : i + LOAD_BATCH],
                            analysis_version=version, mode=file_mode, con=con)  # fmt: skip
@@ -434,10 +444,11 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_v
             n_errors = load_errors(warehouse, lake, mode=file_mode, con=con)
             if analysis_version:
                 n_failed = load_analysis_errors(warehouse, lake, analysis_version=analysis_version, con=con)
-    # a reload of many sessions (a new library or setting) leaves the file about half free
-    # blocks that DuckDB never gives back: rewrite it compact then (a fresh file, swapped in)
+        # a reload of many sessions (a new library or setting) leaves the file about half free
+        # blocks that DuckDB never gives back: rewrite it compact then (a fresh file, swapped in)
+        compact = bool(session_ids) and free_share(con) >= COMPACT_FREE_SHARE
     compacted = compact_warehouse(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s,
-                                  log=lambda m: _say(f"nightly: {m}")) if session_ids else None  # fmt: skip
+                                  log=lambda m: _say(f"nightly: {m}")) if compact else None  # fmt: skip
     if compacted:
         _say(f"nightly: warehouse compacted from {compacted[0] / 2**20:.1f} MiB to {compacted[1] / 2**20:.1f} MiB")
     return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors, "n_analysis_errors": n_failed}
@@ -1102,9 +1113,9 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
 
     # 6. one writer: load what differs from the lake
     t0 = time.perf_counter()
-    to_load = plan_load(sessions, warehouse_state(wh_p), done, version, changed=[u[0] for u in plan.to_update])
     load = load_warehouse.task if prefect else load_warehouse.fn
-    result = load(str(wh_p), lake, to_load, version, fmode, dmode, settings.warehouse_wait_s)
+    result = load(str(wh_p), lake, sessions, version, fmode, dmode, settings.warehouse_wait_s,
+                  done, [u[0] for u in plan.to_update])  # fmt: skip
     summary.loaded_sessions = result["sessions"]
     summary.ingest_errors_in_warehouse = result["n_errors"]
     summary.analysis_errors_in_warehouse = result["n_analysis_errors"]

@@ -7,7 +7,7 @@ Public API
 - :func:`results_in_lake` : ``{session_id: model}`` of the complete analyses the lake holds
   for one stored library version.
 - :func:`warehouse_state` : ``{session_id: (analysis_version, model)}`` of the warehouse, or
-  None when there is no warehouse to ask.
+  None when there is no warehouse to ask; :func:`warehouse_rows` the same of an open connection.
 - :func:`sessions_in_lake` : ``{session_id: {source_path, patient_id, ...}}``: where each
   lake session was last seen and its metadata (one scan of ``sessions/``).
 - :func:`errors_in_lake` : every ``errors/`` row with the file that holds it.
@@ -32,6 +32,7 @@ __all__ = [
     "known_error",
     "results_in_lake",
     "sessions_in_lake",
+    "warehouse_rows",
     "warehouse_state",
 ]
 
@@ -147,12 +148,17 @@ def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]]
 
     try:
         check_schema(con)  # one made by an older release is set aside and rebuilt: load all
-        rows = con.execute(
-            "SELECT s.session_id, r.analysis_version, r.model "
-            "FROM sessions AS s LEFT JOIN recognitions AS r USING (session_id)"
-        ).fetchall()
+        return warehouse_rows(con)
     except (duckdb.Error, SchemaMismatchError):
         return None  # tables missing or older: the loader's DDL and checks decide
     finally:
         con.close()
+
+
+def warehouse_rows(con) -> dict[str, tuple[str | None, str | None]]:
+    """:func:`warehouse_state` asked of an open connection (the loader's own writer)."""
+    rows = con.execute(
+        "SELECT s.session_id, r.analysis_version, r.model "
+        "FROM sessions AS s LEFT JOIN recognitions AS r USING (session_id)"
+    ).fetchall()
     return {sid: (v, m) for sid, v, m in rows}

@@ -7,7 +7,11 @@ init_warehouse(path, *, mode=0o660, dir_mode=0o770) -> Path
     ``warehouse/sql/`` idempotently.
 set_aside_outdated(path) -> Path | None
     rename a warehouse made by an older release (its tables disagree with
-    ``schemas.warehouse``), so the next load rebuilds it from the lake.
+    ``schemas.warehouse``), so the next load rebuilds it from the lake (``writer(...,
+    outdated=...)`` does the same on its own connection).
+compact_warehouse(path, ...) -> (int, int) | None
+    rewrite a warehouse whose file is mostly free blocks (after a full reload) into a fresh
+    file; ``free_share(con)`` is the share it decides on.
 load_batch(path, lake_root, session_ids, *, analysis_version, mode=0o660, dir_mode=0o770)
     -> LoadResult
     load a batch of sessions and their analysis in one transaction; idempotent.
@@ -15,14 +19,14 @@ load_errors(path, lake_root, *, mode=0o660, dir_mode=0o770) -> int
     make ``ingest_errors`` the lake's ingest errors, keyed by (source_path, sha256).
 load_analysis_errors(path, lake_root, *, analysis_version, ...) -> int
     make ``analysis_errors`` the lake's failed analyses at one analysis version.
-writer(path, *, mode, dir_mode, wait_s=0, log=None)
-    the single writer's connection (every function above takes one as ``con=``); waits with
-    a logged back-off while readers hold the file.
+writer(path, *, mode, dir_mode, wait_s=0, log=None, outdated=None)
+    the single writer's connection (the load functions above take one as ``con=``); waits
+    with a logged back-off while readers hold the file.
 waiting_marker(path) -> Path
     the file that tells readers the nightly load is waiting for them.
 files_folder(path) -> Path
-    ``<warehouse>.files``: the Parquet files the warehouse's views read (``joint_deviations``),
-    part of the warehouse as its ``.duckdb`` file is.
+    ``<warehouse>.files``: the Parquet files the warehouse's views read (``frame_paths``,
+    ``joint_deviations``), part of the warehouse as its ``.duckdb`` file is.
 validate_session_id(session_id) -> str
 validate_analysis_version(analysis_version) -> str
     the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
@@ -96,6 +100,7 @@ __all__ = [
     "WarehouseError",
     "check_schema",
     "compact_warehouse",
+    "free_share",
     "init_warehouse",
     "set_aside_outdated",
     "load_batch",
@@ -316,6 +321,7 @@ def writer(
     dir_mode: int = 0o770,
     wait_s: float = 0.0,
     log: Callable[[str], None] | None = None,
+    outdated: Callable[[Path], None] | None = None,
 ) -> Iterator:
     """The single writer's connection, with the DDL applied and the schema checked.
 
@@ -328,6 +334,11 @@ def writer(
         readers), with a logged back-off; 0 fails at once.
     log : callable, optional
         ``log(line)`` for each wait.
+    outdated : callable, optional
+        when given, a warehouse made by an older release is first moved aside as
+        :func:`set_aside_outdated` does (asked on this connection: one open, not two) and a
+        new one made; ``outdated(new path of the old file)`` is told. Without it such a
+        warehouse raises :class:`SchemaMismatchError`.
 
     Every file DuckDB creates while the connection is open (its ``.wal``, its spill folder) is
     made under a umask that leaves only ``mode`` / ``dir_mode`` bits, so the log of patient
@@ -341,6 +352,12 @@ def writer(
     old_umask = os.umask(0o777 & ~(mode | dir_mode))
     try:
         con = _connect_writer(path, wait_s=wait_s, log=log, mode=mode)
+        if outdated is not None and not created and _is_outdated(con):
+            con.close()
+            moved = _move_aside(path)
+            outdated(moved)
+            created = True
+            con = _connect_writer(path, wait_s=wait_s, log=log, mode=mode)
         try:
             if created:
                 os.chmod(path, mode)  # a new file holds only DuckDB's header so far
@@ -363,7 +380,7 @@ def writer(
 
 def files_folder(path: str | os.PathLike[str]) -> Path:
     """``<warehouse>.files``, the folder of the Parquet files the warehouse's views read
-    (``joint_deviations/<session_id>.parquet``): move, copy or back up the warehouse file
+    (``frame_paths/<session_id>.parquet``, ``joint_deviations/...``): move, copy or back up the warehouse file
     and this folder together."""
     path = Path(path)
     return path.with_name(path.name + ".files")
@@ -432,8 +449,6 @@ def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
     ``.wal`` with it) and the next load rebuilds the warehouse from the lake. Returns the new
     path of the old file, or None when there is no warehouse or it is current.
     """
-    import datetime as dt
-
     import duckdb
 
     path = Path(path)
@@ -444,16 +459,30 @@ def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
     except duckdb.Error as exc:
         raise WarehouseError(f"cannot open warehouse {str(path)!r} to check its tables: {exc}") from exc
     try:
-        have = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables WHERE table_schema = 'main'").fetchall()}
-        if not have & set(WAREHOUSE_TABLES):
-            return None  # empty or new: the DDL makes it
-        try:
-            check_schema(con, tables=have)  # a table this release adds is created by the DDL
+        if not _is_outdated(con):
             return None
-        except SchemaMismatchError:
-            pass
     finally:
         con.close()
+    return _move_aside(path)
+
+
+def _is_outdated(con) -> bool:
+    """Whether the warehouse of ``con`` was made by an older release: a table of
+    ``schemas.warehouse`` it holds disagrees with it (one this release adds is made by the DDL)."""
+    have = {r[0] for r in con.execute("SELECT table_name FROM information_schema.tables WHERE table_schema = 'main'").fetchall()}
+    if not have & set(WAREHOUSE_TABLES):
+        return False  # empty or new: the DDL makes it
+    try:
+        check_schema(con, tables=have)
+        return False
+    except SchemaMismatchError:
+        return True
+
+
+def _move_aside(path: Path) -> Path:
+    """Rename ``path`` (its ``.wal`` and files folder with it) to ``<name>.outdated-<UTC time>``."""
+    import datetime as dt
+
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
     moved = path.with_name(f"{path.stem}.outdated-{stamp}{path.suffix}")
     os.replace(path, moved)
@@ -468,6 +497,15 @@ def set_aside_outdated(path: str | os.PathLike[str]) -> Path | None:
 #: a warehouse whose file is at least this share free blocks (a full reload leaves about half)
 #: is rewritten compact by :func:`compact_warehouse`
 COMPACT_FREE_SHARE = 0.25
+
+
+def free_share(con) -> float:
+    """The share of the writer's warehouse file that is free blocks, after a CHECKPOINT (which
+    closing the connection would do anyway): what :func:`compact_warehouse` decides on, asked
+    of a connection the caller holds."""
+    con.execute("CHECKPOINT")
+    total, free = con.execute("SELECT total_blocks, free_blocks FROM pragma_database_size()").fetchone()
+    return free / total if total else 0.0
 
 
 def compact_warehouse(
@@ -500,9 +538,7 @@ def compact_warehouse(
         leftover.unlink(missing_ok=True)
     before = path.stat().st_size
     with writer(path, mode=mode, dir_mode=dir_mode, wait_s=wait_s, log=log) as con:
-        con.execute("CHECKPOINT")
-        total, free = con.execute("SELECT total_blocks, free_blocks FROM pragma_database_size()").fetchone()
-        if not total or free / total < min_free_share:
+        if free_share(con) < min_free_share:
             return None
         db = con.execute("SELECT current_database()").fetchone()[0]
         try:

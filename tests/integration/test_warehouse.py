@@ -1102,10 +1102,17 @@ def test_a_warehouse_with_copied_rows_is_rebuilt_whole_by_the_night(tmp_path, lo
     shutil.rmtree(files_folder(wh))
     assert warehouse_state(wh) is None
     assert plan_load(ids, warehouse_state(wh), {}, LIB1) == ids
-    load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750)
+    # as the night calls it: the plan asked on the writer's connection, after the set-aside
+    done = dict(run_sql(loaded, "SELECT session_id, model FROM recognitions").itertuples(index=False))
+    r = load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, done, [])
+    assert r["sessions"] == len(ids) and r["analysed"] == len(done)
     assert_same(snapshot(wh), snapshot(loaded))
     kept = [p for p in wh.parent.iterdir() if p.name.startswith("clinic.outdated-")]
     assert len(kept) == 1 and kept[0].suffix == ".duckdb"
+    # the next night: nothing differs, nothing is loaded; a changed session alone is
+    assert load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, done, [])["sessions"] == 0
+    assert load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, done, [ids[2]])["sessions"] == 1
+    assert_same(snapshot(wh), snapshot(loaded))
 
 
 # ------------------------------------------------------------------ issue 12: readers, modes, error rows
