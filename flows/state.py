@@ -70,20 +70,21 @@ def known_error(lake, source_path: str, sha256: str | None) -> str | None:
     return None
 
 
-def _scan(lake: LakeFS, folder, sql: str, params: dict | None = None) -> list[tuple]:
-    """Rows of ``sql`` over every ``*.parquet`` of a lake folder (``$files``), or []."""
+def _scan(lake: LakeFS, folder, sql: str, params: dict | None = None, files: list[str] | None = None) -> list[tuple]:
+    """Rows of ``sql`` over every ``*.parquet`` of a lake folder (or the ``files`` given) as
+    ``$files``, or []."""
     import duckdb
 
     from warehouse.lakefs import register_lake
 
-    if lake.local:
+    if files is None and lake.local:
         if not folder.is_dir() or not any(folder.glob("*.parquet")):
             return []
-        files: object = str(folder / "*.parquet")
-    else:
+        files = str(folder / "*.parquet")
+    elif files is None:
         files = [str(p) for p in lake.glob(folder, "*.parquet")]
-        if not files:
-            return []
+    if not files:
+        return []
     con = duckdb.connect()
     try:
         register_lake(con, lake)
@@ -125,11 +126,23 @@ def failures_in_lake(lake, analysis_version: str) -> dict[str, dict]:
 def results_in_lake(lake, analysis_version: str) -> dict[str, str]:
     """``{session_id: model}`` of the complete analyses the lake holds for ``analysis_version``
     (the stored version: ``recognitions`` is written last, so its file marks a whole analysis).
-    ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`."""
+    ``lake``: a path, URL or :class:`pipeline.storage.LakeFS`.
+
+    The sessions come from the folder's file names and the model from one file: the version
+    holds the config's digest and the config its model, so every analysis of one version has
+    the same model (reading every file was a millisecond a session, every night)."""
+    from pipeline.ids import is_session_id
+
     lake = LakeFS.of(lake)
-    rows = _scan(lake, lake.path("results", "recognitions", analysis_version),
-                 "SELECT session_id, model FROM read_parquet($files, union_by_name = true)")  # fmt: skip
-    return {sid: model for sid, model in rows}
+    folder = lake.path("results", "recognitions", analysis_version)
+    if not lake.is_dir(folder):
+        return {}
+    files = sorted(str(p) for p in lake.glob(folder, "*.parquet") if is_session_id(LakeFS.stem(p)))
+    if not files:
+        return {}
+    rows = _scan(lake, folder, "SELECT DISTINCT model FROM read_parquet($files)", files=files[:1])
+    model = rows[0][0] if rows else None
+    return {LakeFS.stem(f): model for f in files}
 
 
 def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]] | None:

@@ -1,11 +1,11 @@
 """The DuckDB warehouse: DDL and views (``warehouse/sql/``), the loader, read-only queries.
 
 Tables (one row per ...): ``sessions`` (recording), ``recognitions`` (session: its newest
-analysis), ``recognition_scores`` (session and candidate exercise), ``frame_paths``
-(session frame), ``joint_deviation_summary`` (session and joint), ``range_of_motion``
-(session, repetition and key joint), ``feedback`` (message), ``ingest_errors`` (failed
-file). Views: ``joint_deviations`` (matched frame and joint: the lake's files, read in place
-from the warehouse's ``files_folder``), ``patient_progress`` (session, week by week) and
+analysis), ``recognition_scores`` (session and candidate exercise),
+``joint_deviation_summary`` (session and joint), ``range_of_motion`` (session, repetition and
+key joint), ``feedback`` (message), ``ingest_errors`` (failed file). Views: ``frame_paths``
+(session frame) and ``joint_deviations`` (matched frame and joint): the lake's files, read in
+place from the warehouse's ``files_folder``; ``patient_progress`` (session, week by week) and
 ``range_of_motion_progress`` (session and key joint). See ``docs/warehouse.md``.
 
 Public API

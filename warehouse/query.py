@@ -17,7 +17,7 @@ Readers never change the warehouse: the connection is ``read_only=True`` and
 ``enable_external_access`` is off and locked, so a query can neither write the file nor
 read or write other files (``COPY ... TO``, ``ATTACH``, ``read_csv``). The one folder it may
 read is the warehouse's own :func:`warehouse.loader.files_folder` (the lake's
-``joint_deviations`` files the view of that name reads in place); :func:`run_sql` runs only
+``frame_paths`` and ``joint_deviations`` files the views of those names read in place); :func:`run_sql` runs only
 statements that read (``SELECT``, ``EXPLAIN``, ``PRAGMA``, ``CALL``: ``DESCRIBE``, ``SHOW``
 and ``SUMMARIZE`` are SELECTs), so nothing is written into that folder either. DuckDB lets one
 process write or several read; while the nightly load runs, readers get a

@@ -30,8 +30,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="run a read-only SQL query on the warehouse",
         description=(
             "Run one read-only SQL query on the warehouse (tables sessions, recognitions, "
-            "recognition_scores, frame_paths, joint_deviation_summary, range_of_motion, feedback, "
-            "ingest_errors, session_history, analysis_errors; views joint_deviations, "
+            "recognition_scores, joint_deviation_summary, range_of_motion, feedback, "
+            "ingest_errors, session_history, analysis_errors; views frame_paths, joint_deviations, "
             "patient_progress, range_of_motion_progress, weekly_progress, patient_trends, "
             "needs_attention, patient_overview). Only SELECT, EXPLAIN, PRAGMA and CALL "
             "statements run; see docs/warehouse.md."

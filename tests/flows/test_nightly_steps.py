@@ -402,3 +402,25 @@ def test_a_night_whose_every_input_failed_is_not_ok():
     assert s.ok and every_input_failed(asdict(s)) is None
     # nothing to do is not a failure: an empty inbox, or only sessions analysed before
     assert summary_ok({**base, "files_seen": 0}) and summary_ok({**base, "files_seen": 2, "already_known": 2})
+
+
+def test_results_in_lake_lists_the_version_and_reads_one_file(tmp_path):
+    """The night's ``done``: every complete analysis of the version by its file name (the
+    version fixes the model, read from one file), nothing for another version or a half-written
+    file; a year of sessions is not read every night."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from flows.state import results_in_lake
+
+    folder = tmp_path / "results" / "recognitions" / "v1"
+    folder.mkdir(parents=True)
+    ids = [hashlib.sha256(str(i).encode()).hexdigest()[:16] for i in range(3)]
+    for sid in ids:
+        pq.write_table(pa.table({"session_id": [sid], "model": ["paper"]}), folder / f"{sid}.parquet")
+    (folder / f".{ids[0]}.parquet.tmp-x1y2").write_bytes(b"half")  # a write in progress
+    (folder / "notes.parquet").write_bytes(b"not a session")
+    assert results_in_lake(tmp_path, "v1") == dict.fromkeys(ids, "paper")
+    assert results_in_lake(tmp_path, "v2") == {}
+    (tmp_path / "results" / "recognitions" / "v3").mkdir()
+    assert results_in_lake(tmp_path, "v3") == {}
