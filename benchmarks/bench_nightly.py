@@ -53,12 +53,24 @@ def make_night(root: Path, n_sessions: int, n_frames: int, seed: int = 7) -> int
     return total
 
 
+#: runs a command and prints the peak RSS (KiB) of its largest process: RUSAGE_CHILDREN keeps the
+#: maximum over every child a process ever waited for, so each night gets a fresh parent
+_PEAK_OF = """
+import resource, subprocess, sys
+code = subprocess.run(sys.argv[1:]).returncode
+print("bench-peak-kib", resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, file=sys.stderr)
+sys.exit(code)
+"""
+
+
 def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict, float, float, int]:
     """One ``vtrainer nightly --no-site --json`` of ``repo`` as a child process: (summary, wall
     seconds, CPU seconds of the whole process tree, peak RSS of its largest process in KiB).
     The tree's CPU is read from ``RUSAGE_CHILDREN``: the flow process and every process it
-    waited for (the local cluster's workers), so nothing the night spent is missed."""
+    waited for (the local cluster's workers), so nothing the night spent is missed; the peak
+    from a small parent of this night alone (:data:`_PEAK_OF`)."""
     import json
+    import re
     import resource
     import subprocess
 
@@ -68,13 +80,14 @@ def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict
            "--templates", str(data / "templates"), "--lake", str(out / "lake"), "--warehouse", str(out / "clinic.duckdb"),
            "--workers", str(workers), "--no-site", "--json"]  # fmt: skip
     t = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    r = subprocess.run([sys.executable, "-c", _PEAK_OF, *cmd], capture_output=True, text=True, env=env, check=False)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if r.returncode:
         raise SystemExit(f"vtrainer nightly exited {r.returncode}:\n{r.stderr[-3000:]}")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return json.loads(r.stdout.strip().splitlines()[-1]), wall, cpu, after.ru_maxrss
+    peak = re.findall(r"^bench-peak-kib (\d+)$", r.stderr, re.MULTILINE)
+    return json.loads(r.stdout.strip().splitlines()[-1]), wall, cpu, int(peak[-1]) if peak else after.ru_maxrss
 
 
 def _size(*paths: Path, seen: set | None = None) -> int:
