@@ -569,30 +569,13 @@ def _read(files_param: str = "$files") -> str:
 
 
 def _check_files(con, table: str, files: list[str], analysis_version: str | None) -> None:
-    """Raise LoadError when a file holds rows of another session or analysis version."""
-    version_check = (
-        "OR analysis_version IS DISTINCT FROM $version" if analysis_version is not None else ""
-    )
+    """Raise LoadError when a file holds a row of another session or analysis version: the
+    check of :func:`_checked_read`, its rows read and dropped."""
     params: dict[str, object] = {"files": files}
     if analysis_version is not None:
         params["version"] = analysis_version
-    bad = con.execute(
-        f"""
-        SELECT filename, session_id{", analysis_version" if analysis_version else ""}
-        FROM read_parquet($files, union_by_name = true, filename = true)
-        WHERE session_id IS DISTINCT FROM parse_filename(filename, true) {version_check}
-        LIMIT 1
-        """,
-        params,
-    ).fetchall()  # fetch to the end: duckdb 2 keeps a half-read result open
-    if bad:
-        bad = bad[0]
-        raise LoadError(
-            f"{table}: file {bad[0]!r} holds a row of session_id={bad[1]!r}"
-            + (f", analysis_version={bad[2]!r}" if analysis_version else "")
-            + ", expected the session its name gives"
-            + (f" and analysis_version={analysis_version!r}" if analysis_version else "")
-        )
+    sql = f"SELECT count(*) FROM ({_checked_read(table, analysis_version)})"
+    _execute_checked(con, sql, params, table, analysis_version)
 
 
 def _delete_rows(con, table: str, session_ids: list[str]) -> None:
@@ -649,7 +632,7 @@ def _execute_checked(con, sql: str, params: dict, table: str, analysis_version: 
     import duckdb
 
     try:
-        con.execute(sql, params)
+        con.execute(sql, params).fetchall()  # to the end: a result's rows may raise as they come
     except duckdb.Error as exc:
         wrong = _wrong_row(exc, table, analysis_version)
         if wrong is None:
@@ -874,7 +857,8 @@ def load_batch(
         with _transaction(con):
             replace, keep = _current_analyses(con, rec_files, analysis_version) if rec_files else (set(), set())
             winners = sorted(replace)
-            dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES}
+            # (recognitions: read above, into the batch's table)
+            dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES if t != "recognitions"}
             for table in LINKED_TABLES:  # their rows are not read: checked from the footers
                 if dataset_files[table]:
                     _check_file_stats(con, table, dataset_files[table], analysis_version)
