@@ -161,8 +161,9 @@ def child(impl, n_states, n_frames, repeats):
 
 def hindsight(quick):
     from pipeline.align import align, compared_joints, config_weights, features
-    from pipeline.bvh import Motion, read_bvh
+    from pipeline.bvh import read_bvh
     from pipeline.distance import difference_band
+    from pipeline.motion import Motion
     from pipeline.warps import Warp, warp_motion
 
     base = Path(os.environ.get("VT_SHARED_BVH", REPO.parent / "shared" / "data" / "bvh"))

@@ -125,7 +125,7 @@ def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path
     return {
         "sessions": n_sessions, "frames": n_frames, "analysed": s["analysed"], "wall": wall, "cpu": cpu,
         "ingest_cpu": ts["ingest_cpu"] / n, "analysis_cpu": ts["analysis_cpu"] / n,
-        "load": load / n, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu if not math.isnan(task_cpu) else nan,
+        "load": load / n, "load_share": load / cpu, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu if not math.isnan(task_cpu) else nan,
         "fixed_wall": wall2, "fixed_cpu": cpu2, "peak_mib": rss / 1024, "cores_used": cpu / wall / workers,
         "storage": _size(out / "lake", out / "clinic.duckdb", out / "clinic.duckdb.files") / bvh, "bvh_mb": bvh / n_sessions / 1e6,
     }  # fmt: skip
@@ -164,17 +164,18 @@ def main(argv=None) -> int:
         f"Synthetic sessions (CMU 31 joints, 30 fps, five exercises) through `vtrainer nightly --no-site`, "
         f"{args.workers} local workers; {platform.machine()}, {os.cpu_count()} CPUs, load average at the end {load}; "
         f"{dt.date.today()}. CPU seconds come from the whole process tree (flow, scheduler, workers); "
-        "per-session figures are the tasks' own CPU; orchestration = tree CPU minus task CPU, the load and "
+        "per-session figures are the tasks' own CPU; the load is the flow process's wall seconds of the warehouse "
+        "load (one writer, no worker busy meanwhile), over tree CPU in `load / tree CPU`; orchestration = tree CPU minus task CPU, the load and "
         "the fixed cost, over tree CPU; fixed cost = a second night with nothing new.",
         "",
-        "| code | sessions x frames | wall s | tree CPU s | ingest CPU s/session | analysis CPU s/session | load s/session "
+        "| code | sessions x frames | wall s | tree CPU s | ingest CPU s/session | analysis CPU s/session | load s/session | load / tree CPU "
         "| orchestration | fixed cost s (wall / CPU) | peak MiB (largest process) | CPU / wall / workers | lake + warehouse / BVH |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]  # fmt: skip
     for label, m in rows:
         lines.append(
             f"| {label} | {m['sessions']} x {m['frames']} | {m['wall']:.1f} | {m['cpu']:.1f} | {m['ingest_cpu']:.3f} | "
-            f"{m['analysis_cpu']:.3f} | {m['load']:.3f} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
+            f"{m['analysis_cpu']:.3f} | {m['load']:.3f} | {m['load_share']:.1%} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
             f"{m['peak_mib']:.0f} | {m['cores_used']:.2f} | {m['storage']:.2f}x |"
         )  # fmt: skip
     text = "\n".join(lines) + "\n"

@@ -21,8 +21,8 @@ sys.path.insert(0, str(ROOT))
 
 from pipeline.bvh import read_bvh  # noqa: E402
 from pipeline.config import RecognitionConfig  # noqa: E402
-from pipeline.library import load_library  # noqa: E402
 from pipeline.recognize import recognize  # noqa: E402
+from pipeline.templates import load_library  # noqa: E402
 
 BVH = ROOT.parent / "shared" / "data" / "bvh"
 

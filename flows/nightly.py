@@ -77,19 +77,22 @@ quiet_defaults()  # before prefect and distributed are imported (the environment
 
 from flows.inbox import InboxFile, discover, file_sha256  # noqa: E402
 from flows.state import (  # noqa: E402
+    analyses_in_lake,
     errors_in_lake,
     failures_in_lake,
     known_error,
+    newest_analysis,
     results_in_lake,
     sessions_in_lake,
     warehouse_rows,
 )
 from pipeline.config import MODELS  # noqa: E402  (the analysis models --paper picks between)
-from pipeline.config import analysis_version as stored_analysis_version  # noqa: E402
 from pipeline.errors import PipelineError  # noqa: E402
+from pipeline.versions import analysis_version as stored_analysis_version  # noqa: E402
 
 __all__ = [
     "MODELS",
+    "AnalysisPlan",
     "IngestPlan",
     "NightError",
     "NightlySummary",
@@ -97,6 +100,7 @@ __all__ = [
     "hash_inbox",
     "ingest_chunks",
     "ingest_files",
+    "load_targets",
     "load_warehouse",
     "night",
     "nightly_flow",  # noqa: F822  (made on first use: the module's __getattr__)
@@ -106,6 +110,7 @@ __all__ = [
     "plan_load",
     "plan_stale_errors",
     "prefect_api",
+    "prune_superseded",
     "record_errors",
     "run_nightly",
     "every_input_failed",
@@ -168,6 +173,8 @@ class NightlySummary:
     analysis_failed: int = 0
     analysis_errors_new: int = 0
     analysis_errors_known: int = 0
+    backlog_analysed: int = 0
+    backlog_waiting: int = 0
     recognised: dict[str, int] = field(default_factory=dict)
     not_recognised: int = 0
     loaded_sessions: int = 0
@@ -208,6 +215,7 @@ class NightlySummary:
             f"  analysis version  {self.analysis_version or '-'}",
             f"  analysed          {self.analysed}{failed}",
             f"  analysis errors   {self.analysis_errors_known} known, not tried again",
+            f"  backlog           {self.backlog_analysed} re-analysed with this version, {self.backlog_waiting} wait for the next nights",
             f"  recognised        {sum(self.recognised.values())}: {rec}",
             f"  not recognised    {self.not_recognised}",
             f"  warehouse loaded  {self.loaded_sessions} sessions",
@@ -281,7 +289,7 @@ _LIBRARY_LOCK = threading.Lock()
 def _library(templates: str, version: str, template_config=None):
     """The template library, loaded once per worker process; its version must match."""
     from pipeline.config import TemplateConfig
-    from pipeline.library import load_library
+    from pipeline.templates import load_library
 
     template_config = template_config or TemplateConfig()
     key = (str(templates), version, template_config)
@@ -325,7 +333,7 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
     ``library_version`` is the template library's content hash (checked against the library
     this worker loads); ``config`` is the :class:`~pipeline.config.AnalysisConfig` as
     ``to_dict()`` (plain data travels to any worker); the results are stored under
-    :func:`pipeline.config.analysis_version` of the two.
+    :func:`pipeline.versions.analysis_version` of the two.
 
     Budgets: the analysis is refused when :func:`pipeline.analysis.analysis_cost` estimates
     more than ``memory_budget_mb`` MiB, and interrupted past ``time_budget_s`` seconds
@@ -404,16 +412,18 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
 @step(name="load-warehouse", retries=0)
 def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_version: str | None,
                    file_mode: int, dir_mode: int, wait_s: float = 0.0,
-                   done: dict[str, str] | None = None, changed: list[str] = ()) -> dict:  # fmt: skip
+                   targets: dict[str, str] | None = None, changed: list[str] = (), model: str | None = None) -> dict:  # fmt: skip
     """The single writer: one connection (waiting up to ``wait_s`` for readers to let go), the
-    sessions in batches (one transaction each), then ingest and analysis errors; then, when a
-    quarter of the file is free blocks (a full reload), the file rewritten compact
-    (:func:`warehouse.loader.compact_warehouse`).
+    sessions in batches (one transaction each), then ingest and analysis errors and the night's
+    ``current_analysis``; then, when a quarter of the file is free blocks (a full reload), the
+    file rewritten compact (:func:`warehouse.loader.compact_warehouse`).
 
-    ``done`` (``{session_id: model}`` analysed at ``analysis_version``) and ``changed`` (sessions
-    moved or given new metadata tonight): only the sessions of ``session_ids`` whose warehouse
-    rows differ are loaded (:func:`plan_load`, asked on the writer's own connection); without
-    ``done``, every one. A warehouse made by an older release is set aside and rebuilt."""
+    ``targets`` (:func:`load_targets`: the analysis version each session's rows should hold) and
+    ``changed`` (sessions moved or given new metadata tonight): only the sessions of
+    ``session_ids`` whose warehouse rows differ are loaded (:func:`plan_load`, asked on the
+    writer's own connection), each at its target version; without ``targets``, every one at
+    ``analysis_version``. A warehouse made by an older release is set aside and rebuilt.
+    ``current`` in the answer: the sessions whose warehouse analysis is ``analysis_version``."""
     from pipeline.storage import LakeFS
     from warehouse.loader import (
         COMPACT_FREE_SHARE,
@@ -422,6 +432,7 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_v
         load_analysis_errors,
         load_batch,
         load_errors,
+        set_current_analysis,
         writer,
     )
 
@@ -429,21 +440,32 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_v
         _say(f"nightly: the warehouse was made by an older release; kept it as {moved} and rebuild it from the lake")
 
     analysed = 0
+    kept: list[str] = []
     version = analysis_version or "none"
     n_errors = n_failed = 0
     lake_there = LakeFS(lake).is_dir()
     with writer(warehouse, mode=file_mode, dir_mode=dir_mode, wait_s=wait_s,
                 log=lambda m: _say(f"nightly: {m}"), outdated=set_aside) as con:  # fmt: skip
-        if done is not None:
-            session_ids = plan_load(session_ids, warehouse_rows(con), done, analysis_version, changed=changed)
-        for i in range(0, len(session_ids), LOAD_BATCH):
-            r = load_batch(warehouse, lake, session_ids[i : i + LOAD_BATCH],
-                           analysis_version=version, mode=file_mode, con=con)  # fmt: skip
-            analysed += len(r.analysed)
+        if targets is not None:
+            session_ids = plan_load(session_ids, warehouse_rows(con), targets, changed=changed)
+        groups: dict[str, list[str]] = {}
+        for s in session_ids:
+            groups.setdefault((targets or {}).get(s, version), []).append(s)
+        for v in sorted(groups):
+            ids = groups[v]
+            for i in range(0, len(ids), LOAD_BATCH):
+                r = load_batch(warehouse, lake, ids[i : i + LOAD_BATCH], analysis_version=v, mode=file_mode, con=con)
+                analysed += len(r.analysed)
+                kept.extend(r.kept_newer)
         if lake_there:
             n_errors = load_errors(warehouse, lake, mode=file_mode, con=con)
             if analysis_version:
                 n_failed = load_analysis_errors(warehouse, lake, analysis_version=analysis_version, con=con)
+        current: list[str] = []
+        if analysis_version:
+            set_current_analysis(con, analysis_version, model=model or "default")
+            current = [r[0] for r in con.execute(
+                "SELECT session_id FROM recognitions WHERE analysis_version = ? ORDER BY 1", [analysis_version]).fetchall()]  # fmt: skip
         # a reload of many sessions (a new library or setting) leaves the file about half free
         # blocks that DuckDB never gives back: rewrite it compact then (a fresh file, swapped in)
         compact = bool(session_ids) and free_share(con) >= COMPACT_FREE_SHARE
@@ -451,7 +473,19 @@ def load_warehouse(warehouse: str, lake: str, session_ids: list[str], analysis_v
                                   log=lambda m: _say(f"nightly: {m}")) if compact else None  # fmt: skip
     if compacted:
         _say(f"nightly: warehouse compacted from {compacted[0] / 2**20:.1f} MiB to {compacted[1] / 2**20:.1f} MiB")
-    return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors, "n_analysis_errors": n_failed}
+    return {"sessions": len(session_ids), "analysed": analysed, "n_errors": n_errors, "n_analysis_errors": n_failed,
+            "kept_newer": kept, "current": current}  # fmt: skip
+
+
+def prune_superseded(lake, current: list[str], older: dict[str, list[str]]) -> int:
+    """Remove the lake's files of older analyses of the sessions whose warehouse rows hold the
+    current one (``current``, from :func:`load_warehouse`): the lake keeps, per session, the
+    analysis the warehouse holds, so a rebuild from the lake gives the same warehouse and a
+    clinic's storage does not grow with every release. Returns the files removed."""
+    from pipeline.lake import remove_files, superseded_files
+
+    paths = [p for s in current for p in superseded_files(lake, s, older.get(s, ()))]
+    return remove_files(lake, paths)
 
 
 # ------------------------------------------------------------------------------ steps
@@ -720,7 +754,7 @@ def _run_ingest(runner, plan: IngestPlan, params: dict, summary: NightlySummary,
 def open_library(templates: str, summary: NightlySummary, template_config=None):
     """The template library, loaded once in the flow process; None (and the reason in the
     summary) when it cannot be loaded."""
-    from pipeline.library import load_library
+    from pipeline.templates import load_library
 
     try:
         library = load_library(templates, config=template_config)
@@ -747,21 +781,75 @@ def _retry(failure: dict, memory_budget_mb, time_budget_s) -> bool:
     return False
 
 
-def plan_analysis(sessions: list[str], done: dict[str, str], model: str, failed: dict[str, dict] | None = None,
-                  *, memory_budget_mb=None, time_budget_s=None) -> list[str]:  # fmt: skip
-    """The sessions to analyse: those without complete results of ``model`` for this stored
-    version in the lake (``done``: :func:`flows.state.results_in_lake`) and without a recorded
-    failure at this version (``failed``: :func:`flows.state.failures_in_lake`), unless that
-    failure was a budget that tonight's (larger) budgets lift."""
-    failed = failed or {}
-    return [
-        s for s in sessions
-        if done.get(s) != model and (s not in failed or _retry(failed[s], memory_budget_mb, time_budget_s))
-    ]  # fmt: skip
+@dataclass
+class AnalysisPlan:
+    """What the night analyses (see :func:`plan_analysis`).
+
+    Attributes
+    ----------
+    new : list of str
+        sessions with no complete analysis at any version: all analysed tonight, first.
+    backlog : list of str
+        tonight's share of the sessions analysed only at another version (a new template,
+        setting or analysis code since), newest recording first; each keeps its stored results
+        until the new ones replace them.
+    waiting : int
+        backlog sessions left for the next nights.
+    known_failures : int
+        sessions not tried again: their failure at tonight's version is recorded.
+    """
+
+    new: list[str] = field(default_factory=list)
+    backlog: list[str] = field(default_factory=list)
+    waiting: int = 0
+    known_failures: int = 0
 
 
-def tally_analysis(summary: NightlySummary, result: dict, done: dict[str, str], model: str, tasks: Counter) -> None:
-    """Count one :func:`analyse_one` result into the summary, the task seconds and ``done``."""
+def plan_analysis(sessions: list[str], done, older: dict[str, list[str]] | None = None,
+                  failed: dict[str, dict] | None = None, *, recorded_on: dict | None = None,
+                  backlog_budget: int | None = None, memory_budget_mb=None, time_budget_s=None) -> AnalysisPlan:  # fmt: skip
+    """Which sessions to analyse tonight, and in which order.
+
+    Parameters
+    ----------
+    sessions : list of str
+        every session of the lake.
+    done : collection of str
+        sessions with a complete analysis at tonight's version (:func:`flows.state.results_in_lake`).
+    older : dict, optional
+        ``{session_id: [analysis_version, ...]}`` of complete analyses at other versions
+        (:func:`flows.state.analyses_in_lake`): such a session is in the backlog.
+    failed : dict, optional
+        ``{session_id: row}`` of failures recorded at tonight's version
+        (:func:`flows.state.failures_in_lake`): not tried again unless tonight's (larger)
+        budgets lift the one it failed under.
+    recorded_on : dict, optional
+        ``{session_id: date or None}``: the backlog is taken newest recording first (then by
+        session id, descending).
+    backlog_budget : int, optional
+        at most this many backlog sessions tonight (None: all of them).
+    """
+    done, older, failed, recorded_on = set(done), older or {}, failed or {}, recorded_on or {}
+    plan = AnalysisPlan()
+    backlog = []
+    for s in sessions:
+        if s in done:
+            continue
+        if s in failed and not _retry(failed[s], memory_budget_mb, time_budget_s):
+            plan.known_failures += 1
+        elif s in older:
+            backlog.append(s)
+        else:
+            plan.new.append(s)
+    backlog.sort(key=lambda s: (recorded_on.get(s) is not None, recorded_on.get(s) or 0, s), reverse=True)
+    n = len(backlog) if backlog_budget is None else max(0, int(backlog_budget))
+    plan.backlog, plan.waiting = backlog[:n], max(0, len(backlog) - n)
+    return plan
+
+
+def tally_analysis(summary: NightlySummary, result: dict, done: set[str], tasks: Counter, *, backlog: bool = False) -> None:
+    """Count one :func:`analyse_one` result into the summary, the task seconds and ``done`` (a
+    ``backlog`` session: one analysed before at another version)."""
     for name, sec in result["seconds"].items():
         tasks[name] += sec
     if result["error"]:
@@ -774,7 +862,8 @@ def tally_analysis(summary: NightlySummary, result: dict, done: dict[str, str], 
             summary.problems.append(f"session {result['session_id']}: analysis failed: {result['error']}")
     else:
         summary.analysed += 1
-        done[result["session_id"]] = model
+        summary.backlog_analysed += int(backlog)
+        done.add(result["session_id"])
         summary.analysed_sessions.append({"session_id": result["session_id"], "exercise": result["exercise"]})
 
 
@@ -782,14 +871,33 @@ def _progress_every(n: int) -> int:
     return max(1, min(50, math.ceil(n / 10)))
 
 
-def _run_analysis(runner, todo: list[str], params: dict, summary: NightlySummary, done: dict[str, str],
-                  model: str, tasks: Counter, t0: float, version: str) -> None:  # fmt: skip
-    """Analyse ``todo`` in parallel, one task per session, with a progress line now and then
-    (rates counted from ``t0``, the stage's start). A task whose worker died (out of memory, a
-    hard time limit: Dask's ``KilledWorker``) fails its session alone, recorded as ``worker``."""
-    futures = {runner.submit(analyse_one, {"session_id": s, **params}): s for s in todo}
-    every = _progress_every(len(futures))
-    for k, fut in enumerate(runner.as_completed(list(futures)), start=1):
+def _submit_analysis(runner, sessions: list[str], params: dict) -> dict:
+    """One :func:`analyse_one` task per session, submitted in order (Dask runs earlier
+    submissions first): ``{future: session_id}``."""
+    return {runner.submit(analyse_one, {"session_id": s, **params}): s for s in sessions}
+
+
+class _Progress:
+    """A progress line now and then over the night's analyses (rates from the stage's start)."""
+
+    def __init__(self, total: int, t0: float):
+        self.total, self.t0, self.k, self.every = total, t0, 0, _progress_every(total)
+
+    def step(self) -> None:
+        self.k += 1
+        if self.k % self.every == 0 or self.k == self.total:
+            el = time.perf_counter() - self.t0
+            rate = self.k / el * 60 if el > 0 else float("nan")
+            eta = (self.total - self.k) / (self.k / el) if el > 0 else 0.0
+            _say(f"nightly: analysed {self.k}/{self.total} ({rate:.1f} sessions/min, about {eta:.0f} s left)")
+
+
+def _collect_analysis(runner, futures: dict, params: dict, summary: NightlySummary, done: set[str], tasks: Counter,
+                      progress: _Progress, version: str, model: str, *, backlog: bool = False) -> None:  # fmt: skip
+    """Wait for ``futures`` (:func:`_submit_analysis`) and count each result. A task whose
+    worker died (out of memory, a hard time limit: Dask's ``KilledWorker``) fails its session
+    alone, recorded as ``worker``."""
+    for fut in runner.as_completed(list(futures)):
         try:
             result = fut.result()
         except Exception as exc:  # the task never returned: its worker died or was lost
@@ -799,25 +907,30 @@ def _run_analysis(runner, todo: list[str], params: dict, summary: NightlySummary
                                               params.get("memory_budget_mb"), params.get("time_budget_s"),
                                               {"file_mode": params["file_mode"], "dir_mode": params["dir_mode"]})  # fmt: skip
             result = {"session_id": sid, "error": error, "kind": "worker", "recorded": recorded, "seconds": {}}
-        tally_analysis(summary, result, done, model, tasks)
-        if k % every == 0 or k == len(futures):
-            el = time.perf_counter() - t0
-            rate = k / el * 60 if el > 0 else float("nan")
-            eta = (len(futures) - k) / (k / el) if k and el > 0 else 0.0
-            _say(f"nightly: analysed {k}/{len(futures)} ({rate:.1f} sessions/min, "
-                 f"about {eta:.0f} s left)")  # fmt: skip
+        tally_analysis(summary, result, done, tasks, backlog=backlog)
+        progress.step()
 
 
-def plan_load(sessions: list[str], state: dict | None, done: dict[str, str], version: str | None,
-              changed=()) -> list[str]:  # fmt: skip
+def plan_load(sessions: list[str], state: dict | None, targets: dict[str, str], changed=()) -> list[str]:
     """The sessions whose warehouse rows differ from the lake: every session when the warehouse
-    cannot be asked (``state`` None), else new sessions, those whose analysis in ``done``
-    (``{session_id: model}`` at ``version``, tonight's included) the warehouse does not hold,
-    and those whose place or metadata ``changed`` tonight."""
+    cannot be asked (``state`` None), else new sessions, those whose warehouse analysis is not
+    their ``targets`` version (``{session_id: analysis_version}``: tonight's for those analysed
+    at it, else the version of the analysis the lake holds), and those whose place or metadata
+    ``changed`` tonight."""
     if state is None:
         return list(sessions)
     changed = set(changed)
-    return [s for s in sessions if s not in state or s in changed or (s in done and state[s] != (version, done[s]))]
+    return [s for s in sessions if s not in state or s in changed or (s in targets and state[s][0] != targets[s])]
+
+
+def load_targets(version: str | None, done, older: dict[str, list[str]], newest) -> dict[str, str]:
+    """``{session_id: analysis_version}`` the warehouse should hold: ``version`` for the sessions
+    analysed at it (``done``), else the newest of their other analyses (``newest(session_id,
+    versions)``: :func:`flows.state.newest_analysis`; a session has one once the night has run
+    under this release, the lake keeping only the warehouse's)."""
+    targets = {s: newest(s, vs) for s, vs in older.items() if s not in done and vs}
+    targets.update({s: version for s in done} if version else {})
+    return targets
 
 
 def tally_recognised(summary: NightlySummary) -> None:
@@ -919,6 +1032,7 @@ def night(
     prefect: bool = True,
     site: bool = False,
     site_dir: str | None = None,
+    backlog: int | None = None,
 ) -> dict:
     """One night: ingest the inbox, analyse what is new, load the warehouse; the summary dict.
 
@@ -957,6 +1071,10 @@ def night(
         after the load: only pages whose content changed, and session reports of sessions whose
         rows changed (:func:`flows.site.build_site`). Off for a plain call; ``vtrainer nightly``,
         ``serve`` and ``demo`` turn it on unless ``--no-site`` or ``VTRAINER_NIGHTLY_SITE=0``.
+    backlog : int, optional
+        at most this many sessions analysed before at another version (a changed template,
+        setting or analysis code) are re-analysed tonight, newest first, after the new ones;
+        the rest keep their results and wait (default: ``VTRAINER_BACKLOG_PER_NIGHT``).
     """
     from flows.lock import night_lock
     from flows.settings import get_settings
@@ -978,22 +1096,27 @@ def night(
         lake_p = LakeFS(os.path.abspath(lake_p.root))
     lake = str(lake_p.root) if lake_p.local else lake
     try:
+        # every write of the night under its lock, the reports and the site included: a second
+        # night (a scheduled one, `vtrainer serve`) never writes the same files at the same time
         with night_lock(warehouse, lake_p, wait_s=settings.lock_wait_s, file_mode=settings.file_mode,
                         dir_mode=settings.dir_mode, log=_say):  # fmt: skip
-            _night(Path(inbox), templates, lake_p, lake, Path(warehouse), cfg, settings, summary,
-                   workers=workers, dask_address=dask_address, prefect=prefect)  # fmt: skip
+            try:
+                _night(Path(inbox), templates, lake_p, lake, Path(warehouse), cfg, settings, summary,
+                       workers=workers, dask_address=dask_address, prefect=prefect,
+                       backlog=settings.backlog_per_night if backlog is None else int(backlog))  # fmt: skip
+            finally:
+                tally_recognised(summary)
+            if reports:
+                t0 = time.perf_counter()
+                folder = Path(reports_dir) if reports_dir else settings.reports_beside(warehouse)
+                write_night_reports(Path(warehouse), lake_p, Path(templates), folder, summary)
+                summary.stage_seconds["reports"] = time.perf_counter() - t0
+            if site:
+                t0 = time.perf_counter()
+                write_night_site(Path(warehouse), lake, Path(templates), site_dir, summary, workers=int(workers))
+                summary.stage_seconds["site"] = time.perf_counter() - t0
     except PipelineError as exc:  # another night holds the lock (a scheduled run), or one stopped this one
         summary.fatal = str(exc)
-    tally_recognised(summary)
-    if reports and summary.fatal is None:
-        t0 = time.perf_counter()
-        folder = Path(reports_dir) if reports_dir else settings.reports_beside(warehouse)
-        write_night_reports(Path(warehouse), lake_p, Path(templates), folder, summary)
-        summary.stage_seconds["reports"] = time.perf_counter() - t0
-    if site and summary.fatal is None:
-        t0 = time.perf_counter()
-        write_night_site(Path(warehouse), lake, Path(templates), site_dir, summary, workers=int(workers))
-        summary.stage_seconds["site"] = time.perf_counter() - t0
     summary.seconds = time.perf_counter() - t_start
     _say(summary.format())
     return summary.to_json()
@@ -1016,7 +1139,7 @@ def _read_inbox_index(lake_p, summary: NightlySummary):
 
 
 def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, settings, summary: NightlySummary,
-           *, workers: int, dask_address: str | None, prefect: bool) -> None:  # fmt: skip
+           *, workers: int, dask_address: str | None, prefect: bool, backlog: int) -> None:  # fmt: skip
     """The steps of :func:`night`, filling ``summary``; raises :class:`PipelineError` to stop."""
     from pipeline.inbox_index import write_index
     from pipeline.lake import list_sessions, remove_files, session_exists, update_session
@@ -1035,22 +1158,23 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
     hashing = Counter()
     hashes = hash_inbox(found, max_bytes=settings.max_bytes, index=index, stats=hashing)
     summary.inbox_hashing = {"hashed": hashing["hashed"], "from_index": hashing["from_index"]}
-    plan = plan_ingest(found, hashes, in_lake=partial(session_exists, lake_p),
-                       known_error=partial(known_error, lake_p), lake_rows=sessions_in_lake(lake_p))  # fmt: skip
+    lake_rows = sessions_in_lake(lake_p)  # where each session was seen; its recording date
+    ingest_plan = plan_ingest(found, hashes, in_lake=partial(session_exists, lake_p),
+                              known_error=partial(known_error, lake_p), lake_rows=lake_rows)  # fmt: skip
     try:
         if index_file is not None:
             write_index(index_file, index, **modes)
-        record_errors(lake_p, plan.new_errors, hashes=hashes, **modes)
-        for sid, src, meta in plan.to_update:
+        record_errors(lake_p, ingest_plan.new_errors, hashes=hashes, **modes)
+        for sid, src, meta in ingest_plan.to_update:
             change = update_session(lake_p, sid, source_path=src, meta=meta, **modes)
             if change:
                 summary.sessions_moved += 1
                 _say(f"nightly: session {sid} {'moved to' if change == 'moved' else 'has new metadata at'} {src}")
     except OSError as exc:
         raise NightError(f"the lake {lake} cannot be written: {exc.strerror or exc} ({exc.filename or ''})") from None
-    tally_plan(summary, plan)
+    tally_plan(summary, ingest_plan)
     stage["discover"] = time.perf_counter() - t0
-    _say(f"nightly: {len(found)} files in {inbox_p}, {len(plan.to_ingest)} to ingest")
+    _say(f"nightly: {len(found)} files in {inbox_p}, {len(ingest_plan.to_ingest)} to ingest")
 
     if prefect:
         runner_cm = task_runner(workers, dask_address, connect_timeout_s=settings.dask_connect_timeout_s)
@@ -1062,10 +1186,10 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
 
         # 3. ingest in parallel, a few files per task; then drop the errors that went stale
         t0 = time.perf_counter()
-        _run_ingest(runner, plan, {"lake": lake, "max_bytes": settings.max_bytes,
+        _run_ingest(runner, ingest_plan, {"lake": lake, "max_bytes": settings.max_bytes,
                                    "fps_range": settings.fps_range, **modes}, summary, tasks)  # fmt: skip
         sessions = list_sessions(lake_p)
-        stale = plan_stale_errors(errors_in_lake(lake_p), plan.ok_paths, set(sessions), {str(f.path) for f in found})
+        stale = plan_stale_errors(errors_in_lake(lake_p), ingest_plan.ok_paths, set(sessions), {str(f.path) for f in found})
         summary.errors_cleared = remove_files(lake_p, stale)
         stage["ingest"] = time.perf_counter() - t0
 
@@ -1073,53 +1197,78 @@ def _night(inbox_p: Path, templates: str, lake_p, lake: str, wh_p: Path, cfg, se
         #    only when a session is left to analyse at that version (or the bytes cannot tell)
         t0 = time.perf_counter()
         try:
-            from pipeline.library import library_version
+            from pipeline.templates import library_version
 
             library_id = library_version(templates)
         except (PipelineError, OSError):
             library_id = None  # the full read below says what is wrong
         version = stored_analysis_version(library_id, cfg) if library_id else None
-        done: dict[str, str] = results_in_lake(lake_p, version) if version else {}
-        if version is None or any(done.get(s) != model for s in sessions):
+        done = set(results_in_lake(lake_p, version)) if version else set()
+        if version is None or any(s not in done for s in sessions):
             library = open_library(templates, summary, cfg.templates)
             if (library.version if library is not None else None) != library_id:  # changed meanwhile
                 library_id = library.version if library is not None else None
                 version = stored_analysis_version(library_id, cfg) if library_id else None
-                done = results_in_lake(lake_p, version) if version else {}
+                done = set(results_in_lake(lake_p, version)) if version else set()
         else:
             summary.library_version = library_id
+        older = analyses_in_lake(lake_p, exclude=version)  # every analysis at another version
         stage["library"] = time.perf_counter() - t0
 
-        # 5. analyse what this analysis version has neither done nor seen fail
+        # 5. analyse: tonight's new sessions first, then a share of the backlog (sessions whose
+        #    stored analysis is another version), newest first; each submitted in that order
         t0 = time.perf_counter()
+        plan = AnalysisPlan()
+        params: dict = {}
         if version is not None:
             summary.analysis_version = version
             summary.config_digest = cfg.digest()
             failed = failures_in_lake(lake_p, version)
-            if any(done.get(s) != model for s in sessions):  # asks the cluster: started if local
+            if any(s not in done for s in sessions):  # asks the cluster: started if local
                 summary.memory_budget_mb = _memory_budget(runner, settings.analysis_memory_mb)
             budgets = {"memory_budget_mb": summary.memory_budget_mb, "time_budget_s": summary.time_budget_s}
-            todo = plan_analysis(sessions, done, model, failed, **budgets)
-            summary.analysis_errors_known = sum(1 for s in sessions if done.get(s) != model) - len(todo)
-            if todo:
-                _say(f"nightly: analysing {len(todo)} session(s) with analysis version {version} "
+            recorded_on = {s: row.get("recorded_on") for s, row in lake_rows.items()}  # backlog sessions are not new
+            plan = plan_analysis(sessions, done, older, failed, recorded_on=recorded_on,
+                                 backlog_budget=backlog, **budgets)  # fmt: skip
+            summary.analysis_errors_known = plan.known_failures
+            summary.backlog_waiting = plan.waiting
+            if plan.new or plan.backlog:
+                _say(f"nightly: analysing {len(plan.new)} new session(s) and {len(plan.backlog)} of the re-analysis "
+                     f"backlog ({plan.waiting} wait for the next nights) with analysis version {version} "
                      f"on {summary.n_workers} worker(s)")  # fmt: skip
             params = {"lake": lake, "templates": str(templates), "library_version": library_id,
                       "config": cfg.to_dict(), **modes, **budgets, "hard_timeout": not dask_address}  # fmt: skip
-            _run_analysis(runner, todo, params, summary, done, model, tasks, t0, version)
+        new = _submit_analysis(runner, plan.new, params)
+        later = _submit_analysis(runner, plan.backlog, params)
+        progress = _Progress(len(new) + len(later), t0)
+        _collect_analysis(runner, new, params, summary, done, tasks, progress, version, model)
         stage["analyse"] = time.perf_counter() - t0
+
+        # 6. one writer: load what differs from the lake (tonight's new sessions while the
+        #    backlog is analysed), then the backlog's; the lake keeps the analyses it holds
+        def load() -> None:
+            t0 = time.perf_counter()
+            step = load_warehouse.task if prefect else load_warehouse.fn
+            targets = load_targets(version, done, older, partial(newest_analysis, lake_p))
+            result = step(str(wh_p), lake, sessions, version, fmode, dmode, settings.warehouse_wait_s,
+                          targets, [u[0] for u in ingest_plan.to_update], model)  # fmt: skip
+            summary.loaded_sessions += result["sessions"]
+            summary.ingest_errors_in_warehouse = result["n_errors"]
+            summary.analysis_errors_in_warehouse = result["n_analysis_errors"]
+            try:
+                prune_superseded(lake_p, result["current"], older)
+            except OSError as exc:  # kept: the next night removes them
+                summary.problems.append(f"older analyses not removed from the lake: {exc}")
+            stage["load"] = stage.get("load", 0.0) + time.perf_counter() - t0
+
+        load()
+        if later:
+            t0 = time.perf_counter()
+            _collect_analysis(runner, later, params, summary, done, tasks, progress, version, model, backlog=True)
+            stage["analyse"] += time.perf_counter() - t0
+            load()
         if prefect:
             _flush_worker_prefect(runner)
-
-    # 6. one writer: load what differs from the lake
-    t0 = time.perf_counter()
-    load = load_warehouse.task if prefect else load_warehouse.fn
-    result = load(str(wh_p), lake, sessions, version, fmode, dmode, settings.warehouse_wait_s,
-                  done, [u[0] for u in plan.to_update])  # fmt: skip
-    summary.loaded_sessions = result["sessions"]
-    summary.ingest_errors_in_warehouse = result["n_errors"]
-    summary.analysis_errors_in_warehouse = result["n_analysis_errors"]
-    stage["load"] = time.perf_counter() - t0
     summary.task_seconds = dict(sorted(tasks.items()))
 
 

@@ -38,8 +38,8 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     """
     from pipeline.analysis import analyse_session, stored_version
     from pipeline.lake import read_motion
-    from pipeline.library import load_library
     from pipeline.report import session_report_data, write_session_report
+    from pipeline.templates import load_library
     from warehouse.query import connect_readonly
 
     con = connect_readonly(warehouse)

@@ -82,8 +82,10 @@ class RuntimeSetupError(PipelineError):
     """The Prefect API or the Dask scheduler a night needs cannot be reached (one line)."""
 
 
-class TimeLimitExceeded(TimeoutError):
-    """Raised inside code that ran past its :func:`time_limit`."""
+class TimeLimitExceeded(Exception):
+    """Raised inside code that ran past its :func:`time_limit`. Not a ``TimeoutError``: that is
+    an ``OSError``, which the night reads as "the lake could not be read, try again tomorrow";
+    a session over its budget is the session's own failure, recorded once."""
 
 
 def quiet_defaults() -> None:

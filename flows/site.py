@@ -11,7 +11,7 @@ Public API
 - :func:`default_site_dir` : ``site/`` beside the warehouse, unless ``VTRAINER_SITE`` says.
 - :class:`SiteResult`, :class:`SiteError`
 - The queries: :data:`OVERVIEW_SQL`, :data:`TRENDS_SQL`, :data:`WEEKLY_SQL`, :data:`NEEDS_SQL`,
-  :data:`SESSIONS_SQL`, :data:`AS_OF_SQL`.
+  :data:`SESSIONS_SQL`, :data:`AS_OF_SQL`, :data:`BACKLOG_SQL`.
 
 Rebuilt only where something changed
 ------------------------------------
@@ -37,6 +37,7 @@ from pipeline.errors import PipelineError
 
 __all__ = [
     "AS_OF_SQL",
+    "BACKLOG_SQL",
     "MANIFEST",
     "NEEDS_SQL",
     "OVERVIEW_SQL",
@@ -72,6 +73,8 @@ JOIN sessions AS s USING (session_id)
 LEFT JOIN recognitions AS r USING (session_id)
 ORDER BY p.patient_id NULLS LAST, p.recorded_on, p.session_id
 """
+#: how many sessions wait to be re-analysed with the current analysis (analysis_backlog)
+BACKLOG_SQL = "SELECT count(*) FROM analysis_backlog"
 #: the newest time the warehouse records: the pages' "data as of"
 AS_OF_SQL = """
 SELECT greatest(
@@ -141,7 +144,8 @@ def clinic_data(warehouse):
         sessions = q(SESSIONS_SQL)
         data = ClinicData(overview=q(OVERVIEW_SQL), trends=q(TRENDS_SQL), weekly=q(WEEKLY_SQL),
                           needs=q(NEEDS_SQL), sessions=sessions,
-                          as_of=con.execute(AS_OF_SQL).fetchone()[0])  # fmt: skip
+                          as_of=con.execute(AS_OF_SQL).fetchone()[0],
+                          backlog=con.execute(BACKLOG_SQL).fetchone()[0])  # fmt: skip
     except duckdb.CatalogException as exc:
         raise WarehouseError(
             f"warehouse {str(warehouse)!r} lacks a view the site reads ({' '.join(str(exc).split())}); "

@@ -6,6 +6,9 @@ Public API
   bytes), or None; :class:`UnreadableFileError` when that file is corrupt.
 - :func:`results_in_lake` : ``{session_id: model}`` of the complete analyses the lake holds
   for one stored library version.
+- :func:`analyses_in_lake` : ``{session_id: [analysis_version, ...]}`` of every complete
+  analysis the lake holds, whatever its version (from the folders' file names);
+  :func:`newest_analysis` the one of several a session's warehouse row should hold.
 - :func:`warehouse_state` : ``{session_id: (analysis_version, model)}`` of the warehouse, or
   None when there is no warehouse to ask; :func:`warehouse_rows` the same of an open connection.
 - :func:`sessions_in_lake` : ``{session_id: {source_path, patient_id, ...}}``: where each
@@ -27,9 +30,11 @@ from pipeline.storage import LakeFS
 
 __all__ = [
     "UnreadableFileError",
+    "analyses_in_lake",
     "errors_in_lake",
     "failures_in_lake",
     "known_error",
+    "newest_analysis",
     "results_in_lake",
     "sessions_in_lake",
     "warehouse_rows",
@@ -143,6 +148,41 @@ def results_in_lake(lake, analysis_version: str) -> dict[str, str]:
     rows = _scan(lake, folder, "SELECT DISTINCT model FROM read_parquet($files)", files=files[:1])
     model = rows[0][0] if rows else None
     return {LakeFS.stem(f): model for f in files}
+
+
+def analyses_in_lake(lake, *, exclude: str | None = None) -> dict[str, list[str]]:
+    """``{session_id: [analysis_version, ...]}`` (sorted) of the complete analyses the lake
+    holds (a ``recognitions`` file marks one), every version but ``exclude``: one listing per
+    version folder, no file read."""
+    from pipeline.ids import is_session_id, is_version
+
+    lake = LakeFS.of(lake)
+    root = lake.path("results", "recognitions")
+    if not lake.is_dir(root):
+        return {}
+    out: dict[str, list[str]] = {}
+    for folder in sorted(lake.glob(root, "*"), key=str):
+        version = str(folder).rstrip("/").rsplit("/", 1)[-1]
+        if version == exclude or not is_version(version) or not lake.is_dir(folder):
+            continue
+        for f in lake.glob(folder, "*.parquet"):
+            sid = LakeFS.stem(f)
+            if is_session_id(sid):
+                out.setdefault(sid, []).append(version)
+    for versions in out.values():
+        versions.sort()
+    return out
+
+
+def newest_analysis(lake, session_id: str, versions: list[str]) -> str:
+    """Of several complete analyses of one session, the newest: the latest ``decided_at``, then
+    the greater version (the loader's own rule). One version is returned unread."""
+    if len(versions) == 1:
+        return versions[0]
+    lake = LakeFS.of(lake)
+    files = [str(lake.path("results", "recognitions", v, f"{session_id}.parquet")) for v in versions]
+    rows = _scan(lake, None, "SELECT max({'at': decided_at, 'v': analysis_version}).v FROM read_parquet($files)", files=files)
+    return rows[0][0]
 
 
 def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]] | None:

@@ -4,7 +4,7 @@ Public API
 ----------
 - :class:`AlignConfig` (defined in :mod:`pipeline.config`) : every knob of the model;
   ``AlignConfig.paper()`` is exactly the paper's.
-- :func:`align` : template and exercise :class:`~pipeline.bvh.Motion` -> :class:`Alignment`.
+- :func:`align` : template and exercise :class:`~pipeline.motion.Motion` -> :class:`Alignment`.
 - :func:`compared_joints`, :func:`joint_weights`, :func:`config_weights`, :func:`pose_features`,
   :func:`features` : the pieces ``align`` uses.
 - :class:`DifferenceBlocks` : ``D`` of stacked templates against an exercise, made a block of
@@ -37,13 +37,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.bvh import Motion
 from pipeline.config import CENTERS, DISTANCES, EVIDENCE, WEIGHTINGS, AlignConfig
 from pipeline.distance import difference_band, difference_euler, difference_quaternion
 from pipeline.dtw import dtw
 from pipeline.errors import ParameterError
 from pipeline.hmm import MEMORY_BUDGET, forward_viterbi, transition_gaussian, viterbi_window
 from pipeline.joints import compared_joints as _compared_joints
+from pipeline.motion import Motion
 from pipeline.rotations import (
     mean_rotation,
     median_rotation,

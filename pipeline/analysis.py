@@ -11,7 +11,7 @@ Public API
 - :data:`MODELS`.
 
 The tables conform to :data:`schemas.lake.RESULT_DATASETS`, ``session_id`` and
-``analysis_version`` filled with :func:`pipeline.config.analysis_version` (template library
+``analysis_version`` filled with :func:`pipeline.versions.analysis_version` (template library
 content hash, config digest, code version), so the paper's model and every changed setting are
 stored apart and never overwrite each other.
 """
@@ -34,14 +34,15 @@ from pipeline.align import (
     features,
     resample_index,
 )
-from pipeline.bvh import Motion, check_frame_rate
-from pipeline.config import MODELS, AnalysisConfig, CompareConfig, analysis_version, code_version
+from pipeline.config import MODELS, AnalysisConfig, CompareConfig
 from pipeline.deviations import deviation_summary, joint_deviations, range_of_motion
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.library import Library, Template
+from pipeline.motion import Motion, check_frame_rate
 from pipeline.recognize import Recognition, recognize
 from pipeline.threads import numba_threads
+from pipeline.versions import analysis_version, code_version
 from schemas import lake as schema
 
 __all__ = ["MODELS", "AnalysisCost", "SessionAnalysis", "analyse_session", "analysis_cost", "stored_version",
@@ -159,7 +160,7 @@ def _config(config: AnalysisConfig | None, model: str | None) -> AnalysisConfig:
 
 def stored_version(library: Library, config: AnalysisConfig | str = "default") -> str:
     """The version a session's results are stored under with ``library`` and ``config`` (a
-    config, or a model name for its defaults): :func:`pipeline.config.analysis_version`."""
+    config, or a model name for its defaults): :func:`pipeline.versions.analysis_version`."""
     cfg = AnalysisConfig.for_model(config) if isinstance(config, str) else config
     return analysis_version(library.version, cfg)
 

@@ -35,8 +35,8 @@ import re
 
 import numpy as np
 
-from pipeline.bvh import Motion, Skeleton
 from pipeline.errors import ParameterError
+from pipeline.motion import Motion, Skeleton
 
 __all__ = [
     "HINGES",

@@ -2,7 +2,7 @@
 
 Public API
 ----------
-- :func:`format_bvh` : a :class:`~pipeline.bvh.Motion` (or a Skeleton, values and a frame time)
+- :func:`format_bvh` : a :class:`~pipeline.motion.Motion` (or a Skeleton, values and a frame time)
   as BVH text.
 - :func:`write_bvh` : the same, written to a path (atomically, mode 0o660:
   :func:`pipeline.files.write_bytes_atomic`) or to an open file.
@@ -30,9 +30,10 @@ from typing import IO
 
 import numpy as np
 
-from pipeline.bvh import CHANNEL_NAMES, Motion, Skeleton
+from pipeline.bvh import CHANNEL_NAMES
 from pipeline.errors import ParameterError
 from pipeline.files import DIR_MODE, FILE_MODE, write_bytes_atomic
+from pipeline.motion import Motion, Skeleton
 
 __all__ = ["format_bvh", "write_bvh"]
 

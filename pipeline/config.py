@@ -7,10 +7,8 @@ Public API
 - :class:`TemplateConfig`, :class:`AlignConfig`, :class:`RecognitionConfig` (with
   :class:`MotionConfig`), :class:`RepetitionConfig`, :class:`CompareConfig` : its parts.
 - :func:`load_config` : an ``AnalysisConfig`` from a TOML file of overrides.
-- :func:`code_version` : digest of the analysis code (the ``pipeline`` package's source);
-  :func:`source_digest` computes it for a folder.
-- :func:`analysis_version` : the version every stored result carries: template library content
-  hash + config digest + code version.
+- The version every stored result carries (library, this config's digest, the code):
+  :mod:`pipeline.versions`.
 - :data:`DISTANCES`, :data:`EVIDENCE`, :data:`WEIGHTINGS`, :data:`CENTERS`, :data:`RULES`,
   :data:`EDGES`, :data:`MODELS`, :data:`ROM_REFERENCES`.
 
@@ -28,14 +26,11 @@ Units: angles in degrees, durations in seconds, shares in [0, 1] unless a field 
 
 from __future__ import annotations
 
-import ast
 import hashlib
 import json
 import math
-import time
 import tomllib
 from dataclasses import dataclass, field, fields, replace
-from functools import lru_cache
 from pathlib import Path
 
 from pipeline.errors import ParameterError
@@ -58,9 +53,6 @@ __all__ = [
     "CompareConfig",
     "AnalysisConfig",
     "load_config",
-    "code_version",
-    "source_digest",
-    "analysis_version",
 ]
 
 DISTANCES = frozenset({"euler", "quaternion"})
@@ -353,7 +345,7 @@ class AlignConfig(_Config):
 
 @dataclass(frozen=True)
 class MotionConfig(_Config):
-    """How a session's movement is summarised and compared (:mod:`pipeline.motion`).
+    """How a session's movement is summarised and compared (:mod:`pipeline.signature`).
 
     Attributes
     ----------
@@ -448,7 +440,7 @@ class RecognitionConfig(_Config):
         them over 0.2 s.
     rule : {"motion", "paper"}
         ``"motion"``: the exercise whose takes move the same limbs, travel and turn the same way
-        as the session (:func:`pipeline.motion.structure`) and whose motion signature is the
+        as the session (:func:`pipeline.signature.structure`) and whose motion signature is the
         nearest, in units of the library's own spread; ``"paper"``: the template holding most
         of the Viterbi path.
     motion : MotionConfig
@@ -513,7 +505,7 @@ class RepetitionConfig(_Config):
         Smallest share of the span a kept repetition's path must cover.
     rest_deg_s, rest_s : float
         A rest ends a repetition: a freeze (every joint slower than ``rest_deg_s`` degrees per
-        second over 0.2 s, for at least ``rest_s``: :func:`pipeline.motion.freezes`, the freeze
+        second over 0.2 s, for at least ``rest_s``: :func:`pipeline.signature.freezes`, the freeze
         recognition cuts bouts at) in which the main key joint is at neutral (within its level
         of leaving neutral, ``CompareConfig.rep_leave_share``). A hold at the top of a raise is
         no rest. ``rest_deg_s = 0``: no rests.
@@ -767,104 +759,3 @@ def load_config(path: str | Path | None = None, *, model: str = "default") -> An
         return AnalysisConfig.for_model(model).updated(data, where=str(p))
     except ParameterError as exc:
         raise ParameterError(str(exc) if str(exc).startswith(str(p)) else f"{p}: {exc}") from None
-
-
-# ------------------------------------------------------------------------------------ versions
-
-#: The pipeline modules whose source does not change a stored result (figures and the demo
-#: data generator); every other module of the package counts towards :func:`code_version`.
-_NOT_ANALYSIS = frozenset({"report", "synth", "synth_rom", "warps", "bvh_write"})
-
-
-def _strip_docstrings(tree: ast.AST) -> ast.AST:
-    for node in ast.walk(tree):
-        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
-            body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None), ast.Constant) \
-                    and isinstance(body[0].value.value, str):  # fmt: skip
-                node.body = body[1:] or [ast.Pass()]
-    return tree
-
-
-def _tree_digest(f: Path) -> str:
-    """sha256 of one module's syntax tree, docstrings and comments left out."""
-    tree = _strip_docstrings(ast.parse(f.read_text(encoding="utf-8"), filename=str(f)))
-    return hashlib.sha256(ast.dump(tree, annotate_fields=False).encode()).hexdigest()
-
-
-#: per-module tree digests kept between processes, beside Python's own bytecode cache
-_DIGEST_CACHE = Path("__pycache__") / "vtrainer-source-digests.json"
-#: a module modified less than this long ago is parsed every time (as git's racy entries)
-_RACY_NS = 2_000_000_000
-
-
-def source_digest(root: Path, *, skip: frozenset = frozenset()) -> str:
-    """sha256 (hex) over the syntax trees of every ``*.py`` below ``root`` in path order, with
-    docstrings and comments left out; top-level names in ``skip`` (modules or packages) are
-    not read.
-
-    Parsing every module takes 1-2 s, paid by the night and by each of its workers: each
-    module's tree digest is kept in ``root/__pycache__/vtrainer-source-digests.json`` under its
-    size and modification time (nanoseconds) and parsed again only when either changes; a
-    cache that cannot be read or written is ignored (the digest is computed in full).
-    """
-    root = Path(root)
-    cache_file = root / _DIGEST_CACHE
-    try:
-        cache = json.loads(cache_file.read_text(encoding="utf-8"))
-        if not isinstance(cache, dict):
-            cache = {}
-    except (OSError, ValueError):
-        cache = {}
-    fresh: dict[str, list] = {}
-    now_ns = time.time_ns()
-    h = hashlib.sha256()
-    for f in sorted(root.rglob("*.py")):
-        rel = f.relative_to(root)
-        if rel.parts[0].removesuffix(".py") in skip:
-            continue
-        st = f.stat()
-        key, stamp = rel.as_posix(), [st.st_size, st.st_mtime_ns]
-        hit = cache.get(key)
-        digest = hit[2] if isinstance(hit, list) and len(hit) == 3 and hit[:2] == stamp else _tree_digest(f)
-        if now_ns - st.st_mtime_ns > _RACY_NS:  # a file changed this very moment is not kept:
-            fresh[key] = [*stamp, digest]  # a second edit in the same clock tick keeps its mtime
-        h.update(key.encode() + b"\0" + digest.encode() + b"\0")
-    if fresh != cache:
-        try:
-            from pipeline.files import write_bytes_atomic
-
-            write_bytes_atomic(cache_file, json.dumps(fresh, sort_keys=True).encode())
-        except OSError:
-            pass  # a read-only install: computed in full each time
-    return h.hexdigest()
-
-
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """8 hex digits that change when the analysis code does.
-
-    The sha256 of the package's release version and :func:`source_digest` of every module of
-    the ``pipeline`` package that can change a result (all but the report figures, the demo
-    generators and the BVH writer). Docstrings and comments do not count, so documentation
-    edits do not re-analyse a clinic's history; any change to the code does.
-    """
-    from importlib.metadata import PackageNotFoundError, version
-
-    import pipeline
-
-    try:
-        release = version("virtual-trainer")
-    except PackageNotFoundError:  # a plain checkout on sys.path: the source decides alone
-        release = ""
-    src = source_digest(Path(pipeline.__file__).resolve().parent, skip=_NOT_ANALYSIS)
-    return hashlib.sha256(f"{release}\n{src}".encode()).hexdigest()[:8]
-
-
-def analysis_version(library_version: str, config: AnalysisConfig) -> str:
-    """``<library content hash>-<config digest>-<code version>``: what every result row carries.
-
-    Two analyses with the same version were made from the same template files and sidecars,
-    with the same settings, by the same analysis code.
-    """
-    return f"{library_version}-{config.digest()}-{code_version()}"

@@ -49,14 +49,14 @@ from pipeline.anatomy import (
     joint_measures,
     trunk_segments,
 )
-from pipeline.bvh import Motion
 from pipeline.config import CompareConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints, rotating_joints
 from pipeline.kinematics import forward_kinematics, kinematics
-from pipeline.motion import freezes, reversals
+from pipeline.motion import Motion
 from pipeline.repetitions import _odd, repetitions
 from pipeline.rotations import median_rotation, quat_angle
+from pipeline.signature import freezes, reversals
 
 __all__ = [
     "DEVIATION_COLUMNS",

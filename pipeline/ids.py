@@ -5,7 +5,8 @@ Public API
 - :func:`validate_session_id` : 16 lowercase hex digits (the first 16 of the recording's sha256).
 - :func:`is_session_id` : the same as a test, for filtering listings.
 - :func:`validate_version` : a library version (or any id used as one path component):
-  1-128 of ``[0-9A-Za-z_.+-]``, not starting with ``.`` (so never ``.`` or ``..``).
+  1-128 of ``[0-9A-Za-z_.+-]``, not starting with ``.`` (so never ``.`` or ``..``);
+  :func:`is_version` the same as a test.
 - :data:`SESSION_ID`, :data:`VERSION` : the patterns (match them with ``fullmatch``).
 
 Both validators return the value unchanged and raise :class:`~pipeline.errors.ParameterError`
@@ -19,7 +20,7 @@ import re
 
 from pipeline.errors import ParameterError
 
-__all__ = ["SESSION_ID", "VERSION", "is_session_id", "validate_session_id", "validate_version"]
+__all__ = ["SESSION_ID", "VERSION", "is_session_id", "is_version", "validate_session_id", "validate_version"]
 
 #: a session id: the first 16 lowercase hex digits of the recording's sha256
 SESSION_ID = re.compile(r"[0-9a-f]{16}")
@@ -39,10 +40,15 @@ def validate_session_id(session_id: object) -> str:
     return session_id
 
 
+def is_version(value: object) -> bool:
+    """True when ``value`` is a str :func:`validate_version` accepts."""
+    return isinstance(value, str) and VERSION.fullmatch(value) is not None
+
+
 def validate_version(version: object, *, name: str = "analysis_version") -> str:
     """Return ``version`` when it is safe as one path component, else raise ``ParameterError``
     (the message names it ``name``)."""
-    if not isinstance(version, str) or not VERSION.fullmatch(version):
+    if not is_version(version):
         raise ParameterError(
             f"{name}={version!r}, must be 1-128 of [0-9A-Za-z_.+-], not starting with '.'"
         )

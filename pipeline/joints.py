@@ -24,8 +24,8 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from pipeline.bvh import Motion
 from pipeline.errors import ParameterError
+from pipeline.motion import Motion
 
 __all__ = ["body_roots", "rotating_joints", "compared_joints"]
 

@@ -36,9 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.bvh import Motion
 from pipeline.errors import ParameterError
 from pipeline.joints import body_roots
+from pipeline.motion import Motion
 
 __all__ = ["Kinematics", "forward_kinematics", "kinematics", "local_rotations"]
 

@@ -8,13 +8,15 @@ Public API
   keeping the earlier ones in ``history/``.
 - :func:`write_analysis_error`, :func:`analysis_error_path` : record a session whose analysis
   failed at one analysis version.
-- :func:`read_motion` : rebuild a :class:`~pipeline.bvh.Motion` from the lake.
+- :func:`read_motion` : rebuild a :class:`~pipeline.motion.Motion` from the lake.
 - :func:`session_exists`, :func:`list_sessions` : what the lake holds.
 - :func:`write_table_atomic` : the one writer every dataset goes through.
 - :func:`result_path` : where an analysis result of a session lives.
 - :func:`write_results` : store a session's analysis (its result tables), one atomic file per
   dataset, ``recognitions`` last.
 - :func:`results_complete` : whether the lake already holds a session's results for a version.
+- :func:`superseded_files` : a session's files at older analysis versions (removed once the
+  warehouse holds a newer one).
 - :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
 
 The lake root ``lake`` of every function is a local path or an fsspec URL
@@ -44,10 +46,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyarrow as pa
 
-from pipeline.bvh import DEFAULT_MAX_BYTES, Joint, Motion, Skeleton, check_frame_rate, read_bvh
+from pipeline.bvh import DEFAULT_MAX_BYTES, read_bvh
 from pipeline.errors import BvhError, InputFileError, ParameterError
 from pipeline.files import DIR_MODE, FILE_MODE, read_regular
 from pipeline.ids import is_session_id, validate_session_id, validate_version
+from pipeline.motion import Joint, Motion, Skeleton, check_frame_rate
 from pipeline.storage import LakeFS, is_url, write_local_atomic
 from schemas import lake as schema
 
@@ -72,6 +75,7 @@ __all__ = [
     "result_path",
     "write_results",
     "results_complete",
+    "superseded_files",
     "validate_session_id",
 ]
 
@@ -152,6 +156,18 @@ def results_complete(lake: str | os.PathLike, analysis_version: str, session_id:
     """True when the lake holds a complete analysis of ``session_id`` for ``analysis_version``."""
     lake = LakeFS.of(lake)
     return lake.is_file(result_path(lake, "recognitions", analysis_version, session_id))
+
+
+def superseded_files(lake: str | os.PathLike, session_id: str, versions) -> list[Path | str]:
+    """The lake files of ``session_id`` at each of ``versions``: every result dataset and the
+    recorded failure. Once the warehouse holds a newer analysis of the session, these are what
+    :func:`remove_files` takes away (the lake keeps one analysis a session: the warehouse's)."""
+    lfs = LakeFS.of(lake)
+    out = []
+    for v in versions:
+        out.extend(result_path(lfs, name, v, session_id) for name in schema.RESULT_DATASETS)
+        out.append(analysis_error_path(lfs, v, session_id))
+    return [p for p in out if lfs.is_file(p)]
 
 
 def session_exists(lake: str | os.PathLike, session_id: str) -> bool:
@@ -305,7 +321,7 @@ def ingest_file(
         ``notes``.
     fps_range : (float, float), optional
         Frame rates accepted, frames per second (default :data:`pipeline.config.FPS_RANGE`):
-        a ``Frame Time`` outside is an error (:func:`pipeline.bvh.check_frame_rate`).
+        a ``Frame Time`` outside is an error (:func:`pipeline.motion.check_frame_rate`).
 
     Returns
     -------

@@ -1,14 +1,19 @@
-"""The clinic's template library: ``<exercise>.bvh`` or ``<exercise>/*.bvh`` takes, optional sidecars.
+"""The clinic's template library: the therapist's recordings, one or more takes per exercise.
 
 Public API
 ----------
-- :func:`load_library` : read a template folder into a :class:`Library`.
-- :func:`library_version` : the version :func:`load_library` gives a folder, from its bytes alone.
 - :class:`Library`, :class:`Template`, :class:`TemplateSettings`.
+- :func:`make_template` : one take as the analysis uses it: its sidecar's settings checked,
+  its idle lead-in and tail trimmed.
+- :func:`make_library` : the takes of one folder as a :class:`Library`.
 - :func:`active_span` : the frames of a recording between its idle lead-in and idle tail.
+- :data:`SIDECAR_KEYS` : what a sidecar may hold.
 
+Reading a template folder (its files, sidecars and content hash) is
+:func:`pipeline.templates.load_library`; everything here works on parsed recordings and sidecar
+values, so the analysis (and its :func:`~pipeline.versions.code_version`) never reads a file.
 The library's ``version`` is the content hash of its template files and sidecars (what the
-therapist recorded and wrote); :func:`pipeline.config.analysis_version` adds the settings and
+therapist recorded and wrote); :func:`pipeline.versions.analysis_version` adds the settings and
 the code to it.
 
 An exercise may have several takes (a therapist records two or three): ``<exercise>/*.bvh``
@@ -35,24 +40,21 @@ standing still before and after does not attract every standing session.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 
-from pipeline.bvh import Motion, read_bvh
 from pipeline.config import TemplateConfig
-from pipeline.errors import BvhError, LibraryError
+from pipeline.errors import LibraryError
 from pipeline.joints import rotating_joints
+from pipeline.motion import Motion
 from pipeline.rotations import mean_rotation, quat_angle
 
-__all__ = ["TemplateSettings", "Template", "Library", "load_library", "active_span"]
+__all__ = ["SIDECAR_KEYS", "TemplateSettings", "Template", "Library", "active_span", "make_library", "make_template"]
 
-_KEYS = {"description", "key_joints", "joints", "weights", "state_velocity", "cyclic", "trim_idle"}
+#: the keys a template's sidecar may hold
+SIDECAR_KEYS = frozenset({"description", "key_joints", "joints", "weights", "state_velocity", "cyclic", "trim_idle"})
 
 
 @dataclass(frozen=True)
@@ -203,21 +205,10 @@ def active_span(
     return start, stop
 
 
-def _read_sidecar(path: Path) -> tuple[dict, bytes]:
-    raw = path.read_bytes()
-    try:
-        data = tomllib.loads(raw.decode()) if path.suffix == ".toml" else json.loads(raw)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise LibraryError(f"{path}: cannot parse sidecar: {exc}") from exc
-    if not isinstance(data, dict):
-        raise LibraryError(f"{path}: sidecar must be a table/object")
-    unknown = set(data) - _KEYS
+def _settings(data: dict, path: str, motion: Motion) -> TemplateSettings:
+    unknown = set(data) - SIDECAR_KEYS
     if unknown:
-        raise LibraryError(f"{path}: unknown sidecar keys {sorted(unknown)}; known keys are {sorted(_KEYS)}")
-    return data, raw
-
-
-def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
+        raise LibraryError(f"{path}: unknown sidecar keys {sorted(unknown)}; known keys are {sorted(SIDECAR_KEYS)}")
     def joints(key):
         v = data.get(key)
         if v is None:
@@ -262,97 +253,40 @@ def _settings(data: dict, path: Path, motion: Motion) -> TemplateSettings:
     )
 
 
-def _template_files(root: Path) -> list[tuple[Path, str, str]]:
-    """``(file, template name, exercise)`` of every template, by name; LibraryError for a
-    missing or empty folder and an exercise that is both a file and a folder of takes."""
-    if not root.is_dir():
-        raise LibraryError(f"{root}: template folder not found")
+def make_template(name: str, exercise: str, motion: Motion, sidecar: dict, *, where: str = "",
+                  config: TemplateConfig | None = None) -> Template:  # fmt: skip
+    """One take as the analysis uses it.
 
-    def bvh(folder: Path) -> list[Path]:
-        return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() == ".bvh" and not p.name.startswith("."))
-
-    files = [(f, f.stem, f.stem) for f in bvh(root)]
-    for sub in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        if sub.name in {stem for _, stem, _ in files}:
-            raise LibraryError(f"{root}: exercise {sub.name!r} is both {sub.name}.bvh and a folder of takes; keep one")
-        files += [(f, f"{sub.name}/{f.stem}", sub.name) for f in bvh(sub)]
-    files.sort(key=lambda x: x[1])  # exercises and their takes by name, files and folders alike
-    if not files:
-        raise LibraryError(f"{root}: no <exercise>.bvh templates (or <exercise>/*.bvh takes) found")
-    return files
-
-
-def _sidecar(root: Path, f: Path, name: str, exercise: str) -> Path | None:
-    """The sidecar of template ``f``: its own ``.toml``/``.json``; for a take in a folder, else
-    the exercise's."""
-    candidates = [f.with_suffix(ext) for ext in (".toml", ".json")]
-    if name != exercise:
-        candidates += [root / f"{exercise}{ext}" for ext in (".toml", ".json")]
-    return next((c for c in candidates if c.is_file()), None)
-
-
-def _version_entry(name: str, file_sha256: str, sidecar: bytes) -> bytes:
-    """One template's share of :attr:`Library.version` (both :func:`load_library` and
-    :func:`library_version` hash these, in name order)."""
-    return f"{name}\n{file_sha256}\n".encode() + hashlib.sha256(sidecar).digest()
-
-
-def library_version(path: str | Path) -> str:
-    """The :attr:`Library.version` :func:`load_library` would give ``path``, from the files'
-    bytes alone: nothing is parsed or checked (a night with nothing to analyse asks only this).
+    Parameters
+    ----------
+    name, exercise : str
+        the take's name (``<exercise>`` or ``<exercise>/<take>``) and its exercise.
+    motion : Motion
+        the take's recording.
+    sidecar : dict
+        the values of its sidecar (``{}`` without one): :data:`SIDECAR_KEYS`, checked here.
+    where : str
+        what errors name (the sidecar's path, else the recording's).
+    config : TemplateConfig, optional
+        how an idle lead-in and tail are trimmed (:func:`active_span`).
 
     Raises
     ------
     LibraryError
-        the folder is missing or holds no template (as :func:`load_library`).
+        a sidecar value that does not fit the take (an unknown key, a joint it lacks, ...).
     """
-    from pipeline.bvh import DEFAULT_MAX_BYTES
-    from pipeline.files import sha256_regular
-
-    root = Path(path)
-    h = hashlib.sha256()
-    for f, name, exercise in _template_files(root):
-        side = _sidecar(root, f, name, exercise)
-        raw = side.read_bytes() if side is not None else b""
-        digest = sha256_regular(f, max_bytes=DEFAULT_MAX_BYTES)
-        h.update(_version_entry(name, digest, raw))
-    return h.hexdigest()[:12]
-
-
-def load_library(path: str | Path, *, max_bytes: int | None = None, config: TemplateConfig | None = None) -> Library:
-    """Read every ``<exercise>.bvh`` and ``<exercise>/*.bvh`` in ``path`` as the library.
-
-    ``config`` says how idle lead-ins and tails are trimmed (default :class:`TemplateConfig`).
-    Hidden files and folders (``.name``) are ignored.
-
-    Raises
-    ------
-    LibraryError
-        Naming the file, for an empty folder, a bad BVH, a bad sidecar or templates of
-        different skeleton families (no joint in common).
-    """
-    root = Path(path)
-    files = _template_files(root)
     config = config or TemplateConfig()
-    h = hashlib.sha256()
-    templates = []
-    for f, name, exercise in files:
-        try:
-            motion = read_bvh(f) if max_bytes is None else read_bvh(f, max_bytes=max_bytes)
-        except BvhError as exc:
-            raise LibraryError(f"template {exc}") from exc
-        data, raw, where = {}, b"", f
-        side = _sidecar(root, f, name, exercise)
-        if side is not None:
-            data, raw = _read_sidecar(side)
-            where = side
-        settings = _settings(data, where, motion)
-        trim = {"threshold_deg": config.trim_threshold_deg, "margin_s": config.trim_margin_s, "rest_s": config.trim_rest_s}
-        start, stop = active_span(motion, **trim) if settings.trim_idle else (0, motion.n_frames)
-        templates.append(Template(name, motion, settings, start, stop, exercise))
-        h.update(_version_entry(name, motion.sha256, raw))
-    names = [set(t.motion.skeleton.names) for t in templates]
-    if not set.intersection(*names):
-        raise LibraryError(f"{root}: templates share no joint; keep one skeleton family per library")
-    return Library(tuple(templates), h.hexdigest()[:12], str(root), config)
+    settings = _settings(sidecar, where or motion.source, motion)
+    trim = {"threshold_deg": config.trim_threshold_deg, "margin_s": config.trim_margin_s, "rest_s": config.trim_rest_s}
+    start, stop = active_span(motion, **trim) if settings.trim_idle else (0, motion.n_frames)
+    return Template(name, motion, settings, start, stop, exercise)
 
+
+def make_library(templates, version: str, *, path: str = "", config: TemplateConfig | None = None) -> Library:
+    """The takes of one folder as a :class:`Library`; :class:`LibraryError` when they share no
+    joint (one skeleton family per library)."""
+    templates = tuple(templates)
+    names = [set(t.motion.skeleton.names) for t in templates]
+    if not names or not set.intersection(*names):
+        raise LibraryError(f"{path}: templates share no joint; keep one skeleton family per library")
+    return Library(templates, version, path, config or TemplateConfig())

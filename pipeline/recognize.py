@@ -2,7 +2,7 @@
 
 Public API
 ----------
-- :func:`recognize` : session :class:`~pipeline.bvh.Motion` + :class:`~pipeline.library.Library`
+- :func:`recognize` : session :class:`~pipeline.motion.Motion` + :class:`~pipeline.library.Library`
   -> :class:`Recognition`.
 - :func:`library_joints` : the joints the concatenated-library decode compares.
 - :class:`RecognitionConfig` (in :mod:`pipeline.config`) : the rule (``"motion"``, ours, or
@@ -26,12 +26,12 @@ Pose distances summed over joints do not survive a patient who moves unlike the 
 on real takes in six styles the pose difference between two styles of one action was as large
 as between two actions (FINDINGS.md 8). So the decision compares what a change of style keeps:
 
-1. The session is cut into bouts between freezes (:func:`pipeline.motion.activity_bouts`: a
+1. The session is cut into bouts between freezes (:func:`pipeline.signature.activity_bouts`: a
    patient pausing between repetitions); each bout's active span gets a motion signature
-   (:func:`pipeline.motion.signature`) and so does each template.
+   (:func:`pipeline.signature.signature`) and so does each template.
 2. Structure first: an exercise is a candidate only when one of its takes moves the same limbs,
    travels or stays in place and turns the same way as the session's longest bout
-   (:func:`pipeline.motion.structure`). A left-hand wave is not a right-hand wave, a turn to the
+   (:func:`pipeline.signature.structure`). A left-hand wave is not a right-hand wave, a turn to the
    left is not a walk, whatever their size or speed. No candidate: the session matches none.
 3. Among the candidates, the nearest signature wins: an L1 distance in which every feature is
    divided by its spread over the library's templates and every feature group weighs the same
@@ -48,12 +48,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.align import DifferenceBlocks, config_weights, decode, features, resample_index
-from pipeline.bvh import Motion
 from pipeline.config import RULES, AlignConfig, MotionConfig, RecognitionConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints
 from pipeline.library import Library, Template, active_span
-from pipeline.motion import MotionSignature, Structure, activity_bouts, signature, structure
+from pipeline.motion import Motion
+from pipeline.signature import MotionSignature, Structure, activity_bouts, signature, structure
 
 __all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_joints"]
 
@@ -282,7 +282,7 @@ def _structure(sig: MotionSignature, mc: MotionConfig) -> Structure:
 
 class _SignatureMetric:
     """L1 distance between signatures: each feature over its spread among the library's
-    templates, each group of :data:`pipeline.motion.SIGNATURE_GROUPS` weighing the same."""
+    templates, each group of :data:`pipeline.signature.SIGNATURE_GROUPS` weighing the same."""
 
     def __init__(self, template_signatures: list[MotionSignature], floors: dict[str, float]):
         vecs = np.array([s.vector() for s in template_signatures])

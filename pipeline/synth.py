@@ -11,7 +11,7 @@ Public API
   variation, idle, pause, glitch, Euler flips, noise, root drift) and its :class:`SessionTruth`.
 - :func:`rep_frames` : frames in one repetition of a template.
 
-Generators only: they return :class:`~pipeline.bvh.Motion` and arrays and write no file
+Generators only: they return :class:`~pipeline.motion.Motion` and arrays and write no file
 (:func:`pipeline.bvh_write.write_bvh` writes a motion; :mod:`flows.demo_clinic` writes the demo
 clinic from these).
 
@@ -42,9 +42,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from pipeline.bvh import Joint, Motion, Skeleton
 from pipeline.errors import ParameterError
 from pipeline.kinematics import kinematics
+from pipeline.motion import Joint, Motion, Skeleton
 
 __all__ = [
     "AXES",
@@ -341,7 +341,7 @@ def _forward_kinematics(
     """World positions of the joints and End Sites for MOTION rows on ``skeleton``.
 
     :func:`pipeline.kinematics.kinematics` with the root's motion kept, on a bare
-    :class:`~pipeline.bvh.Motion` of ``values`` (degrees, intrinsic rotations in written order).
+    :class:`~pipeline.motion.Motion` of ``values`` (degrees, intrinsic rotations in written order).
     Its root position channels replace the root OFFSET on their axes; on :func:`cmu_skeleton` the
     root OFFSET is zero, so they are the root's world position.
 

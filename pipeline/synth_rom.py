@@ -15,7 +15,7 @@ Public API
 - :func:`bone_excursion` : the angle a bone has turned from its rest direction, per frame.
 - :data:`GRID_DEFICITS`, :data:`GRID_NOISES`, :data:`GRID_REPS`, :data:`GRID_SPEEDS`.
 
-Generators only: they return :class:`~pipeline.bvh.Motion` objects and arrays and write no file
+Generators only: they return :class:`~pipeline.motion.Motion` objects and arrays and write no file
 (:func:`pipeline.bvh_write.write_bvh` writes them).
 
 The movement
@@ -64,10 +64,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from pipeline.bvh import Joint, Motion, Skeleton
 from pipeline.errors import ParameterError
 from pipeline.joints import body_roots
 from pipeline.kinematics import forward_kinematics
+from pipeline.motion import Joint, Motion, Skeleton
 from pipeline.rotations import quat_to_euler
 from pipeline.synth import REST_POSE, _bump, cmu_skeleton
 

@@ -3,7 +3,7 @@
 Public API
 ----------
 - :class:`Warp` : a recipe of time-warp pieces applied in order.
-- :func:`warp_motion` : template :class:`~pipeline.bvh.Motion` + Warp -> (exercise Motion, truth).
+- :func:`warp_motion` : template :class:`~pipeline.motion.Motion` + Warp -> (exercise Motion, truth).
 - :func:`flip_euler` : re-express Euler triples as the equivalent ``(a+180, 180-b, c+180)``.
 
 The truth is, per exercise frame, the template frame it was made from, or -1 where the frame is
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.bvh import Motion
 from pipeline.errors import ParameterError
+from pipeline.motion import Motion
 
 __all__ = ["Warp", "warp_motion", "flip_euler"]
 

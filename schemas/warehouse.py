@@ -8,9 +8,9 @@ Public API
 ----------
 TABLE_SOURCES
     warehouse table name -> the lake schema it is loaded from.
-LINKED_TABLES
-    lake datasets the warehouse shows as a view over its own links to the lake's files
-    (``frame_paths``, ``joint_deviations``): read in place, never copied into the DuckDB file.
+CURRENT_ANALYSIS
+    the one warehouse table with no lake dataset: the analysis the last night ran (its
+    version and parts), what ``analysis_backlog`` compares every session's row with.
 PRIMARY_KEYS
     warehouse table name -> primary-key columns (tables without one are keyed by the loader).
 SESSION_TABLES
@@ -35,8 +35,8 @@ import pyarrow as pa
 from schemas import lake
 
 __all__ = [
+    "CURRENT_ANALYSIS",
     "Column",
-    "LINKED_TABLES",
     "TABLE_SOURCES",
     "PRIMARY_KEYS",
     "SESSION_TABLES",
@@ -45,13 +45,18 @@ __all__ = [
     "table_columns",
 ]
 
-#: lake datasets shown as views over the warehouse's links to the lake's own files, never
-#: copied into DuckDB: joint_deviations (91,500 rows a session, 0.07 s of a 0.086 s load per
-#: session when copied) and frame_paths (3,000 rows, 5 ms of a 40 ms load); what the
-#: progress views need of them is in joint_deviation_summary and recognitions (issue 13)
-LINKED_TABLES: tuple[str, ...] = ("frame_paths", "joint_deviations")
+#: the analysis the last night ran: written by the loader from the night's own version, not
+#: from the lake (a warehouse rebuilt from the lake gets it from its first night)
+CURRENT_ANALYSIS = pa.schema([
+    pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("library_version", pa.string(), nullable=False),
+    pa.field("config_digest", pa.string(), nullable=False),
+    pa.field("code_version", pa.string(), nullable=False),
+    pa.field("model", pa.string(), nullable=False),
+], metadata={"doc": "one row: the analysis the last night ran"})  # fmt: skip
 
-#: warehouse table -> lake schema it is loaded from (column for column)
+#: warehouse table -> the schema of its rows: the lake dataset it is loaded from (column for
+#: column), or its own for :data:`CURRENT_ANALYSIS`
 TABLE_SOURCES: dict[str, pa.Schema] = {
     "sessions": lake.SESSIONS,
     "recognitions": lake.RECOGNITIONS,
@@ -64,6 +69,7 @@ TABLE_SOURCES: dict[str, pa.Schema] = {
     "ingest_errors": lake.ERRORS,
     "session_history": lake.HISTORY,
     "analysis_errors": lake.ANALYSIS_ERRORS,
+    "current_analysis": CURRENT_ANALYSIS,
 }
 
 #: primary keys declared in the DDL. ``ingest_errors`` is keyed by (source_path, sha256)

@@ -19,8 +19,8 @@ from pipeline import report  # noqa: E402
 from pipeline.analysis import analyse_session  # noqa: E402
 from pipeline.bvh import read_bvh  # noqa: E402
 from pipeline.bvh_write import write_bvh  # noqa: E402
-from pipeline.library import load_library  # noqa: E402
 from pipeline.synth import EXERCISES, make_session, make_template  # noqa: E402
+from pipeline.templates import load_library  # noqa: E402
 
 
 def main() -> None:

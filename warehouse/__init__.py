@@ -2,11 +2,13 @@
 
 Tables (one row per ...): ``sessions`` (recording), ``recognitions`` (session: its newest
 analysis), ``recognition_scores`` (session and candidate exercise),
+``frame_paths`` (session frame), ``joint_deviations`` (matched frame and joint),
 ``joint_deviation_summary`` (session and joint), ``range_of_motion`` (session, repetition and
-key joint), ``feedback`` (message), ``ingest_errors`` (failed file). Views: ``frame_paths``
-(session frame) and ``joint_deviations`` (matched frame and joint): the lake's files, read in
-place from the warehouse's ``files_folder``; ``patient_progress`` (session, week by week) and
-``range_of_motion_progress`` (session and key joint). See ``docs/warehouse.md``.
+key joint), ``feedback`` (message), ``ingest_errors`` (failed file), ``session_history``,
+``analysis_errors``, ``current_analysis``. Views: ``patient_progress`` (session, week by week),
+``range_of_motion_progress`` (session and key joint), ``analysis_backlog`` and the clinic
+site's. Every table is in the DuckDB file: any client opens it read-only from anywhere. See
+``docs/warehouse.md``.
 
 Public API
 ----------
@@ -18,7 +20,6 @@ connect_readonly(path) -> duckdb.DuckDBPyConnection
 run_sql(path, sql, params=None) -> pandas.DataFrame
 progress(path, patient_id, *, exercise=None) -> pandas.DataFrame
 default_warehouse_path() -> Path
-files_folder(path) -> Path
 validate_session_id(session_id) -> str
 LoadResult, WarehouseError, LoadError, SchemaMismatchError, WarehouseNotFoundError,
 ReadOnlyError, QueryError
@@ -32,7 +33,6 @@ from warehouse.loader import (
     LoadResult,
     SchemaMismatchError,
     WarehouseError,
-    files_folder,
     init_warehouse,
     load_batch,
     load_errors,
@@ -58,7 +58,6 @@ __all__ = [
     "WarehouseNotFoundError",
     "connect_readonly",
     "default_warehouse_path",
-    "files_folder",
     "init_warehouse",
     "load_batch",
     "load_errors",

@@ -22,11 +22,10 @@ load_analysis_errors(path, lake_root, *, analysis_version, ...) -> int
 writer(path, *, mode, dir_mode, wait_s=0, log=None, outdated=None)
     the single writer's connection (the load functions above take one as ``con=``); waits
     with a logged back-off while readers hold the file.
+set_current_analysis(con, analysis_version, *, model)
+    make ``current_analysis`` the night's analysis (what ``analysis_backlog`` compares with).
 waiting_marker(path) -> Path
     the file that tells readers the nightly load is waiting for them.
-files_folder(path) -> Path
-    ``<warehouse>.files``: the Parquet files the warehouse's views read (``frame_paths``,
-    ``joint_deviations``), part of the warehouse as its ``.duckdb`` file is.
 validate_session_id(session_id) -> str
 validate_analysis_version(analysis_version) -> str
     the rules of :mod:`pipeline.ids` (one validator per identifier for lake and warehouse).
@@ -50,19 +49,12 @@ is newer keeps it. Ingest errors are upserted in the same transaction. A process
 mid-batch leaves the warehouse as it was before the batch (DuckDB rolls the open
 transaction back), so a rerun ends equal to a clean run.
 
-``frame_paths`` and ``joint_deviations`` (3,000 and 91,500 rows a session; copying them was
-most of the load) are not copied: the batch hard-links each replaced session's lake file into
-``files_folder(path)/<table>/<session_id>.parquet`` (a copy where the lake is on another file
-system or remote) and the views of those names read them in place; what the progress views
-need of them the analysis stored beside them (``recognitions.path_*``, the
-``joint_deviation_summary`` dataset), and those are copied. The links are placed last inside
-the transaction, each by an atomic rename: a batch killed before its commit leaves its
-sessions unloaded (the next night loads them again and places the same links), one that fails
-earlier places none.
-
-Every file is checked as it is loaded: a row of another session than the file's name gives,
-or of another analysis version, raises :class:`LoadError` and rolls the batch back (the
-linked files, whose rows the load does not read, from their footers' statistics).
+Every table is a DuckDB table, per-frame ones included (``frame_paths``, ``joint_deviations``:
+3,000 and about 90,000 rows a session, bulk-inserted from the lake's Parquet, stored with
+DuckDB's own compression), so the file alone answers every query of any DuckDB client, from any
+folder, also after it is copied or moved. Every file is checked as it is loaded: a row of
+another session than the file's name gives, or of another analysis version, raises
+:class:`LoadError` and rolls the batch back.
 
 The lake
 --------
@@ -89,7 +81,7 @@ from pipeline.errors import ParameterError, PipelineError
 from pipeline.files import make_dirs, set_mode
 from pipeline.ids import validate_session_id, validate_version
 from pipeline.storage import LakeFS
-from schemas.warehouse import LINKED_TABLES, SESSION_TABLES, WAREHOUSE_TABLES
+from schemas.warehouse import SESSION_TABLES, WAREHOUSE_TABLES
 from warehouse.lakefs import register_lake
 
 __all__ = [
@@ -107,7 +99,7 @@ __all__ = [
     "load_errors",
     "load_analysis_errors",
     "validate_analysis_version",
-    "files_folder",
+    "set_current_analysis",
     "waiting_marker",
     "writer",
     "validate_session_id",
@@ -205,14 +197,11 @@ def check_schema(con, *, tables: Iterable[str] | None = None) -> None:
     for table, columns in WAREHOUSE_TABLES.items():
         if only is not None and table not in only:
             continue
-        linked = table in LINKED_TABLES
-        if linked and kinds.get(table, "VIEW") != "VIEW":
-            problems.append(f"{table} is a table, expected a view over the lake's files")
+        if kinds.get(table, "BASE TABLE") != "BASE TABLE":  # an older release's view
+            problems.append(f"{table} is a {kinds[table].lower()}, expected a table")
             continue
         for col in columns:
             got = found.get((table, col.name))
-            if got is not None and linked:  # a view's columns are all nullable to DuckDB
-                got = (got[0], col.nullable)
             if got is None:
                 problems.append(f"{table}.{col.name} is missing")
             elif got != (col.type, col.nullable):
@@ -361,7 +350,6 @@ def writer(
         try:
             if created:
                 os.chmod(path, mode)  # a new file holds only DuckDB's header so far
-            _prepare_files(con, path, fresh=created, mode=mode, dir_mode=dir_mode)
             for name, sql in _ddl():
                 try:
                     con.execute(sql)
@@ -376,45 +364,6 @@ def writer(
                 set_mode(path.with_name(path.name + ".wal"), stat.S_IMODE(path.stat().st_mode))
     finally:
         os.umask(old_umask)
-
-
-def files_folder(path: str | os.PathLike[str]) -> Path:
-    """``<warehouse>.files``, the folder of the Parquet files the warehouse's views read
-    (``frame_paths/<session_id>.parquet``, ``joint_deviations/...``): move, copy or back up the warehouse file
-    and this folder together."""
-    path = Path(path)
-    return path.with_name(path.name + ".files")
-
-
-#: the file that gives a linked view its columns while no session has rows (no rows itself)
-_SCHEMA_FILE = "_schema.parquet"
-
-
-def _sql_text(value: str) -> str:
-    return "'" + value.replace("'", "''") + "'"
-
-
-def _prepare_files(con, path: Path, *, fresh: bool, mode: int, dir_mode: int) -> None:
-    """Make ``files_folder(path)`` with its schema files and point the connection's relative
-    paths at it (``file_search_path``): the views name their files relative to that folder,
-    so the warehouse and its folder can move together. A new warehouse file starts with no
-    links (a folder left by a warehouse deleted by hand is emptied)."""
-    folder = files_folder(path).absolute()
-    for table in LINKED_TABLES:
-        sub = folder / table
-        make_dirs(sub, dir_mode)
-        if fresh:
-            for old in sub.glob("*.parquet"):
-                if old.name != _SCHEMA_FILE:
-                    old.unlink()
-        schema_file = sub / _SCHEMA_FILE
-        if not schema_file.is_file():  # written by DuckDB: no rows, the table's column types
-            tmp = sub / f".{_SCHEMA_FILE}.tmp"
-            cols = ", ".join(f"CAST(NULL AS {c.type}) AS {_quoted([c.name])}" for c in WAREHOUSE_TABLES[table])
-            con.execute(f"COPY (SELECT {cols} LIMIT 0) TO {_sql_text(str(tmp))} (FORMAT parquet)")
-            os.chmod(tmp, mode)
-            os.replace(tmp, schema_file)
-    con.execute(f"SET file_search_path = {_sql_text(str(folder))}")
 
 
 def init_warehouse(
@@ -479,8 +428,13 @@ def _is_outdated(con) -> bool:
         return True
 
 
+#: the folder of Parquet links an earlier release kept beside the warehouse (views read them)
+_LEGACY_FILES = ".files"
+
+
 def _move_aside(path: Path) -> Path:
-    """Rename ``path`` (its ``.wal`` and files folder with it) to ``<name>.outdated-<UTC time>``."""
+    """Rename ``path`` (its ``.wal``, and the folder of links an earlier release kept beside it)
+    to ``<name>.outdated-<UTC time>``."""
     import datetime as dt
 
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%S")
@@ -489,8 +443,9 @@ def _move_aside(path: Path) -> Path:
     wal = path.with_name(path.name + ".wal")
     if wal.exists():
         os.replace(wal, moved.with_name(moved.name + ".wal"))
-    if files_folder(path).is_dir():  # its views' files go with it; the rebuild links anew
-        os.replace(files_folder(path), files_folder(moved))
+    legacy = path.with_name(path.name + _LEGACY_FILES)
+    if legacy.is_dir():  # the files its views read go with it
+        os.replace(legacy, moved.with_name(moved.name + _LEGACY_FILES))
     return moved
 
 
@@ -652,58 +607,6 @@ def _insert_rows(con, table: str, files: list[str], analysis_version: str | None
     _execute_checked(con, sql, params, table, analysis_version)
 
 
-#: the per-session result tables whose rows are copied into the DuckDB file
-_COPIED_TABLES = tuple(t for t in SESSION_TABLES if t not in LINKED_TABLES)
-
-
-def _check_file_stats(con, table: str, files: list[str], analysis_version: str | None) -> None:
-    """:func:`_check_files` from the files' footers, for the linked files (whose rows the load
-    never reads): every row group's session_id and analysis_version statistics must be the one
-    value the file's name and the batch give. A file whose statistics are missing, or say
-    otherwise, is checked row by row (which raises :class:`LoadError` for a wrong row)."""
-    columns = ["session_id"] + (["analysis_version"] if analysis_version is not None else [])
-    doubtful = con.execute(
-        """
-        SELECT DISTINCT file_name
-        FROM parquet_metadata($files)
-        WHERE list_contains($columns, path_in_schema) AND row_group_num_rows > 0
-          AND (stats_min_value IS NULL OR stats_max_value IS NULL
-               OR stats_min_value <> stats_max_value
-               OR stats_min_value <> CASE path_in_schema WHEN 'session_id'
-                                          THEN parse_filename(file_name, true) ELSE $version END)
-        """,
-        {"files": files, "version": analysis_version, "columns": columns},
-    ).fetchall()
-    if doubtful:
-        _check_files(con, table, [r[0] for r in doubtful], analysis_version)
-
-
-def _place_files(root: LakeFS, folder: Path, files: list[str], sessions: Iterable[str]) -> None:
-    """Make ``folder/<session_id>.parquet`` the lake file of each of ``sessions`` in ``files``
-    (a hard link: no bytes copied; a copy when the lake is on another file system or remote)
-    and remove the file of a session with none, each by an atomic rename."""
-    import shutil
-
-    by_session = {LakeFS.stem(f): f for f in files}
-    for sid in sessions:
-        dst = folder / f"{sid}.parquet"
-        src = by_session.get(sid)
-        if src is None:
-            dst.unlink(missing_ok=True)
-            continue
-        tmp = folder / f".{sid}.parquet.tmp"
-        tmp.unlink(missing_ok=True)
-        if root.local:
-            try:
-                os.link(src, tmp)
-            except OSError:  # another file system, or one without hard links
-                shutil.copyfile(src, tmp)
-        else:
-            with root.fs.open(src, "rb") as r, open(tmp, "wb") as w:
-                shutil.copyfileobj(r, w)
-        os.replace(tmp, dst)
-
-
 def _upsert_errors(con, lake_root: LakeFS) -> int:
     """``ingest_errors`` := the lake's ``errors/`` rows, one per (source_path, sha256), the
     latest ``seen_at`` winning. The lake is the record: an error the night cleared there (the
@@ -808,7 +711,7 @@ def load_batch(
         16 lowercase hex digits each; every one must have ``sessions/<id>.parquet``.
     analysis_version : str
         the analysis version (template library, config and code:
-        :func:`pipeline.config.analysis_version`) whose ``results/<dataset>/<analysis_version>/``
+        :func:`pipeline.versions.analysis_version`) whose ``results/<dataset>/<analysis_version>/``
         files to load.
     con : duckdb connection, optional
         an open :func:`writer` connection to load through (the nightly load opens one for all
@@ -859,15 +762,12 @@ def load_batch(
             winners = sorted(replace)
             # (recognitions: read above, into the batch's table)
             dataset_files = {t: result_files(t, winners) for t in SESSION_TABLES if t != "recognitions"}
-            for table in LINKED_TABLES:  # their rows are not read: checked from the footers
-                if dataset_files[table]:
-                    _check_file_stats(con, table, dataset_files[table], analysis_version)
             # replace: delete the batch's rows, then insert them again from the lake (each
             # file checked as it is read: a wrong row rolls the whole batch back)
             if ids:
                 _delete_rows(con, "sessions", ids)
             if winners:
-                for table in _COPIED_TABLES:
+                for table in SESSION_TABLES:
                     _delete_rows(con, table, winners)
             if ids:
                 _pause_hook()
@@ -881,12 +781,9 @@ def load_batch(
                 )
             if rec_files:
                 con.execute(f"DROP TABLE {_BATCH_RECOGNITIONS}")
-            for table in _COPIED_TABLES:
-                if table != "recognitions":
-                    _insert_rows(con, table, dataset_files[table], analysis_version)
+            for table, files in dataset_files.items():
+                _insert_rows(con, table, files, analysis_version)
             n_errors = _upsert_errors(con, root)
-            for table in LINKED_TABLES:  # last: a failure above rolls back with nothing placed
-                _place_files(root, files_folder(path) / table, dataset_files[table], winners)
     return LoadResult(
         sessions=tuple(ids),
         analysed=tuple(s for s in ids if s in replace),
@@ -964,3 +861,18 @@ def load_analysis_errors(
                 )
             n = con.execute("SELECT count(*) FROM analysis_errors").fetchall()[0][0]
     return n
+
+
+def set_current_analysis(con, analysis_version: str, *, model: str) -> None:
+    """Make ``current_analysis`` the one row of ``analysis_version`` (split into its library,
+    config and code parts) and ``model``: the analysis the night ran, which the view
+    ``analysis_backlog`` compares every session's stored analysis with. ``con``: a
+    :func:`writer` connection."""
+    library, _, rest = validate_analysis_version(analysis_version).partition("-")
+    parts = (library, *rest.partition("-")[::2])  # as pipeline.lake.write_analysis_error splits it
+    with _transaction(con):
+        con.execute("DELETE FROM current_analysis")
+        con.execute(
+            f"INSERT INTO current_analysis ({_columns('current_analysis')}) VALUES (?, ?, ?, ?, ?)",
+            [analysis_version, *parts, model],
+        )

@@ -15,13 +15,11 @@ WarehouseNotFoundError, ReadOnlyError, QueryError
 
 Readers never change the warehouse: the connection is ``read_only=True`` and
 ``enable_external_access`` is off and locked, so a query can neither write the file nor
-read or write other files (``COPY ... TO``, ``ATTACH``, ``read_csv``). The one folder it may
-read is the warehouse's own :func:`warehouse.loader.files_folder` (the lake's
-``frame_paths`` and ``joint_deviations`` files the views of those names read in place); :func:`run_sql` runs only
-statements that read (``SELECT``, ``EXPLAIN``, ``PRAGMA``, ``CALL``: ``DESCRIBE``, ``SHOW``
-and ``SUMMARIZE`` are SELECTs), so nothing is written into that folder either. DuckDB lets one
-process write or several read; while the nightly load runs, readers get a
-:class:`WarehouseError` saying the warehouse is busy.
+read or write any other file (``COPY ... TO``, ``ATTACH``, ``read_csv``, ``read_parquet``):
+every table, per-frame ones included, is in the DuckDB file itself. :func:`run_sql` also runs
+only statements that read (``SELECT``, ``EXPLAIN``, ``PRAGMA``, ``CALL``: ``DESCRIBE``,
+``SHOW`` and ``SUMMARIZE`` are SELECTs). DuckDB lets one process write or several read; while
+the nightly load runs, readers get a :class:`WarehouseError` saying the warehouse is busy.
 """
 
 from __future__ import annotations
@@ -31,8 +29,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from pipeline.errors import ParameterError
-from schemas.warehouse import LINKED_TABLES
-from warehouse.loader import WarehouseError, files_folder
+from warehouse.loader import WarehouseError
 
 __all__ = [
     "DEFAULT_WAREHOUSE",
@@ -80,10 +77,8 @@ def connect_readonly(path: str | os.PathLike[str]):
     Returns
     -------
     duckdb.DuckDBPyConnection
-        read-only, external (file-system) access disabled and locked but for the warehouse's
-        :func:`~warehouse.loader.files_folder` (its views read the lake's files there). DuckDB
-        lets such a connection also write into that folder (``COPY ... TO``): run SQL that
-        comes from a user through :func:`run_sql`, which runs only reading statements.
+        read-only, external (file-system) access disabled and locked: it reads the warehouse
+        file and nothing else.
 
     Raises
     ------
@@ -111,12 +106,6 @@ def connect_readonly(path: str | os.PathLike[str]):
             ) from exc
         raise WarehouseError(f"cannot open warehouse {str(path)!r}: {text}") from exc
     try:
-        folder = files_folder(path).absolute()
-        # the views name their files relative to the folder; DuckDB checks a path as written
-        # (relative) and as resolved (absolute), so both spellings are allowed, nothing else
-        allowed = [f"{folder}{os.sep}", *(f"{t}/" for t in LINKED_TABLES)]
-        con.execute("SET file_search_path = $folder", {"folder": str(folder)})
-        con.execute("SET allowed_directories = $allowed", {"allowed": allowed})
         con.execute("SET enable_external_access = false")
         con.execute("SET lock_configuration = true")
     except BaseException:

@@ -23,8 +23,9 @@ def read_or_exit(path: str):
     """Parse ``path`` or raise :class:`CommandError` with the BvhError's file:line: problem;
     a frame rate outside the settings' range (``Frame Time: 1e300``) is refused the same way."""
     from flows.settings import get_settings
-    from pipeline.bvh import check_frame_rate, read_bvh
+    from pipeline.bvh import read_bvh
     from pipeline.errors import BvhError
+    from pipeline.motion import check_frame_rate
 
     settings = get_settings()
     try:

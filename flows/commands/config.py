@@ -33,7 +33,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from flows.settings import get_settings
-    from pipeline.config import analysis_version, code_version, load_config
+    from pipeline.config import load_config
+    from pipeline.versions import analysis_version, code_version
 
     path = args.config or get_settings().analysis_config
     cfg = load_config(path, model="paper" if args.paper else "default")
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"\n# config digest    {cfg.digest()}")
     print(f"# code version     {code_version()}")
     if args.templates is not None:
-        from pipeline.library import load_library
+        from pipeline.templates import load_library
 
         lib = load_library(args.templates, config=cfg.templates)
         print(f"# library version  {lib.version} ({len(lib)} templates in {lib.path})")

@@ -40,6 +40,10 @@ def add_common_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
                    help="analysis settings overriding the model's (see `vtrainer config`; default: $VTRAINER_ANALYSIS_CONFIG); "
                         "a changed setting re-analyses every session once")
+    p.add_argument("--backlog", type=int, default=None, metavar="N",
+                   help="re-analyse at most N sessions a night whose stored analysis is an older version (a new "
+                        "template, setting or release), newest first, after tonight's new ones "
+                        "(default: $VTRAINER_BACKLOG_PER_NIGHT or 200)")
     p.add_argument("--reports", action="store_true",
                    help="also write one HTML progress report per patient and one session report per session analysed "
                         "tonight (to $VTRAINER_REPORTS, else a 'reports' folder beside the warehouse)")  # fmt: skip
@@ -68,6 +72,11 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
 
         raise CommandError(f"--workers={workers}, must be 1 to 1024")
     warehouse = pick("warehouse")
+    backlog = getattr(args, "backlog", None)
+    if backlog is not None and backlog < 0:
+        from flows.commands._common import CommandError
+
+        raise CommandError(f"--backlog={backlog}, must be 0 or more")
     return {
         "inbox": pick("inbox"),
         "templates": pick("templates"),
@@ -81,6 +90,7 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "config": str(cfg) if (cfg := getattr(args, "config", None) or s.analysis_config) is not None else None,
         "site": s.nightly_site if getattr(args, "site", None) is None else bool(args.site),
         "site_dir": str(s.site) if s.site is not None else None,
+        "backlog": s.backlog_per_night if backlog is None else int(backlog),
     }
 
 

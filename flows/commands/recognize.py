@@ -50,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
 
     from flows.commands._common import CommandError, read_or_exit
     from pipeline.config import load_config
-    from pipeline.library import load_library
     from pipeline.recognize import recognize
+    from pipeline.templates import load_library
 
     if Path(args.templates).is_file():
         raise CommandError(f"--templates {args.templates} is a file; give the folder that holds the <exercise>.bvh templates")

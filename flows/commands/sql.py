@@ -31,8 +31,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=(
             "Run one read-only SQL query on the warehouse (tables sessions, recognitions, "
             "recognition_scores, joint_deviation_summary, range_of_motion, feedback, "
-            "ingest_errors, session_history, analysis_errors; views frame_paths, joint_deviations, "
-            "patient_progress, range_of_motion_progress, weekly_progress, patient_trends, "
+            "frame_paths, joint_deviations, ingest_errors, session_history, analysis_errors, current_analysis; views "
+            "patient_progress, range_of_motion_progress, analysis_backlog, weekly_progress, patient_trends, "
             "needs_attention, patient_overview). Only SELECT, EXPLAIN, PRAGMA and CALL "
             "statements run; see docs/warehouse.md."
         ),

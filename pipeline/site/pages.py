@@ -92,6 +92,7 @@ svg .axis{font-size:13px;fill:#4a5568}
 figure{margin:0}figcaption{color:var(--muted);font-size:.85rem;margin-top:.2rem}td.date{white-space:nowrap}
 .detail{max-width:38rem}code{font-size:.85rem;word-break:break-all}
 .empty{padding:.8rem 1rem;color:var(--muted)}
+.note{margin:.4rem 0 .8rem;padding:.5rem .8rem;border-left:3px solid var(--muted);color:var(--muted)}
 input[type=search]{font:inherit;padding:.5rem .7rem;width:min(100%,22rem);margin:0 0 .6rem;
 border:1px solid #a0aec0;border-radius:6px}
 footer{margin-top:2.5rem;color:var(--muted);font-size:.85rem}
@@ -124,6 +125,9 @@ class ClinicData:
         ``patient_progress`` rows with the session's ``notes``.
     as_of : datetime or None
         the newest time the warehouse records (ingest, decision or error), shown as "data as of".
+    backlog : int
+        sessions whose stored analysis waits to be re-analysed with the current one
+        (``analysis_backlog``): they show their earlier results meanwhile.
     """
 
     overview: pd.DataFrame
@@ -132,6 +136,7 @@ class ClinicData:
     needs: pd.DataFrame
     sessions: pd.DataFrame
     as_of: object = None
+    backlog: int = 0
 
 
 # ------------------------------------------------------------------ paths
@@ -367,6 +372,7 @@ def render_index(data: ClinicData) -> str:
         f'<p class="sub">{_as_of(data)} · <span data-col="clinic_patients" data-value="{len(patients)}">{len(patients)}</span> '
         f'patients · <span data-col="clinic_sessions" data-value="{n_sessions}">{n_sessions}</span> sessions</p>',
         '<nav class="jump"><a href="#needs">Needs a look</a><a href="#patients">Patients</a></nav></header>',
+        *_backlog_note(data.backlog),
         f'<section id="needs"><h2>Needs a look ({len(needs)})</h2>',
         _needs_table(needs, prefix=""),
         "</section>",
@@ -414,6 +420,16 @@ def render_index(data: ClinicData) -> str:
         "<code>weekly_progress</code>, <code>needs_attention</code>).</footer>"
     )
     return _page("Clinic overview", "\n".join(parts), script=_FILTER_JS)
+
+
+def _backlog_note(n: int) -> list[str]:
+    """The index's line on the re-analysis backlog (none when nothing waits)."""
+    if not n:
+        return []
+    return [f'<p class="note"><span data-col="analysis_backlog" data-value="{int(n)}">{int(n)}</span> '
+            f"session{'s' if n != 1 else ''} wait to be re-analysed with the current templates, settings or "
+            "analysis code (a share each night, newest first); until then they show their earlier results "
+            "(view <code>analysis_backlog</code>).</p>"]  # fmt: skip
 
 
 def _status(sid, needs: list[dict]) -> str:

@@ -188,8 +188,8 @@ def test_sidecar_values_of_the_wrong_type_are_errors(tmp_path, value):
 def test_template_sidecar_boolean_as_string_is_an_error(tmp_path):
     from pipeline.bvh_write import write_bvh
     from pipeline.errors import LibraryError
-    from pipeline.library import load_library
     from pipeline.synth import EXERCISES, make_template
+    from pipeline.templates import load_library
 
     write_bvh(make_template(EXERCISES["squat"], seed=1), tmp_path / "squat.bvh")
     (tmp_path / "squat.toml").write_text('trim_idle = "no"\n')

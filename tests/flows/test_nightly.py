@@ -36,10 +36,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from tests.snapshots import assert_same, snapshot
+
 REPO = Path(__file__).resolve().parents[2]
-TABLES = ("sessions", "recognitions", "recognition_scores", "frame_paths", "joint_deviations",
-          "joint_deviation_summary", "range_of_motion", "feedback", "ingest_errors")  # fmt: skip
-TIMESTAMPS = frozenset({"ingested_at", "decided_at", "seen_at"})
 
 pytestmark = [
     pytest.mark.slow,
@@ -50,33 +49,6 @@ pytestmark = [
 
 
 # ---------------------------------------------------------------------------- helpers
-
-
-def snapshot(warehouse: Path, *, timestamps: bool = True, replace: dict[str, str] | None = None) -> dict:
-    """Every warehouse table as a sorted DataFrame (optionally without timestamps)."""
-    from warehouse.query import connect_readonly
-
-    con = connect_readonly(warehouse)
-    try:
-        out = {}
-        for t in TABLES:
-            df = con.execute(f"SELECT * FROM {t}").df()
-            if not timestamps:
-                df = df.drop(columns=[c for c in df.columns if c in TIMESTAMPS])
-            for old, new in (replace or {}).items():
-                for c in df.columns:
-                    if df[c].dtype == object:
-                        df[c] = df[c].map(lambda v, o=old, n=new: v.replace(o, n) if isinstance(v, str) else v)
-            key = [c for c in df.columns if c not in TIMESTAMPS]
-            out[t] = df.sort_values(key, kind="mergesort").reset_index(drop=True) if len(df) else df
-        return out
-    finally:
-        con.close()
-
-
-def assert_same(a: dict, b: dict) -> None:
-    for t in TABLES:
-        pd.testing.assert_frame_equal(a[t], b[t], check_dtype=True, obj=t)
 
 
 def count(warehouse: Path, sql: str):
@@ -427,7 +399,8 @@ def test_sigkill_mid_analysis_then_rerun_equals_clean_run(clinic, tmp_path_facto
     n_good = sum(1 for e in manifest["sessions"] if not e["bad"])
     done = list((out / "lake" / "results" / "recognitions").rglob("*.parquet"))
     assert 1 <= len(done) < n_good or not (out / "clinic.duckdb").exists()
-    assert not list((out / "lake").rglob("*.tmp-*")) or True  # temp names are never read
+    # a write the kill interrupted leaves a hidden temp name no reader's *.parquet ever matches
+    assert all(p.name.startswith(".") and not p.name.endswith(".parquet") for p in (out / "lake").rglob("*.tmp-*"))
     # the warehouse has not been loaded: the kill came before the load step
     assert not (out / "clinic.duckdb").exists() or count(out / "clinic.duckdb", "SELECT count(*) FROM recognitions")[0][0] == 0
 
@@ -444,11 +417,13 @@ def test_new_file_is_processed_alone(extended):
     from flows.inbox import file_sha256
 
     sid = file_sha256(new)[:16]  # the lake's session id: the written file's content hash
-    for t in TABLES:
-        if t == "ingest_errors":
-            pd.testing.assert_frame_equal(after[t], before[t])
-            continue
-        old = after[t][after[t]["session_id"] != sid].reset_index(drop=True)
+    assert after.keys() == before.keys()
+    for t in after:
+        if t in ("patient_overview", "patient_trends", "weekly_progress"):
+            continue  # a row per patient or week: the new patient p003 is in them
+        old = after[t]
+        if "session_id" in old.columns:
+            old = old[old["session_id"] != sid].reset_index(drop=True)
         pd.testing.assert_frame_equal(old, before[t], obj=t)
     assert count(out / "clinic.duckdb", f"SELECT patient_id, recorded_on::VARCHAR FROM sessions WHERE session_id = '{sid}'") == [("p003", "2025-04-01")]
     assert len(after["frame_paths"][after["frame_paths"]["session_id"] == sid]) == motion.n_frames
@@ -472,8 +447,10 @@ def test_changed_template_reanalyses_with_new_version(clinic, dask_cluster, tmp_
     for t in ("recognition_scores", "frame_paths", "joint_deviations", "range_of_motion", "feedback"):
         got = count(out / "clinic.duckdb", f"SELECT DISTINCT analysis_version FROM {t}")
         assert got in ([(s["analysis_version"],)], []), t
-    # the old version's results stay in the lake; only the warehouse moved on
-    assert (out / "lake" / "results" / "recognitions" / old_version[0]).is_dir()
+    # the lake keeps one analysis a session, the warehouse's: the old version's files are gone
+    # once the new ones are loaded (a rebuild from the lake gives the same warehouse)
+    assert not list((out / "lake" / "results").glob(f"*/{old_version[0]}/*.parquet"))
+    assert len(list((out / "lake" / "results" / "recognitions" / s["analysis_version"]).glob("*.parquet"))) == n
     again = run(root, out, templates=templates, dask_address=dask_cluster)
     assert again["analysed"] == 0 and again["loaded_sessions"] == 0
 
@@ -481,7 +458,7 @@ def test_changed_template_reanalyses_with_new_version(clinic, dask_cluster, tmp_
 def test_one_changed_threshold_reanalyses_every_session_once(clinic, dask_cluster, tmp_path_factory, extended):
     """A setting is part of the analysis version: changing one re-analyses each session once."""
     from pipeline.config import AnalysisConfig, load_config
-    from pipeline.library import load_library
+    from pipeline.templates import load_library
 
     root, _ = clinic
     out = extended.night.out

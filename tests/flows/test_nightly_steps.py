@@ -173,23 +173,57 @@ def test_tally_ingest():
 # ------------------------------------------------------------------------------ analysis
 
 
-def test_plan_analysis_skips_sessions_analysed_with_this_model():
+def test_plan_analysis_skips_sessions_analysed_at_this_version():
     sessions = ["a" * 16, "b" * 16, "c" * 16]
-    done = {"a" * 16: "default", "b" * 16: "paper"}
-    assert plan_analysis(sessions, done, "default") == ["b" * 16, "c" * 16]
-    assert plan_analysis(sessions, done, "paper") == ["a" * 16, "c" * 16]
-    assert plan_analysis([], done, "default") == []
+    plan = plan_analysis(sessions, {"a" * 16})
+    assert plan.new == ["b" * 16, "c" * 16] and plan.backlog == [] and plan.waiting == 0
+    assert plan_analysis([], {"a" * 16}).new == []
+
+
+def test_plan_analysis_puts_new_sessions_first_and_takes_the_backlog_newest_first():
+    """Issue 21: a session analysed only at an older version waits in the backlog; a budget of
+    sessions a night takes the newest recordings first; new sessions are never held back."""
+    import datetime as dt
+
+    ids = [f"{k:016x}" for k in range(8)]
+    older = {s: ["v0"] for s in ids[:6]}  # six analysed at the previous version
+    day = {s: dt.date(2025, 1, 1) + dt.timedelta(days=k) for k, s in enumerate(ids)}
+    day[ids[2]] = None  # a plain ingest, no date: last
+    plan = plan_analysis(ids, {ids[0]}, older, recorded_on=day, backlog_budget=3)
+    assert plan.new == ids[6:]
+    assert plan.backlog == [ids[5], ids[4], ids[3]] and plan.waiting == 2
+    everything = plan_analysis(ids, {ids[0]}, older, recorded_on=day)
+    assert everything.backlog == [ids[5], ids[4], ids[3], ids[1], ids[2]] and everything.waiting == 0
+    assert plan_analysis(ids, {ids[0]}, older, recorded_on=day, backlog_budget=0).waiting == 5
+    # a backlog session that failed at tonight's version is not tried again (nor waiting)
+    failed = {ids[5]: {"kind": "error"}}
+    plan = plan_analysis(ids, {ids[0]}, older, failed, recorded_on=day, backlog_budget=3)
+    assert plan.backlog == [ids[4], ids[3], ids[1]] and plan.waiting == 1 and plan.known_failures == 1
+
+
+def test_load_targets_are_tonights_version_else_the_stored_one():
+    from flows.nightly import load_targets
+
+    asked = []
+
+    def newest(s, versions):
+        asked.append(s)
+        return max(versions)
+
+    got = load_targets("v2", {"a", "b"}, {"b": ["v1"], "c": ["v1"], "d": ["v0", "v1"]}, newest)
+    assert got == {"a": "v2", "b": "v2", "c": "v1", "d": "v1"}
+    assert load_targets(None, set(), {"c": ["v1"]}, newest) == {"c": "v1"}
 
 
 def test_tally_analysis_records_successes_and_failures():
-    s, tasks, done = NightlySummary(), Counter(), {}
+    s, tasks, done = NightlySummary(), Counter(), set()
     tally_analysis(s, {"session_id": "a" * 16, "exercise": "squat", "n_frames": 9, "error": None,
-                       "seconds": {"read": 1.0, "analyse": 2.0}}, done, "default", tasks)  # fmt: skip
+                       "seconds": {"read": 1.0, "analyse": 2.0}}, done, tasks)  # fmt: skip
     tally_analysis(s, {"session_id": "b" * 16, "exercise": None, "n_frames": 9, "error": None,
-                       "seconds": {"read": 0.5}}, done, "default", tasks)  # fmt: skip
-    tally_analysis(s, {"session_id": "c" * 16, "error": "ValueError: no", "seconds": {}}, done, "default", tasks)
-    assert s.analysed == 2 and s.analysis_failed == 1
-    assert done == {"a" * 16: "default", "b" * 16: "default"}
+                       "seconds": {"read": 0.5}}, done, tasks, backlog=True)  # fmt: skip
+    tally_analysis(s, {"session_id": "c" * 16, "error": "ValueError: no", "seconds": {}}, done, tasks)
+    assert s.analysed == 2 and s.analysis_failed == 1 and s.backlog_analysed == 1
+    assert done == {"a" * 16, "b" * 16}
     assert s.problems == [f"session {'c' * 16}: analysis failed: ValueError: no"]
     assert tasks == {"read": 1.5, "analyse": 2.0}
     tally_recognised(s)
@@ -200,24 +234,25 @@ def test_tally_analysis_records_successes_and_failures():
 
 
 def test_plan_load_everything_when_the_warehouse_cannot_be_asked():
-    assert plan_load(["a", "b"], None, {}, "v1") == ["a", "b"]
+    assert plan_load(["a", "b"], None, {}) == ["a", "b"]
 
 
 def test_plan_load_new_and_changed_sessions_only():
-    sessions = ["new", "same", "tonight", "killed", "other_model", "unanalysed"]
+    sessions = ["new", "same", "tonight", "killed", "other_model", "unanalysed", "backlog"]
     state = {
         "same": ("v1", "default"),
         "tonight": ("v0", "default"),  # analysed tonight with v1
         "killed": (None, None),  # analysed by a killed run, never loaded
-        "other_model": ("v1", "paper"),
+        "other_model": ("vp", "paper"),
         "unanalysed": (None, None),  # no results in the lake: nothing to load
+        "backlog": ("v0", "default"),  # waits for re-analysis: keeps v0
     }
-    done = {"same": "default", "tonight": "default", "killed": "default", "other_model": "default"}
-    assert plan_load(sessions, state, done, "v1") == ["new", "tonight", "killed", "other_model"]
+    targets = {"same": "v1", "tonight": "v1", "killed": "v1", "other_model": "v1", "backlog": "v0"}
+    assert plan_load(sessions, state, targets) == ["new", "tonight", "killed", "other_model"]
 
 
 def test_plan_load_without_a_library_loads_only_new_sessions():
-    assert plan_load(["a", "b"], {"a": (None, None)}, {}, None) == ["b"]
+    assert plan_load(["a", "b"], {"a": (None, None)}, {}) == ["b"]
 
 
 # ------------------------------------------------------------------------------ state and library
@@ -328,23 +363,28 @@ def test_plan_analysis_skips_recorded_failures_unless_a_budget_grew():
         "b" * 16: {"kind": "memory", "memory_budget_mb": 100, "time_budget_s": 10.0},
         "c" * 16: {"kind": "time", "memory_budget_mb": 100, "time_budget_s": 10.0},
     }
-    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=100, time_budget_s=10.0) == ["d" * 16]
-    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=200, time_budget_s=10.0) == ["b" * 16, "d" * 16]
-    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=100, time_budget_s=60.0) == ["c" * 16, "d" * 16]
-    assert plan_analysis(s, {}, "default", failed, memory_budget_mb=None, time_budget_s=10.0) == ["b" * 16, "d" * 16]
+
+    def new(**budgets):
+        return plan_analysis(s, set(), {}, failed, **budgets).new
+
+    assert new(memory_budget_mb=100, time_budget_s=10.0) == ["d" * 16]
+    assert plan_analysis(s, set(), {}, failed, memory_budget_mb=100, time_budget_s=10.0).known_failures == 3
+    assert new(memory_budget_mb=200, time_budget_s=10.0) == ["b" * 16, "d" * 16]
+    assert new(memory_budget_mb=100, time_budget_s=60.0) == ["c" * 16, "d" * 16]
+    assert new(memory_budget_mb=None, time_budget_s=10.0) == ["b" * 16, "d" * 16]
 
 
 def test_tally_analysis_recorded_failures_keep_the_night_ok():
     from flows.nightly import summary_ok
 
-    s, tasks, done = NightlySummary(), Counter(), {}
-    tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, done, "default", tasks)
+    s, tasks, done = NightlySummary(), Counter(), set()
+    tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, done, tasks)
     tally_analysis(s, {"session_id": "c" * 16, "error": "LibraryError: no joint in common", "kind": "error",
-                       "recorded": True, "seconds": {}}, done, "default", tasks)  # fmt: skip
+                       "recorded": True, "seconds": {}}, done, tasks)  # fmt: skip
     assert s.analysis_failed == s.analysis_errors_new == 1 and s.ok
     assert "recorded in analysis_errors" in s.problems[0]
     tally_analysis(s, {"session_id": "d" * 16, "error": "OSError: lake gone", "kind": None, "recorded": False,
-                       "seconds": {}}, done, "default", tasks)  # fmt: skip
+                       "seconds": {}}, done, tasks)  # fmt: skip
     assert s.analysis_failed == 2 and not s.ok  # not recorded: tried again next night, exit 1
     assert not summary_ok({"library_error": None, "fatal": "the lake cannot be written", "analysis_failed": 0})
     assert summary_ok({"library_error": None, "fatal": None, "analysis_failed": 0})
@@ -352,9 +392,9 @@ def test_tally_analysis_recorded_failures_keep_the_night_ok():
 
 def test_plan_load_includes_sessions_whose_metadata_changed():
     state = {"a": ("v1", "default"), "b": ("v1", "default")}
-    done = {"a": "default", "b": "default"}
-    assert plan_load(["a", "b"], state, done, "v1") == []
-    assert plan_load(["a", "b"], state, done, "v1", changed=["b"]) == ["b"]
+    targets = {"a": "v1", "b": "v1"}
+    assert plan_load(["a", "b"], state, targets) == []
+    assert plan_load(["a", "b"], state, targets, changed=["b"]) == ["b"]
 
 
 def test_a_night_that_finds_another_running_ends_with_fatal(tmp_path):
@@ -395,10 +435,10 @@ def test_a_night_whose_every_input_failed_is_not_ok():
     assert summary_ok({**all_bad, "ingested_new": 1}) and summary_ok({**all_bad, "already_known": 1})
     s = NightlySummary(files_seen=1, already_known=1)
     tally_analysis(s, {"session_id": "c" * 16, "error": "analysis refused: needs about 9 MiB", "kind": "memory",
-                       "recorded": True, "seconds": {}}, {}, "default", Counter())  # fmt: skip
+                       "recorded": True, "seconds": {}}, set(), Counter())  # fmt: skip
     assert not s.ok and "every input failed: all 1 analysis(es) tried tonight failed" in s.format()
     assert "\n" not in every_input_failed(asdict(s))
-    tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, {}, "default", Counter())
+    tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, set(), Counter())
     assert s.ok and every_input_failed(asdict(s)) is None
     # nothing to do is not a failure: an empty inbox, or only sessions analysed before
     assert summary_ok({**base, "files_seen": 0}) and summary_ok({**base, "files_seen": 2, "already_known": 2})

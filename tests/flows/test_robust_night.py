@@ -29,29 +29,14 @@ import pytest
 from flows.cli import main
 from flows.runtime import process_alive
 from tests.flows.test_nightly import count as rows
+from tests.snapshots import assert_same, snapshot
 
 REPO = Path(__file__).resolve().parents[2]
-TABLES = ("sessions", "recognitions", "recognition_scores", "frame_paths", "joint_deviations", "range_of_motion",
-          "feedback", "ingest_errors", "session_history", "analysis_errors")  # fmt: skip
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 
 # ---------------------------------------------------------------------------- helpers
-
-
-def snapshot(warehouse: Path) -> dict:
-    from warehouse.query import connect_readonly
-
-    con = connect_readonly(warehouse)
-    try:
-        out = {}
-        for t in TABLES:
-            df = con.execute(f"SELECT * FROM {t}").df()
-            out[t] = df.sort_values(list(df.columns), kind="mergesort").reset_index(drop=True) if len(df) else df
-        return out
-    finally:
-        con.close()
 
 
 def lake_files(lake: Path) -> list:
@@ -173,9 +158,7 @@ def test_fault_injection_night(tmp_path, capsys):
     s = json.loads(out.out.strip().splitlines()[-1])
     assert (s["ingested_new"], s["analysed"], s["analysis_failed"], s["loaded_sessions"], s["failed_new"]) == (0, 0, 0, 0, 0)
     assert s["analysis_errors_known"] == 1 and s["failed"] == 4
-    after = snapshot(wh)
-    for t in TABLES:
-        assert after[t].equals(before[t]), t
+    assert_same(snapshot(wh), before)
     assert lake_files(tmp_path / "lake") == files
 
 

@@ -31,9 +31,9 @@ from pipeline.lake import (
     write_results,
     write_table_atomic,
 )
-from pipeline.library import load_library
 from pipeline.storage import LakeFS, is_url, lake_root
 from pipeline.synth import EXERCISES, make_session, make_template
+from pipeline.templates import load_library
 from tests.unit.test_bvh import SMALL
 
 pytestmark = pytest.mark.filterwarnings(
@@ -167,7 +167,8 @@ def test_write_table_atomic_accepts_urls(mem_lake):
 def test_warehouse_from_memory_lake_equals_local_lake(tmp_path, mem_lake):
     import fsspec
 
-    from tests.integration.test_warehouse import LIB1, _specs, assert_same, build_lake, snapshot
+    from tests.integration.test_warehouse import LIB1, _specs, build_lake
+    from tests.snapshots import assert_same, snapshot
     from warehouse.loader import load_batch, load_errors
 
     local = build_lake(tmp_path / "lake")
@@ -196,8 +197,8 @@ def test_nightly_with_file_url_lake_equals_plain_path(tmp_path):
 
     from flows.demo_clinic import make_demo_clinic
     from flows.nightly import run_nightly
-    from tests.flows.test_nightly import assert_same as same_warehouse
-    from tests.flows.test_nightly import snapshot as wh_snapshot
+    from tests.snapshots import assert_same as same_warehouse
+    from tests.snapshots import snapshot as wh_snapshot
 
     clinic = tmp_path / "clinic"
     make_demo_clinic(clinic, n_patients=2, n_weeks=1, seed=3)

@@ -25,7 +25,7 @@ def clinic(tmp_path_factory):
         pytest.skip(NO_SHARED)
     from pipeline.analysis import analyse_session
     from pipeline.lake import ingest_file, read_motion, write_results
-    from pipeline.library import load_library
+    from pipeline.templates import load_library
     from warehouse import load_batch
 
     root = tmp_path_factory.mktemp("clinic")
@@ -105,8 +105,8 @@ def synthetic_clinic(tmp_path_factory):
     from pipeline.analysis import analyse_session
     from pipeline.bvh_write import write_bvh
     from pipeline.lake import ingest_file, read_motion, write_results
-    from pipeline.library import load_library
     from pipeline.synth import EXERCISES, make_session, make_template
+    from pipeline.templates import load_library
     from warehouse import load_batch
 
     root = tmp_path_factory.mktemp("synthetic")

@@ -29,12 +29,12 @@ from flows.cli import main
 from pipeline.deviations import deviation_summary as pipeline_deviation_summary
 from schemas import lake
 from schemas.warehouse import (
-    LINKED_TABLES,
     TABLE_SOURCES,
     WAREHOUSE_TABLES,
     duckdb_type,
     table_columns,
 )
+from tests.snapshots import assert_same, snapshot
 from tests.unit.reference import deviation_summary_ref
 from warehouse import (
     LoadError,
@@ -43,7 +43,6 @@ from warehouse import (
     WarehouseError,
     WarehouseNotFoundError,
     connect_readonly,
-    files_folder,
     init_warehouse,
     load_batch,
     load_errors,
@@ -53,7 +52,6 @@ from warehouse import (
 
 REPO = Path(__file__).resolve().parents[2]
 LIB1, LIB2 = "2024.1", "2024.2"
-VIEWS = ("patient_progress", "range_of_motion_progress")
 KEY_JOINTS = {  # exercise -> (skeleton joint, anatomical name, measure)
     "elbow_flexion": [
         ("LeftForeArm", "left elbow", "flexion"),
@@ -380,25 +378,7 @@ def loaded(tmp_path, lake_root, base_warehouse) -> Path:
     path = tmp_path / "wh" / "clinic.duckdb"
     path.parent.mkdir()
     shutil.copy2(base_warehouse, path)
-    shutil.copytree(files_folder(base_warehouse), files_folder(path))  # its views' files
     return path
-
-
-def snapshot(path: Path) -> dict[str, pd.DataFrame]:
-    """Every table and view, rows sorted, as DataFrames."""
-    con = connect_readonly(path)
-    try:
-        return {
-            t: con.sql(f"SELECT * FROM {t} ORDER BY ALL").df() for t in (*WAREHOUSE_TABLES, *VIEWS)
-        }
-    finally:
-        con.close()
-
-
-def assert_same(a: dict, b: dict) -> None:
-    assert a.keys() == b.keys()
-    for t in a:
-        pd.testing.assert_frame_equal(a[t], b[t], obj=t)
 
 
 def read_lake(root: Path, dataset: str, version: str = LIB1) -> pd.DataFrame:
@@ -429,12 +409,9 @@ def test_warehouse_schema_is_the_lake_schema_in_duckdb(tmp_path, loaded):
                 "WHERE table_name = ? ORDER BY ordinal_position",
                 [table],
             ).fetchall()
-            if table in LINKED_TABLES:  # a view: DuckDB calls every column nullable
-                assert got[: len(columns)] == [(c.name, c.type, True) for c in columns], table
-            else:
-                assert got[: len(columns)] == [tuple(c) for c in columns], table
+            assert got[: len(columns)] == [tuple(c) for c in columns], table
         kinds = dict(con.execute("SELECT table_name, table_type FROM information_schema.tables").fetchall())
-        assert {t for t in WAREHOUSE_TABLES if kinds[t] == "VIEW"} == set(LINKED_TABLES)
+        assert {t for t in WAREHOUSE_TABLES if kinds[t] != "BASE TABLE"} == set()  # per-frame ones too
     finally:
         con.close()
 
@@ -457,8 +434,8 @@ def test_row_counts_match_the_lake(loaded, lake_root, specs):
             expected = len(specs)
         elif table == "ingest_errors":
             expected = 2
-        elif table in ("session_history", "analysis_errors"):
-            expected = 0  # the fabricated lake has neither
+        elif table in ("session_history", "analysis_errors", "current_analysis"):
+            expected = 0  # the fabricated lake has neither; no night has run
         else:
             expected = len(read_lake(lake_root, table))
         assert counts.loc[0, table] == expected, table
@@ -561,7 +538,7 @@ def test_reload_replaces_only_that_session(loaded, lake_root, specs):
     load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
     after = snapshot(loaded)
     for table in WAREHOUSE_TABLES:
-        if table in ("ingest_errors", "session_history", "analysis_errors"):
+        if table in ("ingest_errors", "session_history", "analysis_errors", "current_analysis"):
             continue
         old, new = before[table], after[table]
         pd.testing.assert_frame_equal(
@@ -763,31 +740,25 @@ def test_readonly_connection_refuses_changes(loaded):
     assert run_sql(loaded, "SELECT count(*) AS n FROM sessions").n[0] == 9
 
 
-def test_readers_read_the_linked_files_and_nothing_else(loaded, lake_root, specs):
-    folder = files_folder(loaded) / "joint_deviations"
+def test_readers_read_the_warehouse_and_nothing_else(loaded, lake_root, specs):
     sid = specs[0]["session_id"]
-    # the one folder a reader may read, and only through statements that read
     got = run_sql(loaded, "SELECT count(*) AS n FROM joint_deviations WHERE session_id = ?", [sid]).n[0]
     lake_dev = read_lake(lake_root, "joint_deviations")
     assert got == (lake_dev.session_id == sid).sum() > 0
     for sql in [
-        f"COPY sessions TO '{folder / 'leak.parquet'}'",
-        "COPY sessions TO 'joint_deviations/leak.parquet'",
-        f"EXPORT DATABASE '{folder}'",
-        f"ATTACH '{folder / 'other.duckdb'}'",
-        "SELECT 1; COPY sessions TO 'joint_deviations/leak.csv'",
+        f"COPY sessions TO '{loaded.parent / 'leak.parquet'}'",
+        f"EXPORT DATABASE '{loaded.parent / 'export'}'",
+        f"ATTACH '{loaded.parent / 'other.duckdb'}'",
+        "SELECT 1; COPY sessions TO 'leak.csv'",
     ]:
         with pytest.raises(ReadOnlyError, match="statement"):
             run_sql(loaded, sql)
-    assert sorted(p.name for p in folder.iterdir()) == sorted(
-        ["_schema.parquet", *(f"{s}.parquet" for s in lake_dev.session_id.unique())]
-    )
+    assert sorted(p.name for p in loaded.parent.iterdir()) == [loaded.name]
     # other files, the lake's own included, stay out of reach, however they are spelled
     lake_file = next((lake_root / "sessions").glob("*.parquet"))
     for sql in [
         f"SELECT * FROM read_parquet('{lake_file}')",
-        f"SELECT * FROM read_parquet('{folder}/../../../lake/sessions/*.parquet')",
-        "SELECT * FROM read_parquet('joint_deviations/../../lake/sessions/*.parquet')",
+        f"SELECT * FROM read_parquet('{loaded.parent}/../lake/sessions/*.parquet')",
         "SELECT * FROM read_csv('/etc/passwd')",
     ]:
         with pytest.raises(ReadOnlyError, match="only the warehouse"):
@@ -802,43 +773,48 @@ def test_readers_read_the_linked_files_and_nothing_else(loaded, lake_root, specs
         con.close()
 
 
-def test_the_warehouse_and_its_folder_move_together(tmp_path, loaded):
-    # the view names its files relative to the folder: a moved pair reads the same rows
-    before = run_sql(loaded, "SELECT * FROM joint_deviations ORDER BY ALL")
-    moved = tmp_path / "elsewhere" / "copy.duckdb"
+def _plain_counts(path: Path) -> dict[str, int]:
+    """Rows of every table and view, as a plain DuckDB client sees them: opened read-only from
+    the current folder with nothing set first."""
+    con = duckdb.connect(str(path), read_only=True)
+    try:
+        names = [r[0] for r in con.execute("SELECT table_name FROM information_schema.tables").fetchall()]
+        return {n: con.execute(f'SELECT count(*) FROM "{n}"').fetchone()[0] for n in names}
+    finally:
+        con.close()
+
+
+def test_any_duckdb_client_reads_every_table_from_anywhere_also_after_a_move(tmp_path, loaded, lake_root, monkeypatch):
+    """Issue 21: every table and view answers a plain ``duckdb.connect(path, read_only=True)``
+    from another working folder, and again after the warehouse is moved, with the lake's rows."""
+    elsewhere = tmp_path / "notebooks"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    counts = _plain_counts(loaded)
+    assert set(WAREHOUSE_TABLES) <= set(counts) and {"patient_progress", "analysis_backlog"} <= set(counts)
+    for table in ("sessions", "frame_paths", "joint_deviations", "recognition_scores", "range_of_motion", "feedback"):
+        assert counts[table] == len(read_lake(lake_root, table)) > 0, table
+    moved = tmp_path / "backup" / "copy.duckdb"
     moved.parent.mkdir()
     os.replace(loaded, moved)
-    os.replace(files_folder(loaded), files_folder(moved))
-    pd.testing.assert_frame_equal(run_sql(moved, "SELECT * FROM joint_deviations ORDER BY ALL"), before)
-    assert len(before) > 0
+    shutil.rmtree(lake_root)  # nothing outside the file is read
+    assert _plain_counts(moved) == counts
 
 
-def test_linked_files_take_no_room_and_follow_each_reload(loaded, lake_root, specs):
-    sid = specs[1]["session_id"]
-    linked = files_folder(loaded) / "joint_deviations" / f"{sid}.parquet"
-    lake_file = lake_root / "results" / "joint_deviations" / LIB1 / f"{sid}.parquet"
-    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
-    assert os.path.samefile(linked, lake_file)  # a hard link: the lake's bytes, not a copy
-    write_session(lake_root, dict(specs[1], n_frames=40, seed=7))  # rewritten (a new file)
-    assert not os.path.samefile(linked, lake_file)
-    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
-    assert os.path.samefile(linked, lake_file)
-    got = run_sql(loaded, "SELECT * FROM joint_deviations WHERE session_id = ? ORDER BY frame, joint", [sid])
-    want = pq.read_table(lake_file).to_pandas().sort_values(["frame", "joint"], ignore_index=True)
-    pd.testing.assert_frame_equal(got, want, check_dtype=False)
-
-
-def test_linked_files_are_copied_across_file_systems(loaded, lake_root, specs, monkeypatch):
-    def no_link(src, dst):
-        raise OSError(18, "Invalid cross-device link")
-
-    monkeypatch.setattr(os, "link", no_link)
-    sid = specs[1]["session_id"]
-    linked = files_folder(loaded) / "joint_deviations" / f"{sid}.parquet"
-    linked.unlink()
-    load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
-    lake_file = lake_root / "results" / "joint_deviations" / LIB1 / f"{sid}.parquet"
-    assert not os.path.samefile(linked, lake_file) and linked.read_bytes() == lake_file.read_bytes()
+def test_per_frame_tables_use_duckdb_compression(loaded):
+    """The per-frame rows are DuckDB's own columns: names dictionary- or run-length-encoded,
+    float32 deviations compressed, not stored plain."""
+    con = duckdb.connect(str(loaded), read_only=True)
+    try:
+        rows = con.execute(
+            "SELECT column_name, list(DISTINCT compression) FROM pragma_storage_info('joint_deviations') "
+            "WHERE segment_type NOT IN ('VALIDITY') GROUP BY ALL"
+        ).fetchall()
+    finally:
+        con.close()
+    kinds = {column: set(methods) for column, methods in rows}
+    for column in ("session_id", "analysis_version", "joint", "dx", "angle_deg"):
+        assert "Uncompressed" not in kinds[column], (column, kinds[column])
 
 
 def test_summary_is_the_per_joint_reference(loaded, lake_root):
@@ -978,10 +954,21 @@ def _doc_examples() -> dict[str, str]:
     }
 
 
-def test_doc_examples_return_what_they_claim(loaded, specs):
+def test_doc_examples_return_what_they_claim(tmp_path, loaded, specs, monkeypatch):
+    """Every example of docs/warehouse.md runs unchanged on a plain read-only DuckDB client
+    opened from another folder, and through ``vtrainer sql``'s reader, with the same rows."""
     examples = _doc_examples()
-    assert {"patient-progress", "unrecognised-this-week", "rom-improved"} <= set(examples)
-    results = {name: run_sql(loaded, sql, date_as_object=True) for name, sql in examples.items()}
+    assert {"patient-progress", "unrecognised-this-week", "rom-improved", "unsure-frames"} <= set(examples)
+    monkeypatch.chdir(tmp_path)
+    con = duckdb.connect(str(loaded), read_only=True)
+    try:
+        results = {name: con.execute(sql).df(date_as_object=True) for name, sql in examples.items()}
+    finally:
+        con.close()
+    for name, sql in examples.items():
+        pd.testing.assert_frame_equal(run_sql(loaded, sql, date_as_object=True), results[name], obj=name)
+    u = results["unsure-frames"]
+    assert 0 < len(u) <= 10 and u.worst_joint_deg.is_monotonic_decreasing
 
     p = results["patient-progress"]
     expected = sorted(
@@ -1078,11 +1065,11 @@ def test_an_outdated_warehouse_is_set_aside_and_rebuilt(tmp_path):
     assert {"analysis_version", "library_version", "config_digest", "code_version", "config"} <= cols
 
 
-@pytest.mark.parametrize("copied", LINKED_TABLES)
-def test_a_warehouse_with_copied_rows_is_rebuilt_whole_by_the_night(tmp_path, loaded, lake_root, ids, copied):
-    """Earlier releases copied joint_deviations, then frame_paths (without recognitions' path
-    columns), into tables: the night sees an outdated warehouse (so it plans to load every
-    session), sets it aside and rebuilds it."""
+@pytest.mark.parametrize("linked", ["frame_paths", "joint_deviations"])
+def test_a_warehouse_with_per_frame_views_is_rebuilt_whole_by_the_night(tmp_path, loaded, lake_root, ids, linked):
+    """The previous release showed frame_paths and joint_deviations as views over Parquet files
+    linked beside the warehouse: the night sees an outdated warehouse (so it plans to load every
+    session), sets it aside with its folder of links, and rebuilds it with per-frame tables."""
     import duckdb
 
     from flows.nightly import load_warehouse, plan_load
@@ -1090,29 +1077,29 @@ def test_a_warehouse_with_copied_rows_is_rebuilt_whole_by_the_night(tmp_path, lo
 
     wh = tmp_path / "old" / "clinic.duckdb"
     load_batch(wh, lake_root, ids, analysis_version=LIB1)
+    links = wh.with_name(wh.name + ".files") / linked
+    links.mkdir(parents=True)
+    shutil.copy2(next((lake_root / "results" / linked / LIB1).glob("*.parquet")), links / f"{ids[0]}.parquet")
     con = duckdb.connect(str(wh))
-    con.execute(f"SET file_search_path = '{files_folder(wh)}'")
-    con.execute(f"CREATE TABLE copied AS SELECT * FROM {copied}")
-    con.execute(f"DROP VIEW {copied}")
-    con.execute(f"ALTER TABLE copied RENAME TO {copied}")
-    if copied == "frame_paths":
-        con.execute("ALTER TABLE recognitions DROP COLUMN path_unsure_share")
-    con.execute("DROP TABLE joint_deviation_summary")
+    con.execute(f"DROP TABLE {linked}")
+    con.execute(f"CREATE VIEW {linked} AS SELECT * FROM read_parquet('{links}/*.parquet')")
     con.close()
-    shutil.rmtree(files_folder(wh))
     assert warehouse_state(wh) is None
-    assert plan_load(ids, warehouse_state(wh), {}, LIB1) == ids
+    assert plan_load(ids, warehouse_state(wh), {}) == ids
     # as the night calls it: the plan asked on the writer's connection, after the set-aside
-    done = dict(run_sql(loaded, "SELECT session_id, model FROM recognitions").itertuples(index=False))
-    r = load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, done, [])
-    assert r["sessions"] == len(ids) and r["analysed"] == len(done)
-    assert_same(snapshot(wh), snapshot(loaded))
-    kept = [p for p in wh.parent.iterdir() if p.name.startswith("clinic.outdated-")]
-    assert len(kept) == 1 and kept[0].suffix == ".duckdb"
+    targets = {s: LIB1 for s in run_sql(loaded, "SELECT session_id FROM recognitions").session_id}
+    r = load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, targets, [])
+    assert r["sessions"] == len(ids) and r["analysed"] == len(targets)
+    kept = sorted(p.name for p in wh.parent.iterdir() if p.name.startswith("clinic.outdated-"))
+    assert len(kept) == 2 and kept[0].endswith(".duckdb") and kept[1].endswith(".duckdb.files")
+    assert sorted(p.name for p in wh.parent.iterdir() if not p.name.startswith("clinic.outdated-")) == ["clinic.duckdb"]
+    want = snapshot(loaded)
+    want["current_analysis"] = snapshot(wh)["current_analysis"]  # the night's own
+    assert_same(snapshot(wh), want)
     # the next night: nothing differs, nothing is loaded; a changed session alone is
-    assert load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, done, [])["sessions"] == 0
-    assert load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, done, [ids[2]])["sessions"] == 1
-    assert_same(snapshot(wh), snapshot(loaded))
+    assert load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, targets, [])["sessions"] == 0
+    assert load_warehouse.fn(str(wh), str(lake_root), ids, LIB1, 0o640, 0o750, 0.0, targets, [ids[2]])["sessions"] == 1
+    assert_same(snapshot(wh), want)
 
 
 # ------------------------------------------------------------------ issue 12: readers, modes, error rows

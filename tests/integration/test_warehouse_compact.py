@@ -51,7 +51,7 @@ def test_three_full_reloads_leave_the_file_the_size_of_a_fresh_load(tmp_path):
     assert sizes[-1] <= 1.10 * fresh_size, (fresh_size, sizes)
     assert _tables(wh) == _tables(fresh)
     assert oct(wh.stat().st_mode & 0o777) == "0o640"
-    assert sorted(p.name for p in wh.parent.iterdir()) == ["clinic.duckdb", "clinic.duckdb.files"]  # no copy or log left
+    assert sorted(p.name for p in wh.parent.iterdir()) == ["clinic.duckdb"]  # no copy or log left
     # the compact copy's view still reads the links: one file per analysed session, the last version's
     from warehouse.query import run_sql
 

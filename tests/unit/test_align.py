@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from pipeline.align import AlignConfig, align, joint_weights, pose_features, resample_index
-from pipeline.bvh import Motion, read_bvh
+from pipeline.bvh import read_bvh
 from pipeline.errors import ParameterError
+from pipeline.motion import Motion
 from pipeline.warps import Warp, flip_euler, warp_motion
 from tests.conftest import real_file
 from tests.unit.reference import (

@@ -10,11 +10,12 @@ import pytest
 from pipeline.analysis import analyse_session
 from pipeline.bvh import read_bvh
 from pipeline.bvh_write import write_bvh
-from pipeline.config import AnalysisConfig, code_version
+from pipeline.config import AnalysisConfig
 from pipeline.errors import ParameterError
 from pipeline.lake import results_complete, write_results
-from pipeline.library import load_library
 from pipeline.synth import EXERCISES, EXTRA_ACTIONS, make_session, make_template
+from pipeline.templates import load_library
+from pipeline.versions import code_version
 from schemas import lake as schema
 from tests.unit.reference import deviation_summary_ref
 

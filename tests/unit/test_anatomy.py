@@ -16,9 +16,10 @@ from pipeline.anatomy import (
     hinge_joints,
     joint_measures,
 )
-from pipeline.bvh import Motion, read_bvh
+from pipeline.bvh import read_bvh
 from pipeline.errors import ParameterError
 from pipeline.kinematics import forward_kinematics
+from pipeline.motion import Motion
 from tests.conftest import SHARED_BVH, real_file
 
 # ------------------------------------------------ the paper's appendix-C skeleton (shared by the

@@ -191,7 +191,7 @@ def test_read_bvh_refuses_a_fifo_and_a_device_without_blocking(tmp_path):
 @pytest.mark.parametrize("frame_time", ["10000", "1e300", "1000", "0.00001"])
 def test_frame_rate_outside_the_physical_range_is_refused(frame_time):
     """``Frame Time: 10000`` parses; its analysis used 11.7 GB and killed the night."""
-    from pipeline.bvh import check_frame_rate
+    from pipeline.motion import check_frame_rate
 
     m = parse(SMALL.replace("Frame Time: .0333333", f"Frame Time: {frame_time}"))
     with pytest.raises(BvhError, match="outside the physical range 1 to 1000 fps"):

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.bvh import Joint, Motion, Skeleton, read_bvh
+from pipeline.bvh import read_bvh
 from pipeline.bvh_write import format_bvh, write_bvh
 from pipeline.errors import ParameterError
+from pipeline.motion import Joint, Motion, Skeleton
 from pipeline.synth import cmu_skeleton, make_session
 
 SHARED_BVH = Path(__file__).parents[2].parent / "shared" / "data" / "bvh"

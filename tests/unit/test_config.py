@@ -16,10 +16,7 @@ from pipeline.config import (
     RepetitionConfig,
     TemplateConfig,
     _Config,
-    analysis_version,
-    code_version,
     load_config,
-    source_digest,
 )
 from pipeline.errors import ParameterError
 
@@ -132,63 +129,3 @@ def test_load_config_overrides_and_errors(tmp_path):
         load_config(p)
     with pytest.raises(ParameterError, match=r"nowhere.toml: config file not found"):
         load_config(tmp_path / "nowhere.toml")
-
-
-def test_source_digest_ignores_docs_but_not_code(tmp_path):
-    pkg = tmp_path / "pkg"
-    pkg.mkdir()
-    mod = pkg / "m.py"
-    mod.write_text('"""Module doc."""\n\ndef f(x):\n    """Doc."""\n    return x + 1  # a comment\n')
-    (pkg / "report.py").write_text("X = 1\n")
-    d0 = source_digest(pkg, skip=frozenset({"report"}))
-    mod.write_text('"""Other words."""\n\n\ndef f(x):\n    """More doc."""\n    # a new comment\n    return x + 1\n')
-    assert source_digest(pkg, skip=frozenset({"report"})) == d0
-    (pkg / "report.py").write_text("X = 2\n")  # skipped: figures do not change results
-    assert source_digest(pkg, skip=frozenset({"report"})) == d0
-    mod.write_text('"""Module doc."""\n\ndef f(x):\n    return x + 2\n')
-    assert source_digest(pkg, skip=frozenset({"report"})) != d0
-
-
-def test_source_digest_cache_gives_the_full_digest_and_follows_edits(tmp_path, monkeypatch):
-    import json
-    import os
-
-    import pipeline.config as config
-
-    pkg = tmp_path / "pkg"
-    (pkg / "sub").mkdir(parents=True)
-    mod = pkg / "m.py"
-    mod.write_text("def f(x):\n    return x + 1\n")
-    (pkg / "sub" / "n.py").write_text("Y = [1, 2]\n")
-    old = 1_000_000_000_000_000_000  # 2001: long past, so the entries are cached
-    for f in (mod, pkg / "sub" / "n.py"):
-        os.utime(f, ns=(old, old))
-    full = source_digest(pkg)
-    cache = json.loads((pkg / "__pycache__" / "vtrainer-source-digests.json").read_text())
-    assert sorted(cache) == ["m.py", "sub/n.py"]
-    parsed = []
-    real = config._tree_digest
-    monkeypatch.setattr(config, "_tree_digest", lambda f: parsed.append(f.name) or real(f))
-    assert source_digest(pkg) == full and parsed == []  # every module from the cache
-    mod.write_text("def f(x):\n    return x + 2\n")  # same size, new code
-    os.utime(mod, ns=(old + 1, old + 1))
-    changed = source_digest(pkg)
-    assert changed != full and parsed == ["m.py"]
-    (pkg / "__pycache__" / "vtrainer-source-digests.json").write_text("not json")
-    monkeypatch.setattr(config, "_tree_digest", real)
-    assert source_digest(pkg) == changed  # a broken cache is rebuilt
-    # a module modified just now is parsed each time, never cached (a second edit in the same
-    # clock tick would keep the same size and time)
-    mod.write_text("def f(x):\n    return x + 3\n")
-    d = source_digest(pkg)
-    assert "m.py" not in json.loads((pkg / "__pycache__" / "vtrainer-source-digests.json").read_text())
-    mod.write_text("def f(x):\n    return x + 4\n")
-    assert source_digest(pkg) != d
-
-
-def test_analysis_version_is_library_config_and_code():
-    cfg = AnalysisConfig(compare=CompareConfig(threshold_deg=11.0))
-    v = analysis_version("0123456789ab", cfg)
-    assert v == f"0123456789ab-{cfg.digest()}-{code_version()}"
-    assert v != analysis_version("0123456789ab", AnalysisConfig())
-    assert len(code_version()) == 8

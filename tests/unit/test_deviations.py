@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pipeline.anatomy import flexion_angles, hinge_joints
-from pipeline.bvh import Motion, read_bvh
+from pipeline.bvh import read_bvh
 from pipeline.config import CompareConfig
 from pipeline.deviations import (
     DEVIATION_COLUMNS,
@@ -20,6 +20,7 @@ from pipeline.deviations import (
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.kinematics import kinematics
+from pipeline.motion import Motion
 from pipeline.repetitions import repetitions
 from pipeline.rotations import quat_to_euler
 from schemas.lake import JOINT_DEVIATIONS, RANGE_OF_MOTION

@@ -17,7 +17,7 @@ from pipeline.align import (
     features,
     resample_index,
 )
-from pipeline.bvh import Motion, read_bvh
+from pipeline.bvh import read_bvh
 from pipeline.distance import difference_band, difference_euler, difference_quaternion
 from pipeline.errors import ParameterError
 from pipeline.hmm import (
@@ -31,6 +31,7 @@ from pipeline.hmm import (
     transition_gaussian,
     viterbi,
 )
+from pipeline.motion import Motion
 from tests.conftest import real_file
 from tests.unit.reference import forward_filter_ref, viterbi_ref
 

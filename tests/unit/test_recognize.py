@@ -12,9 +12,10 @@ import pytest
 from pipeline.bvh import read_bvh
 from pipeline.bvh_write import write_bvh
 from pipeline.errors import PipelineError
-from pipeline.library import LibraryError, active_span, load_library
+from pipeline.library import LibraryError, active_span
 from pipeline.recognize import RecognitionConfig, recognize
 from pipeline.synth import EXERCISES, make_session, make_template
+from pipeline.templates import load_library
 from tests.conftest import SHARED_BVH, real_file
 
 SPECS = dict(EXERCISES)
@@ -152,7 +153,7 @@ def test_sidecar_weights_on_roots_are_refused(tmp_path):
 def test_sidecar_weights_the_session_lacks_fall_back_to_motion(tmp_path):
     """A sidecar naming only joints a session lacks must not break recognition or analysis."""
     from pipeline.analysis import analyse_session
-    from pipeline.bvh import Joint, Motion, Skeleton
+    from pipeline.motion import Joint, Motion, Skeleton
 
     write_bvh(make_template(EXERCISES["squat"], seed=1), tmp_path / "squat.bvh")
     (tmp_path / "squat.toml").write_text("weights = { LeftLeg = 3.0 }\n")
@@ -280,7 +281,7 @@ def test_an_exercise_recorded_in_several_takes(tmp_path):
 
 def test_library_version_from_bytes_is_the_loaded_version(tmp_path):
     # single files, a folder of takes with the exercise's sidecar and one with its own, JSON
-    from pipeline.library import library_version
+    from pipeline.templates import library_version
 
     (tmp_path / "elbow_flexion").mkdir()
     write_bvh(make_template(SPECS["elbow_flexion"], seed=1), tmp_path / "elbow_flexion" / "a.bvh")

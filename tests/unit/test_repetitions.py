@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 from pipeline.align import align
-from pipeline.bvh import Motion, read_bvh
+from pipeline.bvh import read_bvh
 from pipeline.config import CompareConfig
 from pipeline.deviations import range_of_motion
+from pipeline.motion import Motion
 from pipeline.repetitions import repetitions as segments
 from pipeline.synth import EXERCISES, make_session, make_template
 from pipeline.warps import Warp, warp_motion
@@ -203,7 +204,7 @@ def _composed(takes: list[Motion], hold: int = 15) -> Motion:
 )
 def test_three_real_takes_back_to_back_are_three_repetitions(content, style):
     from pipeline.analysis import analyse_session
-    from pipeline.library import load_library
+    from pipeline.templates import load_library
     from tests.conftest import bandai_file
 
     lib = load_library(bandai_file("templates/walk.bvh").parent)

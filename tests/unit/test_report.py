@@ -276,9 +276,9 @@ def test_range_moment_shows_the_two_peaks_the_feedback_compares(tmp_path):
     from pipeline.analysis import analyse_session
     from pipeline.bvh import read_bvh as _read
     from pipeline.bvh_write import write_bvh as _write
-    from pipeline.library import load_library
     from pipeline.report import range_moments
     from pipeline.synth import EXERCISES, make_session, make_template
+    from pipeline.templates import load_library
 
     (tmp_path / "t").mkdir()
     _write(make_template(EXERCISES["elbow_flexion"], seed=1), tmp_path / "t" / "elbow_flexion.bvh")

@@ -69,9 +69,40 @@ CREATE TABLE IF NOT EXISTS recognition_scores (
     cost_per_frame  DOUBLE                     -- degrees
 );
 
--- frame_paths (one row per session frame) and joint_deviations (one row per matched frame and
--- compared joint) are views over Parquet files, not tables: see views.sql. What the progress
--- views need of them is stored: per session in recognitions (path_*), per joint here:
+-- one row per session frame: where the session is in its template
+CREATE TABLE IF NOT EXISTS frame_paths (
+    session_id              VARCHAR NOT NULL,
+    analysis_version        VARCHAR NOT NULL,
+    frame                   INTEGER NOT NULL,  -- 0-based session frame
+    time_s                  DOUBLE  NOT NULL,  -- seconds from the first frame
+    exercise                VARCHAR,
+    template_frame          INTEGER,           -- Viterbi (hindsight) path
+    filtered_template_frame INTEGER,           -- forward-filter argmax
+    dtw_template_frame      INTEGER,           -- classic DTW baseline
+    confidence              DOUBLE,            -- 1 / variance of the state index, frames^-2
+    max_probability         DOUBLE,            -- [0, 1]
+    difference              DOUBLE,            -- D at (template_frame, frame), degrees
+    unsure                  BOOLEAN NOT NULL
+);
+
+-- one row per matched frame and compared joint: session minus template
+CREATE TABLE IF NOT EXISTS joint_deviations (
+    session_id       VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,
+    frame            INTEGER NOT NULL,         -- 0-based session frame
+    template_frame   INTEGER NOT NULL,
+    joint            VARCHAR NOT NULL,         -- skeleton joint name
+    anatomical       VARCHAR,                  -- e.g. 'left elbow'; NULL when unmapped
+    dx               FLOAT,                    -- degrees about X, wrapped to [-180, 180)
+    dy               FLOAT,
+    dz               FLOAT,
+    angle_deg        FLOAT   NOT NULL,         -- quaternion geodesic angle, degrees
+    flexion_deg      FLOAT,                    -- hinge joints: session minus template flexion
+    unsure           BOOLEAN NOT NULL
+);
+
+-- one row per session and compared joint: its joint_deviations summed up (what the progress
+-- views read instead of every frame)
 CREATE TABLE IF NOT EXISTS joint_deviation_summary (
     session_id       VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,
@@ -155,4 +186,14 @@ CREATE TABLE IF NOT EXISTS analysis_errors (
     memory_budget_mb BIGINT,                   -- MiB per analysis when it failed
     time_budget_s    DOUBLE,                   -- seconds per analysis when it failed
     failed_at        TIMESTAMPTZ NOT NULL
+);
+
+-- one row: the analysis the last night ran (its version and parts). A session whose row in
+-- recognitions has another version waits in the re-analysis backlog (view analysis_backlog).
+CREATE TABLE IF NOT EXISTS current_analysis (
+    analysis_version VARCHAR NOT NULL,         -- library_version-config_digest-code_version
+    library_version  VARCHAR NOT NULL,
+    config_digest    VARCHAR NOT NULL,
+    code_version     VARCHAR NOT NULL,
+    model            VARCHAR NOT NULL          -- 'default' or 'paper'
 );

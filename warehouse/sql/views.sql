@@ -2,49 +2,9 @@
 --
 -- The progress views read only the current analysis of each session: the detail rows whose
 -- analysis_version (template library, settings and code) matches the session's row in
--- recognitions. frame_paths and joint_deviations hold only the current analysis by construction.
+-- recognitions (the loader replaces a session's rows in every table at once).
 -- Units: degrees for angles and ranges, shares in [0, 1], weeks start on Monday (ISO).
 -- CREATE OR REPLACE makes this file idempotent.
-
--- frame_paths (one row per session frame) and joint_deviations (one row per matched frame and
--- compared joint) are the lake's own files, read in place (never copied into this file). The
--- loader keeps one hard link per session to the file of its current analysis in the folder
--- beside the warehouse (clinic.duckdb.files/<table>/<session_id>.parquet); the paths below are
--- relative to it: `vtrainer sql` sets it up, the duckdb shell needs
---     SET file_search_path = 'data/clinic.duckdb.files';
--- session_id comes from the file name, so a filter on it reads only that session's file.
--- _schema.parquet holds no rows: it gives a view its columns before the first session.
-CREATE OR REPLACE VIEW frame_paths AS
-SELECT
-    parse_filename(filename, true) AS session_id,
-    analysis_version,
-    frame,                                          -- 0-based session frame
-    time_s,                                         -- seconds from the first frame
-    exercise,
-    template_frame,                                 -- Viterbi (hindsight) path
-    filtered_template_frame,                        -- forward-filter argmax
-    dtw_template_frame,                             -- classic DTW baseline
-    confidence,                                     -- 1 / variance of the state index, frames^-2
-    max_probability,                                -- [0, 1]
-    difference,                                     -- D at (template_frame, frame), degrees
-    unsure
-FROM read_parquet('frame_paths/*.parquet', filename = true);
-
-CREATE OR REPLACE VIEW joint_deviations AS
-SELECT
-    parse_filename(filename, true) AS session_id,
-    analysis_version,
-    frame,
-    template_frame,
-    joint,
-    anatomical,
-    dx,
-    dy,
-    dz,
-    angle_deg,
-    flexion_deg,
-    unsure
-FROM read_parquet('joint_deviations/*.parquet', filename = true);
 
 -- one row per session and key joint: range of motion averaged over the session's
 -- aligned segments (repetitions). The range of motion is the peak a joint reaches from the
@@ -413,3 +373,22 @@ SELECT
 FROM per_patient AS p
 LEFT JOIN flagged AS f ON f.patient_id IS NOT DISTINCT FROM p.patient_id
 LEFT JOIN trends AS t ON t.patient_id IS NOT DISTINCT FROM p.patient_id;
+
+-- one row per session whose stored analysis is not the current one (current_analysis: the
+-- analysis the last night ran): a new template, setting or analysis code re-analyses the
+-- history a budget of sessions a night, newest first; until then each keeps its earlier results
+CREATE OR REPLACE VIEW analysis_backlog AS
+SELECT
+    s.patient_id,
+    s.session_id,
+    s.recorded_on,
+    r.analysis_version,                             -- the version its results carry now
+    c.analysis_version AS current_version,          -- the version it waits for
+    r.decided_at
+FROM sessions AS s
+JOIN recognitions AS r USING (session_id)
+CROSS JOIN current_analysis AS c
+WHERE r.analysis_version <> c.analysis_version
+  AND NOT EXISTS (                                  -- failed at the current version: not waiting
+      SELECT 1 FROM analysis_errors AS e
+      WHERE e.session_id = s.session_id AND e.analysis_version = c.analysis_version);

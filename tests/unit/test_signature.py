@@ -1,4 +1,4 @@
-"""Body frame, activity bouts, motion signatures and structure (pipeline.motion)."""
+"""Body frame, activity bouts, motion signatures and structure (pipeline.signature)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.bvh import Joint, Motion, Skeleton
 from pipeline.errors import ParameterError
-from pipeline.motion import (
+from pipeline.motion import Joint, Motion, Skeleton
+from pipeline.signature import (
     KEY_POINTS,
     _repetitions,
     activity_bouts,
