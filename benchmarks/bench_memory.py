@@ -160,9 +160,10 @@ def child(impl, n_states, n_frames, repeats):
 
 
 def hindsight(quick):
-    from pipeline.align import align, compared_joints, config_weights, features
+    from pipeline.align import align, config_weights, features
     from pipeline.bvh import read_bvh
     from pipeline.distance import difference_band
+    from pipeline.joints import pair_joints
     from pipeline.motion import Motion
     from pipeline.warps import Warp, warp_motion
 
@@ -197,7 +198,7 @@ def hindsight(quick):
         for wname, mk in warps.items():
             ex, truth = warp_motion(tpl, mk(tpl.n_frames, other))
             cfg0 = AlignConfig()
-            joints = compared_joints(tpl, ex, cfg0.joints)
+            joints = pair_joints(tpl, ex, cfg0.joints)
             ft = features(tpl, joints, cfg0)
             w = config_weights(ft, cfg0)
             ok = truth >= 0

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipeline.errors import PipelineError
+from pipeline.ids import PATIENT_ID, is_patient_id
 
 __all__ = [
     "PATIENT_ID",
@@ -53,7 +54,6 @@ __all__ = [
 ]
 
 #: what a patient folder may be called
-PATIENT_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 #: keys a session sidecar may hold
 SIDECAR_KEYS = frozenset({"prescribed_exercise", "notes", "patient_id", "recorded_on"})
 #: sidecars larger than this are refused (they hold a few short strings)
@@ -97,7 +97,7 @@ class InboxFile:
 
 def validate_patient_id(value: object, *, where: str = "patient_id") -> str:
     """Return ``value`` when it is a valid patient id, else raise :class:`InboxError`."""
-    if not isinstance(value, str) or not PATIENT_ID.fullmatch(value):
+    if not is_patient_id(value):
         raise InboxError(
             f"{where}={value!r} is not a valid patient id "
             "(1-64 of letters, digits, '_' and '-', starting with a letter or digit)"

@@ -36,10 +36,12 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     Returns the path of the HTML file. Raises ``LookupError`` for a session that is not in the
     warehouse or lake, ``FileNotFoundError`` for a missing templates folder.
     """
-    from pipeline.analysis import analyse_session, stored_version
+    from pipeline.analysis import analyse_session
+    from pipeline.config import AnalysisConfig
     from pipeline.lake import read_motion
     from pipeline.report import session_report_data, write_session_report
     from pipeline.templates import load_library
+    from pipeline.versions import analysis_version
     from warehouse.query import connect_readonly
 
     con = connect_readonly(warehouse)
@@ -55,7 +57,7 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         if not templates.is_dir():
             raise FileNotFoundError(f"template library {str(templates)!r} does not exist (set --templates)")
         library = load_library(templates)
-        version = stored_version(library, model)
+        version = analysis_version(library.version, AnalysisConfig.for_model(model))
         fb = dev = None
         if stored_lib == version:  # the stored results are of this very library and model
             args = [session_id, version]

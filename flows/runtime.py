@@ -10,6 +10,10 @@ Public API
   and its Dask workers (``PREFECT_API_URL``, checked to answer, or a temporary local server);
   yields its URL.
 - :func:`check_prefect_api` : the one-line problem with ``PREFECT_API_URL``, or None.
+- :func:`configured_api_url` : the Prefect API the environment or Prefect's settings files name,
+  if any (prefect imported only when a settings file could name one).
+- :func:`flush_worker_prefect` : after a Prefect night, every worker sends its events and run
+  logs to tonight's API and drops those services.
 - :func:`task_runner` : the :class:`prefect_dask.DaskTaskRunner` of a night run as a Prefect
   flow: a local cluster of single-threaded worker processes, or the scheduler at
   ``dask_address``.
@@ -48,7 +52,9 @@ __all__ = [
     "RuntimeSetupError",
     "TimeLimitExceeded",
     "check_prefect_api",
+    "configured_api_url",
     "connect_dask",
+    "flush_worker_prefect",
     "process_alive",
     "prefect_api",
     "prefect_home_default",
@@ -311,6 +317,68 @@ def check_prefect_api(url: str, *, timeout_s: float = 10.0) -> str | None:
             "scripts/prefect-server.sh, or unset PREFECT_API_URL to run the night without one")  # fmt: skip
 
 
+def configured_api_url() -> str | None:
+    """The Prefect API a night should use: ``PREFECT_API_URL`` from the environment, else from
+    the active Prefect profile (``prefect config set``) or a settings file, else None.
+
+    Prefect is imported to ask only when one of the places it reads settings from could hold
+    one (:func:`_settings_may_name_an_api`): importing it costs 3-4 s. A program that imported
+    prefect already (and may have set an API in its settings context, as
+    ``prefect_test_harness`` does) is asked directly."""
+    if os.environ.get("PREFECT_API_URL"):
+        return os.environ["PREFECT_API_URL"]
+    if "prefect.settings" not in sys.modules and not _settings_may_name_an_api():
+        return None
+    from prefect.settings import PREFECT_API_URL
+
+    return PREFECT_API_URL.value() or None
+
+
+def _settings_may_name_an_api(cwd=None) -> bool:
+    """False only when none of Prefect 3's settings files can name an API: the profiles file
+    (``$PREFECT_PROFILES_PATH``, else ``$PREFECT_HOME/profiles.toml``, else
+    ``~/.prefect/profiles.toml``) and ``.env`` do not mention ``PREFECT_API_URL``, and the
+    working folder has no ``prefect.toml`` and no ``[tool.prefect]`` in ``pyproject.toml``."""
+    from pathlib import Path
+
+    cwd = Path.cwd() if cwd is None else Path(cwd)
+    home = Path(os.environ.get("PREFECT_HOME") or Path.home() / ".prefect").expanduser()
+    profiles = Path(os.environ.get("PREFECT_PROFILES_PATH") or home / "profiles.toml").expanduser()
+
+    def mentions(path: Path, text: str) -> bool:
+        try:
+            return text in path.read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            return False
+
+    return (mentions(profiles, "PREFECT_API_URL") or mentions(cwd / ".env", "PREFECT_API_URL")
+            or (cwd / "prefect.toml").exists() or mentions(cwd / "pyproject.toml", "tool.prefect"))  # fmt: skip
+
+
+async def _flush_prefect_services() -> bool:
+    """On a worker: send its queued Prefect events and run logs, then stop those services (the
+    next task starts new ones); False when the worker never ran a Prefect task."""
+    if "prefect.events.worker" not in sys.modules:
+        return False
+    from prefect.events.worker import EventsWorker
+    from prefect.logging.handlers import APILogWorker
+
+    await APILogWorker.drain_all(timeout=10, at_exit=False)
+    await EventsWorker.drain_all(timeout=10, at_exit=False)
+    return True
+
+
+def flush_worker_prefect(runner, say=print) -> None:
+    """After a Prefect night's tasks: every worker sends what it holds to tonight's API and
+    drops its events and log services. Prefect keeps one of each per process, bound to the API
+    of the night that first used it; long-lived workers (``--dask-address``) sent every later
+    night's task runs to the first night's (temporary) API, and they were lost."""
+    try:
+        runner.client.run(_flush_prefect_services)
+    except Exception as exc:  # best effort (Prefect internals, a worker gone): results are written
+        say(f"nightly: the workers' Prefect events were not flushed ({type(exc).__name__}: {exc})")
+
+
 @contextlib.contextmanager
 def prefect_api(*, start_timeout_s: int = 180, on_server=None):
     """A Prefect API for the flow and its Dask workers; yields its URL.
@@ -325,7 +393,7 @@ def prefect_api(*, start_timeout_s: int = 180, on_server=None):
     """
     from prefect.settings import PREFECT_API_URL, temporary_settings
 
-    url = PREFECT_API_URL.value()
+    url = configured_api_url()
     prior = os.environ.get("PREFECT_API_URL")
     server = None
     if url:

@@ -133,7 +133,7 @@ def clinic_data(warehouse):
     import duckdb
 
     from pipeline.site import ClinicData
-    from warehouse.loader import WarehouseError
+    from warehouse.connection import WarehouseError
     from warehouse.query import connect_readonly
 
     con = connect_readonly(warehouse)
@@ -158,17 +158,14 @@ def clinic_data(warehouse):
 
 def _report_code_digest() -> str:
     """Digest of the code that gathers and draws a session report (:mod:`flows.reports`,
-    :mod:`pipeline.report`): a change redraws every report."""
-    import hashlib
-
+    :mod:`pipeline.report`), its raw bytes (:func:`pipeline.versions.bytes_digest`): a change
+    redraws every report."""
     import flows.reports
     import pipeline.report
+    from pipeline.versions import bytes_digest
 
-    h = hashlib.sha256()
     files = sorted(Path(pipeline.report.__file__).parent.glob("*.py")) + [Path(flows.reports.__file__)]
-    for p in files:
-        h.update(p.name.encode() + b"\0" + p.read_bytes())
-    return h.hexdigest()[:16]
+    return bytes_digest(files)[:16]
 
 
 def _report_key(row: dict, code: str) -> str:

@@ -197,7 +197,7 @@ def warehouse_state(warehouse: Path) -> dict[str, tuple[str | None, str | None]]
         con = connect_readonly(warehouse)
     except (PipelineError, OSError, duckdb.Error):
         return None  # busy or unreadable: load everything (the loader is idempotent)
-    from warehouse.loader import SchemaMismatchError, check_schema
+    from warehouse.connection import SchemaMismatchError, check_schema
 
     try:
         check_schema(con)  # one made by an older release is set aside and rebuilt: load all

@@ -5,7 +5,7 @@ Public API
 - :class:`AlignConfig` (defined in :mod:`pipeline.config`) : every knob of the model;
   ``AlignConfig.paper()`` is exactly the paper's.
 - :func:`align` : template and exercise :class:`~pipeline.motion.Motion` -> :class:`Alignment`.
-- :func:`compared_joints`, :func:`joint_weights`, :func:`config_weights`, :func:`pose_features`,
+- :func:`joint_weights`, :func:`config_weights`, :func:`pose_features`,
   :func:`features` : the pieces ``align`` uses.
 - :class:`DifferenceBlocks` : ``D`` of stacked templates against an exercise, made a block of
   frames at a time, so :func:`decode` never holds ``n_states x n_frames`` (a whole library
@@ -42,7 +42,7 @@ from pipeline.distance import difference_band, difference_euler, difference_quat
 from pipeline.dtw import dtw
 from pipeline.errors import ParameterError
 from pipeline.hmm import MEMORY_BUDGET, forward_viterbi, transition_gaussian, viterbi_window
-from pipeline.joints import compared_joints as _compared_joints
+from pipeline.joints import pair_joints
 from pipeline.motion import Motion
 from pipeline.rotations import (
     mean_rotation,
@@ -61,7 +61,6 @@ __all__ = [
     "Alignment",
     "align",
     "align_features",
-    "compared_joints",
     "joint_weights",
     "config_weights",
     "features",
@@ -167,11 +166,6 @@ class Alignment:
 
 
 # ------------------------------------------------------------------------- features
-
-
-def compared_joints(template: Motion, exercise: Motion | None = None, joints=None) -> tuple[str, ...]:
-    """Joints to compare (:func:`pipeline.joints.compared_joints`), in template order."""
-    return _compared_joints(template, exercise, joints=joints, roles=("template", "exercise"))
 
 
 def pose_features(
@@ -596,5 +590,5 @@ def align(template: Motion, exercise: Motion, config: AlignConfig | None = None,
     Alignment
     """
     config = config or AlignConfig()
-    joints = compared_joints(template, exercise, config.joints)
+    joints = pair_joints(template, exercise, config.joints)
     return align_features(features(template, joints, config), features(exercise, joints, config), config, keep_matrices=keep_matrices)

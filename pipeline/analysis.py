@@ -5,8 +5,6 @@ Public API
 - :func:`analyse_session` : Motion + Library -> :class:`SessionAnalysis` (with the result tables).
 - :func:`analysis_cost` : what one analysis will hold in memory, estimated from the session's
   and the library's frames before anything is computed (:class:`AnalysisCost`).
-- :func:`stored_version` : the version results are stored under (library, config and code;
-  ``recognitions`` also holds the three parts and the config itself).
 - :func:`template_config`, :func:`compare`, :func:`summary`.
 - :data:`MODELS`.
 
@@ -30,22 +28,23 @@ from pipeline.align import (
     AlignConfig,
     Alignment,
     align_features,
-    compared_joints,
     features,
     resample_index,
 )
-from pipeline.config import MODELS, AnalysisConfig, CompareConfig
-from pipeline.deviations import deviation_summary, joint_deviations, range_of_motion
+from pipeline.config import MODELS, AnalysisConfig, CompareConfig, FreezeConfig
+from pipeline.deviations import deviation_summary, joint_deviations
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
+from pipeline.joints import pair_joints
 from pipeline.library import Library, Template
 from pipeline.motion import Motion, check_frame_rate
 from pipeline.recognize import Recognition, recognize
+from pipeline.rom import range_of_motion
 from pipeline.threads import numba_threads
 from pipeline.versions import analysis_version, code_version
 from schemas import lake as schema
 
-__all__ = ["MODELS", "AnalysisCost", "SessionAnalysis", "analyse_session", "analysis_cost", "stored_version",
+__all__ = ["MODELS", "AnalysisCost", "SessionAnalysis", "analyse_session", "analysis_cost",
            "summary", "template_config", "compare"]  # fmt: skip
 
 #: Peak bytes per (state, frame) cell of the difference matrix, evidence, posterior rows and
@@ -64,7 +63,7 @@ class SessionAnalysis:
     ----------
     session_id : str
     analysis_version : str
-        The version the results are stored under (:func:`stored_version`).
+        The version the results are stored under (:func:`pipeline.versions.analysis_version`).
     model : str
     config : AnalysisConfig
     recognition : Recognition
@@ -158,13 +157,6 @@ def _config(config: AnalysisConfig | None, model: str | None) -> AnalysisConfig:
     return AnalysisConfig.for_model(model or "default")
 
 
-def stored_version(library: Library, config: AnalysisConfig | str = "default") -> str:
-    """The version a session's results are stored under with ``library`` and ``config`` (a
-    config, or a model name for its defaults): :func:`pipeline.versions.analysis_version`."""
-    cfg = AnalysisConfig.for_model(config) if isinstance(config, str) else config
-    return analysis_version(library.version, cfg)
-
-
 def template_config(base: AlignConfig, template: Template, session: Motion | None = None) -> AlignConfig:
     """The alignment config for one template: its sidecar's joints, weights, cyclic flag and
     state velocity override the base (the paper's model ignores sidecar weights). Sidecar
@@ -190,6 +182,7 @@ def compare(
     exercise: str,
     key_joints=None,
     config: CompareConfig | None = None,
+    freeze: FreezeConfig | None = None,
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Deviations, range of motion and feedback of an aligned session (sections 7, 8.4).
 
@@ -201,7 +194,8 @@ def compare(
     config = config or CompareConfig()
     fps = session.fps
     dev = joint_deviations(session, template, path, unsure=unsure, smooth_s=config.pose_smooth_s)
-    rom = range_of_motion(session, template, path, exercise=exercise, key_joints=key_joints, unsure=unsure, config=config)
+    rom = range_of_motion(session, template, path, exercise=exercise, key_joints=key_joints, unsure=unsure,
+                          config=config, freeze=freeze)  # fmt: skip
     fb = feedback_messages(
         dev,
         rom,
@@ -265,9 +259,9 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
             "load it with load_library(path, config=config.templates)"
         )
     rcfg, acfg = config.recognition, config.alignment
-    version = stored_version(library, config)
+    version = analysis_version(library.version, config)
     now = dt.datetime.now(dt.UTC)
-    rec = recognize(motion, library, rcfg, keep_matrices=keep_matrices)
+    rec = recognize(motion, library, rcfg, freeze=config.freeze, keep_matrices=keep_matrices)
     n = motion.n_frames
     time_s = np.arange(n) * motion.frame_time
     alignment = template = None
@@ -276,7 +270,7 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
         template = library[rec.template]
         cfg = template_config(acfg, template, motion)
         active = template.active
-        joints = compared_joints(active, motion, cfg.joints)
+        joints = pair_joints(active, motion, cfg.joints)
         alignment = align_features(features(active, joints, cfg), features(motion, joints, cfg), cfg, keep_matrices=keep_matrices)
         path = alignment.viterbi_path + template.start
         frame_paths = pd.DataFrame(
@@ -294,8 +288,9 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
             }
         )
         dev, rom, fb = compare(
-            motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints, config=config.compare
-        )
+            motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints,
+            config=config.compare, freeze=config.freeze,
+        )  # fmt: skip
     else:  # nothing recognised: no alignment, so every frame is unsure
         frame_paths = pd.DataFrame(
             {

@@ -36,6 +36,7 @@ import re
 import numpy as np
 
 from pipeline.errors import ParameterError
+from pipeline.geometry import angle_between
 from pipeline.motion import Motion, Skeleton
 
 __all__ = [
@@ -308,13 +309,6 @@ def _positions(motion_or_positions, skeleton: Skeleton | None) -> tuple[np.ndarr
     return pos, skeleton
 
 
-def _angle(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Angle between ``[..., 3]`` vectors in degrees, [0, 180] (atan2 form, exact near 0 and 180)."""
-    cross = np.linalg.norm(np.cross(u, v), axis=-1)
-    dot = np.sum(u * v, axis=-1)
-    return np.degrees(np.arctan2(cross, dot))
-
-
 def flexion_angles(motion_or_positions, skeleton: Skeleton | None = None) -> dict[str, np.ndarray]:
     """Elbow and knee flexion.
 
@@ -334,7 +328,7 @@ def flexion_angles(motion_or_positions, skeleton: Skeleton | None = None) -> dic
     pos, sk = _positions(motion_or_positions, skeleton)
     out = {}
     for anat, (a, h, d) in hinge_joints(sk).items():
-        out[anat] = _angle(pos[:, h] - pos[:, a], pos[:, d] - pos[:, h])
+        out[anat] = angle_between(pos[:, h] - pos[:, a], pos[:, d] - pos[:, h])
     return out
 
 
@@ -373,7 +367,7 @@ def elevation_angles(motion_or_positions, skeleton: Skeleton | None = None) -> d
         return {}
     out = {}
     for anat, (a, b) in elevation_joints(sk).items():
-        out[anat] = _angle(pos[:, b] - pos[:, a], down)
+        out[anat] = angle_between(pos[:, b] - pos[:, a], down)
     return out
 
 

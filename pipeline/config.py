@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from pipeline.errors import ParameterError
+from schemas import lake as lake_schema
 
 __all__ = [
     "DISTANCES",
@@ -46,6 +47,7 @@ __all__ = [
     "ROM_REFERENCES",
     "HINDSIGHTS",
     "TemplateConfig",
+    "FreezeConfig",
     "AlignConfig",
     "RecognitionConfig",
     "MotionConfig",
@@ -61,7 +63,7 @@ WEIGHTINGS = frozenset({"equal", "motion"})
 CENTERS = frozenset({"rest", "mean"})
 EDGES = frozenset({"renormalize", "leak"})
 RULES = frozenset({"motion", "paper"})
-MODELS = frozenset({"default", "paper"})
+MODELS = lake_schema.MODELS  # the models a stored row may name (schemas.lake.ACCEPTED_VALUES)
 ROM_REFERENCES = frozenset({"covered", "active"})
 HINDSIGHTS = frozenset({"analysis", "refined", "full"})
 
@@ -344,6 +346,33 @@ class AlignConfig(_Config):
 
 
 @dataclass(frozen=True)
+class FreezeConfig(_Config):
+    """What a freeze is: a stretch in which every rotating joint is still (a patient pausing
+    between repetitions or sets). Recognition cuts a session into bouts between freezes; a freeze
+    at neutral ends a repetition (:func:`pipeline.signature.freezes`, made once per recording).
+
+    Attributes
+    ----------
+    still_deg_s : float
+        Still: every rotating joint slower than this many degrees per second.
+    still_s : float
+        For at least this long, seconds.
+    smooth_s : float
+        Rotations are averaged over this window first (capture jitter), seconds; each freeze is
+        grown by the window on both sides to take back what the averaging blurs.
+    """
+
+    still_deg_s: float = 5.0
+    still_s: float = 0.3
+    smooth_s: float = 0.2
+
+    def _check(self) -> None:
+        _finite("still_deg_s", self.still_deg_s, lo=0.0, hi=360.0)
+        _finite("still_s", self.still_s, lo=0.0, hi=60.0, lo_open=True)
+        _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
+
+
+@dataclass(frozen=True)
 class MotionConfig(_Config):
     """How a session's movement is summarised and compared (:mod:`pipeline.signature`).
 
@@ -356,12 +385,9 @@ class MotionConfig(_Config):
     repetition_share : float
         A repetition's turning point undoes this share of the main joint's range; signatures
         count durations and changes of direction per repetition.
-    still_deg_s, still_s : float
-        A freeze between repetitions: every joint slower than ``still_deg_s`` degrees per second
-        (over 0.2 s) for at least ``still_s``; the session is compared bout by bout between
-        freezes.
     min_bout_s : float
-        Shorter stretches between freezes are not bouts.
+        Stretches between freezes (:class:`FreezeConfig`) shorter than this are not bouts; the
+        session is compared bout by bout.
     active_share : float
         A limb is active when its elbow/wrist (knee/ankle) moves at least this share of the most
         active key point's excursion.
@@ -393,8 +419,6 @@ class MotionConfig(_Config):
     smooth_s: float = 0.2
     reversal_deg: float = 5.0
     repetition_share: float = 0.8
-    still_deg_s: float = 5.0
-    still_s: float = 0.3
     min_bout_s: float = 0.6
     active_share: float = 0.3
     min_excursion: float = 0.05
@@ -411,8 +435,6 @@ class MotionConfig(_Config):
         _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
         _finite("reversal_deg", self.reversal_deg, lo=0.0, hi=180.0, lo_open=True)
         _share("repetition_share", self.repetition_share)
-        _finite("still_deg_s", self.still_deg_s, lo=0.0, hi=360.0)
-        _finite("still_s", self.still_s, lo=0.0, hi=60.0, lo_open=True)
         _finite("min_bout_s", self.min_bout_s, lo=0.0, hi=600.0)
         _share("active_share", self.active_share)
         _finite("min_excursion", self.min_excursion, lo=0.0, hi=10.0, lo_open=True)
@@ -503,12 +525,11 @@ class RepetitionConfig(_Config):
         share of the span are bridged (a capture glitch throws the path about).
     min_cover : float
         Smallest share of the span a kept repetition's path must cover.
-    rest_deg_s, rest_s : float
-        A rest ends a repetition: a freeze (every joint slower than ``rest_deg_s`` degrees per
-        second over 0.2 s, for at least ``rest_s``: :func:`pipeline.signature.freezes`, the freeze
+    rests : bool
+        Whether a rest ends a repetition: a freeze (:class:`FreezeConfig`, the freezes
         recognition cuts bouts at) in which the main key joint is at neutral (within its level
         of leaving neutral, ``CompareConfig.rep_leave_share``). A hold at the top of a raise is
-        no rest. ``rest_deg_s = 0``: no rests.
+        no rest.
     """
 
     smooth_s: float = 0.3
@@ -518,14 +539,13 @@ class RepetitionConfig(_Config):
     park: float = 0.05
     bridge: float = 0.2
     min_cover: float = 0.3
-    rest_deg_s: float = 5.0
-    rest_s: float = 0.3
+    rests: bool = True
 
     def _check(self) -> None:
         for name in ("smooth_s", "gap_s", "min_segment_s"):
             _finite(name, getattr(self, name), lo=0.0, hi=60.0)
-        _finite("rest_deg_s", self.rest_deg_s, lo=0.0, hi=360.0)
-        _finite("rest_s", self.rest_s, lo=0.0, hi=60.0, lo_open=True)
+        if not isinstance(self.rests, bool):
+            raise ParameterError(f"rests={self.rests!r}, must be true or false")
         for name in ("back_jump", "park", "bridge", "min_cover"):
             _share(name, getattr(self, name))
 
@@ -587,7 +607,7 @@ class CompareConfig(_Config):
         A template is cyclic (a walk, a wave, a take of several raises) when some key joint's
         excursion turns back at least ``cycle_reversals`` times by ``cycle_deg`` degrees or more
         (a raise turns back once; the excursion is smoothed, so capture noise does not count). A repetition of a cyclic template is a stretch between rests,
-        however many cycles the patient makes in it (``RepetitionConfig.rest_deg_s``).
+        however many cycles the patient makes in it (``RepetitionConfig.rests``).
     repetitions : RepetitionConfig
     """
 
@@ -662,6 +682,8 @@ class AnalysisConfig(_Config):
     model : {"default", "paper"}
         Which model this config starts from (stored in ``recognitions.model``).
     templates : TemplateConfig
+    freeze : FreezeConfig
+        What a freeze is, for recognition's bouts and the repetitions' rests alike.
     recognition : RecognitionConfig
     alignment : AlignConfig
     compare : CompareConfig
@@ -669,6 +691,7 @@ class AnalysisConfig(_Config):
 
     model: str = "default"
     templates: TemplateConfig = field(default_factory=TemplateConfig)
+    freeze: FreezeConfig = field(default_factory=FreezeConfig)
     recognition: RecognitionConfig = field(default_factory=RecognitionConfig)
     alignment: AlignConfig = field(default_factory=AlignConfig)
     compare: CompareConfig = field(default_factory=CompareConfig)
@@ -685,7 +708,7 @@ class AnalysisConfig(_Config):
 
     def _check(self) -> None:
         _choice("model", self.model, MODELS)
-        for name, kind in (("templates", TemplateConfig), ("recognition", RecognitionConfig),
+        for name, kind in (("templates", TemplateConfig), ("freeze", FreezeConfig), ("recognition", RecognitionConfig),
                            ("alignment", AlignConfig), ("compare", CompareConfig)):  # fmt: skip
             if not isinstance(getattr(self, name), kind):
                 raise ParameterError(f"{name}={getattr(self, name)!r}, must be a {kind.__name__}")

@@ -11,10 +11,32 @@ input with ``PipelineError`` and still tell the kinds apart:
   a device, a folder), larger than the size limit while it is read, or unreadable.
 
 The other packages' errors derive from it too, so ``except PipelineError`` (what ``vtrainer``
-turns into ``error: <message>``, exit status 1) catches every error of the project's own:
-``warehouse.loader.WarehouseError`` (with ``LoadError``, ``SchemaMismatchError`` and
-warehouse.query's ``WarehouseNotFoundError``, ``ReadOnlyError``, ``QueryError``),
-``flows.inbox.InboxError`` and ``flows.commands._common.CommandError``.
+turns into ``error: <message>``, exit status 1) catches every error of the project's own. All
+of them, by where they are raised:
+
+==============================================  ===============================================
+``pipeline.errors.PipelineError``               the base class
+``pipeline.errors.ParameterError``              a bad argument (also a ``ValueError``)
+``pipeline.errors.BvhError``                    a malformed BVH file (also a ``ValueError``)
+``pipeline.errors.LibraryError``                a template library that cannot be used
+``pipeline.errors.InputFileError``              an input that cannot be read as a regular file
+``warehouse.connection.WarehouseError``         the warehouse cannot be opened or written
+``warehouse.connection.SchemaMismatchError``    a warehouse that disagrees with its schema
+``warehouse.loader.LoadError``                  a lake the warehouse cannot load (nothing changed)
+``warehouse.query.WarehouseNotFoundError``      no warehouse file (also a ``FileNotFoundError``)
+``warehouse.query.ReadOnlyError``               a query that would change the warehouse
+``warehouse.query.QueryError``                  a query DuckDB rejects
+``flows.inbox.InboxError``                      an inbox path or sidecar outside the layout
+``flows.settings.SettingsError``                a ``VTRAINER_*`` setting out of range
+``flows.state.UnreadableFileError``             a lake record that exists but cannot be read
+``flows.lock.NightLockedError``                 another night holds the lake or warehouse
+``flows.runtime.RuntimeSetupError``             the Prefect API or Dask cluster is unreachable
+``flows.night.NightError``                      the night cannot go on (its ``fatal`` line)
+``flows.site.SiteError``                        the clinic site's folder cannot be written
+``flows.commands._common.CommandError``         a command line that cannot be run
+==============================================  ===============================================
+
+A test holds this list to the project's classes (``tests/unit/test_house_rules.py``).
 """
 
 from __future__ import annotations

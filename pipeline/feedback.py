@@ -12,7 +12,7 @@ Public API
 
 Range faults
 ------------
-From :func:`pipeline.deviations.range_of_motion`, one message per key joint and session:
+From :func:`pipeline.rom.range_of_motion`, one message per key joint and session:
 
 - the peak: ``deficit_deg`` (template peak minus session peak, each from its recording's own
   neutral pose), median over the repetitions, spoken when at least the threshold; the sign
@@ -54,11 +54,12 @@ import numpy as np
 import pandas as pd
 
 from pipeline.errors import ParameterError
+from schemas.lake import FEEDBACK_KINDS
 
 __all__ = ["FEEDBACK_COLUMNS", "KINDS", "feedback_messages", "summarise", "round_degrees"]
 
 FEEDBACK_COLUMNS = ("frame_start", "frame_end", "joint", "skeleton_joint", "degrees", "threshold_deg", "text", "kind")
-KINDS = frozenset({"range", "pose"})
+KINDS = FEEDBACK_KINDS  # schemas.lake.ACCEPTED_VALUES
 
 _DEV_NEEDED = {"frame", "joint", "anatomical", "angle_deg", "flexion_deg", "unsure"}
 _ROM_NEEDED = {"segment", "frame_start", "frame_end", "joint", "anatomical", "measure",
@@ -235,7 +236,7 @@ def feedback_messages(
     deviations_df : DataFrame
         :func:`pipeline.deviations.joint_deviations` output (extra columns are ignored).
     rom_df : DataFrame, optional
-        :func:`pipeline.deviations.range_of_motion` output.
+        :func:`pipeline.rom.range_of_motion` output.
     threshold_deg : float
         Faults smaller than this (degrees) are not reported: the range deficit after the
         median over repetitions, the pose difference of a frame.

@@ -1,7 +1,7 @@
 """The inbox index: ``(path, size, mtime_ns, sha256)`` of every inbox file a night has hashed.
 
 A night hashes only the files that are new or whose size or modification time changed since
-(:func:`flows.nightly.hash_inbox` with ``index=``); the rest keep the hash the index holds, so
+(:func:`flows.night.plans.hash_inbox` with ``index=``); the rest keep the hash the index holds, so
 an inbox that only grows is not re-read whole every night. The index is one JSON file in the
 lake (:func:`index_path`), written atomically (:func:`pipeline.files.write_bytes_atomic`), and
 is only a cache: a missing or unreadable index means every file is hashed again, and the night

@@ -27,7 +27,7 @@ import numpy as np
 from pipeline.errors import ParameterError
 from pipeline.motion import Motion
 
-__all__ = ["body_roots", "rotating_joints", "compared_joints"]
+__all__ = ["body_roots", "rotating_joints", "compared_joints", "pair_joints"]
 
 
 def body_roots(motion: Motion) -> frozenset[str]:
@@ -59,6 +59,13 @@ def rotating_joints(motion: Motion) -> tuple[str, ...]:
     """Joints of ``motion`` with rotation channels that are not body roots, in file order."""
     roots = body_roots(motion)
     return tuple(j.name for j in motion.skeleton.joints if j.has_rotation and j.name not in roots)
+
+
+def pair_joints(template: Motion, session: Motion | None = None, joints: Iterable[str] | None = None) -> tuple[str, ...]:
+    """The joints a session is compared with its template on (:func:`compared_joints` of the two,
+    in the template's order): one rule for the alignment, the deviations and the range of
+    motion."""
+    return compared_joints(template, session, joints=joints, roles=("template", "session"))
 
 
 def _rotates(motion: Motion, name: str) -> bool:

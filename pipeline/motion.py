@@ -28,6 +28,7 @@ from functools import cached_property
 import numpy as np
 
 from pipeline.errors import BvhError
+from pipeline.ids import session_id_of
 
 __all__ = ["Joint", "Skeleton", "Motion", "check_frame_rate"]
 
@@ -167,7 +168,7 @@ class Motion:
     @property
     def session_id(self) -> str:
         """Content id of the recording: the first 16 hex digits of its sha256."""
-        return self.sha256[:16]
+        return session_id_of(self.sha256)
 
     def euler_xyz(self) -> np.ndarray:
         """Rotation angles about X, Y and Z as written.

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.align import DifferenceBlocks, config_weights, decode, features, resample_index
-from pipeline.config import RULES, AlignConfig, MotionConfig, RecognitionConfig
+from pipeline.config import RULES, AlignConfig, FreezeConfig, MotionConfig, RecognitionConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints
 from pipeline.library import Library, Template, active_span
@@ -259,10 +259,9 @@ def _bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tupl
     return out
 
 
-def _session_bouts(motion: Motion, config: RecognitionConfig) -> list[MotionSignature]:
+def _session_bouts(motion: Motion, config: RecognitionConfig, freeze: FreezeConfig) -> list[MotionSignature]:
     """The signatures of the session's bouts between freezes."""
-    mc = config.motion
-    spans = activity_bouts(motion, still_deg_s=mc.still_deg_s, min_still_s=mc.still_s, min_bout_s=mc.min_bout_s)
+    spans = activity_bouts(motion, freeze, min_bout_s=config.motion.min_bout_s)
     return _bout_signatures(motion, config, spans)
 
 
@@ -299,13 +298,13 @@ class _SignatureMetric:
         return float(np.dot(w, [self(s, b) for s in bouts]) / w.sum())
 
 
-def _decide_by_motion(session: Motion, library: Library, config: RecognitionConfig, stats: dict[str, dict]):
+def _decide_by_motion(session: Motion, library: Library, config: RecognitionConfig, freeze: FreezeConfig, stats: dict[str, dict]):
     """(best exercise, best take, accepted, reason, structure text, n_bouts, scores, margin)."""
     mc = config.motion
     t_sigs = [_template_signature(t, config) for t in library.templates]
     t_struct = [_structure(s, mc) for s in t_sigs]
     metric = _SignatureMetric(t_sigs, mc.scale_floors)
-    bouts = _session_bouts(session, config)
+    bouts = _session_bouts(session, config, freeze)
     s_struct = _structure(max(bouts, key=lambda s: s.frames), mc)
     dist = np.array([metric.bouts(bouts, ts) for ts in t_sigs])
     # each take's own spread: its distance to the nearest take of another exercise with the same
@@ -343,7 +342,8 @@ def _decide_by_motion(session: Motion, library: Library, config: RecognitionConf
     return best, tmpl[k].name, accepted, reason, described, len(bouts), scores, margin
 
 
-def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *, keep_matrices: bool = False) -> Recognition:
+def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *,
+              freeze: FreezeConfig | None = None, keep_matrices: bool = False) -> Recognition:  # fmt: skip
     """Decide which exercise of ``library`` the ``session`` contains, or none.
 
     Parameters
@@ -352,6 +352,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     library : Library
         Templates of the session's skeleton family.
     config : RecognitionConfig, optional
+    freeze : FreezeConfig, optional
+        what a freeze between the session's bouts is (:attr:`AnalysisConfig.freeze`).
     keep_matrices : bool
         Keep the concatenated D and posterior (for reports).
 
@@ -375,7 +377,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         take = library.templates[max(takes, key=lambda k: out["per_template"][k]["frames"])].name
         described = ""
     else:
-        best, take, accepted, reason, described, n_bouts, scores, margin = _decide_by_motion(session, library, config, stats)
+        best, take, accepted, reason, described, n_bouts, scores, margin = _decide_by_motion(
+            session, library, config, freeze or FreezeConfig(), stats)
     # the exercise's span (paper rule): confident frames in the exercise, within the session's
     # active span (idle standing before and after matches the template's rest frames confidently)
     ks = np.array([t.exercise == best for t in library.templates])

@@ -8,7 +8,7 @@ A repetition is one pass of the path through the template's active span. The pat
 matched template frame per session frame (``-1`` where unmatched), time is axis 0. The tunables
 are the fields of :class:`pipeline.config.RepetitionConfig`; the frame-based arguments of
 :func:`repetitions` are those fields at a session's frame rate
-(:func:`pipeline.deviations.range_of_motion` converts them).
+(:func:`pipeline.rom.range_of_motion` converts them).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from pipeline.config import RepetitionConfig
+from pipeline.geometry import true_runs
 
 __all__ = ["repetitions"]
 
@@ -24,13 +25,6 @@ __all__ = ["repetitions"]
 def _odd(n: int) -> int:
     n = max(1, int(n))
     return n if n % 2 else n + 1
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """``[start, stop)`` of each run of True in ``mask``."""
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return list(zip(d[::2].tolist(), d[1::2].tolist(), strict=False))
 
 
 def _filled(p: np.ndarray, missing: np.ndarray) -> np.ndarray:
@@ -182,12 +176,12 @@ def repetitions(
     gap = max(1, int(gap_frames))
 
     gone = np.zeros(n, dtype=bool)  # frames of no segment: long unmatched runs, rests
-    for r0, r1 in _runs(p < 0):
+    for r0, r1 in true_runs(p < 0):
         if r1 - r0 >= gap:
             gone[r0:r1] = True
     for r0, r1 in rests:
         gone[max(0, int(r0)) : max(0, min(n, int(r1)))] = True
-    blocks = _runs(~gone)
+    blocks = true_runs(~gone)
 
     out: list[tuple[int, int]] = []
     for b0, b1 in blocks:

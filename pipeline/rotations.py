@@ -8,6 +8,7 @@ Public API
 - :func:`quat_multiply`, :func:`quat_conjugate`, :func:`quat_relative` : quaternion algebra.
 - :func:`mean_rotation`, :func:`median_rotation`, :func:`rest_rotation` : reference poses.
 - :func:`smooth_quaternions` : a centred moving average over time, sign-continuous.
+- :func:`continuous_sign` : each frame's sign chosen so consecutive frames share a hemisphere.
 - :data:`EULER_ORDERS` : the six Tait-Bryan orders.
 
 BVH rotation channels are intrinsic rotations in the written order, so ``"ZYX"`` means
@@ -34,6 +35,7 @@ __all__ = [
     "median_rotation",
     "rest_rotation",
     "smooth_quaternions",
+    "continuous_sign",
 ]
 
 EULER_ORDERS = frozenset({"XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"})
@@ -161,15 +163,23 @@ def rest_rotation(quat: np.ndarray, fps: float, *, seconds: float = 0.5) -> np.n
     return mean_rotation(quat[lo:hi])
 
 
+def continuous_sign(quat: np.ndarray) -> np.ndarray:
+    """``quat [n_frames, ..., 4]`` (a copy, float64) with each frame's sign chosen so that
+    consecutive frames lie in the same hemisphere (``q_t . q_{t-1} >= 0``): ``q`` and ``-q`` are
+    one rotation, but a filter along time must not average them into zero."""
+    q = np.array(quat, dtype=np.float64, copy=True)
+    if q.shape[0] < 2:
+        return q
+    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
+    q[1:] *= np.where(np.cumsum(flip, axis=0) % 2 == 1, -1.0, 1.0)[..., None]
+    return q
+
+
 def smooth_quaternions(quat: np.ndarray, n: int) -> np.ndarray:
     """Centred moving average of ``n`` frames over axis 0, sign-continuous, renormalised."""
     if n <= 1 or quat.shape[0] < 2:
         return quat
     from scipy.ndimage import uniform_filter1d
 
-    q = np.array(quat, dtype=np.float64, copy=True)
-    flip = np.sum(q[1:] * q[:-1], axis=-1) < 0
-    sign = np.where(np.cumsum(flip, axis=0) % 2 == 1, -1.0, 1.0)
-    q[1:] *= sign[..., None]
-    q = uniform_filter1d(q, size=n, axis=0, mode="nearest")
+    q = uniform_filter1d(continuous_sign(quat), size=n, axis=0, mode="nearest")
     return _normalised(q)

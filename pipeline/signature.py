@@ -41,7 +41,9 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from pipeline.anatomy import anatomical_names
+from pipeline.config import FreezeConfig, MotionConfig
 from pipeline.errors import ParameterError
+from pipeline.geometry import true_runs
 from pipeline.joints import body_roots, rotating_joints
 from pipeline.kinematics import kinematics
 from pipeline.motion import Motion
@@ -175,7 +177,7 @@ def _smooth(x: np.ndarray, n: int) -> np.ndarray:
     return uniform_filter1d(x, size=n, axis=0, mode="nearest") if n > 1 and x.shape[0] > 1 else x
 
 
-def body_frame(motion: Motion, *, smooth_s: float = 0.2) -> BodyFrame:
+def body_frame(motion: Motion, *, smooth_s: float = MotionConfig.smooth_s) -> BodyFrame:
     """Key points of ``motion`` relative to the pelvis in the heading frame, in body sizes.
 
     Parameters
@@ -233,56 +235,50 @@ def body_frame(motion: Motion, *, smooth_s: float = 0.2) -> BodyFrame:
     return out
 
 
-def freezes(motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.3) -> list[tuple[int, int]]:
+def freezes(motion: Motion, config: FreezeConfig | None = None) -> list[tuple[int, int]]:
     """Runs ``[start, stop)`` of ``motion`` in which every rotating joint is still.
 
-    Still: slower than ``still_deg_s`` degrees per second, rotations averaged over 0.2 s against
-    capture jitter, for at least ``min_still_s``. The averaging blurs a freeze's edges by its
-    window; each run is grown by the window on both sides to take them back, so a jump right
-    after a freeze (the next take of a set) falls inside it.
+    Still (:class:`~pipeline.config.FreezeConfig`): slower than ``still_deg_s`` degrees per
+    second, rotations averaged over ``smooth_s`` against capture jitter, for at least
+    ``still_s``. The averaging blurs a freeze's edges by its window; each run is grown by the
+    window on both sides to take them back, so a jump right after a freeze (the next take of a
+    set) falls inside it. Found once per recording and settings (recognition and the
+    repetitions both ask).
     """
-    key = ("freezes", float(still_deg_s), float(min_still_s))
-    if key in motion._cache:  # recognition and range of motion both ask, with the same settings
+    config = config or FreezeConfig()
+    key = ("freezes", config)
+    if key in motion._cache:
         return list(motion._cache[key])
     joints = [motion.skeleton.index(n) for n in rotating_joints(motion)]
     n = motion.n_frames
     if not joints or n < 3:
         return []
-    w = max(1, int(round(0.2 * motion.fps)))
+    w = max(1, int(round(config.smooth_s * motion.fps)))
     q = smooth_quaternions(motion.quaternions()[:, joints], w)
     speed = np.zeros(n)
     speed[1:] = quat_angle(q[1:], q[:-1]).max(axis=1) * motion.fps
     cut = np.zeros(n, dtype=bool)
-    for a, b in _runs(speed < still_deg_s):
-        if b - a >= min_still_s * motion.fps:
+    for a, b in true_runs(speed < config.still_deg_s):
+        if b - a >= config.still_s * motion.fps:
             cut[max(0, a - w) : b + w] = True
-    motion._cache[key] = tuple(_runs(cut))
+    motion._cache[key] = tuple(true_runs(cut))
     return list(motion._cache[key])
 
 
-def activity_bouts(
-    motion: Motion, *, still_deg_s: float = 3.0, min_still_s: float = 0.3, min_bout_s: float = 0.6
-) -> list[tuple[int, int]]:
-    """Stretches ``[start, stop)`` of ``motion`` between freezes (:func:`freezes`).
-
-    A freeze is a run of at least ``min_still_s`` in which every rotating joint turns slower
-    than ``still_deg_s`` degrees per second: a patient pausing between repetitions or sets. A
-    person holding the top of a raise still breathes and sways, and is not that still; a
-    noise-free hold (synthetic data) is a freeze and splits its repetition. Stretches shorter
-    than ``min_bout_s`` are dropped; a recording without freezes is one bout.
+def activity_bouts(motion: Motion, freeze: FreezeConfig | None = None, *,
+                   min_bout_s: float = MotionConfig.min_bout_s) -> list[tuple[int, int]]:  # fmt: skip
+    """Stretches ``[start, stop)`` of ``motion`` between freezes (:func:`freezes` with
+    ``freeze``): a patient pausing between repetitions or sets. A person holding the top of a
+    raise still breathes and sways, and is not that still; a noise-free hold (synthetic data)
+    is a freeze and splits its repetition. Stretches shorter than ``min_bout_s`` are dropped; a
+    recording without freezes is one bout.
     """
     n = motion.n_frames
     cut = np.zeros(n, dtype=bool)
-    for a, b in freezes(motion, still_deg_s=still_deg_s, min_still_s=min_still_s):
+    for a, b in freezes(motion, freeze):
         cut[a:b] = True
-    out = [(a, b) for a, b in _runs(~cut) if b - a >= min_bout_s * motion.fps]
+    out = [(a, b) for a, b in true_runs(~cut) if b - a >= min_bout_s * motion.fps]
     return out or [(0, n)]
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    return list(zip(d[::2].tolist(), d[1::2].tolist(), strict=True))
 
 
 def reversals(x: np.ndarray, threshold: float) -> int:
@@ -394,10 +390,10 @@ def signature(
     start: int = 0,
     stop: int | None = None,
     *,
-    smooth_s: float = 0.2,
-    reversal_deg: float = 5.0,
-    repetition_share: float = 0.8,
-    min_excursion: float = 0.05,
+    smooth_s: float = MotionConfig.smooth_s,
+    reversal_deg: float = MotionConfig.reversal_deg,
+    repetition_share: float = MotionConfig.repetition_share,
+    min_excursion: float = MotionConfig.min_excursion,
 ) -> MotionSignature:
     """The :class:`MotionSignature` of frames ``[start, stop)`` of ``motion``.
 
@@ -484,7 +480,12 @@ class Structure:
 
 
 def structure(
-    sig: MotionSignature, *, active_share: float = 0.3, min_excursion: float = 0.05, travel_speed: float = 0.25, turn_deg: float = 45.0
+    sig: MotionSignature,
+    *,
+    active_share: float = MotionConfig.active_share,
+    min_excursion: float = MotionConfig.min_excursion,
+    travel_speed: float = MotionConfig.travel_speed,
+    turn_deg: float = MotionConfig.turn_deg,
 ) -> Structure:
     """The :class:`Structure` of ``sig`` (see the attributes for the three rules; a limb's
     excursion must also reach ``min_excursion`` body sizes)."""

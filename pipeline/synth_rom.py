@@ -65,6 +65,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from pipeline.errors import ParameterError
+from pipeline.geometry import angle_between
 from pipeline.joints import body_roots
 from pipeline.kinematics import forward_kinematics
 from pipeline.motion import Joint, Motion, Skeleton
@@ -445,9 +446,7 @@ def bone_excursion(motion: Motion, joint: str, child: str, *, rest_frame: int = 
     v = pos[:, sk.index(child)] - pos[:, sk.index(joint)]
     if not 0 <= rest_frame < motion.n_frames:
         raise ParameterError(f"rest_frame={rest_frame!r}, must be in [0, {motion.n_frames - 1}]")
-    ref = v[rest_frame]
-    cross = np.linalg.norm(np.cross(v, ref), axis=-1)
-    return np.degrees(np.arctan2(cross, v @ ref))
+    return angle_between(v, v[rest_frame])
 
 
 def _profile(n_lead: int, n_rep: Sequence[int], n_tail: int) -> tuple[np.ndarray, np.ndarray]:

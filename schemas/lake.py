@@ -25,7 +25,12 @@ __all__ = [
     "ERRORS",
     "HISTORY",
     "ANALYSIS_ERRORS",
+    "ACCEPTED_VALUES",
     "ANALYSIS_ERROR_KINDS",
+    "FEEDBACK_KINDS",
+    "HISTORY_CHANGES",
+    "MODELS",
+    "ROM_MEASURES",
     "RECOGNITIONS",
     "RECOGNITION_SCORES",
     "FRAME_PATHS",
@@ -115,9 +120,32 @@ HISTORY = _schema(
     doc="one row per place and metadata a recording has had, oldest first",
 )
 
+# ---------------------------------------------------------------- accepted values
+
 #: why an analysis failed: it raised ("error"), its estimated memory exceeded the budget
 #: ("memory"), it ran past the time budget ("time"), or its worker process died ("worker")
 ANALYSIS_ERROR_KINDS = frozenset({"error", "memory", "time", "worker"})
+#: the analysis models: our measured default and the paper's (``--paper``)
+MODELS = frozenset({"default", "paper"})
+#: a corrective message about a range of motion or about a pose
+FEEDBACK_KINDS = frozenset({"range", "pose"})
+#: what a history row records: the first place, a move to another place, new metadata
+HISTORY_CHANGES = frozenset({"ingested", "moved", "metadata"})
+#: what a range-of-motion row measured: a hinge bending or straightening from neutral, a limb
+#: raised or lowered from neutral, or any other joint's rotation away from neutral
+ROM_MEASURES = frozenset({"flexion", "extension", "elevation", "lowering", "rotation"})
+
+#: (dataset, column) -> the values it may hold (NULL aside): the one list the code, the
+#: warehouse's CHECK constraints and the tests over stored rows all use
+ACCEPTED_VALUES: dict[tuple[str, str], frozenset[str]] = {
+    ("recognitions", "model"): MODELS,
+    ("analysis_errors", "model"): MODELS,
+    ("analysis_errors", "kind"): ANALYSIS_ERROR_KINDS,
+    ("feedback", "kind"): FEEDBACK_KINDS,
+    ("session_history", "change"): HISTORY_CHANGES,
+    ("range_of_motion", "measure"): ROM_MEASURES,
+    ("current_analysis", "model"): MODELS,  # a warehouse table of its own (schemas.warehouse)
+}
 
 ANALYSIS_ERRORS = _schema(
     pa.field("session_id", pa.string(), nullable=False),

@@ -52,7 +52,7 @@ def launch_chromium(playwright, executable: str):
 def _demo_site(tmp: Path, patients: int, weeks: int) -> Path:
     from flows.commands.nightly import quiet_prefect
     from flows.demo_clinic import make_demo_clinic
-    from flows.nightly import run_nightly
+    from flows.night import run_nightly
     from flows.site import clinic_data
     from pipeline.site import site_pages, write_pages
 

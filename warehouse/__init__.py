@@ -28,16 +28,8 @@ One process writes (the loader, one transaction per batch); readers open the fil
 read-only. duckdb is imported only when a function runs.
 """
 
-from warehouse.loader import (
-    LoadError,
-    LoadResult,
-    SchemaMismatchError,
-    WarehouseError,
-    init_warehouse,
-    load_batch,
-    load_errors,
-    validate_session_id,
-)
+from warehouse.connection import SchemaMismatchError, WarehouseError, init_warehouse
+from warehouse.loader import LoadError, LoadResult, load_batch, load_errors, validate_session_id
 from warehouse.query import (
     QueryError,
     ReadOnlyError,

@@ -29,7 +29,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from pipeline.errors import ParameterError
-from warehouse.loader import WarehouseError
+from warehouse.connection import WarehouseError
 
 __all__ = [
     "DEFAULT_WAREHOUSE",

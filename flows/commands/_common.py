@@ -6,7 +6,7 @@ import sys
 
 from pipeline.errors import PipelineError
 
-__all__ = ["read_or_exit", "fail", "CommandError", "add_warehouse_argument"]
+__all__ = ["read_recording", "fail", "CommandError", "add_warehouse_argument"]
 
 
 class CommandError(PipelineError):
@@ -19,7 +19,7 @@ def fail(message: str) -> int:
     return 1
 
 
-def read_or_exit(path: str):
+def read_recording(path: str):
     """Parse ``path`` or raise :class:`CommandError` with the BvhError's file:line: problem;
     a frame rate outside the settings' range (``Frame Time: 1e300``) is refused the same way."""
     from flows.settings import get_settings

@@ -79,11 +79,11 @@ def align_pair(args: argparse.Namespace):
     """Read ``args.template`` and ``args.exercise`` and align them with the command's model
     options; returns (template, exercise, config, alignment). Errors are CommandError/
     PipelineError, which ``vtrainer`` prints as one line."""
-    from flows.commands._common import read_or_exit
+    from flows.commands._common import read_recording
     from pipeline.align import align
 
-    template = read_or_exit(args.template)
-    exercise = read_or_exit(args.exercise)
+    template = read_recording(args.template)
+    exercise = read_recording(args.exercise)
     cfg = config_from_args(args)
     return template, exercise, cfg, align(template, exercise, cfg)
 

@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
 
     quiet_prefect(warehouse=params["warehouse"])
     from flows.commands.sql import format_frame
-    from flows.nightly import run_nightly
+    from flows.night import run_nightly
     from warehouse.query import run_sql
 
     summary = run_nightly(**params)
@@ -178,6 +178,6 @@ def run(args: argparse.Namespace) -> int:
     index = site / "index.html"
     if params["site"] and index.is_file():
         print(f"\nclinic site (open it in a browser): {index.resolve()}")
-    from flows.nightly import summary_ok
+    from flows.night import summary_ok
 
     return 0 if summary_ok(summary) else 1

@@ -1,6 +1,6 @@
 """``vtrainer nightly``: ingest the inbox, analyse what is new, load the warehouse.
 
-Runs one night now (:func:`flows.nightly.run_nightly`): its steps on a local Dask cluster,
+Runs one night now (:func:`flows.night.run_nightly`): its steps on a local Dask cluster,
 without a Prefect server, unless ``PREFECT_API_URL`` names one (checked to answer) or
 ``VTRAINER_EPHEMERAL_API=true`` asks for a temporary one. Before anything starts, the paths
 are checked (inbox and templates are folders, the lake and the warehouse's folder can be
@@ -91,6 +91,7 @@ def flow_parameters(args: argparse.Namespace, *, data_dir: Path | None = None) -
         "site": s.nightly_site if getattr(args, "site", None) is None else bool(args.site),
         "site_dir": str(s.site) if s.site is not None else None,
         "backlog": s.backlog_per_night if backlog is None else int(backlog),
+        **({"hooks": hooks} if (hooks := getattr(args, "test_hooks", None)) else {}),
     }
 
 
@@ -130,7 +131,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_common_options(p)
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object at the end")
+    # a test's flows.night.NightHooks as JSON (a night killed mid-analysis, a worker that dies)
+    p.add_argument("--test-hooks", type=_hooks, default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=run)
+
+
+def _hooks(text: str) -> dict:
+    """``--test-hooks`` JSON, checked against :class:`flows.night.NightHooks`."""
+    import json
+
+    from flows.night.hooks import NightHooks
+
+    try:
+        return NightHooks.from_dict(json.loads(text)).to_dict()
+    except (ValueError, TypeError) as exc:
+        raise argparse.ArgumentTypeError(f"--test-hooks={text!r}: {exc}") from None
 
 
 def check_paths(params: dict) -> str | None:
@@ -204,13 +219,13 @@ def run(args: argparse.Namespace) -> int:
         with night_lock(params["warehouse"], params["lake"], wait_s=settings.lock_wait_s,
                         file_mode=settings.file_mode, dir_mode=settings.dir_mode, log=print):  # fmt: skip
             quiet_prefect(settings, warehouse=params["warehouse"])
-            from flows.nightly import run_nightly
+            from flows.night import run_nightly
 
             summary = run_nightly(**params)
     except NightLockedError as exc:
         print(f"nightly: {exc}", file=sys.stderr)
         return EXIT_LOCKED
-    from flows.nightly import every_input_failed, summary_ok
+    from flows.night import every_input_failed, summary_ok
 
     if getattr(args, "json", False):
         import json

@@ -99,7 +99,7 @@ def _default_warehouse():
 
 
 def run(args: argparse.Namespace) -> int:
-    from warehouse.loader import WarehouseError
+    from warehouse.connection import WarehouseError
     from warehouse.query import progress
 
     path = args.warehouse or _default_warehouse()

@@ -48,7 +48,7 @@ def _print(path: str, r, paper: bool) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from flows.commands._common import CommandError, read_or_exit
+    from flows.commands._common import CommandError, read_recording
     from pipeline.config import load_config
     from pipeline.recognize import recognize
     from pipeline.templates import load_library
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     for path in args.sessions:
         try:
-            session = read_or_exit(path)
+            session = read_recording(path)
             r = recognize(session, library, cfg.recognition)
         except CommandError as exc:  # one unreadable file: say so, go on with the others
             status = 1

@@ -70,7 +70,7 @@ def _warehouse(args) -> Path:
 def run(args: argparse.Namespace) -> int:
     from flows.settings import get_settings
     from pipeline.errors import PipelineError
-    from warehouse.loader import WarehouseError
+    from warehouse.connection import WarehouseError
 
     settings = get_settings()
     warehouse = _warehouse(args)

@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:
         print(f"error: --cron {args.cron!r} is not a valid cron expression: {exc}", file=sys.stderr)
         return 2
-    from flows.nightly import nightly_flow
+    from flows.night import nightly_flow
 
     print(f"serving nightly flow as {args.name!r} on {args.cron!r} via {url} (Ctrl-C to stop)", flush=True)
     nightly_flow.serve(name=args.name, cron=args.cron, parameters=params)

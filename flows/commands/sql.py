@@ -125,7 +125,7 @@ def _default_warehouse():
 
 
 def run(args: argparse.Namespace) -> int:
-    from warehouse.loader import WarehouseError
+    from warehouse.connection import WarehouseError
     from warehouse.query import run_sql
 
     query = sys.stdin.read() if args.query == "-" else args.query
@@ -151,7 +151,7 @@ def night_waiting(path) -> str | None:
     import os
     import time
 
-    from warehouse.loader import waiting_marker
+    from warehouse.connection import waiting_marker
 
     try:
         info = json.loads(waiting_marker(path).read_text())

@@ -24,6 +24,7 @@ from matplotlib import colormaps
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
+from pipeline.geometry import true_runs
 from pipeline.report._canvas import _figure, plain_text
 from pipeline.report.data import SessionReportData
 
@@ -126,12 +127,6 @@ def _no_matrix(data: SessionReportData, what: str) -> str:
     return f"{what} not kept (analysis run without keep_matrices)"
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
-    d = np.diff(m.astype(np.int8))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
-
-
 # ------------------------------------------------------------------------------------ session figures
 
 
@@ -193,7 +188,7 @@ def figure_confidence(data: SessionReportData) -> Figure:
     x = np.arange(data.n_frames)
     c = np.asarray(data.confidence, dtype=np.float64)
     c_plot = np.where(np.isfinite(c) & (c > 0), c, np.nan)
-    for a, b in _runs(data.unsure):
+    for a, b in true_runs(data.unsure):
         ax.axvspan(a - 0.5, b - 0.5, color="0.8", lw=0, zorder=0)
     ax.plot(x, c_plot, color="black", lw=1.2, label="confidence 1/var (eq. 16)")
     ax.axhline(data.confidence_threshold, color="#d62728", ls="--", lw=1.2,
@@ -238,7 +233,7 @@ def figure_deviation(data: SessionReportData) -> Figure:
     im = ax.imshow(np.ma.masked_invalid(m), aspect="auto", cmap=cmap, vmin=0, vmax=max(vmax, 1e-9),
                    interpolation="nearest", extent=(-0.5, m.shape[1] * cs - 0.5, n_j - 0.5, -0.5))
     fig.colorbar(im, ax=ax, label="deviation from template (degrees)", extend="max", pad=0.01)
-    for a, b in _runs(data.unsure):
+    for a, b in true_runs(data.unsure):
         ax.axvspan(a - 0.5, b - 0.5, ymin=0.985, ymax=1.0, color="#d62728", lw=0)
     ax.set_yticks(np.arange(n_j))
     ax.set_yticklabels(labels, fontsize=7 if n_j > 14 else 8)

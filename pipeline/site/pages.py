@@ -26,12 +26,11 @@ import datetime as _dt
 import hashlib
 import html
 import math
-import re
 from dataclasses import dataclass
 
 import pandas as pd
 
-from pipeline.ids import is_session_id
+from pipeline.ids import is_patient_id, is_session_id
 from pipeline.site.svg import sparkline, trend_chart
 
 __all__ = [
@@ -44,7 +43,6 @@ __all__ = [
     "site_pages",
 ]
 
-_SAFE_PATIENT = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 #: badge colour class per needs_attention kind (unknown kinds get the neutral one)
 _KIND_CLASS = {
@@ -149,7 +147,7 @@ def patient_page(patient_id) -> str:
     if _missing(patient_id):
         return "patients/_unassigned.html"
     pid = str(patient_id)
-    if _SAFE_PATIENT.fullmatch(pid):
+    if is_patient_id(pid):
         return f"patients/{pid}.html"
     return f"patients/_{hashlib.sha256(pid.encode()).hexdigest()[:16]}.html"
 

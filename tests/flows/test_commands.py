@@ -201,7 +201,7 @@ def test_a_frame_time_outside_the_range_is_one_line(files, capsys, frame_time):
 
 def test_sql_escapes_control_characters(tmp_path, capsys):
     """Control characters in notes reached the terminal raw through vtrainer sql."""
-    from warehouse.loader import init_warehouse
+    from warehouse.connection import init_warehouse
 
     wh = init_warehouse(tmp_path / "w.duckdb")
     q = "SELECT 'ok' AS a, 'clear' || chr(27) || '[2J' || chr(7) || chr(10) || 'x' || chr(9) || 'y' AS notes"

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-import flows.nightly as nightly
+import flows.night.plans as nightly
 from flows.inbox import discover
 from pipeline.errors import PipelineError
 from pipeline.inbox_index import INDEX_NAME, index_path, read_index, write_index

@@ -150,7 +150,7 @@ def dask_cluster(tmp_path_factory):
 
 
 def run(clinic_root: Path, out: Path, *, inbox=None, templates=None, **kw) -> dict:
-    from flows.nightly import run_nightly
+    from flows.night import run_nightly
 
     return run_nightly(inbox or clinic_root / "inbox", templates or clinic_root / "templates",
                        out / "lake", out / "clinic.duckdb", **kw)  # fmt: skip
@@ -257,6 +257,29 @@ def test_full_run(clinic, reference):
     assert len(notes) == len(side) == 1 and notes[0][1] == json.loads((root / side[0]["sidecar"]).read_text())["prescribed_exercise"]
 
 
+def test_stored_rows_hold_only_accepted_values(reference):
+    """dbt's accepted_values and range tests over a real night's warehouse: every enumerated
+    column within schemas.lake.ACCEPTED_VALUES, every share in [0, 1], every frame within its
+    recording, every per-frame row's version the session's."""
+    from schemas.lake import ACCEPTED_VALUES
+
+    wh = reference.out / "clinic.duckdb"
+    for (table, column), values in ACCEPTED_VALUES.items():
+        got = {v for (v,) in count(wh, f"SELECT DISTINCT {column} FROM {table} WHERE {column} IS NOT NULL")}
+        assert got <= values, (table, column, got - values)
+    shares = {"recognitions": ("coverage", "confident_share", "path_unsure_share"),
+              "recognition_scores": ("coverage", "confident_share", "path_share"), "frame_paths": ("max_probability",)}
+    for table, columns in shares.items():
+        for c in columns:
+            lo, hi = count(wh, f"SELECT min({c}), max({c}) FROM {table}")[0]
+            assert lo is None or (-1e-9 <= lo and hi <= 1 + 1e-9), (table, c, lo, hi)
+    for table in ("frame_paths", "joint_deviations"):
+        assert count(wh, f"SELECT count(*) FROM {table} AS t JOIN sessions AS s USING (session_id) "
+                         "WHERE t.frame < 0 OR t.frame >= s.n_frames")[0][0] == 0, table  # fmt: skip
+        assert count(wh, f"SELECT count(*) FROM {table} AS t JOIN recognitions AS r USING (session_id) "
+                         "WHERE t.analysis_version <> r.analysis_version")[0][0] == 0, table  # fmt: skip
+
+
 def test_second_run_changes_nothing(clinic, reference):
     root, _ = clinic
     out = reference.out
@@ -339,12 +362,11 @@ def test_external_cluster_with_relative_paths_survives_a_worker_lost_mid_night(c
         while not sched_file.is_file() and time.monotonic() < deadline:
             time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
-        for k in range(2):  # the first one hangs after its first session's results
-            wenv = env | ({"VTRAINER_TEST_HANG_AFTER_RESULTS": str(marker)} if k == 0 else {})
+        for k in range(2):
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--nworkers", "1",
                  "--no-dashboard", "--host", "127.0.0.1", "--name", f"w{k}"],
-                cwd=elsewhere, env=wenv, start_new_session=True,
+                cwd=elsewhere, env=env, start_new_session=True,
                 stdout=subprocess.DEVNULL, stderr=open(tmp / f"worker{k}.log", "w")))  # fmt: skip
         from distributed import Client
 
@@ -353,15 +375,16 @@ def test_external_cluster_with_relative_paths_survives_a_worker_lost_mid_night(c
         rel = os.path.relpath(tmp, root.parent)
         cmd = [sys.executable, "-m", "flows.cli", "nightly", "--inbox", f"{root.name}/inbox",
                "--templates", f"{root.name}/templates", "--lake", f"{rel}/lake", "--warehouse", f"{rel}/clinic.duckdb",
-               "--dask-address", address, "--no-site", "--json"]  # fmt: skip
+               "--dask-address", address, "--no-site", "--json",
+               "--test-hooks", json.dumps({"hang_after_results": str(marker)})]  # the first task to finish hangs
         night = subprocess.Popen(cmd, cwd=root.parent, env=env | {"PYTHONPATH": str(REPO)}, start_new_session=True,
                                  stdout=subprocess.PIPE, stderr=open(tmp / "night.log", "w"), text=True)  # fmt: skip
         procs.append(night)
         deadline = time.monotonic() + 300
-        while not any(marker.iterdir()) and time.monotonic() < deadline and night.poll() is None:
+        while not list(marker.glob("*.done")) and time.monotonic() < deadline and night.poll() is None:
             time.sleep(0.2)
-        assert any(marker.iterdir()), (tmp / "night.log").read_text()[-3000:]
-        os.killpg(procs[1].pid, signal.SIGKILL)  # the hanging worker and its nanny: lost
+        (done,) = marker.glob("*.done")
+        os.killpg(os.getpgid(int(done.read_text())), signal.SIGKILL)  # the hanging worker and its nanny: lost
         out, _ = night.communicate(timeout=600)
         assert night.returncode == 0, (tmp / "night.log").read_text()[-3000:]
     finally:
@@ -378,17 +401,18 @@ def test_sigkill_mid_analysis_then_rerun_equals_clean_run(clinic, tmp_path_facto
     out = tmp_path_factory.mktemp("K")
     marker = out / "hang"
     marker.mkdir()
-    env = subprocess_env(out) | {"VTRAINER_TEST_HANG_AFTER_RESULTS": str(marker)}
+    env = subprocess_env(out)
     cmd = [sys.executable, "-m", "flows.cli", "nightly", "--inbox", str(root / "inbox"),
            "--templates", str(root / "templates"), "--lake", str(out / "lake"),
-           "--warehouse", str(out / "clinic.duckdb"), "--workers", "1"]  # fmt: skip
+           "--warehouse", str(out / "clinic.duckdb"), "--workers", "1",
+           "--test-hooks", json.dumps({"hang_after_results": str(marker)})]  # fmt: skip
     log = open(out / "killed.log", "w")
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, start_new_session=True, stdout=log, stderr=subprocess.STDOUT)
     try:
         deadline = time.monotonic() + 240
-        while not any(marker.iterdir()) and time.monotonic() < deadline and proc.poll() is None:
+        while not list(marker.glob("*.done")) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.2)
-        assert any(marker.iterdir()), (out / "killed.log").read_text()
+        assert list(marker.glob("*.done")), (out / "killed.log").read_text()
     finally:
         try:
             os.killpg(proc.pid, signal.SIGKILL)  # the flow, its Dask workers and its API server

@@ -1,4 +1,4 @@
-"""The nightly flow's planning steps (flows.nightly): pure functions, no Prefect server, no Dask.
+"""The nightly flow's planning steps (flows.night.plans): pure functions, no Prefect server, no Dask.
 
 The lake's and the warehouse's answers are passed in as values or small lookups, so every case
 of the night's bookkeeping is checked here in milliseconds; tests/flows/test_nightly.py runs
@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 
 from flows.inbox import InboxFile
-from flows.nightly import (
+from flows.night import NightlySummary
+from flows.night.plans import (
     IngestPlan,
-    NightlySummary,
     hash_inbox,
     ingest_chunks,
     plan_analysis,
@@ -202,7 +202,7 @@ def test_plan_analysis_puts_new_sessions_first_and_takes_the_backlog_newest_firs
 
 
 def test_load_targets_are_tonights_version_else_the_stored_one():
-    from flows.nightly import load_targets
+    from flows.night.plans import load_targets
 
     asked = []
 
@@ -287,7 +287,7 @@ def test_known_error_reads_errors_and_raises_for_a_corrupt_file(tmp_path):
 
 
 def test_open_library_records_why_it_cannot_load(tmp_path):
-    from flows.nightly import open_library
+    from flows.night.steps import open_library
 
     s = NightlySummary()
     assert open_library(str(tmp_path), s) is None
@@ -341,7 +341,7 @@ def test_plan_ingest_copies_keep_the_place_the_lake_knows():
 def test_plan_stale_errors():
     """A stale ingest_errors row for a path that now ingests cleanly is cleared, and so is one
     of bytes now in the lake whose path is gone; the others stay."""
-    from flows.nightly import plan_stale_errors
+    from flows.night.plans import plan_stale_errors
 
     rows = [
         {"file": "e1", "source_path": "/inbox/p1/a.bvh", "sha256": sha("old bytes")},  # fixed in place
@@ -375,7 +375,7 @@ def test_plan_analysis_skips_recorded_failures_unless_a_budget_grew():
 
 
 def test_tally_analysis_recorded_failures_keep_the_night_ok():
-    from flows.nightly import summary_ok
+    from flows.night import summary_ok
 
     s, tasks, done = NightlySummary(), Counter(), set()
     tally_analysis(s, {"session_id": "b" * 16, "error": None, "exercise": "squat", "seconds": {}}, done, tasks)
@@ -404,7 +404,7 @@ def test_a_night_that_finds_another_running_ends_with_fatal(tmp_path):
     import sys
     import time
 
-    from flows.nightly import night
+    from flows.night import night
 
     repo = Path(__file__).resolve().parents[2]
     ready = tmp_path / "held"
@@ -426,7 +426,7 @@ def test_a_night_that_finds_another_running_ends_with_fatal(tmp_path):
 def test_a_night_whose_every_input_failed_is_not_ok():
     """Issue 13: every inbox file an ingest error, or every analysis tried tonight failed
     (recorded or not), with at least one: not ok, with a one-line reason; some good input: ok."""
-    from flows.nightly import every_input_failed, summary_ok
+    from flows.night import every_input_failed, summary_ok
 
     base = {"library_error": None, "fatal": None}
     all_bad = {**base, "files_seen": 3, "failed": 3, "ingested_new": 0, "already_known": 0}

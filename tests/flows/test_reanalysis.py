@@ -36,7 +36,7 @@ def _clinic(root: Path, n_sessions: int) -> None:
 
 
 def _night(root: Path, **kw) -> dict:
-    from flows.nightly import night
+    from flows.night import night
 
     return night(str(root / "inbox"), str(root / "templates"), str(root / "lake"), str(root / "clinic.duckdb"),
                  workers=2, prefect=False, **kw)  # fmt: skip
@@ -117,7 +117,8 @@ def test_a_changed_setting_reanalyses_the_history_newest_first_within_a_nightly_
 def test_a_session_over_its_time_budget_is_recorded_once(tmp_path):
     """``TimeLimitExceeded`` was an ``OSError`` ("the lake could not be read"): a session over
     its time budget was never recorded and spent its whole budget again every night."""
-    from flows.nightly import analyse_one, plan_analysis
+    from flows.night.plans import plan_analysis
+    from flows.night.tasks import analyse_one
     from flows.state import failures_in_lake
     from pipeline.config import AnalysisConfig
     from pipeline.lake import ingest_file
@@ -158,7 +159,8 @@ else:
 def test_the_reports_and_the_site_are_written_under_the_night_lock(tmp_path, monkeypatch):
     """A second night (a scheduled one, ``vtrainer serve``) must not write the same report and
     site files while the first is still writing them: those steps run inside the night's lock."""
-    import flows.nightly
+    import flows.night
+    import flows.night.steps
     import flows.site
     from flows.lock import lock_paths
 
@@ -173,11 +175,11 @@ def test_the_reports_and_the_site_are_written_under_the_night_lock(tmp_path, mon
 
         return run
 
-    monkeypatch.setattr(flows.nightly, "_write_reports", probe("reports"))
+    monkeypatch.setattr(flows.night.steps, "_write_reports", probe("reports"))
     monkeypatch.setattr(flows.site, "build_site", probe("site"))
     (tmp_path / "inbox").mkdir()
     _clinic(tmp_path / "c", 0)
-    s = flows.nightly.night(str(tmp_path / "inbox"), str(tmp_path / "c" / "templates"), str(tmp_path / "lake"),
+    s = flows.night.night(str(tmp_path / "inbox"), str(tmp_path / "c" / "templates"), str(tmp_path / "lake"),
                             str(tmp_path / "clinic.duckdb"), prefect=False, reports=True, site=True)  # fmt: skip
     assert s["fatal"] is None
     assert seen == {"reports": ["held", "held"], "site": ["held", "held"]}

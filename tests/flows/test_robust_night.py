@@ -71,7 +71,7 @@ import json, os, sys, time
 sys.path.insert(0, sys.argv[3])
 import duckdb
 from flows.commands.sql import night_waiting
-from warehouse.loader import waiting_marker
+from warehouse.connection import waiting_marker
 wh, report = sys.argv[1], sys.argv[2]
 con = duckdb.connect(wh, read_only=True)
 con.execute("SELECT count(*) FROM sessions").fetchall()
@@ -95,7 +95,7 @@ def test_fault_injection_night(tmp_path, capsys):
     every bad one has its error row, the night exits 0 and a rerun changes nothing."""
     from pipeline.bvh import read_bvh
     from tests.unit.test_bvh import SMALL
-    from warehouse.loader import init_warehouse
+    from warehouse.connection import init_warehouse
 
     manifest = _clinic(tmp_path)
     inbox = tmp_path / "inbox"
@@ -220,8 +220,7 @@ def test_memory_budget_and_a_dead_worker_fail_their_sessions_alone(tmp_path, cap
     from flows.inbox import file_sha256
 
     ids = sorted(file_sha256(tmp_path / e["path"])[:16] for e in good)
-    monkeypatch.setenv("VTRAINER_TEST_KILL_WORKER_FOR", ids[0])
-    assert nightly(tmp_path) == 0
+    assert nightly(tmp_path, "--test-hooks", json.dumps({"kill_worker_for": ids[0]})) == 0
     out = capsys.readouterr().out
     wh = tmp_path / "clinic.duckdb"
     assert rows(wh, "SELECT count(*) FROM recognitions")[0][0] == len(good) - 1
@@ -231,7 +230,6 @@ def test_memory_budget_and_a_dead_worker_fail_their_sessions_alone(tmp_path, cap
     # a new analysis version (one setting changed) under a budget below every session: each is
     # refused before it runs, recorded; every analysis tried failed, so the night exits 1 with
     # one line (issue 13); the older analysis stays in view
-    monkeypatch.delenv("VTRAINER_TEST_KILL_WORKER_FOR")
     cfg = tmp_path / "analysis.toml"
     cfg.write_text("[compare]\nthreshold_deg = 12.0\n")
     monkeypatch.setenv("VTRAINER_ANALYSIS_MEMORY_MB", "1")
@@ -297,9 +295,9 @@ def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_pa
     hang = tmp_path / "hang"
     hang.mkdir()
     log = open(tmp_path / "first.log", "w")
-    first = subprocess.Popen(_cmd(tmp_path), cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT,
-                             env=_env_for(tmp_path, VTRAINER_EPHEMERAL_API="true",
-                                          VTRAINER_TEST_HANG_AFTER_RESULTS=str(hang)))  # fmt: skip
+    first = subprocess.Popen([*_cmd(tmp_path), "--test-hooks", json.dumps({"hang_after_results": str(hang)})],
+                             cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT,
+                             env=_env_for(tmp_path, VTRAINER_EPHEMERAL_API="true"))  # fmt: skip
     server = None
     children: set[int] = set()
     lock_file = tmp_path / "clinic.duckdb.night.lock"

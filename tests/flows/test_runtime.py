@@ -229,9 +229,10 @@ def test_an_unreachable_dask_scheduler_is_one_line():
 _NO_PREFECT_PROBE = """
 import json, os, sys
 os.environ["PREFECT_HOME"] = sys.argv[1]
-import flows.cli, flows.nightly
-from flows.nightly import _profile_api_url, load_warehouse
-api = _profile_api_url()
+import flows.cli, flows.night
+from flows.night.tasks import load_warehouse
+from flows.runtime import configured_api_url
+api = configured_api_url()
 print(json.dumps({"api": api, "prefect": sorted(m for m in sys.modules if m.split(".")[0] == "prefect"),
                   "fn": load_warehouse.fn.__name__}))
 """
@@ -252,10 +253,11 @@ def test_steps_become_prefect_tasks_on_demand():
     from prefect import Flow, Task
     from prefect.cache_policies import NO_CACHE
 
-    import flows.nightly as nightly
+    import flows.night as nightly
+    from flows.night import tasks
 
-    for step, name in [(nightly.ingest_files, "ingest-files"), (nightly.analyse_one, "analyse-session"),
-                       (nightly.load_warehouse, "load-warehouse")]:  # fmt: skip
+    for step, name in [(tasks.ingest_files, "ingest-files"), (tasks.analyse_one, "analyse-session"),
+                       (tasks.load_warehouse, "load-warehouse")]:  # fmt: skip
         assert isinstance(step.task, Task) and step.task.name == name
         assert step.task.cache_policy is NO_CACHE and step.task.retries == 0
         assert step.task.fn is step.fn and step.task is step.task  # made once
@@ -266,7 +268,7 @@ def test_steps_become_prefect_tasks_on_demand():
 
 
 def test_prefect_is_asked_only_where_its_settings_could_name_an_api(tmp_path, monkeypatch):
-    from flows.nightly import _settings_may_name_an_api
+    from flows.runtime import _settings_may_name_an_api
 
     home, cwd = tmp_path / "home", tmp_path / "cwd"
     home.mkdir()
@@ -309,7 +311,7 @@ def test_the_local_cluster_starts_with_the_first_task_only():
 def test_local_workers_skip_dasks_own_bookkeeping():
     # the profiler (100 samples a second of every thread) and the 20 ms tick cost a quarter of a
     # night's CPU outside the tasks on a 25-session night; the environment still wins when set
-    import flows.nightly  # noqa: F401  (sets the defaults before distributed is used)
+    import flows.night  # noqa: F401  (sets the defaults before distributed is used)
     from flows.runtime import DaskRunner
 
     def settings():

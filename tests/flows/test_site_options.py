@@ -40,7 +40,8 @@ def test_the_site_sits_beside_the_warehouse(monkeypatch, tmp_path):
 
 
 def test_a_failed_site_is_a_problem_line_not_a_crash(tmp_path):
-    from flows.nightly import NightlySummary, write_night_site
+    from flows.night import NightlySummary
+    from flows.night.steps import write_night_site
 
     summary = NightlySummary()
     write_night_site(tmp_path / "missing.duckdb", str(tmp_path / "lake"), tmp_path / "t", tmp_path / "site", summary)

@@ -180,8 +180,9 @@ def test_warehouse_from_memory_lake_equals_local_lake(tmp_path, mem_lake):
     ids = [s["session_id"] for s in _specs()]
     a = load_batch(tmp_path / "local.duckdb", local, ids, analysis_version=LIB1)
     b = load_batch(tmp_path / "memory.duckdb", mem_lake, ids, analysis_version=LIB1)
-    assert a == b and a.analysed and a.n_errors > 0
-    assert load_errors(tmp_path / "memory.duckdb", mem_lake) == a.n_errors
+    assert a == b and a.analysed
+    n_errors = load_errors(tmp_path / "local.duckdb", local)
+    assert n_errors > 0 and load_errors(tmp_path / "memory.duckdb", mem_lake) == n_errors
     assert_same(snapshot(tmp_path / "local.duckdb"), snapshot(tmp_path / "memory.duckdb"))
     with pytest.raises(ValueError, match="not a folder"):
         load_batch(tmp_path / "x.duckdb", mem_lake + "-absent", [], analysis_version=LIB1)
@@ -196,7 +197,7 @@ def test_nightly_with_file_url_lake_equals_plain_path(tmp_path):
     from prefect.testing.utilities import prefect_test_harness
 
     from flows.demo_clinic import make_demo_clinic
-    from flows.nightly import run_nightly
+    from flows.night import run_nightly
     from tests.snapshots import assert_same as same_warehouse
     from tests.snapshots import snapshot as wh_snapshot
 

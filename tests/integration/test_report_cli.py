@@ -149,7 +149,7 @@ def test_reports_go_beside_the_warehouse_and_print_dates(synthetic_clinic, capsy
 
 def test_the_night_names_progress_reports_as_the_report_command_does(synthetic_clinic, tmp_path):
     """The night wrote progress_<p>.html, `vtrainer report --patient` patient-<p>.html."""
-    from flows.nightly import _write_reports
+    from flows.night.steps import _write_reports
 
     assert _write_reports(synthetic_clinic["warehouse"], tmp_path) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["patient-p1.html"]

@@ -353,6 +353,7 @@ def base_lake(tmp_path_factory) -> Path:
 def base_warehouse(base_lake) -> Path:
     path = base_lake.parent / "wh" / "clinic.duckdb"
     load_batch(path, base_lake, [s["session_id"] for s in _specs()], analysis_version=LIB1)
+    load_errors(path, base_lake)  # as the night loads them: once, after its batches
     return path
 
 
@@ -527,7 +528,7 @@ def test_loading_twice_changes_nothing(loaded, lake_root, ids):
     result = load_batch(loaded, lake_root, ids, analysis_version=LIB1)
     assert_same(before, snapshot(loaded))
     assert len(result.analysed) == len(ids) - 1 and len(result.not_analysed) == 1
-    assert result.kept_newer == () and result.n_errors == 2
+    assert result.kept_newer == ()
 
 
 def test_reload_replaces_only_that_session(loaded, lake_root, specs):
@@ -997,14 +998,23 @@ def test_doc_examples_return_what_they_claim(tmp_path, loaded, specs, monkeypatc
 # ------------------------------------------------------------------ crash safety
 
 
-def _load_in_subprocess(path, root, ids, env_extra=None) -> subprocess.Popen:
-    code = (
-        "import sys; from warehouse.loader import load_batch; "
-        "load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(','), analysis_version=sys.argv[4])"
-    )
-    env = {**os.environ, **(env_extra or {}), "PYTHONPATH": str(REPO)}
+_LOAD_AND_PAUSE = """
+import os, sys, time
+from pathlib import Path
+from warehouse.loader import load_batch
+
+def pause():  # inside the transaction, the batch's rows deleted: say so, wait to be killed
+    Path(sys.argv[5]).write_text(str(os.getpid()))
+    time.sleep(600)
+
+load_batch(sys.argv[1], sys.argv[2], sys.argv[3].split(","), analysis_version=sys.argv[4], after_delete=pause)
+"""
+
+
+def _load_in_subprocess(path, root, ids, marker) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.Popen(
-        [sys.executable, "-c", code, str(path), str(root), ",".join(ids), LIB1], cwd=REPO, env=env
+        [sys.executable, "-c", _LOAD_AND_PAUSE, str(path), str(root), ",".join(ids), LIB1, str(marker)], cwd=REPO, env=env
     )
 
 
@@ -1013,9 +1023,7 @@ def test_killed_load_rolls_back_and_rerun_equals_clean_run(tmp_path, loaded, lak
     # the lake changes (a re-ingest with new content), then the load is killed mid-transaction
     write_session(lake_root, dict(specs[0], n_frames=50, rom=64.0, seed=11))
     marker = tmp_path / "inside-transaction"
-    proc = _load_in_subprocess(
-        loaded, lake_root, ids, {"VTRAINER_TEST_PAUSE_AFTER_DELETE": str(marker)}
-    )
+    proc = _load_in_subprocess(loaded, lake_root, ids, marker)
     try:
         deadline = time.monotonic() + 60
         while not marker.exists():
@@ -1035,6 +1043,7 @@ def test_killed_load_rolls_back_and_rerun_equals_clean_run(tmp_path, loaded, lak
     load_batch(loaded, lake_root, ids, analysis_version=LIB1)
     clean = tmp_path / "clean.duckdb"
     load_batch(clean, lake_root, ids, analysis_version=LIB1)
+    load_errors(clean, lake_root)
     assert_same(snapshot(clean), snapshot(loaded))
     assert snapshot(loaded)["sessions"].set_index("session_id").loc[ids[0], "n_frames"] == 50
 
@@ -1044,7 +1053,7 @@ def test_an_outdated_warehouse_is_set_aside_and_rebuilt(tmp_path):
     patched: everything in it can be loaded again from the lake."""
     import duckdb
 
-    from warehouse.loader import init_warehouse, set_aside_outdated
+    from warehouse.connection import init_warehouse, set_aside_outdated
 
     wh = tmp_path / "clinic.duckdb"
     assert set_aside_outdated(wh) is None  # nothing there yet
@@ -1072,7 +1081,8 @@ def test_a_warehouse_with_per_frame_views_is_rebuilt_whole_by_the_night(tmp_path
     session), sets it aside with its folder of links, and rebuilds it with per-frame tables."""
     import duckdb
 
-    from flows.nightly import load_warehouse, plan_load
+    from flows.night.plans import plan_load
+    from flows.night.tasks import load_warehouse
     from flows.state import warehouse_state
 
     wh = tmp_path / "old" / "clinic.duckdb"
@@ -1130,7 +1140,7 @@ def test_the_load_waits_for_a_reader_with_a_logged_back_off(tmp_path, loaded, la
     """A running `vtrainer sql` query made the night's warehouse load fail after all the
     analysis was done: the load now waits for it, saying so, and readers can see how long."""
     from flows.commands.sql import night_waiting
-    from warehouse.loader import waiting_marker, writer
+    from warehouse.connection import waiting_marker, writer
 
     reader = _hold_reader(loaded, 3.0, tmp_path)
     lines, seen_by_readers = [], []
@@ -1154,7 +1164,7 @@ def test_the_load_waits_for_a_reader_with_a_logged_back_off(tmp_path, loaded, la
 
 
 def test_the_load_gives_up_after_its_wait_in_one_line(tmp_path, loaded, lake_root, ids):
-    from warehouse.loader import waiting_marker, writer
+    from warehouse.connection import waiting_marker, writer
 
     reader = _hold_reader(loaded, 30.0, tmp_path)
     try:
@@ -1179,7 +1189,7 @@ def test_the_load_gives_up_after_its_wait_in_one_line(tmp_path, loaded, lake_roo
 
 def test_the_write_ahead_log_has_the_file_mode_while_the_writer_is_open(tmp_path):
     """DuckDB created clinic.duckdb.wal 0644 (the umask's mode) while it held patient rows."""
-    from warehouse.loader import writer
+    from warehouse.connection import writer
 
     path = tmp_path / "clinic.duckdb"
     old = os.umask(0o022)
@@ -1233,3 +1243,27 @@ def test_analysis_errors_are_loaded_and_say_why_in_patient_progress(loaded, lake
     assert got.loc[specs[1]["session_id"], "analysis_status"] == "recognised"
     assert got.loc[specs[1]["session_id"], "analysis_error"] == "needs about 9000 MiB"
     assert got.loc[failed, "analysis_status"] == "analysis failed"
+
+
+# ------------------------------------------------------------------ issue 22: accepted values
+
+
+def test_the_checks_are_the_accepted_values_and_refuse_others(tmp_path):
+    """The DDL's CHECK constraints list exactly schemas.lake.ACCEPTED_VALUES (one list for the
+    code, the warehouse and the tests), and a row outside them is refused."""
+    from schemas.lake import ACCEPTED_VALUES
+
+    wh = init_warehouse(tmp_path / "clinic.duckdb")
+    con = duckdb.connect(str(wh))
+    try:
+        rows = con.execute("SELECT table_name, expression FROM duckdb_constraints() WHERE constraint_type = 'CHECK'").fetchall()
+        found = {}
+        for table, expression in rows:
+            m = re.fullmatch(r"\(?(\w+) IN \((.*)\)\)?", expression.strip())
+            assert m, expression
+            found[(table, m.group(1))] = frozenset(re.findall(r"'([^']*)'", m.group(2)))
+        assert found == dict(ACCEPTED_VALUES)
+        with pytest.raises(duckdb.ConstraintException, match="CHECK"):
+            con.execute("INSERT INTO current_analysis VALUES ('a-b-c', 'a', 'b', 'c', 'best')")
+    finally:
+        con.close()

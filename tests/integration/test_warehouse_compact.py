@@ -29,7 +29,7 @@ def _tables(path: Path) -> dict:
 
 
 def test_three_full_reloads_leave_the_file_the_size_of_a_fresh_load(tmp_path):
-    from flows.nightly import load_warehouse
+    from flows.night.tasks import load_warehouse
 
     lake = tmp_path / "lake"
     specs = [dict(s, n_frames=2000 + 7 * i) for i, s in enumerate(tw._specs())]

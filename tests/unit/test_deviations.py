@@ -11,17 +11,13 @@ from scipy.spatial.transform import Rotation
 from pipeline.anatomy import flexion_angles, hinge_joints
 from pipeline.bvh import read_bvh
 from pipeline.config import CompareConfig
-from pipeline.deviations import (
-    DEVIATION_COLUMNS,
-    ROM_COLUMNS,
-    joint_deviations,
-    range_of_motion,
-)
+from pipeline.deviations import DEVIATION_COLUMNS, joint_deviations
 from pipeline.errors import ParameterError
 from pipeline.feedback import feedback_messages
 from pipeline.kinematics import kinematics
 from pipeline.motion import Motion
 from pipeline.repetitions import repetitions
+from pipeline.rom import ROM_COLUMNS, range_of_motion
 from pipeline.rotations import quat_to_euler
 from schemas.lake import JOINT_DEVIATIONS, RANGE_OF_MOTION
 from tests.conftest import real_file
@@ -292,7 +288,9 @@ def test_bad_inputs(dance):
         joint_deviations(bandai, dance, np.zeros(bandai.n_frames, dtype=np.int64))
     with pytest.raises(ParameterError, match="'LowerArm_L' is not in the template's skeleton"):
         joint_deviations(bandai, dance, np.zeros(bandai.n_frames, dtype=np.int64), joints=["LowerArm_L"])
-    with pytest.raises(ParameterError, match="not in the session's skeleton"):
+    with pytest.raises(ParameterError, match="'LeftForeArm' is not in the session's skeleton"):
+        joint_deviations(bandai, dance, np.zeros(bandai.n_frames, dtype=np.int64), joints=["LeftForeArm"])
+    with pytest.raises(ParameterError, match="'NoSuchJoint' is not in the template's skeleton"):
         joint_deviations(dance, dance, np.arange(n), joints=["NoSuchJoint"])
     with pytest.raises(ParameterError, match="reference='peak'"):
         range_of_motion(dance, dance, np.arange(n), exercise="x", config=CompareConfig(rom_reference="peak"))

@@ -12,7 +12,6 @@ from pipeline.align import (
     AlignConfig,
     DifferenceBlocks,
     auto_tau,
-    compared_joints,
     decode,
     features,
     resample_index,
@@ -31,6 +30,7 @@ from pipeline.hmm import (
     transition_gaussian,
     viterbi,
 )
+from pipeline.joints import pair_joints
 from pipeline.motion import Motion
 from tests.conftest import real_file
 from tests.unit.reference import forward_filter_ref, viterbi_ref
@@ -177,7 +177,7 @@ def test_real_library_streamed_equals_before(model):
     b = _take("animated-drawings-27j/jumping.bvh")
     s = _take("animated-drawings-27j/wave_hello_2.bvh")
     cfg = AlignConfig() if model == "default" else AlignConfig.paper()
-    joints = compared_joints(a, s, cfg.joints)
+    joints = pair_joints(a, s, cfg.joints)
     tpl = []
     for t in (a, b):
         f = features(t, joints, cfg)

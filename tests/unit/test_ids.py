@@ -53,7 +53,8 @@ def test_lake_and_warehouse_share_the_rules(tmp_path):
 def test_every_error_of_the_project_is_a_pipeline_error():
     from flows.commands._common import CommandError
     from flows.inbox import InboxError
-    from warehouse.loader import LoadError, SchemaMismatchError, WarehouseError
+    from warehouse.connection import SchemaMismatchError, WarehouseError
+    from warehouse.loader import LoadError
     from warehouse.query import QueryError, ReadOnlyError, WarehouseNotFoundError
 
     for cls in (CommandError, InboxError, WarehouseError, LoadError, SchemaMismatchError, QueryError,

@@ -6,7 +6,7 @@ import pytest
 
 from pipeline.bvh import read_bvh
 from pipeline.errors import ParameterError
-from pipeline.joints import body_roots, compared_joints, rotating_joints
+from pipeline.joints import body_roots, compared_joints, pair_joints, rotating_joints
 from pipeline.synth import EXERCISES, make_template
 from tests.conftest import real_file
 
@@ -27,7 +27,6 @@ def test_a_moving_root_is_the_only_body_root():
 
 
 def test_one_rule_for_every_stage():
-    from pipeline.align import compared_joints as align_joints
     from pipeline.config import AlignConfig
     from pipeline.deviations import joint_deviations
     from pipeline.library import Library, Template, TemplateSettings
@@ -37,14 +36,13 @@ def test_one_rule_for_every_stage():
     b = read_bvh(real_file("bandai-namco/dataset-2_raise-up-both-hands_normal_002.bvh"))
     expected = compared_joints(a, b)
     assert "Hips" not in expected and "joint_Root" not in expected
-    assert align_joints(a, b) == expected
+    assert pair_joints(a, b) == expected  # the alignment, the deviations, the range of motion
     lib = Library((Template("raise", a, TemplateSettings(), 0, a.n_frames),), "x" * 12)
     assert library_joints(lib, b, AlignConfig()) == expected
     import numpy as np
 
-    dev = joint_deviations(b, a, np.zeros(b.n_frames, dtype=int))
-    assert tuple(dict.fromkeys(dev.joint)) == compared_joints(b, a)
-    assert set(dev.joint) == set(expected)
+    dev = joint_deviations(b, a, np.zeros(b.n_frames, dtype=int))  # session b, template a
+    assert tuple(dict.fromkeys(dev.joint)) == pair_joints(a, b) == expected
 
 
 def test_mismatched_skeletons_and_unknown_joints_are_refused():

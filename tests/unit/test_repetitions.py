@@ -14,9 +14,9 @@ import pytest
 from pipeline.align import align
 from pipeline.bvh import read_bvh
 from pipeline.config import CompareConfig
-from pipeline.deviations import range_of_motion
 from pipeline.motion import Motion
 from pipeline.repetitions import repetitions as segments
+from pipeline.rom import range_of_motion
 from pipeline.synth import EXERCISES, make_session, make_template
 from pipeline.warps import Warp, warp_motion
 from tests.conftest import real_file
@@ -167,7 +167,7 @@ def test_one_per_stretch_counts_stretches_between_rests_not_passes():
 
 
 def test_a_cyclic_template_is_one_whose_key_joint_turns_back_again_and_again():
-    from pipeline.deviations import _cyclic
+    from pipeline.rom import _cyclic
 
     t = np.linspace(0, 1, 120)
     cfg = CompareConfig()

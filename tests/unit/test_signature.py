@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from pipeline.config import FreezeConfig
 from pipeline.errors import ParameterError
 from pipeline.motion import Joint, Motion, Skeleton
 from pipeline.signature import (
@@ -81,7 +82,7 @@ def test_a_freeze_between_repetitions_splits_the_bouts():
     m, _ = make_session(EXERCISES["elbow_flexion"], n_reps=1, idle_start_s=0.5, idle_end_s=0.5, noise_deg=0.0, drift=0.0, seed=2)
     frozen = np.repeat(m.values[-1:], 20, axis=0)
     two = Motion(m.skeleton, m.frame_time, np.vstack([m.values, frozen, m.values]), "two", "")
-    bouts = activity_bouts(two, still_deg_s=5.0, min_still_s=0.3, min_bout_s=0.6)
+    bouts = activity_bouts(two, FreezeConfig(still_deg_s=5.0, still_s=0.3), min_bout_s=0.6)
     # the pause at rest between the copies cuts; so does each copy's noise-free hold at the top
     # (20 % of the repetition): four bouts, the rest at either end none
     assert len(bouts) == 4 and bouts[1][1] <= m.n_frames + 20 <= bouts[2][0]
@@ -91,7 +92,7 @@ def test_a_freeze_between_repetitions_splits_the_bouts():
 def test_capture_noise_keeps_a_hold_inside_its_repetition():
     # with a degree of jitter (real capture) some joint always turns faster than 5 deg/s
     m, _ = make_session(EXERCISES["elbow_flexion"], n_reps=3, noise_deg=1.0, seed=2)
-    assert len(activity_bouts(m, still_deg_s=5.0, min_still_s=0.3, min_bout_s=0.6)) == 1
+    assert len(activity_bouts(m, FreezeConfig(still_deg_s=5.0, still_s=0.3), min_bout_s=0.6)) == 1
 
 
 @pytest.mark.parametrize(

@@ -6,7 +6,8 @@
 -- timestamps are UTC instants (TIMESTAMPTZ).
 --
 -- Every statement is idempotent (CREATE ... IF NOT EXISTS): applying this file to an
--- existing warehouse changes nothing.
+-- existing warehouse changes nothing. The CHECK constraints are schemas/lake.py's
+-- ACCEPTED_VALUES (a test holds the two together).
 
 -- one row per ingested BVH recording
 CREATE TABLE IF NOT EXISTS sessions (
@@ -51,7 +52,8 @@ CREATE TABLE IF NOT EXISTS recognitions (
     path_mean_confidence DOUBLE,               -- mean finite confidence of its frame_paths, frames^-2
     path_unsure_share    DOUBLE,               -- share [0, 1] of its frames marked unsure (1: not recognised)
     reason          VARCHAR,                   -- why rejected, or 'accepted'
-    model           VARCHAR NOT NULL,          -- 'default' or 'paper'
+    model           VARCHAR NOT NULL           -- 'default' or 'paper'
+                    CHECK (model IN ('default', 'paper')),
     decided_at      TIMESTAMPTZ NOT NULL
 );
 
@@ -126,7 +128,8 @@ CREATE TABLE IF NOT EXISTS range_of_motion (
     frame_end            INTEGER NOT NULL,
     joint                VARCHAR NOT NULL,
     anatomical           VARCHAR,
-    measure              VARCHAR NOT NULL,     -- 'flexion'/'extension', 'elevation'/'lowering' or 'rotation'
+    measure              VARCHAR NOT NULL      -- 'flexion'/'extension', 'elevation'/'lowering' or 'rotation'
+                         CHECK (measure IN ('flexion', 'extension', 'elevation', 'lowering', 'rotation')),
     template_neutral_deg DOUBLE,               -- degrees: flexion/elevation at rest; NULL for rotation
     session_neutral_deg  DOUBLE,               -- degrees
     template_peak_deg    DOUBLE  NOT NULL,     -- degrees from the template's neutral pose
@@ -148,6 +151,7 @@ CREATE TABLE IF NOT EXISTS feedback (
     threshold_deg   DOUBLE  NOT NULL,          -- the speaking threshold it passed, degrees
     text            VARCHAR NOT NULL,
     kind            VARCHAR NOT NULL           -- 'range' or 'pose'
+                    CHECK (kind IN ('range', 'pose'))
 );
 
 -- one row per (source_path, sha256) that failed to ingest: the latest error seen
@@ -168,7 +172,8 @@ CREATE TABLE IF NOT EXISTS session_history (
     recorded_on         DATE,
     prescribed_exercise VARCHAR,
     notes               VARCHAR,
-    change              VARCHAR NOT NULL,      -- 'ingested', 'moved' or 'metadata'
+    change              VARCHAR NOT NULL       -- 'ingested', 'moved' or 'metadata'
+                        CHECK (change IN ('ingested', 'moved', 'metadata')),
     seen_at             TIMESTAMPTZ NOT NULL
 );
 
@@ -180,8 +185,10 @@ CREATE TABLE IF NOT EXISTS analysis_errors (
     library_version  VARCHAR NOT NULL,
     config_digest    VARCHAR NOT NULL,
     code_version     VARCHAR NOT NULL,
-    model            VARCHAR NOT NULL,         -- 'default' or 'paper'
-    kind             VARCHAR NOT NULL,         -- 'error', 'memory', 'time' or 'worker'
+    model            VARCHAR NOT NULL          -- 'default' or 'paper'
+                     CHECK (model IN ('default', 'paper')),
+    kind             VARCHAR NOT NULL          -- 'error', 'memory', 'time' or 'worker'
+                     CHECK (kind IN ('error', 'memory', 'time', 'worker')),
     error            VARCHAR NOT NULL,         -- what went wrong, one line
     memory_budget_mb BIGINT,                   -- MiB per analysis when it failed
     time_budget_s    DOUBLE,                   -- seconds per analysis when it failed
@@ -196,4 +203,5 @@ CREATE TABLE IF NOT EXISTS current_analysis (
     config_digest    VARCHAR NOT NULL,
     code_version     VARCHAR NOT NULL,
     model            VARCHAR NOT NULL          -- 'default' or 'paper'
+                     CHECK (model IN ('default', 'paper'))
 );
