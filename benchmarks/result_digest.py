@@ -26,8 +26,12 @@ SHARED = HERE.parent.parent / "shared" / "data" / "bandai-bench"
 NAMING = {"analysis_version", "config_digest", "code_version", "config", "decided_at"}
 
 
-def _digest(table) -> str:
+def _digest(table, name: str = "", before_routines: bool = False) -> str:
     df = table.to_pandas()
+    if before_routines:  # the tables as they were before routines: no segment, the repetition was "segment"
+        df = df.drop(columns=[c for c in ("segment", "n_segments") if c in df.columns])
+        if name == "range_of_motion":
+            df = df.rename(columns={"repetition": "segment"})
     df = df[[c for c in df.columns if c not in NAMING]]
     if len(df):
         df = df.sort_values(list(df.columns), kind="mergesort").reset_index(drop=True)
@@ -60,6 +64,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, required=True, help="where to write the digests (JSON)")
     ap.add_argument("--compare", type=Path, help="digests of another checkout: print what differs, exit 1 if anything")
     ap.add_argument("--bandai-per-style", type=int, default=1, help="Bandai takes per content and style (0: none)")
+    ap.add_argument("--before-routines", action="store_true",
+                    help="digest the tables as a checkout from before routines had them (no segment columns, no "
+                         "session_segments): to compare one-exercise sessions across that change")
     args = ap.parse_args(argv)
 
     from pipeline.analysis import analyse_session
@@ -82,7 +89,8 @@ def main(argv=None) -> int:
                 digests[label] = {"error": type(exc).__name__}
                 continue
             analysis = analyse_session(motion, lib)
-            digests[label] = {name: _digest(t) for name, t in sorted(analysis.tables.items())}
+            digests[label] = {name: _digest(t, name, args.before_routines) for name, t in sorted(analysis.tables.items())
+                              if not (args.before_routines and name == "session_segments")}  # fmt: skip
             if k % 20 == 0:
                 print(f"result_digest: {k}/{len(sessions)}", file=sys.stderr, flush=True)
     args.out.write_text(json.dumps(digests, indent=1, sort_keys=True))

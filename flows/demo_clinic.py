@@ -72,7 +72,9 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
     sessions); 4 to 6 repetitions, 2 to 5 s idle start, speed 0.8 to 1.15, range of motion
     improving from about 0.55 to 0.95 over the weeks; about one session in eight has a glitch,
     a few have a mid-session pause or Euler flips; exactly one session is at 60 fps, one is an
-    action with no template (``"neck_rotation"``: arm circles sweep through every shoulder-abduction pose, so they are not a clean "no match"), and exactly one file is truncated (its
+    action with no template (``"neck_rotation"``: arm circles sweep through every shoulder-abduction pose, so they are not a clean "no match"), the last
+    session of a two-exercise patient is a routine (both exercises in one recording, a sidecar
+    prescribing both: ``routine`` in its entry), and exactly one file is truncated (its
     ``Frames:`` count exceeds its rows, so ``read_bvh`` raises ``BvhError``).
 
     Parameters
@@ -91,7 +93,8 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
         are relative to ``root`` (POSIX). Each session entry holds ``path``, ``patient_id``,
         ``date``, ``exercise``, ``in_library``, ``rom_scale``, ``fps``, ``n_frames``, ``n_reps``,
         ``rep_bounds``, ``speed``, ``glitch_frames``, ``euler_flip``, ``pause_frames``,
-        ``idle_start_frames``, ``bad``, ``error`` (the expected problem or null), ``sidecar``.
+        ``idle_start_frames``, ``bad``, ``error`` (the expected problem or null), ``sidecar``,
+        ``routine`` (null, or per exercise ``exercise``, ``start_frame``, ``end_frame``, ``n_reps``).
     """
     for name, v in (("n_patients", n_patients), ("n_weeks", n_weeks)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not (1 <= v <= 999):
@@ -154,6 +157,11 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
             i = (i + 1) % n
         if i not in special:
             special[i] = kind
+    # one routine: the last session of the first patient with two exercises holds both
+    pairs = [i for i, item in enumerate(plan) if len(manifest["patients"][item["pid"]]["exercises"]) == 2]
+    mine = [i for i in pairs if plan[i]["pid"] == plan[pairs[0]]["pid"] and i not in special] if pairs else []
+    if mine:
+        special[mine[-1]] = "routine"
     sidecar_at = 0
 
     for i, item in enumerate(plan):
@@ -167,13 +175,22 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
         if kind is None and (rng.random() < 0.12 or i == 3):
             glitch = (float(idle0 + rng.uniform(1.0, 6.0)), float(rng.uniform(0.2, 0.6)))
         euler_flip = kind is None and (rng.random() < 0.06 or i == 5)
-        pause = float(rng.uniform(2.0, 5.0)) if rng.random() < 0.25 else 0.0
+        pause = float(rng.uniform(2.0, 5.0)) if rng.random() < 0.25 and kind != "routine" else 0.0
         speed = float(rng.uniform(0.8, 1.15))
         motion, truth = make_session(
             exercise, fps=fps, n_reps=n_reps, speed=speed, rom_scale=item["rom"],
             idle_start_s=idle0, idle_end_s=float(rng.uniform(2.0, 4.0)), pause_s=pause,
             glitch=glitch, euler_flip=euler_flip, seed=sseed,
         )  # fmt: skip
+        routine = None
+        if kind == "routine":  # the patient's other exercise after a short rest, fewer repetitions
+            other = next(e for e in manifest["patients"][item["pid"]]["exercises"] if e != exercise)
+            second, _ = make_session(other, fps=fps, n_reps=max(2, n_reps - 2), speed=speed, rom_scale=item["rom"],
+                                     idle_start_s=1.0, idle_end_s=2.0, seed=sseed + 1)  # fmt: skip
+            routine = [{"exercise": exercise, "start_frame": 0, "end_frame": motion.n_frames - 1, "n_reps": n_reps},
+                       {"exercise": other, "start_frame": motion.n_frames, "end_frame": motion.n_frames + second.n_frames - 1,
+                        "n_reps": max(2, n_reps - 2)}]  # fmt: skip
+            motion = type(motion)(motion.skeleton, motion.frame_time, np.concatenate([motion.values, second.values]), motion.source)
         rel = f"inbox/{item['pid']}/{item['date']}.bvh"
         entry = {
             "path": rel,
@@ -188,7 +205,10 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
             "bad": False,
             "error": None,
             "sidecar": None,
+            "routine": routine,
         }
+        if routine is not None:
+            entry["n_frames"] = motion.n_frames
         if kind == "bad":
             text = format_bvh(motion, precision=_SESSION_PRECISION)
             rows = text.split("\n")
@@ -200,6 +220,11 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
             manifest["bad_files"].append(rel)
         else:
             write_bvh(motion, root / rel, precision=_SESSION_PRECISION)
+        if routine is not None:  # the therapist prescribed the routine
+            side = f"inbox/{item['pid']}/{item['date']}.json"
+            body = {"prescribed_exercises": [r["exercise"] for r in routine], "notes": "Home routine: both exercises, one recording."}
+            write_bytes_atomic(root / side, (json.dumps(body, indent=2) + "\n").encode())
+            entry["sidecar"] = side
         if i == sidecar_at and kind is None:
             side = f"inbox/{item['pid']}/{item['date']}.json"
             body = {

@@ -15,8 +15,9 @@ Layout::
     <inbox>/<patient_id>/<YYYY-MM-DD>[_<anything>].json     optional sidecar, same stem
 
 ``patient_id`` matches ``^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$`` and the date must be a real
-calendar date. The sidecar is a JSON object with any of ``prescribed_exercise``, ``notes``,
-``patient_id`` and ``recorded_on`` (the last two override the path's and are validated the same
+calendar date. The sidecar is a JSON object with any of ``prescribed_exercise``,
+``prescribed_exercises`` (a routine: a list of exercise names), ``notes``, ``patient_id`` and
+``recorded_on`` (the last two override the path's and are validated the same
 way). A recording that does not fit (a file at the inbox top level or nested deeper than one
 patient folder, a bad patient id such as ``../x`` or ``p1'; DROP TABLE``, a bad date, a
 symbolic link, a FIFO, device or other file that is not a regular file, a sidecar that is not
@@ -55,7 +56,9 @@ __all__ = [
 
 #: what a patient folder may be called
 #: keys a session sidecar may hold
-SIDECAR_KEYS = frozenset({"prescribed_exercise", "notes", "patient_id", "recorded_on"})
+SIDECAR_KEYS = frozenset({"prescribed_exercise", "prescribed_exercises", "notes", "patient_id", "recorded_on"})
+#: the most exercises a sidecar may prescribe for one session
+MAX_PRESCRIBED = 64
 #: sidecars larger than this are refused (they hold a few short strings)
 MAX_SIDECAR_BYTES = 64 * 1024
 _MAX_TEXT = {"prescribed_exercise": 128, "notes": 8192}
@@ -149,6 +152,12 @@ def read_sidecar(path: str | os.PathLike[str]) -> dict:
             out[key] = validate_patient_id(value, where=where)
         elif key == "recorded_on":
             out[key] = parse_date(value, where=where)
+        elif key == "prescribed_exercises":
+            if value is not None and (not isinstance(value, list) or len(value) > MAX_PRESCRIBED
+                                      or not all(isinstance(v, str) and 0 < len(v) <= _MAX_TEXT["prescribed_exercise"] for v in value)):
+                raise InboxError(f"{where} must be a list of at most {MAX_PRESCRIBED} exercise names (strings of "
+                                 f"1-{_MAX_TEXT['prescribed_exercise']} characters) or null")  # fmt: skip
+            out[key] = list(value) if value is not None else None
         else:
             if value is not None and not isinstance(value, str):
                 raise InboxError(f"{where} must be a string or null, not {type(value).__name__}")
@@ -213,6 +222,7 @@ def parse_inbox_path(path: str | os.PathLike[str], inbox: str | os.PathLike[str]
             "patient_id": patient_id,
             "recorded_on": recorded_on,
             "prescribed_exercise": None,
+            "prescribed_exercises": None,
             "notes": None,
         }
         sidecar = path.with_suffix(".json")

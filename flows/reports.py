@@ -58,9 +58,10 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
             raise FileNotFoundError(f"template library {str(templates)!r} does not exist (set --templates)")
         library = load_library(templates)
         version = analysis_version(library.version, AnalysisConfig.for_model(model))
-        fb = dev = None
+        fb = dev = segs = None
         if stored_lib == version:  # the stored results are of this very library and model
             args = [session_id, version]
+            segs = _rows(con, "SELECT * FROM session_segments WHERE session_id = ? AND analysis_version = ? ORDER BY segment", args)
             fb = _rows(con, "SELECT * FROM feedback WHERE session_id = ? AND analysis_version = ? ORDER BY frame_start", args)
             dev = _rows(con, "SELECT * FROM joint_deviations WHERE session_id = ? AND analysis_version = ? ORDER BY frame, joint", args)
     finally:
@@ -71,6 +72,7 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     if fb is None:
         fb = analysis.tables["feedback"].to_pandas()
         dev = analysis.tables["joint_deviations"].to_pandas()
+        segs = analysis.tables["session_segments"].to_pandas()
         source = f"re-run (warehouse holds {stored_lib or 'no'} results, library is {version})"
     else:
         source = "warehouse"
@@ -98,6 +100,9 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         recognition=analysis.recognition,
         recognised=analysis.exercise,
         feedback=fb,
+        segments=segs,
+        frame_offset=next((p.segment.span_start for p in analysis.segments if p.alignment is analysis.alignment), 0)
+        if analysis.alignment is not None else 0,
         meta={k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")},
     )
     return write_session_report(data, Path(out) / f"session-{_SAFE.sub('_', session_id)}.html")

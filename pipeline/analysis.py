@@ -40,6 +40,7 @@ from pipeline.library import Library, Template
 from pipeline.motion import Motion, check_frame_rate
 from pipeline.recognize import Recognition, recognize
 from pipeline.rom import range_of_motion
+from pipeline.segments import Segment, main_segment
 from pipeline.threads import numba_threads
 from pipeline.versions import analysis_version, code_version
 from schemas import lake as schema
@@ -68,9 +69,11 @@ class SessionAnalysis:
     config : AnalysisConfig
     recognition : Recognition
     alignment : Alignment or None
-        Alignment to the recognised exercise's template (None when nothing was recognised).
+        The main segment's alignment to its template (None when nothing was recognised).
     template : Template or None
     tables : dict of str -> pyarrow.Table, one per :data:`schemas.lake.RESULT_DATASETS`
+    segments : list of SegmentAnalysis
+        every segment's analysis (a session of one exercise: one), in the recording's order.
     """
 
     session_id: str
@@ -81,6 +84,7 @@ class SessionAnalysis:
     template: Template | None
     tables: dict = field(default_factory=dict, repr=False)
     config: AnalysisConfig = field(default_factory=AnalysisConfig, repr=False)
+    segments: list = field(default_factory=list, repr=False)
 
     @property
     def exercise(self) -> str | None:
@@ -258,100 +262,166 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
             f"the library was loaded with {library.config}, the analysis config says {config.templates}: "
             "load it with load_library(path, config=config.templates)"
         )
-    rcfg, acfg = config.recognition, config.alignment
     version = analysis_version(library.version, config)
     now = dt.datetime.now(dt.UTC)
-    rec = recognize(motion, library, rcfg, freeze=config.freeze, keep_matrices=keep_matrices)
+    # 1. which exercises the session holds, and where (a session of one exercise: one segment)
+    rec = recognize(motion, library, config.recognition, freeze=config.freeze, keep_matrices=keep_matrices)
+    # 2. each segment aligned to its template and compared with it, over its own frames
+    parts = [_segment(motion, library, k, seg, rec, config, keep_matrices) for k, seg in enumerate(rec.segments)]
+    main = next(p for p in parts if p.segment is main_segment(rec.segments))
+    # 3. the result tables
+    tables = _tables(motion, library, rec, parts, config, sid, version, model, now)
+    return SessionAnalysis(sid, version, model, rec, main.alignment, main.template, tables, config, parts)
+
+
+@dataclass
+class SegmentAnalysis:
+    """One segment's analysis: its alignment to its template over its frames, its comparison.
+
+    ``frames`` are its rows of ``frame_paths`` (recording frames); ``dev``, ``rom``, ``fb``
+    its deviations, range of motion and feedback (None when no exercise), frames counted in the
+    recording."""
+
+    index: int
+    segment: Segment
+    template: Template | None
+    alignment: Alignment | None
+    frames: pd.DataFrame = field(repr=False)
+    dev: pd.DataFrame | None = field(default=None, repr=False)
+    rom: pd.DataFrame | None = field(default=None, repr=False)
+    fb: pd.DataFrame | None = field(default=None, repr=False)
+
+
+def _part(motion: Motion, a: int, b: int) -> Motion:
+    """Frames ``[a, b)`` of ``motion`` as a recording of its own (the whole: the motion itself)."""
+    if (a, b) == (0, motion.n_frames):
+        return motion
+    return Motion(motion.skeleton, motion.frame_time, motion.values[a:b], motion.source, motion.sha256)
+
+
+def _segment(motion: Motion, library: Library, k: int, seg: Segment, rec: Recognition, config: AnalysisConfig,
+             keep_matrices: bool) -> SegmentAnalysis:  # fmt: skip
+    a, b = seg.span_start, seg.span_stop
+    part = _part(motion, a, b)
+    frame = np.arange(a, b, dtype=np.int32)
+    time_s = frame * motion.frame_time
+    if seg.exercise is None:  # no exercise: not aligned, so every frame is unsure
+        n = b - a
+        frames = pd.DataFrame({
+            "segment": np.full(n, k, dtype=np.int32), "frame": frame, "time_s": time_s,
+            "exercise": pd.Series([None] * n, dtype=object), "template_frame": pd.array([None] * n, dtype="Int32"),
+            "filtered_template_frame": pd.array([None] * n, dtype="Int32"), "dtw_template_frame": pd.array([None] * n, dtype="Int32"),
+            "confidence": rec.confidence[a:b], "max_probability": np.full(n, np.nan), "difference": np.full(n, np.nan),
+            "unsure": np.ones(n, dtype=bool),
+        })  # fmt: skip
+        return SegmentAnalysis(k, seg, None, None, frames)
+    template = library.templates[seg.decision.take]
+    cfg = template_config(config.alignment, template, part)
+    active = template.active
+    joints = pair_joints(active, part, cfg.joints)
+    alignment = align_features(features(active, joints, cfg), features(part, joints, cfg), cfg, keep_matrices=keep_matrices)
+    path = alignment.viterbi_path + template.start
+    frames = pd.DataFrame({
+        "segment": np.full(b - a, k, dtype=np.int32), "frame": frame, "time_s": time_s, "exercise": seg.exercise,
+        "template_frame": path.astype(np.int32),
+        "filtered_template_frame": (alignment.filtered_path + template.start).astype(np.int32),
+        "dtw_template_frame": (alignment.dtw_path + template.start).astype(np.int32),
+        "confidence": alignment.confidence, "max_probability": alignment.max_probability,
+        "difference": alignment.difference, "unsure": alignment.unsure,
+    })  # fmt: skip
+    dev, rom, fb = compare(part, template.motion, path, alignment.unsure, exercise=seg.exercise,
+                           key_joints=template.settings.key_joints, config=config.compare, freeze=config.freeze)  # fmt: skip
+    if a:  # frames of the part -> frames of the recording
+        dev = dev.assign(frame=dev["frame"] + a)
+        rom = rom.assign(frame_start=rom["frame_start"] + a, frame_end=rom["frame_end"] + a)
+        fb = fb.assign(frame_start=fb["frame_start"] + a, frame_end=fb["frame_end"] + a)
+    return SegmentAnalysis(k, seg, template, alignment, frames, dev, rom, fb)
+
+
+def _coverage(rec: Recognition, library: Library, exercise: str, lo: int, hi: int, n_bins: int) -> float:
+    """The share of ``exercise``'s template, in ``n_bins`` equal bins, the concatenated-library
+    path visits over frames ``[lo, hi)``, on the take the path holds most there (the whole
+    recording: the recognition's own ``coverage``)."""
+    which, path = rec.exercise_index[lo:hi], rec.path[lo:hi]
+    ks = [k for k, t in enumerate(library.templates) if t.exercise == exercise]
+    k = max(ks, key=lambda k: int((which == k).sum()))
+    inside = which == k
+    if not inside.any():
+        return 0.0
+    first = rec.block_starts[k]
+    last = rec.block_starts[k + 1] if k + 1 < len(rec.block_starts) else len(rec.state_frames)
+    return len(np.unique(((path[inside] - first) * n_bins) // max(last - first, 1))) / n_bins
+
+
+def _segment_row(p: SegmentAnalysis, motion: Motion, library: Library, rec: Recognition, rec_cfg) -> dict:
+    seg, d = p.segment, p.segment.decision
+    best = d.scores.get(d.best, {})
+    conf = p.frames["confidence"].to_numpy(dtype=np.float64)
+    conf = conf[np.isfinite(conf)]
+    reps = None
+    if seg.exercise is not None:
+        reps = int(p.rom.groupby("joint")["repetition"].nunique().max()) if p.rom is not None and len(p.rom) else 0
+    return {
+        "segment": p.index, "start_frame": seg.start, "end_frame": seg.stop - 1,
+        "span_start_frame": seg.span_start, "span_end_frame": seg.span_stop - 1,
+        "start_s": seg.start * motion.frame_time, "end_s": seg.stop * motion.frame_time,
+        "exercise": seg.exercise, "best_candidate": d.best,
+        "template": p.template.name if p.template is not None else None, "n_repetitions": reps, "n_bouts": len(seg.bouts),
+        "score": best.get("score"), "distance_ratio": best.get("distance_ratio"),
+        "coverage": _coverage(rec, library, d.best, seg.span_start, seg.span_stop, rec_cfg.coverage_bins),
+        "mean_confidence": float(conf.mean()) if conf.size else None,
+        "unsure_share": float(p.frames["unsure"].mean()) if len(p.frames) else None,
+        "structure": d.structure or None, "reason": d.reason,
+    }  # fmt: skip
+
+
+def _tables(motion, library, rec, parts, config, sid, version, model, now) -> dict:
     n = motion.n_frames
-    time_s = np.arange(n) * motion.frame_time
-    alignment = template = None
-    dev = rom = fb = None
-    if rec.exercise is not None:
-        template = library[rec.template]
-        cfg = template_config(acfg, template, motion)
-        active = template.active
-        joints = pair_joints(active, motion, cfg.joints)
-        alignment = align_features(features(active, joints, cfg), features(motion, joints, cfg), cfg, keep_matrices=keep_matrices)
-        path = alignment.viterbi_path + template.start
-        frame_paths = pd.DataFrame(
-            {
-                "frame": np.arange(n, dtype=np.int32),
-                "time_s": time_s,
-                "exercise": rec.exercise,
-                "template_frame": path.astype(np.int32),
-                "filtered_template_frame": (alignment.filtered_path + template.start).astype(np.int32),
-                "dtw_template_frame": (alignment.dtw_path + template.start).astype(np.int32),
-                "confidence": alignment.confidence,
-                "max_probability": alignment.max_probability,
-                "difference": alignment.difference,
-                "unsure": alignment.unsure,
-            }
-        )
-        dev, rom, fb = compare(
-            motion, template.motion, path, alignment.unsure, exercise=rec.exercise, key_joints=template.settings.key_joints,
-            config=config.compare, freeze=config.freeze,
-        )  # fmt: skip
-    else:  # nothing recognised: no alignment, so every frame is unsure
-        frame_paths = pd.DataFrame(
-            {
-                "frame": np.arange(n, dtype=np.int32),
-                "time_s": time_s,
-                "exercise": pd.Series([None] * n, dtype=object),
-                "template_frame": pd.array([None] * n, dtype="Int32"),
-                "filtered_template_frame": pd.array([None] * n, dtype="Int32"),
-                "dtw_template_frame": pd.array([None] * n, dtype="Int32"),
-                "confidence": rec.confidence,
-                "max_probability": np.full(n, np.nan),
-                "difference": np.full(n, np.nan),
-                "unsure": np.ones(n, dtype=bool),
-            }
-        )
+    frame_paths = pd.concat([p.frames for p in parts], ignore_index=True)
     best = rec.scores[rec.best_candidate]
     confidence = frame_paths["confidence"].to_numpy(dtype=np.float64)
     finite = np.isfinite(confidence)
-    recog = pd.DataFrame(
-        [
-            {
-                "exercise": rec.exercise,
-                "best_candidate": rec.best_candidate,
-                "template": rec.template,
-                "structure": rec.structure,
-                "score": best["score"],
-                "margin": rec.margin,
-                "coverage": best["coverage"],
-                "confident_share": best["confident_share"],
-                "cost_per_frame": best["cost_per_frame"],
-                "start_frame": rec.start_frame,
-                "end_frame": rec.end_frame,
-                "path_mean_confidence": float(confidence[finite].mean()) if finite.any() else None,
-                "path_unsure_share": float(frame_paths["unsure"].mean()) if n else None,
-                "reason": rec.reason,
-                "library_version": library.version,
-                "config_digest": config.digest(),
-                "code_version": code_version(),
-                "config": config.canonical_json(),
-                "model": model,
-                "decided_at": now,
-            }
-        ]
-    )
+    recog = pd.DataFrame([{
+        "exercise": rec.exercise, "best_candidate": rec.best_candidate, "template": rec.template, "structure": rec.structure,
+        "score": best["score"], "margin": rec.margin, "coverage": best["coverage"], "confident_share": best["confident_share"],
+        "cost_per_frame": best["cost_per_frame"], "start_frame": rec.start_frame, "end_frame": rec.end_frame,
+        "n_segments": len(parts),
+        "path_mean_confidence": float(confidence[finite].mean()) if finite.any() else None,
+        "path_unsure_share": float(frame_paths["unsure"].mean()) if n else None,
+        "reason": rec.reason, "library_version": library.version, "config_digest": config.digest(),
+        "code_version": code_version(), "config": config.canonical_json(), "model": model, "decided_at": now,
+    }])  # fmt: skip
     recog["start_frame"] = recog["start_frame"].astype("Int32")
     recog["end_frame"] = recog["end_frame"].astype("Int32")
+    recog["n_segments"] = recog["n_segments"].astype(np.int32)
     scores = pd.DataFrame(
         [{"exercise": k, **{m: v for m, v in s.items() if m in ("score", "distance", "compatible", "coverage", "confident_share", "path_share", "cost_per_frame")}} for k, s in rec.scores.items()]
     )
-    empty = {name: pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.RESULT_DATASETS[name]}) for name in ("joint_deviations", "range_of_motion", "feedback")}
-    tables = {
+    segs = pd.DataFrame([_segment_row(p, motion, library, rec, config.recognition) for p in parts])
+    for c in ("segment", "start_frame", "end_frame", "span_start_frame", "span_end_frame", "n_bouts"):
+        segs[c] = segs[c].astype(np.int32)
+    segs["n_repetitions"] = segs["n_repetitions"].astype("Int32")
+
+    def per_segment(name: str, attr: str) -> pd.DataFrame:
+        got = [getattr(p, attr).assign(segment=np.int32(p.index)) for p in parts if getattr(p, attr) is not None]
+        if not got:
+            return pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.RESULT_DATASETS[name]})
+        return pd.concat(got, ignore_index=True)
+
+    dev = per_segment("joint_deviations", "dev")
+    summary = [deviation_summary(p.dev).assign(segment=np.int32(p.index)) for p in parts if p.dev is not None]
+    summary = (pd.concat(summary, ignore_index=True) if summary
+               else pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.JOINT_DEVIATION_SUMMARY}))  # fmt: skip
+    return {
+        "session_segments": _table(segs, "session_segments", sid, version),
         "recognitions": _table(recog, "recognitions", sid, version),
         "recognition_scores": _table(scores, "recognition_scores", sid, version),
         "frame_paths": _table(frame_paths, "frame_paths", sid, version),
-        "joint_deviations": _table(dev if dev is not None else empty["joint_deviations"], "joint_deviations", sid, version),
-        "joint_deviation_summary": _table(deviation_summary(dev if dev is not None else empty["joint_deviations"]),
-                                          "joint_deviation_summary", sid, version),  # fmt: skip
-        "range_of_motion": _table(rom if rom is not None else empty["range_of_motion"], "range_of_motion", sid, version),
-        "feedback": _table(fb if fb is not None else empty["feedback"], "feedback", sid, version),
+        "joint_deviations": _table(dev, "joint_deviations", sid, version),
+        "joint_deviation_summary": _table(summary, "joint_deviation_summary", sid, version),
+        "range_of_motion": _table(per_segment("range_of_motion", "rom"), "range_of_motion", sid, version),
+        "feedback": _table(per_segment("feedback", "fb"), "feedback", sid, version),
     }
-    return SessionAnalysis(sid, version, model, rec, alignment, template, tables, config)
 
 
 def summary(analysis: SessionAnalysis) -> dict:

@@ -33,6 +33,7 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
+from pipeline.config_base import _choice, _Config, _finite, _share
 from pipeline.errors import ParameterError
 from schemas import lake as lake_schema
 
@@ -51,6 +52,7 @@ __all__ = [
     "AlignConfig",
     "RecognitionConfig",
     "MotionConfig",
+    "SegmentConfig",
     "RepetitionConfig",
     "CompareConfig",
     "AnalysisConfig",
@@ -73,86 +75,6 @@ MAX_SIGMA2 = 1000.0
 #: Analysis rates and state velocities outside these are not physical for human movement.
 FPS_RANGE = (1.0, 1000.0)
 MAX_STATE_VELOCITY = 100.0
-
-
-# ------------------------------------------------------------------------------ validation helpers
-
-
-def _finite(name: str, value, *, lo=None, hi=None, lo_open=False, hi_open=False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    if ok and lo is not None:
-        ok = value > lo if lo_open else value >= lo
-    if ok and hi is not None:
-        ok = value < hi if hi_open else value <= hi
-    if not ok:
-        lo_s = "" if lo is None else f"{'>' if lo_open else '>='} {lo:g}"
-        hi_s = "" if hi is None else f"{'<' if hi_open else '<='} {hi:g}"
-        rng = " and ".join(s for s in (lo_s, hi_s) if s) or "finite"
-        raise ParameterError(f"{name}={value!r}, must be a finite number {rng}")
-
-
-def _choice(name: str, value, options: frozenset) -> None:
-    if value not in options:
-        raise ParameterError(f"{name}={value!r}, must be one of {sorted(options)}")
-
-
-def _share(name: str, value) -> None:
-    _finite(name, value, lo=0.0, hi=1.0)
-
-
-class _Config:
-    """Validation on construction, dict round trip, digest: shared by every config part."""
-
-    def __post_init__(self) -> None:
-        self._check()
-
-    def _check(self) -> None:  # pragma: no cover - each part overrides
-        pass
-
-    def validate(self):
-        """Kept for callers of the first release: configs validate when made; returns self."""
-        self._check()
-        return self
-
-    def to_dict(self) -> dict:
-        out = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, _Config):
-                v = v.to_dict()
-            elif isinstance(v, tuple):
-                v = list(v)
-            elif isinstance(v, dict):
-                v = {k: v[k] for k in sorted(v)}
-            out[f.name] = v
-        return out
-
-    @classmethod
-    def from_dict(cls, data: dict, *, where: str = "config"):
-        """A config from a mapping of overrides of the defaults (see :meth:`updated`)."""
-        return cls().updated(data, where=where)
-
-    def updated(self, data: dict, *, where: str = "config"):
-        """A copy with the settings in ``data`` replaced; nested tables update nested parts.
-        Unknown keys are errors that name them."""
-        if not isinstance(data, dict):
-            raise ParameterError(f"{where}: expected a table of settings, got {type(data).__name__}")
-        known = {f.name for f in fields(self)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ParameterError(f"{where}: unknown setting(s) {unknown}; known: {sorted(known)}")
-        kw = {}
-        for name, value in data.items():
-            current = getattr(self, name)
-            if isinstance(current, _Config):
-                kw[name] = current.updated(value, where=f"{where}.{name}")
-            elif value == "none":  # TOML has no null: "none" clears an optional setting
-                kw[name] = None
-            elif name == "joints" and isinstance(value, list):
-                kw[name] = tuple(value)
-            else:
-                kw[name] = value
-        return replace(self, **kw)
 
 
 # ------------------------------------------------------------------------------------- the parts
@@ -385,6 +307,10 @@ class MotionConfig(_Config):
     repetition_share : float
         A repetition's turning point undoes this share of the main joint's range; signatures
         count durations and changes of direction per repetition.
+    repetition_range_pct : float, percent
+        That range is between this percentile of the joint's main axis and 100 minus it: 1, so
+        that a set of two or three passes keeps its turning points (5 cut a two-pass raise's
+        peaks off as outliers and counted one, measured on the Bandai dev split).
     min_bout_s : float
         Stretches between freezes (:class:`FreezeConfig`) shorter than this are not bouts; the
         session is compared bout by bout.
@@ -419,6 +345,7 @@ class MotionConfig(_Config):
     smooth_s: float = 0.2
     reversal_deg: float = 5.0
     repetition_share: float = 0.8
+    repetition_range_pct: float = 1.0
     min_bout_s: float = 0.6
     active_share: float = 0.3
     min_excursion: float = 0.05
@@ -435,6 +362,7 @@ class MotionConfig(_Config):
         _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
         _finite("reversal_deg", self.reversal_deg, lo=0.0, hi=180.0, lo_open=True)
         _share("repetition_share", self.repetition_share)
+        _finite("repetition_range_pct", self.repetition_range_pct, lo=0.0, hi=50.0, hi_open=True)
         _finite("min_bout_s", self.min_bout_s, lo=0.0, hi=600.0)
         _share("active_share", self.active_share)
         _finite("min_excursion", self.min_excursion, lo=0.0, hi=10.0, lo_open=True)
@@ -447,6 +375,68 @@ class MotionConfig(_Config):
             raise ParameterError(f"scale_floors={self.scale_floors!r}, must give a floor for each of {list(groups)}")
         for k, v in self.scale_floors.items():
             _finite(f"scale_floors[{k!r}]", v, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class SegmentConfig(_Config):
+    """How a session is cut into the exercises it holds (:func:`pipeline.segments.segments`).
+
+    A segment is a run of the session's bouts (between freezes), or of pieces of one bout cut
+    where the concatenated-library path changes exercise, judged as one by the motion rule. The
+    cut is the one that costs least: each segment costs its frames times its signature distance
+    in units of its exercise's spread (refused beyond ``MotionConfig.max_distance_ratio``, and a
+    refused stretch costs that ratio per frame), plus ``switch_s`` seconds at that ratio for
+    being a segment at all (a semi-Markov switching cost: a stretch must explain itself clearly
+    better as another exercise to become one).
+
+    Attributes
+    ----------
+    enabled : bool
+        Cut routines into segments (off: the whole session is one, as the paper judges it).
+    switch_s : float
+        The cost of one more segment, in seconds of movement at the refusal ratio.
+    cut_s : float
+        What a segment boundary inside a bout (no freeze there) costs on top, same units: a
+        pause is evidence of a boundary, a change of movement without one must be clearer.
+    min_s : float
+        A cut inside a bout leaves at least this long on each side, and cuts are this far apart.
+    structure_s : float
+        Every piece of a segment at least this long must have the segment's structure (limbs,
+        travel, turn); shorter ones may differ (a fragment at a freeze).
+    cut_window_s : float
+        A cut inside a bout is a frame where the path's exercise changes and the most frequent
+        exercise over this long before differs from the one after
+        (:func:`pipeline.segments.cut_points`) ...
+    rest_depth : float
+        ... or where the limbs come back near the session's resting pose: a local minimum of
+        their distance from it of at most this share of the bout's 95th percentile
+        (:func:`pipeline.segments.rest_points`; two exercises back to back pass through
+        standing, and walking into an exercise does not stop the path's template at once).
+    max_cuts : int
+        At most this many of the path's cuts inside one bout (the clearest kept; a rest pose
+        is a candidate wherever it is deep enough).
+    """
+
+    enabled: bool = True
+    switch_s: float = 0.6
+    cut_s: float = 1.0
+    min_s: float = 0.8
+    structure_s: float = 1.5
+    cut_window_s: float = 0.5
+    rest_depth: float = 0.4
+    max_cuts: int = 8
+
+    def _check(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ParameterError(f"enabled={self.enabled!r}, must be true or false")
+        _finite("switch_s", self.switch_s, lo=0.0, hi=600.0)
+        _finite("cut_s", self.cut_s, lo=0.0, hi=600.0)
+        _finite("min_s", self.min_s, lo=0.0, hi=60.0, lo_open=True)
+        _finite("structure_s", self.structure_s, lo=0.0, hi=600.0)
+        _finite("cut_window_s", self.cut_window_s, lo=0.0, hi=60.0, lo_open=True)
+        _share("rest_depth", self.rest_depth)
+        if isinstance(self.max_cuts, bool) or not isinstance(self.max_cuts, int) or not 0 <= self.max_cuts <= 1000:
+            raise ParameterError(f"max_cuts={self.max_cuts!r}, must be an integer in [0, 1000]")
 
 
 @dataclass(frozen=True)
@@ -475,6 +465,8 @@ class RecognitionConfig(_Config):
         this many seconds; signatures and the recognised span cover the active frames only.
     paper_min_share : float
         The paper's rule rejects a session when no template holds this share of the path.
+    segments : SegmentConfig
+        How a routine is cut into its exercises (off in the paper's model).
     """
 
     align: AlignConfig = field(default_factory=lambda: AlignConfig(center="mean", smooth_s=0.2))
@@ -485,16 +477,19 @@ class RecognitionConfig(_Config):
     session_activity_deg: float = 6.0
     session_activity_s: float = 0.2
     paper_min_share: float = 0.5
+    segments: SegmentConfig = field(default_factory=SegmentConfig)
 
     @classmethod
     def paper(cls) -> RecognitionConfig:
-        return cls(align=AlignConfig.paper(), rule="paper")
+        return cls(align=AlignConfig.paper(), rule="paper", segments=SegmentConfig(enabled=False))
 
     def _check(self) -> None:
         if not isinstance(self.align, AlignConfig):
             raise ParameterError(f"align={self.align!r}, must be an AlignConfig")
         if not isinstance(self.motion, MotionConfig):
             raise ParameterError(f"motion={self.motion!r}, must be a MotionConfig")
+        if not isinstance(self.segments, SegmentConfig):
+            raise ParameterError(f"segments={self.segments!r}, must be a SegmentConfig")
         _choice("rule", self.rule, RULES)
         _share("paper_min_share", self.paper_min_share)
         if not isinstance(self.coverage_bins, int) or not 1 <= self.coverage_bins <= 1000:

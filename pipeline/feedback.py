@@ -62,7 +62,7 @@ FEEDBACK_COLUMNS = ("frame_start", "frame_end", "joint", "skeleton_joint", "degr
 KINDS = FEEDBACK_KINDS  # schemas.lake.ACCEPTED_VALUES
 
 _DEV_NEEDED = {"frame", "joint", "anatomical", "angle_deg", "flexion_deg", "unsure"}
-_ROM_NEEDED = {"segment", "frame_start", "frame_end", "joint", "anatomical", "measure",
+_ROM_NEEDED = {"repetition", "frame_start", "frame_end", "joint", "anatomical", "measure",
                "template_peak_deg", "session_peak_deg", "template_range_deg", "session_range_deg",
                "deficit_deg"}
 _MEASURE_DIRECTIONS = ("bend", "straighten", "raise", "lower")

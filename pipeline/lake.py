@@ -80,7 +80,7 @@ __all__ = [
 ]
 
 #: session columns that come from the file's place in the inbox and its sidecar
-META_COLUMNS = ("patient_id", "recorded_on", "prescribed_exercise", "notes")
+META_COLUMNS = ("patient_id", "recorded_on", "prescribed_exercise", "prescribed_exercises", "notes")
 
 @dataclass(frozen=True)
 class IngestResult:
@@ -248,6 +248,7 @@ def _session_table(motion: Motion, n_bytes: int, meta: dict) -> pa.Table:
         "patient_id": meta.get("patient_id"),
         "recorded_on": meta.get("recorded_on"),
         "prescribed_exercise": meta.get("prescribed_exercise"),
+        "prescribed_exercises": meta.get("prescribed_exercises"),
         "notes": meta.get("notes"),
         "ingested_at": dt.datetime.now(dt.UTC),
     }
@@ -318,6 +319,7 @@ def ingest_file(
         or a device is an error, never a hang).
     meta : dict, optional
         Extra session columns: ``patient_id``, ``recorded_on`` (date), ``prescribed_exercise``,
+        ``prescribed_exercises`` (a list),
         ``notes``.
     fps_range : (float, float), optional
         Frame rates accepted, frames per second (default :data:`pipeline.config.FPS_RANGE`):

@@ -48,12 +48,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.align import DifferenceBlocks, config_weights, decode, features, resample_index
-from pipeline.config import RULES, AlignConfig, FreezeConfig, MotionConfig, RecognitionConfig
+from pipeline.config import RULES, AlignConfig, FreezeConfig, RecognitionConfig
 from pipeline.errors import ParameterError
 from pipeline.joints import compared_joints
-from pipeline.library import Library, Template, active_span
+from pipeline.library import Library, active_span
 from pipeline.motion import Motion
-from pipeline.signature import MotionSignature, Structure, activity_bouts, signature, structure
+from pipeline.segments import (
+    Decision,
+    Segment,
+    SignatureModel,
+    bout_signatures,
+    cut_points,
+    main_segment,
+    rest_points,
+    segments,
+)
+from pipeline.signature import activity_bouts, freezes
 
 __all__ = ["RULES", "RecognitionConfig", "Recognition", "recognize", "library_joints"]
 
@@ -96,6 +106,10 @@ class Recognition:
     confidence : ndarray [n_frames] float64
     n_bouts : int
         Bouts of movement between freezes (rule ``"motion"``; 1 otherwise).
+    segments : tuple of :class:`~pipeline.segments.Segment`
+        The session cut into the exercises it holds (:func:`pipeline.segments.segments`): one
+        for a session of one exercise (the fields above are its decision), several for a
+        routine (the fields above are its main segment's: :func:`pipeline.segments.main_segment`).
     D, posterior : ndarrays or None (``keep_matrices``), analysis rate
     """
 
@@ -116,6 +130,7 @@ class Recognition:
     confidence: np.ndarray = field(repr=False)
     rule: str = "motion"
     n_bouts: int = 1
+    segments: tuple = field(default=(), repr=False)
     D: np.ndarray | None = field(default=None, repr=False)
     posterior: np.ndarray | None = field(default=None, repr=False)
 
@@ -245,103 +260,6 @@ def _exercise_shares(library: Library, per_template: list[dict]) -> dict[str, di
     return out
 
 
-def _bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple[int, int]] | None = None) -> list[MotionSignature]:
-    """Signatures of each span's active part (the whole recording as one bout by default)."""
-    mc = config.motion
-    out = []
-    for b0, b1 in spans or [(0, motion.n_frames)]:
-        part = motion if (b0, b1) == (0, motion.n_frames) else Motion(motion.skeleton, motion.frame_time, motion.values[b0:b1], motion.source, motion.sha256)
-        # the bout as a recording of its own: smoothing never reaches across a freeze into the
-        # next take (a composed session's takes need not face the same way)
-        a0, a1 = active_span(part, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
-        out.append(signature(part, a0, a1, smooth_s=mc.smooth_s, reversal_deg=mc.reversal_deg, repetition_share=mc.repetition_share,
-                             min_excursion=mc.min_excursion))
-    return out
-
-
-def _session_bouts(motion: Motion, config: RecognitionConfig, freeze: FreezeConfig) -> list[MotionSignature]:
-    """The signatures of the session's bouts between freezes."""
-    spans = activity_bouts(motion, freeze, min_bout_s=config.motion.min_bout_s)
-    return _bout_signatures(motion, config, spans)
-
-
-def _template_signature(template: Template, config: RecognitionConfig) -> MotionSignature:
-    mc = config.motion
-    key = ("template_signature", mc.smooth_s, mc.reversal_deg, mc.repetition_share, mc.min_excursion,
-           config.session_activity_deg, config.session_activity_s)  # fmt: skip
-    cache = template.motion._cache
-    if key not in cache:
-        cache[key] = _bout_signatures(template.motion, config)[0]
-    return cache[key]
-
-
-def _structure(sig: MotionSignature, mc: MotionConfig) -> Structure:
-    return structure(sig, active_share=mc.active_share, min_excursion=mc.min_excursion, travel_speed=mc.travel_speed, turn_deg=mc.turn_deg)
-
-
-class _SignatureMetric:
-    """L1 distance between signatures: each feature over its spread among the library's
-    templates, each group of :data:`pipeline.signature.SIGNATURE_GROUPS` weighing the same."""
-
-    def __init__(self, template_signatures: list[MotionSignature], floors: dict[str, float]):
-        vecs = np.array([s.vector() for s in template_signatures])
-        sizes = MotionSignature.group_sizes()
-        floor = np.concatenate([np.full(n, floors[g]) for g, n in sizes.items()])
-        self.scale = np.maximum(vecs.std(axis=0), floor)
-        self.weight = np.concatenate([np.full(n, 1.0 / n) for n in sizes.values()])
-
-    def __call__(self, a: MotionSignature, b: MotionSignature) -> float:
-        return float(np.sum(self.weight * np.abs(a.vector() - b.vector()) / self.scale))
-
-    def bouts(self, bouts: list[MotionSignature], b: MotionSignature) -> float:
-        w = np.array([s.frames for s in bouts], dtype=np.float64)
-        return float(np.dot(w, [self(s, b) for s in bouts]) / w.sum())
-
-
-def _decide_by_motion(session: Motion, library: Library, config: RecognitionConfig, freeze: FreezeConfig, stats: dict[str, dict]):
-    """(best exercise, best take, accepted, reason, structure text, n_bouts, scores, margin)."""
-    mc = config.motion
-    t_sigs = [_template_signature(t, config) for t in library.templates]
-    t_struct = [_structure(s, mc) for s in t_sigs]
-    metric = _SignatureMetric(t_sigs, mc.scale_floors)
-    bouts = _session_bouts(session, config, freeze)
-    s_struct = _structure(max(bouts, key=lambda s: s.frames), mc)
-    dist = np.array([metric.bouts(bouts, ts) for ts in t_sigs])
-    # each take's own spread: its distance to the nearest take of another exercise with the same
-    # structure, never less than two people doing one exercise already differ by (``min_spread``,
-    # also the spread of a take with no such neighbour: a mirror image differs in structure, and
-    # the distance to an unlike exercise says nothing about how far a like one may lie)
-    tmpl = library.templates
-
-    def scale(k: int) -> float:
-        same = [metric(t_sigs[k], t_sigs[j]) for j in range(len(tmpl)) if tmpl[j].exercise != tmpl[k].exercise and t_struct[j] == t_struct[k]]
-        return max(min(same, default=0.0), mc.min_spread)
-
-    scores, best_take = {}, {}
-    for ex in library.exercises:
-        ks = [k for k, t in enumerate(tmpl) if t.exercise == ex]
-        ok = [k for k in ks if t_struct[k] == s_struct]
-        k = min(ok or ks, key=lambda k: dist[k])
-        best_take[ex] = k
-        d = float(dist[k])
-        ratio = d / scale(k) if ok else float("nan")
-        scores[ex] = {"score": 1.0 / (1.0 + d) if ok else 0.0, "distance": d, "distance_ratio": ratio, "compatible": bool(ok), **stats[ex]}
-    order = sorted(library.exercises, key=lambda e: (not scores[e]["compatible"], scores[e]["distance"]))
-    best, k = order[0], best_take[order[0]]
-    margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
-    described = s_struct.describe()
-    if not scores[best]["compatible"]:
-        reason = f"no exercise of the library does what this session does ({described}); nearest is {best} ({t_struct[k].describe()})"
-        accepted = False
-    elif scores[best]["distance_ratio"] > mc.max_distance_ratio:
-        reason = (f"moves like {best} ({described}) but its signature is {scores[best]['distance_ratio']:.1f} times the "
-                  f"library's spread there away (more than {mc.max_distance_ratio:g})")  # fmt: skip
-        accepted = False
-    else:
-        reason, accepted = "accepted", True
-    return best, tmpl[k].name, accepted, reason, described, len(bouts), scores, margin
-
-
 def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *,
               freeze: FreezeConfig | None = None, keep_matrices: bool = False) -> Recognition:  # fmt: skip
     """Decide which exercise of ``library`` the ``session`` contains, or none.
@@ -364,7 +282,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     config = config or RecognitionConfig()
     out = _decode(session, library, config, keep_matrices)
     stats = _exercise_shares(library, out["per_template"])
-    n_bouts = 1
+    n = session.n_frames
+    a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
     if config.rule == "paper":
         order = sorted(library.exercises, key=lambda e: -stats[e]["path_share"])
         best = order[0]
@@ -374,35 +293,48 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         scores = {e: {"score": stats[e]["path_share"], "distance": float("nan"), "distance_ratio": float("nan"), "compatible": True, **stats[e]}
                   for e in library.exercises}  # fmt: skip
         takes = [k for k, t in enumerate(library.templates) if t.exercise == best]
-        take = library.templates[max(takes, key=lambda k: out["per_template"][k]["frames"])].name
-        described = ""
+        take = max(takes, key=lambda k: out["per_template"][k]["frames"])
+        decision = Decision(best, take, accepted, reason, "", scores, float(margin), 1)
+        parts = [Segment(0, n, 0, n, decision, ((0, n),))]
     else:
-        best, take, accepted, reason, described, n_bouts, scores, margin = _decide_by_motion(
-            session, library, config, freeze or FreezeConfig(), stats)
-    # the exercise's span (paper rule): confident frames in the exercise, within the session's
-    # active span (idle standing before and after matches the template's rest frames confidently)
-    ks = np.array([t.exercise == best for t in library.templates])
-    in_best = ks[out["which"]]
-    a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
-    span = np.zeros(session.n_frames, dtype=bool)
-    span[a0:a1] = True
-    if config.rule == "paper":
-        frames_in = np.flatnonzero(in_best & (out["conf"] >= config.align.confidence_threshold) & span)
-        if len(frames_in) == 0:
-            frames_in = np.flatnonzero(in_best)
+        freeze = freeze or FreezeConfig()
+        model = SignatureModel(library, config)
+        bouts = activity_bouts(session, freeze, min_bout_s=config.motion.min_bout_s)
+        if config.segments.enabled:
+            names = np.array([t.exercise for t in library.templates])
+            cuts = cut_points(names[out["which"]], bouts, session.fps, config)
+            cuts = sorted({*cuts, *rest_points(session, bouts, freezes(session, freeze), config)})
+            parts = segments(session, model, bouts, cuts, stats)
+        else:
+            parts = [Segment(bouts[0][0], bouts[-1][1], 0, n, model.decide(bout_signatures(session, config, bouts), stats), tuple(bouts))]
+    main = main_segment(parts)
+    d = main.decision
+    if len(parts) == 1:
+        # the exercise's span: the paper's rule, confident frames in the exercise within the
+        # session's active span (idle standing before and after matches the template's rest
+        # frames confidently); the motion rule judged the whole active session (every bout),
+        # so the exercise spans it (the path may wander into a like template for a repetition
+        # or two, which would cut repetitions off the alignment)
+        ks = np.array([t.exercise == d.best for t in library.templates])
+        in_best = ks[out["which"]]
+        span = np.zeros(n, dtype=bool)
+        span[a0:a1] = True
+        if config.rule == "paper":
+            frames_in = np.flatnonzero(in_best & (out["conf"] >= config.align.confidence_threshold) & span)
+            if len(frames_in) == 0:
+                frames_in = np.flatnonzero(in_best)
+        else:
+            frames_in = np.array([a0, a1 - 1]) if a1 > a0 else np.flatnonzero(in_best)
     else:
-        # the motion rule judged the whole active session (every bout), so the exercise spans it:
-        # the HMM path may wander into a like template for a repetition or two, which would cut
-        # repetitions off the alignment
-        frames_in = np.array([a0, a1 - 1]) if a1 > a0 else np.flatnonzero(in_best)
+        frames_in = np.array([main.start, main.stop - 1])
     return Recognition(
-        exercise=best if accepted else None,
-        best_candidate=best,
-        template=take,
-        scores=scores,
-        margin=float(margin),
-        reason=reason,
-        structure=described,
+        exercise=d.exercise,
+        best_candidate=d.best,
+        template=library.templates[d.take].name,
+        scores=d.scores,
+        margin=float(d.margin),
+        reason=d.reason,
+        structure=d.structure,
         start_frame=int(frames_in[0]) if len(frames_in) else None,
         end_frame=int(frames_in[-1]) if len(frames_in) else None,
         names=library.names,
@@ -412,7 +344,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         exercise_index=out["which"],
         confidence=out["conf"],
         rule=config.rule,
-        n_bouts=n_bouts,
+        n_bouts=d.n_bouts,
+        segments=tuple(parts),
         D=out["D"] if keep_matrices else None,
         posterior=out["dec"].filter.posterior if keep_matrices else None,
     )

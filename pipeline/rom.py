@@ -43,7 +43,7 @@ from schemas.lake import ROM_MEASURES
 __all__ = ["MEASURES", "ROM_COLUMNS", "range_of_motion"]
 
 ROM_COLUMNS = (
-    "exercise", "segment", "frame_start", "frame_end", "joint", "anatomical", "measure",
+    "exercise", "repetition", "frame_start", "frame_end", "joint", "anatomical", "measure",
     "template_neutral_deg", "session_neutral_deg", "template_peak_deg", "session_peak_deg",
     "template_range_deg", "session_range_deg", "deficit_deg",
 )
@@ -546,7 +546,7 @@ def range_of_motion(
             rows.append(
                 {
                     "exercise": exercise,
-                    "segment": k,
+                    "repetition": k,
                     "frame_start": f0,
                     "frame_end": f1,
                     "joint": name,
@@ -562,5 +562,5 @@ def range_of_motion(
                 }
             )
     df = pd.DataFrame(rows, columns=list(ROM_COLUMNS))
-    return df.astype({"segment": np.int32, "frame_start": np.int32, "frame_end": np.int32,
+    return df.astype({"repetition": np.int32, "frame_start": np.int32, "frame_end": np.int32,
                       "template_neutral_deg": np.float64, "session_neutral_deg": np.float64})  # fmt: skip

@@ -314,11 +314,12 @@ def _joint_reversals(quat: np.ndarray, fps: float, threshold_deg: float) -> int:
     return max(reversals(ys[:, k], threshold_deg) for k in range(ys.shape[1]))
 
 
-def _repetitions(track: np.ndarray, share: float) -> int:
+def _repetitions(track: np.ndarray, share: float, range_pct: float = MotionConfig.repetition_range_pct) -> int:
     """Repetitions in a key point's track ``[n, 3]``: full-range passes along its main axis.
 
     A turning point counts when the point goes back at least ``share`` of the main axis's
-    5-95 % range; ``(turning points + 1) // 2``, at least 1. A raise is one (up, then down),
+    range between its ``range_pct`` and ``100 - range_pct`` percentiles; ``(turning points +
+    1) // 2``, at least 1. A raise is one (up, then down),
     three raises in a row three, a wave one however long it waves (its oscillation is across
     the main axis, and small), a walk one per stride.
     """
@@ -327,7 +328,7 @@ def _repetitions(track: np.ndarray, share: float) -> int:
         return 1
     _, _, vt = np.linalg.svd(x, full_matrices=False)
     y = x @ vt[0]
-    rng = float(np.percentile(y, 95) - np.percentile(y, 5))
+    rng = float(np.percentile(y, 100 - range_pct) - np.percentile(y, range_pct))
     return max(1, (reversals(y, share * rng) + 1) // 2) if rng > 0 else 1
 
 
@@ -394,6 +395,7 @@ def signature(
     reversal_deg: float = MotionConfig.reversal_deg,
     repetition_share: float = MotionConfig.repetition_share,
     min_excursion: float = MotionConfig.min_excursion,
+    repetition_range_pct: float = MotionConfig.repetition_range_pct,
 ) -> MotionSignature:
     """The :class:`MotionSignature` of frames ``[start, stop)`` of ``motion``.
 
@@ -408,6 +410,8 @@ def signature(
         A change of direction of a joint counts once it undoes this much rotation.
     repetition_share : float
         A repetition's turning point undoes this share of the most-moving key point's range.
+    repetition_range_pct : float, percent
+        That range is between these percentiles of the point's main axis (and 100 minus them).
     min_excursion : float, body sizes
         ``pattern`` divides by the largest excursion, but never by less than this: a recording
         in which nothing moves further has no active part (standing still, turning the head).
@@ -430,7 +434,7 @@ def signature(
         [_joint_reversals(q[:, by_name[a]], motion.fps, reversal_deg) if a in by_name else 0 for a in LIMB_JOINTS],
         dtype=np.float64,
     )
-    reps = _repetitions(pts[:, int(np.argmax(reach))], repetition_share)
+    reps = _repetitions(pts[:, int(np.argmax(reach))], repetition_share, repetition_range_pct)
     seconds = (stop - start) / motion.fps
     speed = float(np.median(np.linalg.norm(bf.velocity[start:stop][:, [0, 2]], axis=1)))
     turn = float(bf.heading[stop - 1] - bf.heading[start])

@@ -38,6 +38,7 @@ __all__ = [
     "JOINT_DEVIATION_SUMMARY",
     "RANGE_OF_MOTION",
     "FEEDBACK",
+    "SESSION_SEGMENTS",
     "RESULT_DATASETS",
 ]
 
@@ -63,6 +64,7 @@ SESSIONS = _schema(
     pa.field("patient_id", pa.string()),  # from the inbox path; NULL for plain ingests
     pa.field("recorded_on", pa.date32()),
     pa.field("prescribed_exercise", pa.string()),
+    pa.field("prescribed_exercises", pa.list_(pa.string())),  # a routine the sidecar prescribes
     pa.field("notes", pa.string()),
     pa.field("ingested_at", _ts, nullable=False),
     doc="one row per ingested BVH file",
@@ -114,6 +116,7 @@ HISTORY = _schema(
     pa.field("patient_id", pa.string()),  # the metadata it had there (path and sidecar)
     pa.field("recorded_on", pa.date32()),
     pa.field("prescribed_exercise", pa.string()),
+    pa.field("prescribed_exercises", pa.list_(pa.string())),
     pa.field("notes", pa.string()),
     pa.field("change", pa.string(), nullable=False),  # "ingested", "moved" or "metadata"
     pa.field("seen_at", _ts, nullable=False),
@@ -183,6 +186,7 @@ RECOGNITIONS = _schema(
     pa.field("cost_per_frame", pa.float64()),  # degrees
     pa.field("start_frame", pa.int32()),
     pa.field("end_frame", pa.int32()),
+    pa.field("n_segments", pa.int32(), nullable=False),  # exercises and stretches of none found (session_segments)
     # the session's frame_paths summed up (what patient_progress reads instead of every frame):
     pa.field("path_mean_confidence", pa.float64()),  # mean of its finite confidences, frames^-2
     pa.field("path_unsure_share", pa.float64()),  # share of its frames marked unsure (1: not recognised)
@@ -209,6 +213,7 @@ RECOGNITION_SCORES = _schema(
 FRAME_PATHS = _schema(
     pa.field("session_id", pa.string(), nullable=False),
     pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),  # the session segment whose alignment the frame is in
     pa.field("frame", pa.int32(), nullable=False),
     pa.field("time_s", pa.float64(), nullable=False),
     pa.field("exercise", pa.string()),
@@ -225,6 +230,7 @@ FRAME_PATHS = _schema(
 JOINT_DEVIATIONS = _schema(
     pa.field("session_id", pa.string(), nullable=False),
     pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),
     pa.field("frame", pa.int32(), nullable=False),
     pa.field("template_frame", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),
@@ -242,6 +248,7 @@ JOINT_DEVIATIONS = _schema(
 JOINT_DEVIATION_SUMMARY = _schema(
     pa.field("session_id", pa.string(), nullable=False),
     pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),
     pa.field("anatomical", pa.string()),
     pa.field("n_frames", pa.int32(), nullable=False),  # matched frames compared
@@ -249,14 +256,15 @@ JOINT_DEVIATION_SUMMARY = _schema(
     pa.field("mean_angle_deg", pa.float64()),  # over the sure frames; NULL when none
     pa.field("max_angle_deg", pa.float64()),
     pa.field("mean_flexion_deg", pa.float64()),  # hinge joints, signed; NULL otherwise
-    doc="one row per session and compared joint: its joint_deviations summed up",
+    doc="one row per session segment and compared joint: its joint_deviations summed up",
 )
 
 RANGE_OF_MOTION = _schema(
     pa.field("session_id", pa.string(), nullable=False),
     pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),  # the session segment (session_segments)
     pa.field("exercise", pa.string(), nullable=False),
-    pa.field("segment", pa.int32(), nullable=False),  # repetition / aligned segment, 0-based
+    pa.field("repetition", pa.int32(), nullable=False),  # the segment's repetition, 0-based
     pa.field("frame_start", pa.int32(), nullable=False),
     pa.field("frame_end", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),
@@ -270,12 +278,13 @@ RANGE_OF_MOTION = _schema(
     pa.field("template_range_deg", pa.float64(), nullable=False),  # peak minus the repetition's bottom
     pa.field("session_range_deg", pa.float64(), nullable=False),
     pa.field("deficit_deg", pa.float64(), nullable=False),  # template minus session peak (>0: too little)
-    doc="one row per session, aligned segment and key joint",
+    doc="one row per session segment, repetition and key joint",
 )
 
 FEEDBACK = _schema(
     pa.field("session_id", pa.string(), nullable=False),
     pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),
     pa.field("frame_start", pa.int32(), nullable=False),
     pa.field("frame_end", pa.int32(), nullable=False),
     pa.field("joint", pa.string(), nullable=False),  # anatomical name
@@ -287,7 +296,33 @@ FEEDBACK = _schema(
     doc="one row per corrective message",
 )
 
+SESSION_SEGMENTS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32(), nullable=False),  # 0-based, in the recording's order
+    pa.field("start_frame", pa.int32(), nullable=False),  # its movement: first frame, 0-based
+    pa.field("end_frame", pa.int32(), nullable=False),  # last frame, inclusive
+    pa.field("span_start_frame", pa.int32(), nullable=False),  # the frames its analysis covers (with the pauses around it)
+    pa.field("span_end_frame", pa.int32(), nullable=False),
+    pa.field("start_s", pa.float64(), nullable=False),  # seconds from the first frame
+    pa.field("end_s", pa.float64(), nullable=False),  # end of the last frame, seconds
+    pa.field("exercise", pa.string()),  # NULL: movement that is no exercise of the library
+    pa.field("best_candidate", pa.string(), nullable=False),  # nearest exercise, even when refused
+    pa.field("template", pa.string()),  # the take it was aligned to (NULL when none)
+    pa.field("n_repetitions", pa.int32()),  # NULL when no exercise
+    pa.field("n_bouts", pa.int32(), nullable=False),  # stretches of movement between pauses in it
+    pa.field("score", pa.float64()),  # 1 / (1 + signature distance)
+    pa.field("distance_ratio", pa.float64()),  # signature distance over the exercise's spread
+    pa.field("coverage", pa.float64()),  # share [0, 1] of its exercise's template the path visits in its span
+    pa.field("mean_confidence", pa.float64()),  # mean finite confidence of its span's frames, frames^-2
+    pa.field("unsure_share", pa.float64()),  # share [0, 1] of its span's frames marked unsure
+    pa.field("structure", pa.string()),  # what it does: "moves left arm, stays in place"
+    pa.field("reason", pa.string(), nullable=False),  # why refused, or "accepted"
+    doc="one row per session segment: an exercise of a routine, or a stretch of none",
+)
+
 RESULT_DATASETS: dict[str, pa.Schema] = {
+    "session_segments": SESSION_SEGMENTS,
     "recognitions": RECOGNITIONS,
     "recognition_scores": RECOGNITION_SCORES,
     "frame_paths": FRAME_PATHS,

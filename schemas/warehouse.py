@@ -69,6 +69,7 @@ TABLE_SOURCES: dict[str, pa.Schema] = {
     "ingest_errors": lake.ERRORS,
     "session_history": lake.HISTORY,
     "analysis_errors": lake.ANALYSIS_ERRORS,
+    "session_segments": lake.SESSION_SEGMENTS,
     "current_analysis": CURRENT_ANALYSIS,
 }
 
@@ -82,6 +83,7 @@ PRIMARY_KEYS: dict[str, tuple[str, ...]] = {
 #: analysis-result tables: the loader replaces all rows of a session in each of them
 SESSION_TABLES: tuple[str, ...] = (
     "recognitions",
+    "session_segments",
     "recognition_scores",
     "frame_paths",
     "joint_deviations",
@@ -131,6 +133,8 @@ def duckdb_type(data_type: pa.DataType) -> str:
         return _SIMPLE_TYPES[data_type]
     if pa.types.is_timestamp(data_type):
         return "TIMESTAMP WITH TIME ZONE" if data_type.tz else "TIMESTAMP"
+    if pa.types.is_list(data_type) and data_type.value_type in _SIMPLE_TYPES:
+        return _SIMPLE_TYPES[data_type.value_type] + "[]"
     raise TypeError(f"data_type={data_type!r} has no DuckDB twin in schemas.warehouse")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from schemas.warehouse import WAREHOUSE_TABLES
@@ -46,6 +47,9 @@ def snapshot(warehouse: Path, *, timestamps: bool = True, replace: dict[str, str
             keep = [c for c in cols if timestamps or c not in TIMESTAMPS]
             select = ", ".join(f'"{c}"' for c in keep)
             df = con.execute(f'SELECT {select} FROM "{name}"').df()
+            for c in df.columns:  # list columns (a routine's prescribed exercises) as tuples: sortable, comparable
+                if df[c].dtype == object and df[c].map(lambda v: isinstance(v, (list, np.ndarray))).any():
+                    df[c] = df[c].map(lambda v: tuple(v) if isinstance(v, (list, np.ndarray)) else v)
             for old, new in (replace or {}).items():
                 for c in df.columns:
                     if df[c].dtype == object:

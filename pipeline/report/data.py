@@ -106,6 +106,9 @@ class SessionReportData:
     feedback : DataFrame or None, FEEDBACK rows (frame_start, frame_end, joint, degrees, text, kind)
     poses : list of PoseMoment
     meta : dict, shown in the header (patient, date, library version, model, ...)
+    segments : DataFrame or None, SESSION_SEGMENTS rows (segment, start_frame, end_frame,
+        start_s, end_s, exercise, template, n_repetitions, coverage, mean_confidence, ...): a
+        routine's exercises; the figures are drawn for the main segment (most frames)
     """
 
     session_id: str
@@ -133,6 +136,7 @@ class SessionReportData:
     feedback: pd.DataFrame | None = None
     poses: list = field(default_factory=list)
     meta: dict = field(default_factory=dict)
+    segments: pd.DataFrame | None = None
 
     @property
     def n_frames(self) -> int:
@@ -329,6 +333,8 @@ def session_report_data(
     feedback: pd.DataFrame | None = None,
     n_moments: int = 3,
     meta: dict | None = None,
+    segments: pd.DataFrame | None = None,
+    frame_offset: int = 0,
 ) -> SessionReportData:
     """Collect a session report's data from an alignment with kept matrices.
 
@@ -345,7 +351,9 @@ def session_report_data(
     scores : DataFrame or ``Recognition.scores`` dict, optional
     recognition : Recognition, optional; its concatenated-library posterior, bands and path
         are drawn (see :func:`library_view`), and its scores when ``scores`` is None
-    recognised, feedback, meta : see :class:`SessionReportData`
+    recognised, feedback, meta, segments : see :class:`SessionReportData`
+    frame_offset : int, the session frame of the alignment's first frame (a routine's main
+        segment is aligned over its own span); frames outside it are unmatched and unsure
     """
     n = session.n_frames
     if scores is None and recognition is not None:
@@ -361,6 +369,7 @@ def session_report_data(
         library_path=lib_path,
         feedback=feedback,
         meta=dict(meta or {}),
+        segments=segments,
     )
     if alignment is None or template is None:
         conf = np.asarray(getattr(recognition, "confidence", np.full(n, np.nan)), dtype=np.float64)
@@ -376,18 +385,26 @@ def session_report_data(
             **common,
         )
     start = int(template_start)
-    path = np.asarray(alignment.viterbi_path, dtype=np.int64) + start
-    if len(path) != n:
-        raise ParameterError(f"alignment has {len(path)} frames, session {session_id!r} has {n}")
+    off, m = int(frame_offset), len(alignment.viterbi_path)
+    if off < 0 or off + m > n:
+        raise ParameterError(f"alignment has {m} frames from frame {off}, session {session_id!r} has {n}")
+
+    def pad(x, fill, dtype):  # the aligned frames in place in the recording
+        out = np.full(n, fill, dtype=dtype)
+        out[off : off + m] = x
+        return out
+
+    path = pad(np.asarray(alignment.viterbi_path, dtype=np.int64) + start, -1, np.int64)
+    unsure = pad(np.asarray(alignment.unsure, dtype=bool), True, bool)
     if deviations is None:
         from pipeline.deviations import joint_deviations
 
-        deviations = joint_deviations(session, template, path, unsure=alignment.unsure)
+        deviations = joint_deviations(session, template, path, unsure=unsure)
     dev, labels = deviation_matrix(deviations, n)
     skel_names = list(dict.fromkeys(deviations["joint"])) if len(deviations) else []
     peaks = range_moments(session, template, feedback, n=1)
     poses = pose_moments(
-        session, template, path, dev, labels, unsure=alignment.unsure, n=max(1, n_moments - len(peaks)), skeleton_joints=skel_names
+        session, template, path, dev, labels, unsure=unsure, n=max(1, n_moments - len(peaks)), skeleton_joints=skel_names
     ) if len(labels) else []
     poses = peaks + poses
     ti = np.asarray(alignment.template_index)
@@ -400,15 +417,15 @@ def session_report_data(
         template_fps=float(template.fps),
         n_template_frames=max(n_span, 1),
         viterbi_path=path,
-        filtered_path=np.asarray(alignment.filtered_path, dtype=np.int64) + start,
-        confidence=np.asarray(alignment.confidence, dtype=np.float64),
-        unsure=np.asarray(alignment.unsure, dtype=bool),
+        filtered_path=pad(np.asarray(alignment.filtered_path, dtype=np.int64) + start, -1, np.int64),
+        confidence=pad(np.asarray(alignment.confidence, dtype=np.float64), np.nan, np.float64),
+        unsure=unsure,
         confidence_threshold=float(alignment.config.confidence_threshold),
         D=alignment.D,
         posterior=alignment.posterior,
         template_offset=start,
         template_index=ti,
-        exercise_index=np.asarray(alignment.exercise_index),
+        exercise_index=np.asarray(alignment.exercise_index) + off,
         deviation=dev,
         deviation_joints=labels,
         poses=poses,

@@ -61,10 +61,72 @@ def _meta_table(rows: dict) -> str:
     return f'<table class="meta">{body}</table>'
 
 
+def _routine(data: SessionReportData) -> pd.DataFrame | None:
+    """The session's segments when it holds more than one (a routine), in time order."""
+    segs = data.segments
+    if segs is None or len(segs) < 2:
+        return None
+    return segs.sort_values("start_frame").reset_index(drop=True)
+
+
+def _routine_html(data: SessionReportData, segs: pd.DataFrame) -> str:
+    """A routine at a glance: the timeline of its segments, then one row of figures each."""
+    from pipeline.site.svg import timeline
+
+    e = html.escape
+
+    def num(v, fmt):
+        return "–" if v is None or v != v else format(float(v), fmt)
+
+    rows, boxes = [], []
+    fb = data.feedback if data.feedback is not None else pd.DataFrame(columns=["segment"])
+    for r in segs.to_dict("records"):
+        ex = r.get("exercise")
+        ex = None if ex is None or ex != ex else str(ex)
+        reps = r.get("n_repetitions")
+        reps = None if reps is None or reps != reps or reps is pd.NA else int(reps)
+        boxes.append({"start_s": r["start_s"], "end_s": r["end_s"], "exercise": ex, "n_repetitions": reps})
+        n_msg = int((fb["segment"] == r["segment"]).sum()) if "segment" in fb else 0
+        rows.append(
+            f'<tr data-segment="{int(r["segment"])}"><td class="num">{int(r["segment"])}</td>'
+            f'<td class="num">{float(r["start_s"]):.1f}–{float(r["end_s"]):.1f}</td>'
+            f"<td>{e(ex.replace('_', ' ')) if ex else '<em>no exercise</em>'}</td>"
+            f'<td class="num">{"–" if reps is None else reps}</td>'
+            f'<td class="num">{num(r.get("coverage"), ".0%")}</td>'
+            f'<td class="num">{num(r.get("mean_confidence"), ".3g")}</td>'
+            f'<td class="num">{n_msg}</td>'
+            f"<td>{e(str(r.get('reason') or ''))}</td></tr>"
+        )
+    bar = timeline(data.n_frames / data.fps, boxes, label=f"session {data.session_id}")
+    head = ("<tr><th>segment</th><th>time (s)</th><th>exercise</th><th>repetitions</th><th>coverage</th>"
+            "<th>confidence</th><th>messages</th><th>decision</th></tr>")  # fmt: skip
+    return (f'<section data-routine="{len(segs)}"><h2>Routine: {len(segs)} segments</h2>\n<figure data-figure="timeline">{bar}'
+            "<figcaption>The recording from start to end; each box a segment, coloured by exercise, with its "
+            "repetitions; grey: movement that is no exercise of the library.</figcaption></figure>\n"
+            f"<table>{head}{''.join(rows)}</table>\n"
+            "<p><small>The figures below are drawn for the segment with most frames; the feedback is "
+            "listed per segment.</small></p></section>")  # fmt: skip
+
+
 def _feedback_html(data: SessionReportData) -> str:
     fb = data.feedback
     if fb is None or len(fb) == 0:
         return '<p data-feedback="none">No corrective messages for this session.</p>'
+    segs = _routine(data)
+    if segs is not None and "segment" in fb:  # a routine: each segment's messages under its heading
+        out = []
+        for r in segs.to_dict("records"):
+            ex = r.get("exercise")
+            name = "no exercise" if ex is None or ex != ex else str(ex).replace("_", " ")
+            mine = fb[fb["segment"] == r["segment"]]
+            out.append(f"<h3>Segment {int(r['segment'])}: {html.escape(name)}, {float(r['start_s']):.1f}–{float(r['end_s']):.1f} s</h3>")
+            out.append(_feedback_table(mine, data.fps) if len(mine) else
+                       f'<p data-feedback="none" data-segment="{int(r["segment"])}">No corrective messages.</p>')  # fmt: skip
+        return "\n".join(out)
+    return _feedback_table(fb, data.fps)
+
+
+def _feedback_table(fb: pd.DataFrame, fps: float) -> str:
     e = html.escape
     rows = []
     for r in fb.sort_values(["frame_start", "frame_end"]).itertuples(index=False):
@@ -73,7 +135,7 @@ def _feedback_html(data: SessionReportData) -> str:
         rows.append(
             "<tr>"
             f'<td class="num">{a}–{b}</td>'
-            f'<td class="num">{a / data.fps:.2f}–{b / data.fps:.2f}</td>'
+            f'<td class="num">{a / fps:.2f}–{b / fps:.2f}</td>'
             f"<td>{e(str(d.get('joint', '')))}</td>"
             f'<td class="num">{float(d.get("degrees", float("nan"))):.1f}</td>'
             f"<td>{e(str(d.get('kind', '')))}</td>"
@@ -105,6 +167,9 @@ def render_session_report(data: SessionReportData) -> str:
         "unsure frames": f"{unsure} ({unsure / max(data.n_frames, 1):.0%}) below confidence {data.confidence_threshold:g}",
     }
     parts = [f"<h1>Session report: {html.escape(data.session_id)}</h1>", _meta_table(meta)]
+    segs = _routine(data)
+    if segs is not None:
+        parts.append(_routine_html(data, segs))
     figs = session_figures(data)
     sections = [
         ("Recognition", ["scores", "library"]),

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from pipeline.ids import is_patient_id, is_session_id
-from pipeline.site.svg import sparkline, trend_chart
+from pipeline.site.svg import sparkline, timeline, trend_chart
 
 __all__ = [
     "ClinicData",
@@ -82,7 +82,7 @@ white-space:nowrap;border:1px solid transparent}
 .trend>div:first-child{flex:0 0 10.5rem}.trend+.trend{border-top:1px dashed var(--line)}
 .trend .ex{font-weight:600}.metric{display:flex;align-items:center;gap:.4rem;white-space:nowrap}
 .metric .k{color:var(--muted);font-size:.85rem;width:4.2rem}.chg{color:var(--muted);font-size:.85rem}
-svg.spark{vertical-align:middle}svg.chart{width:100%;max-width:640px;height:auto;display:block}
+svg.spark{vertical-align:middle}svg.timeline{width:100%;max-width:640px;height:auto;display:block}svg.chart{width:100%;max-width:640px;height:auto;display:block}
 svg .axis{font-size:13px;fill:#4a5568}
 .charts{display:grid;grid-template-columns:repeat(auto-fit,minmax(300px,1fr));gap:1rem}
 .facts{display:flex;flex-wrap:wrap;gap:.5rem 1.5rem;margin:.4rem 0 .8rem;padding:0;list-style:none}
@@ -504,12 +504,29 @@ def render_patient(data: ClinicData, patient_id) -> str:
         parts.append('<p class="empty">No sessions.</p>')
     else:
         rows = []
+        shown: set = set()
         for r in _rows(mine):
             sid = str(r.get("session_id"))
+            n_seg = _num(r.get("n_segments"))
+            if sid not in shown and n_seg is not None and n_seg > 1:  # a routine: its timeline first
+                segs = sorted(_rows(mine[mine["session_id"] == sid]), key=lambda g: _num(g.get("segment_start_s")) or 0.0)
+                bar = timeline(_num(r.get("duration_s")) or 0.0,
+                               [{"start_s": _num(g.get("segment_start_s")), "end_s": _num(g.get("segment_end_s")),
+                                 "exercise": None if _missing(g.get("exercise")) else g.get("exercise"),
+                                 "n_repetitions": _num(g.get("n_repetitions"))} for g in segs],
+                               label=f"routine recorded {r.get('recorded_on')}")  # fmt: skip
+                rows.append(f'<tr class="routine" data-routine="{html.escape(sid)}"><td colspan="10">'
+                            f"Routine, {int(n_seg)} segments: {bar}</td></tr>")  # fmt: skip
+            shown.add(sid)
             link = f'<a href="../{session_page(sid)}">report {html.escape(sid)}</a>' if is_session_id(sid) else _e(sid)
             ex = r.get("exercise")
             pres = r.get("prescribed_exercise")
             what = _exercise(ex) if not _missing(ex) else "<em>none recognised</em>"
+            if n_seg is not None and n_seg > 1:
+                a, b = _num(r.get("segment_start_s")), _num(r.get("segment_end_s"))
+                reps = _num(r.get("n_repetitions"))
+                what += (f'<br><span class="chg">{a or 0:.1f}–{b or 0:.1f} s'
+                         f'{f", {int(reps)} repetitions" if reps is not None else ""}</span>')  # fmt: skip
             if not _missing(pres):
                 what += f'<br><span class="chg">prescribed {_exercise(pres)}</span>'
             rows.append(

@@ -5,8 +5,10 @@ Public API
 - :func:`sparkline` : a small line of a few values (the index's weekly trends).
 - :func:`trend_chart` : a labelled chart of weekly means, per-session points and an optional
   reference line (a patient page's range of motion and coverage).
+- :func:`timeline` : a recording as a bar, its segments coloured by exercise and labelled with
+  their repetitions (a routine at a glance: the session report and the patient page).
 
-Both return one ``<svg>`` element as a string, sized by its ``viewBox`` (it scales with the
+All return one ``<svg>`` element as a string, sized by its ``viewBox`` (it scales with the
 page), with ``role="img"`` and an ``aria-label`` that lists the values. Missing values (None,
 NaN) leave a gap. Every text is HTML-escaped.
 """
@@ -17,7 +19,7 @@ import html
 import math
 from collections.abc import Sequence
 
-__all__ = ["sparkline", "trend_chart"]
+__all__ = ["sparkline", "timeline", "trend_chart"]
 
 #: stroke of a normal line and of a line flagged as getting worse
 _INK, _WORSE, _REF, _DOT = "#2b6cb0", "#c53030", "#718096", "#4a5568"
@@ -171,3 +173,48 @@ def trend_chart(x_labels: Sequence[str], values: Sequence, *, label: str, unit: 
              f'points="{p}"/>' for p in _polylines(pts)]  # fmt: skip
     body += [f'<circle cx="{p[0]:.1f}" cy="{p[1]:.1f}" r="3.2" fill="{colour}"/>' for p in pts if p is not None]
     return head + "".join(body) + "</svg>"
+
+
+#: segment fills, one per exercise in order of first appearance (colour-blind safe, Okabe-Ito);
+#: no exercise is hatched grey
+_SEGMENT_FILLS = ("#0072b2", "#e69f00", "#009e73", "#cc79a7", "#56b4e9", "#d55e00", "#f0e442")
+
+
+def timeline(duration_s: float, segments: Sequence[dict], *, label: str, width: int = 640, height: int = 46) -> str:
+    """A recording of ``duration_s`` seconds as a bar; each segment (``start_s``, ``end_s``,
+    ``exercise`` (None: no exercise), ``n_repetitions``) a box on it, coloured by exercise,
+    labelled ``exercise ×reps`` where it fits, with a tick every ten seconds (every minute
+    past three minutes). The ``aria-label`` lists every segment."""
+    total = float(duration_s) if _finite(duration_s) and float(duration_s) > 0 else 1.0
+    x = _scale(0.0, total, 4.0, width - 4.0)
+    colours: dict = {}
+    boxes, words = [], []
+    for seg in segments:
+        a, b = float(seg.get("start_s") or 0.0), float(seg.get("end_s") or 0.0)
+        ex = seg.get("exercise")
+        reps = seg.get("n_repetitions")
+        name = "no exercise" if ex is None or ex != ex else str(ex).replace("_", " ")
+        text = name + (f" ×{int(reps)}" if _finite(reps) and ex is not None else "")
+        words.append(f"{a:.1f}–{b:.1f} s {text}")
+        x0, x1 = x(max(0.0, a)), x(min(total, max(a, b)))
+        fill = "#a0aec0" if ex is None or ex != ex else colours.setdefault(ex, _SEGMENT_FILLS[len(colours) % len(_SEGMENT_FILLS)])
+        faint = ' fill-opacity="0.5"' if ex is None or ex != ex else ""
+        boxes.append(
+            f'<rect class="segment" data-exercise="{html.escape(str(ex or ""))}" x="{x0:.1f}" y="4" '
+            f'width="{max(x1 - x0, 1.0):.1f}" height="22" rx="3" fill="{fill}"{faint}><title>{html.escape(words[-1])}</title></rect>'
+        )
+        if x1 - x0 >= 7.0 * len(text):
+            ink = "#1a202c" if ex is None or ex != ex else "#fff"
+            boxes.append(f'<text x="{(x0 + x1) / 2:.1f}" y="19" text-anchor="middle" font-size="12" fill="{ink}">{html.escape(text)}</text>')
+    step = 10.0 if total <= 180 else 60.0
+    ticks = []
+    t = 0.0
+    while t <= total + 1e-9:
+        ticks.append(f'<line x1="{x(t):.1f}" x2="{x(t):.1f}" y1="27" y2="31" stroke="{_REF}"/>'
+                     f'<text class="axis" x="{x(t):.1f}" y="{height - 2}" text-anchor="middle" font-size="11">{t:g} s</text>')  # fmt: skip
+        t += step
+    aria = html.escape(f"{label}: " + "; ".join(words))
+    return (
+        f'<svg class="timeline" viewBox="0 0 {width} {height}" role="img" aria-label="{aria}">'
+        f'<rect x="4" y="4" width="{width - 8}" height="22" fill="#edf2f7"/>{"".join(boxes)}{"".join(ticks)}</svg>'
+    )

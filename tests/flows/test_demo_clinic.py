@@ -56,16 +56,25 @@ def test_demo_clinic_sessions(clinic):
     assert len(unknown) == 1 and unknown[0]["exercise"] == "neck_rotation"
     assert sum(1 for s in sessions if s["glitch_frames"]) >= 2
     assert any(s["euler_flip"] for s in sessions) and any(s["pause_frames"] for s in sessions)
-    sidecars = [s for s in sessions if s["sidecar"]]
+    sidecars = [s for s in sessions if s["sidecar"] and not s["routine"]]
     assert len(sidecars) == 1
     body = json.loads((root / sidecars[0]["sidecar"]).read_text())
     assert set(body) == {"prescribed_exercise", "notes"} and body["prescribed_exercise"] in EXERCISES
+    # one routine: a two-exercise patient's both exercises in one recording, the sidecar prescribing both
+    routines = [s for s in sessions if s["routine"]]
+    assert len(routines) == 1
+    r = routines[0]
+    assert r["routine"][0]["exercise"] == r["exercise"]
+    assert sorted(x["exercise"] for x in r["routine"]) == sorted(man["patients"][r["patient_id"]]["exercises"])
+    assert json.loads((root / r["sidecar"]).read_text())["prescribed_exercises"] == [x["exercise"] for x in r["routine"]]
+    assert r["routine"][0]["start_frame"] == 0 and r["routine"][1]["end_frame"] == r["n_frames"] - 1
+    assert r["routine"][0]["end_frame"] + 1 == r["routine"][1]["start_frame"]
     for s in sessions:
         if s["bad"]:
             continue
         m = read_bvh(root / s["path"])
         assert m.n_frames == s["n_frames"] and m.fps == pytest.approx(s["fps"])
-        assert 15 <= m.n_frames / m.fps <= 60
+        assert 15 <= m.n_frames / m.fps <= (90 if s["routine"] else 60)
         assert s["exercise"] in s["prescribed"] or not s["in_library"]
     # Per patient: 2 to 3 sessions a week, range of motion improving from ~0.55 to ~0.95.
     for pid in man["patients"]:

@@ -54,9 +54,19 @@ def test_good_paths_and_sidecar(tmp_path):
           json.dumps({"prescribed_exercise": "squat", "notes": "knee hurt"}))  # fmt: skip
     fa, fb = parse_inbox_path(a, inbox), parse_inbox_path(b, inbox)
     assert fa.ok and fa.meta == {"patient_id": "p001", "recorded_on": dt.date(2025, 3, 4),
-                                 "prescribed_exercise": None, "notes": None}  # fmt: skip
+                                 "prescribed_exercise": None, "prescribed_exercises": None,
+                                 "notes": None}  # fmt: skip
     assert fb.ok and fb.meta["prescribed_exercise"] == "squat" and fb.meta["notes"] == "knee hurt"
     assert fb.meta["recorded_on"] == dt.date(2025, 3, 5) and fb.sidecar is not None
+
+
+def test_sidecar_prescribes_a_routine(tmp_path):
+    inbox = tmp_path / "inbox"
+    f = touch(inbox / "p001" / "2025-03-04.bvh")
+    touch(inbox / "p001" / "2025-03-04.json", json.dumps({"prescribed_exercises": ["squat", "lunge"]}))
+    got = parse_inbox_path(f, inbox)
+    assert got.ok and got.meta["prescribed_exercises"] == ["squat", "lunge"]
+    assert got.meta["prescribed_exercise"] is None
 
 
 def test_sidecar_overrides_patient_and_date(tmp_path):
@@ -79,6 +89,10 @@ def test_sidecar_overrides_patient_and_date(tmp_path):
         (json.dumps({"notes": 5}), "must be a string or null"),
         (json.dumps({"notes": "x" * 10000}), "longer than"),
         (b"\xff\xfe garbage", "not valid JSON"),
+        (json.dumps({"prescribed_exercises": "squat"}), "must be a list"),
+        (json.dumps({"prescribed_exercises": ["squat", 3]}), "must be a list"),
+        (json.dumps({"prescribed_exercises": [""]}), "must be a list"),
+        (json.dumps({"prescribed_exercises": ["squat"] * 65}), "at most 64"),
     ],
 )
 def test_bad_sidecar_becomes_error(tmp_path, body, match):

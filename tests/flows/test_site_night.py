@@ -272,6 +272,35 @@ def test_browser_index_patient_and_report(browser, served, night, tmp_path):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
+def test_browser_a_routine_at_a_glance(browser, served, night):
+    # the demo's routine: both of a patient's exercises in one recording, cut into two segments
+    routine = next(e for e in night["manifest"]["sessions"] if e.get("routine"))
+    sid = sql(night, "SELECT session_id FROM sessions WHERE source_path LIKE ?", [f"%{routine['path']}"])["session_id"].iloc[0]
+    segs = sql(night, "SELECT * FROM session_segments WHERE session_id = ? ORDER BY segment", [sid])
+    assert list(segs.exercise.dropna()) == [r["exercise"] for r in routine["routine"]]
+    v = Visit(browser)
+    try:
+        page = v.open(served + f"patients/{routine['patient_id']}.html")
+        bar = page.locator(f'tr.routine[data-routine="{sid}"] svg.timeline')
+        assert bar.is_visible() and bar.bounding_box()["width"] > 300
+        assert bar.locator("rect.segment").count() == len(segs)
+        assert page.locator(f'tr[data-session="{sid}"]').count() == len(segs)
+        v.check()
+        page.locator(f'tr[data-session="{sid}"] a').first.click()
+        page.wait_for_load_state("load")
+        assert page.url.endswith(f"session-{sid}.html")
+        section = page.locator("section[data-routine]")
+        assert section.locator("svg.timeline rect.segment").count() == len(segs)
+        assert section.locator("tr[data-segment]").count() == len(segs)
+        names = [r["exercise"].replace("_", " ") for r in routine["routine"]]
+        headings = page.locator("h3").all_inner_texts()
+        said = [h.split(": ")[1].split(",")[0] for h in headings]
+        assert [h for h in said if h != "no exercise"] == names and len(said) == len(segs), headings
+        v.check()
+    finally:
+        v.close()
+
+
 def test_browser_every_patient_and_session_within_two_clicks(browser, served, night):
     """Breadth-first over links from the index: each page opens cleanly, none is missing, and
     depth two reaches every patient's page and every session's report."""

@@ -22,9 +22,9 @@ REPO = Path(__file__).resolve().parents[2]
 #: two sessions the base lake lacks: recognised as another exercise than prescribed, and
 #: recognised with a margin too small to trust
 MISMATCH = {"session_id": _sid("mismatch"), "patient_id": "P003", "prescribed": "squat",
-            "exercise": "elbow_flexion", "rom": 70.0, "n_segments": 2, "n_feedback": 0, "n_frames": 20}  # fmt: skip
+            "exercise": "elbow_flexion", "rom": 70.0, "n_reps": 2, "n_feedback": 0, "n_frames": 20}  # fmt: skip
 UNSURE = {"session_id": _sid("unsure"), "patient_id": "P003", "prescribed": None,
-          "exercise": "elbow_flexion", "rom": 72.0, "n_segments": 2, "n_feedback": 0, "n_frames": 20}  # fmt: skip
+          "exercise": "elbow_flexion", "rom": 72.0, "n_reps": 2, "n_feedback": 0, "n_frames": 20}  # fmt: skip
 
 
 @pytest.fixture(scope="module")

@@ -141,6 +141,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         "cost_per_frame": 12.0,
         "start_frame": 0,
         "end_frame": n - 1,
+        "n_segments": 1,
         "reason": "accepted" if ex else "coverage below 0.5",
         "model": "default",
         "decided_at": spec.get("decided_at", T0),
@@ -175,6 +176,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
             {
                 "session_id": sid,
                 "analysis_version": version,
+                "segment": 0,
                 "frame": f,
                 "time_s": f / 30,
                 "exercise": ex,
@@ -193,6 +195,16 @@ def write_results(root: Path, spec: dict, version: str) -> None:
     # what the analysis stores of the path beside it (pipeline.analysis)
     recognition["path_mean_confidence"] = float(confidence[np.isfinite(confidence)].mean())
     recognition["path_unsure_share"] = float(unsure.mean())
+    # one exercise, one segment: the whole recording (a routine's segments: test_routines)
+    segment = {
+        "session_id": sid, "analysis_version": version, "segment": 0, "start_frame": 0, "end_frame": n - 1,
+        "span_start_frame": 0, "span_end_frame": n - 1, "start_s": 0.0, "end_s": n / 30, "exercise": ex,
+        "best_candidate": cand, "template": ex, "n_repetitions": spec["n_reps"] if ex else None, "n_bouts": 1,
+        "score": recognition["score"], "distance_ratio": 0.5, "coverage": recognition["coverage"],
+        "mean_confidence": recognition["path_mean_confidence"], "unsure_share": recognition["path_unsure_share"],
+        "structure": "moves both arms, stays in place", "reason": recognition["reason"],
+    }  # fmt: skip
+    _write(root, res.format("session_segments"), sid, [segment], lake.SESSION_SEGMENTS)
     _write(root, res.format("recognitions"), sid, [recognition], lake.RECOGNITIONS)
     joints = [(j, a) for j, a, _ in KEY_JOINTS.get(cand, [])] + OTHER_JOINTS
     _write(
@@ -203,6 +215,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
             {
                 "session_id": sid,
                 "analysis_version": version,
+                "segment": 0,
                 "frame": f,
                 "template_frame": f // 2,
                 "joint": j,
@@ -220,23 +233,24 @@ def write_results(root: Path, spec: dict, version: str) -> None:
         lake.JOINT_DEVIATIONS,
     )
     dev = pq.read_table(root / res.format("joint_deviations") / f"{sid}.parquet").to_pandas()
-    summary = pipeline_deviation_summary(dev).assign(session_id=sid, analysis_version=version)
+    summary = pipeline_deviation_summary(dev).assign(session_id=sid, analysis_version=version, segment=np.int32(0))
     summary = pa.Table.from_pandas(summary, schema=lake.JOINT_DEVIATION_SUMMARY, preserve_index=False)
     _write(root, res.format("joint_deviation_summary"), sid, summary.to_pylist(), lake.JOINT_DEVIATION_SUMMARY)
     if ex is None:
         return  # nothing to measure or say: no ROM or feedback files at all
     rom = []
-    for seg in range(spec["n_segments"]):
+    for rep in range(spec["n_reps"]):
         for k, (j, a, m) in enumerate(KEY_JOINTS[ex]):
             session_peak = spec["rom"] + 5 * k + float(rng.uniform(-2, 2))  # from neutral
             rom.append(
                 {
                     "session_id": sid,
                     "analysis_version": version,
+                    "segment": 0,
                     "exercise": ex,
-                    "segment": seg,
-                    "frame_start": seg * 10,
-                    "frame_end": seg * 10 + 9,
+                    "repetition": rep,
+                    "frame_start": rep * 10,
+                    "frame_end": rep * 10 + 9,
                     "joint": j,
                     "anatomical": a,
                     "measure": m,
@@ -258,6 +272,7 @@ def write_results(root: Path, spec: dict, version: str) -> None:
             {
                 "session_id": sid,
                 "analysis_version": version,
+                "segment": 0,
                 "frame_start": 10 * i,
                 "frame_end": 10 * i + 9,
                 "joint": KEY_JOINTS[ex][0][1],
@@ -277,7 +292,7 @@ def _specs() -> list[dict]:
     monday = _this_monday()
     w = [monday - dt.timedelta(days=14), monday - dt.timedelta(days=7), monday]
     rows = [
-        # patient, recorded_on, prescribed, recognised, rom, segments, messages
+        # patient, recorded_on, prescribed, recognised, rom, repetitions, messages
         ("P001", w[0] + dt.timedelta(days=1), "elbow_flexion", "elbow_flexion", 60.0, 2, 2),
         ("P001", w[1] + dt.timedelta(days=2), "elbow_flexion", "elbow_flexion", 66.0, 3, 1),
         ("P001", w[1] + dt.timedelta(days=4), "elbow_flexion", "elbow_flexion", 70.0, 2, 1),
@@ -289,7 +304,7 @@ def _specs() -> list[dict]:
         (None, None, None, "squat", 50.0, 1, 1),  # a plain ingest, no patient
     ]
     specs = []
-    for i, (patient, day, prescribed, ex, rom, n_seg, n_fb) in enumerate(rows):
+    for i, (patient, day, prescribed, ex, rom, n_reps, n_fb) in enumerate(rows):
         specs.append(
             {
                 "session_id": _sid(f"session-{i}"),
@@ -298,7 +313,7 @@ def _specs() -> list[dict]:
                 "prescribed": prescribed,
                 "exercise": ex,
                 "rom": rom,
-                "n_segments": n_seg,
+                "n_reps": n_reps,
                 "n_feedback": n_fb,
                 "n_frames": 12 + 3 * i,
                 "analysed": i != 7,
@@ -418,8 +433,9 @@ def test_warehouse_schema_is_the_lake_schema_in_duckdb(tmp_path, loaded):
 
 
 def test_duckdb_type_rejects_unknown_types():
+    assert duckdb_type(pa.list_(pa.string())) == "VARCHAR[]"  # sessions.prescribed_exercises
     with pytest.raises(TypeError, match="no DuckDB twin"):
-        duckdb_type(pa.list_(pa.int32()))
+        duckdb_type(pa.struct([("a", pa.int32())]))
 
 
 # ------------------------------------------------------------------ loading
@@ -492,7 +508,7 @@ def test_patient_progress_matches_pandas(loaded, lake_root, specs):
             for col in cols:
                 assert row[f"mean_{col}"] == pytest.approx(per_joint[col].mean()), col
             assert row["mean_deficit_deg"] == pytest.approx(per_joint.deficit_deg.mean())
-            assert row["n_repetitions"] == ro.segment.nunique()
+            assert row["n_repetitions"] == ro.repetition.nunique()
             assert row["n_key_joints"] == ro.joint.nunique()
 
 
@@ -533,7 +549,7 @@ def test_loading_twice_changes_nothing(loaded, lake_root, ids):
 
 def test_reload_replaces_only_that_session(loaded, lake_root, specs):
     before = snapshot(loaded)
-    spec = dict(specs[1], n_frames=40, rom=71.0, n_segments=4, n_feedback=5, seed=7)
+    spec = dict(specs[1], n_frames=40, rom=71.0, n_reps=4, n_feedback=5, seed=7)
     write_session(lake_root, spec)
     sid = spec["session_id"]
     load_batch(loaded, lake_root, [sid], analysis_version=LIB1)
@@ -959,7 +975,7 @@ def test_doc_examples_return_what_they_claim(tmp_path, loaded, specs, monkeypatc
     """Every example of docs/warehouse.md runs unchanged on a plain read-only DuckDB client
     opened from another folder, and through ``vtrainer sql``'s reader, with the same rows."""
     examples = _doc_examples()
-    assert {"patient-progress", "unrecognised-this-week", "rom-improved", "unsure-frames"} <= set(examples)
+    assert {"patient-progress", "unrecognised-this-week", "rom-improved", "unsure-frames", "routine-segments"} <= set(examples)
     monkeypatch.chdir(tmp_path)
     con = duckdb.connect(str(loaded), read_only=True)
     try:

@@ -156,11 +156,11 @@ def dtw_ref(D, open_begin=True, open_end=True):
 
 
 def deviation_summary_ref(dev):
-    """Per (session, version, joint) of joint_deviations rows, by a loop over the groups: rows,
+    """Per (session, version, segment, joint) of joint_deviations rows, by a loop over the groups: rows,
     sure rows, mean and max angle and mean flexion over the sure rows (NaN where none)."""
     import pandas as pd
 
-    keys = [k for k in ("session_id", "analysis_version") if k in dev.columns] + ["joint"]
+    keys = [k for k in ("session_id", "analysis_version", "segment") if k in dev.columns] + ["joint"]
     rows = []
     for key, g in dev.groupby(keys, sort=False):
         sure = g[~g.unsure.astype(bool)]

@@ -128,7 +128,7 @@ def test_unmatched_frames_give_no_rows_and_unsure_is_copied(dance):
 def test_output_fits_the_lake_schemas(dance):
     path = np.arange(dance.n_frames)
     dev = joint_deviations(dance, dance, path, joints=["LeftForeArm", "Head"])
-    ids = {"session_id": "s" * 16, "analysis_version": "v1"}
+    ids = {"session_id": "s" * 16, "analysis_version": "v1", "segment": np.int32(0)}
     pa.Table.from_pandas(dev.assign(**ids), schema=JOINT_DEVIATIONS, preserve_index=False)
     rom = range_of_motion(dance, dance, path, exercise="dance", config=COVERED)
     assert tuple(rom.columns) == ROM_COLUMNS
@@ -184,7 +184,7 @@ def test_rom_deficit_hidden_from_frame_deviations_is_reported():
     assert np.nanmax(np.abs(dev["flexion_deg"])) < 5  # the frames match: the deficit is hidden there
     rom = range_of_motion(session, template, path, exercise="elbow curl")
     elbow = rom[rom["joint"] == "LeftForeArm"]
-    assert elbow["segment"].tolist() == [0, 1, 2]
+    assert elbow["repetition"].tolist() == [0, 1, 2]
     for row, k in zip(elbow.itertuples(), range(3), strict=True):
         # within the 0.2 s the measures are smoothed over
         assert abs(row.frame_start - (REST + k * REP)) <= 24 and abs(row.frame_end - (REST + (k + 1) * REP - 1)) <= 24
@@ -325,6 +325,6 @@ def test_summary_is_the_per_joint_reference_on_a_real_take(dance):
     assert head.n_sure == 0 and np.isnan(head.mean_angle_deg) and np.isnan(head.max_angle_deg)
     elbow = got.set_index("joint").loc["LeftForeArm"]
     assert elbow.anatomical == "left elbow" and elbow.mean_flexion_deg > 0 and elbow.n_frames == dance.n_frames - 5
-    ids = {"session_id": "s" * 16, "analysis_version": "v1"}
+    ids = {"session_id": "s" * 16, "analysis_version": "v1", "segment": np.int32(0)}
     pa.Table.from_pandas(got.assign(**ids), schema=JOINT_DEVIATION_SUMMARY, preserve_index=False)
     assert deviation_summary(dev.iloc[:0]).empty

@@ -149,7 +149,7 @@ def test_rounding_and_schema():
     flex = np.full(10, -47.6)
     msgs = feedback_messages(frame_rows(flex), None)
     assert msgs["degrees"].iloc[0] == pytest.approx(47.6)
-    pa.Table.from_pandas(msgs.assign(session_id="s" * 16, analysis_version="v1"), schema=FEEDBACK, preserve_index=False)
+    pa.Table.from_pandas(msgs.assign(session_id="s" * 16, analysis_version="v1", segment=np.int32(0)), schema=FEEDBACK, preserve_index=False)
 
 
 def rom_rows(rows: list[dict], **base) -> pd.DataFrame:
@@ -160,7 +160,7 @@ def rom_rows(rows: list[dict], **base) -> pd.DataFrame:
     }
     out = []
     for k, r in enumerate(rows):
-        row = {**defaults, **base, "segment": k, "frame_start": 60 * k, "frame_end": 60 * k + 59, **r}
+        row = {**defaults, **base, "repetition": k, "frame_start": 60 * k, "frame_end": 60 * k + 59, **r}
         row.setdefault("session_peak_deg", row["template_peak_deg"] - row.get("deficit_deg", 0.0))
         row.setdefault("deficit_deg", row["template_peak_deg"] - row["session_peak_deg"])
         row.setdefault("template_range_deg", row["template_peak_deg"])
@@ -260,7 +260,7 @@ def test_bad_inputs():
     with pytest.raises(ParameterError, match=r"deviations_df lacks columns \['flexion_deg'\]"):
         feedback_messages(rows.drop(columns="flexion_deg"), None)
     with pytest.raises(ParameterError, match="rom_df lacks columns"):
-        feedback_messages(rows, pd.DataFrame({"segment": [0]}))
+        feedback_messages(rows, pd.DataFrame({"repetition": [0]}))
     with pytest.raises(ParameterError, match="max_items=0"):
         summarise(feedback_messages(rows, None), max_items=0)
 

@@ -200,6 +200,31 @@ def test_synthetic_session_report(synthetic, tmp_path):
         assert m.highlight and m.session_marked.shape[0] >= 1
 
 
+def test_a_routine_report_shows_its_timeline_segments_and_feedback_per_segment(synthetic):
+    import dataclasses
+    import re
+
+    segs = pd.DataFrame({
+        "segment": [0, 1], "start_frame": [15, 100], "end_frame": [99, 164], "start_s": [0.5, 100 / 30], "end_s": [100 / 30, 165 / 30],
+        "exercise": ["wave", None], "n_repetitions": pd.array([2, pd.NA], dtype="Int32"), "coverage": [0.9, 0.2],
+        "mean_confidence": [0.01, 0.002], "reason": ["accepted", "no exercise of the library does what this session does"],
+    })  # fmt: skip
+    fb = synthetic.feedback.assign(segment=[0, 0])
+    page = R.render_session_report(dataclasses.replace(synthetic, segments=segs, feedback=fb))
+    assert 'data-routine="2"' in page and '<figure data-figure="timeline">' in page
+    # the timeline: one box per segment, named with its repetitions (screen readers too)
+    assert re.findall(r'<rect class="segment" data-exercise="([^"]*)"', page) == ["wave", ""]
+    assert "0.5–3.3 s wave ×2; 3.3–5.5 s no exercise" in page
+    assert re.findall(r'<tr data-segment="(\d)"><td class="num">\d</td><td class="num">([^<]+)</td>', page) == [("0", "0.5–3.3"), ("1", "3.3–5.5")]
+    # each segment's messages under its own heading: both in the first, none in the second
+    assert "<h3>Segment 0: wave, 0.5–3.3 s</h3>" in page and "<h3>Segment 1: no exercise, 3.3–5.5 s</h3>" in page
+    assert page.index("Segment 0: wave") < page.index('data-feedback="2"') < page.index("Segment 1: no exercise")
+    assert 'data-feedback="none" data-segment="1"' in page
+    # a session of one segment reads as before: no routine section
+    one = R.render_session_report(dataclasses.replace(synthetic, segments=segs.iloc[:1], feedback=fb))
+    assert "data-routine" not in one and 'data-feedback="2"' in one
+
+
 def test_deviation_matrix_places_rows():
     df = pd.DataFrame({"frame": [0, 0, 2], "joint": ["A", "B", "A"], "anatomical": ["left knee", None, "left knee"],
                        "angle_deg": [1.0, 2.0, 3.0]})

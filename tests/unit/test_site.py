@@ -149,6 +149,25 @@ def test_patient_page_links_every_session_newest_first():
     assert page.count('<svg class="chart"') == 2  # range of motion and coverage of one exercise
 
 
+def test_a_routine_shows_its_timeline_above_its_segments():
+    d = data()
+    first = d.sessions.iloc[0].to_dict()
+    # the first session was a routine: elbow flexions, then a stretch of no exercise
+    seg0 = {**first, "segment": 0, "n_segments": 2, "segment_start_s": 1.0, "segment_end_s": 9.5, "duration_s": 20.0, "n_repetitions": 4}
+    seg1 = {**first, "segment": 1, "n_segments": 2, "segment_start_s": 11.0, "segment_end_s": 18.0, "duration_s": 20.0,
+            "n_repetitions": None, "exercise": None, "coverage": 0.1}  # fmt: skip
+    d = ClinicData(d.overview, d.trends, d.weekly, d.needs, pd.concat([pd.DataFrame([seg0, seg1]), d.sessions.iloc[1:]], ignore_index=True),
+                   as_of=d.as_of)  # fmt: skip
+    page = render_patient(d, "p001")
+    assert page.count('<tr class="routine"') == 1
+    routine = page.index(f'<tr class="routine" data-routine="{SID[0]}">')
+    rows = [m.start() for m in re.finditer(f'<tr data-session="{SID[0]}"', page)]
+    assert len(rows) == 2 and routine < rows[0]  # the timeline, then each segment's row
+    assert re.findall(r'<rect class="segment" data-exercise="([^"]*)"', page) == ["elbow_flexion", ""]
+    assert "1.0–9.5 s elbow flexion ×4; 11.0–18.0 s no exercise" in page
+    assert "1.0–9.5 s, 4 repetitions" in page
+
+
 def test_same_rows_give_the_same_bytes():
     a, b = site_pages(data()), site_pages(data())
     assert a == b

@@ -25,6 +25,7 @@ CREATE TABLE IF NOT EXISTS sessions (
     patient_id          VARCHAR,               -- from the inbox path; NULL for plain ingests
     recorded_on         DATE,
     prescribed_exercise VARCHAR,
+    prescribed_exercises VARCHAR[],            -- a routine the sidecar prescribes
     notes               VARCHAR,
     ingested_at         TIMESTAMPTZ NOT NULL
 );
@@ -49,6 +50,7 @@ CREATE TABLE IF NOT EXISTS recognitions (
     cost_per_frame  DOUBLE,                    -- degrees
     start_frame     INTEGER,
     end_frame       INTEGER,
+    n_segments      INTEGER NOT NULL,          -- exercises and stretches of none found (session_segments)
     path_mean_confidence DOUBLE,               -- mean finite confidence of its frame_paths, frames^-2
     path_unsure_share    DOUBLE,               -- share [0, 1] of its frames marked unsure (1: not recognised)
     reason          VARCHAR,                   -- why rejected, or 'accepted'
@@ -75,6 +77,7 @@ CREATE TABLE IF NOT EXISTS recognition_scores (
 CREATE TABLE IF NOT EXISTS frame_paths (
     session_id              VARCHAR NOT NULL,
     analysis_version        VARCHAR NOT NULL,
+    segment                 INTEGER NOT NULL,  -- the session segment whose alignment the frame is in
     frame                   INTEGER NOT NULL,  -- 0-based session frame
     time_s                  DOUBLE  NOT NULL,  -- seconds from the first frame
     exercise                VARCHAR,
@@ -91,6 +94,7 @@ CREATE TABLE IF NOT EXISTS frame_paths (
 CREATE TABLE IF NOT EXISTS joint_deviations (
     session_id       VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,
+    segment          INTEGER NOT NULL,
     frame            INTEGER NOT NULL,         -- 0-based session frame
     template_frame   INTEGER NOT NULL,
     joint            VARCHAR NOT NULL,         -- skeleton joint name
@@ -108,6 +112,7 @@ CREATE TABLE IF NOT EXISTS joint_deviations (
 CREATE TABLE IF NOT EXISTS joint_deviation_summary (
     session_id       VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,
+    segment          INTEGER NOT NULL,
     joint            VARCHAR NOT NULL,         -- skeleton joint name
     anatomical       VARCHAR,                  -- e.g. 'left elbow'; NULL when unmapped
     n_frames         INTEGER NOT NULL,         -- matched frames compared
@@ -122,8 +127,9 @@ CREATE TABLE IF NOT EXISTS joint_deviation_summary (
 CREATE TABLE IF NOT EXISTS range_of_motion (
     session_id           VARCHAR NOT NULL,
     analysis_version     VARCHAR NOT NULL,
+    segment              INTEGER NOT NULL,     -- the session segment (session_segments)
     exercise             VARCHAR NOT NULL,
-    segment              INTEGER NOT NULL,     -- repetition / aligned segment, 0-based
+    repetition           INTEGER NOT NULL,     -- the segment's repetition, 0-based
     frame_start          INTEGER NOT NULL,
     frame_end            INTEGER NOT NULL,
     joint                VARCHAR NOT NULL,
@@ -139,10 +145,37 @@ CREATE TABLE IF NOT EXISTS range_of_motion (
     deficit_deg          DOUBLE  NOT NULL      -- template minus session peak, degrees (> 0: too little)
 );
 
+-- one row per session segment: an exercise of a routine (a session of one exercise is one
+-- segment), or a stretch of movement that is no exercise of the library (exercise NULL)
+CREATE TABLE IF NOT EXISTS session_segments (
+    session_id       VARCHAR NOT NULL,
+    analysis_version VARCHAR NOT NULL,
+    segment          INTEGER NOT NULL,         -- 0-based, in the recording's order
+    start_frame      INTEGER NOT NULL,         -- its movement: first frame of the recording, 0-based
+    end_frame        INTEGER NOT NULL,         -- last frame, inclusive
+    span_start_frame INTEGER NOT NULL,         -- the frames its analysis covers, with the pauses around it
+    span_end_frame   INTEGER NOT NULL,         -- inclusive (a session of one exercise: the whole recording)
+    start_s          DOUBLE  NOT NULL,         -- seconds from the first frame
+    end_s            DOUBLE  NOT NULL,         -- end of its last frame, seconds
+    exercise         VARCHAR,                  -- NULL: movement that is no exercise of the library
+    best_candidate   VARCHAR NOT NULL,         -- the nearest exercise, even when refused
+    template         VARCHAR,                  -- the take it was aligned to
+    n_repetitions    INTEGER,                  -- NULL when no exercise
+    n_bouts          INTEGER NOT NULL,         -- stretches of movement between pauses in it
+    score            DOUBLE,                   -- 1 / (1 + signature distance)
+    distance_ratio   DOUBLE,                   -- signature distance over the exercise's spread (refused > 2)
+    coverage         DOUBLE,                   -- share [0, 1] of its exercise's template the path visits in its span
+    mean_confidence  DOUBLE,                   -- mean finite confidence of its span's frames, frames^-2
+    unsure_share     DOUBLE,                   -- share [0, 1] of its span's frames marked unsure
+    structure        VARCHAR,                  -- what it does: 'moves left arm, stays in place'
+    reason           VARCHAR NOT NULL          -- why refused, or 'accepted'
+);
+
 -- one row per corrective message
 CREATE TABLE IF NOT EXISTS feedback (
     session_id      VARCHAR NOT NULL,
     analysis_version VARCHAR NOT NULL,
+    segment         INTEGER NOT NULL,
     frame_start     INTEGER NOT NULL,
     frame_end       INTEGER NOT NULL,
     joint           VARCHAR NOT NULL,          -- anatomical name
@@ -171,6 +204,7 @@ CREATE TABLE IF NOT EXISTS session_history (
     patient_id          VARCHAR,               -- the metadata it had there (folder and sidecar)
     recorded_on         DATE,
     prescribed_exercise VARCHAR,
+    prescribed_exercises VARCHAR[],
     notes               VARCHAR,
     change              VARCHAR NOT NULL       -- 'ingested', 'moved' or 'metadata'
                         CHECK (change IN ('ingested', 'moved', 'metadata')),

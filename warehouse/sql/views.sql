@@ -6,10 +6,11 @@
 -- Units: degrees for angles and ranges, shares in [0, 1], weeks start on Monday (ISO).
 -- CREATE OR REPLACE makes this file idempotent.
 
--- one row per session and key joint: range of motion averaged over the session's
--- aligned segments (repetitions). The range of motion is the peak a joint reaches from the
--- recording's own neutral (rest) pose (*_peak_deg); the deficit is template minus session
--- peak; *_range_deg is each repetition's sweep, peak minus its bottom.
+-- one row per session segment and key joint: range of motion averaged over the segment's
+-- repetitions. The range of motion is the peak a joint reaches from the recording's own neutral
+-- (rest) pose (*_peak_deg); the deficit is template minus session peak; *_range_deg is each
+-- repetition's sweep, peak minus its bottom. A routine's squats and its knee raises are rows
+-- of their own (segment).
 CREATE OR REPLACE VIEW range_of_motion_progress AS
 WITH
 current_rom AS (                                   -- ROM rows of the current analysis only
@@ -23,11 +24,12 @@ per_joint AS (                                     -- mean over repetitions, deg
     SELECT
         session_id,
         analysis_version,
+        segment,
         exercise,
         joint,
         anatomical,
         measure,
-        count(*)                  AS n_segments,
+        count(*)                  AS n_repetitions,
         avg(session_peak_deg)     AS session_peak_deg,      -- from the session's neutral pose
         avg(template_peak_deg)    AS template_peak_deg,     -- from the template's neutral pose
         avg(deficit_deg)          AS deficit_deg,           -- > 0: the patient moved too little
@@ -38,7 +40,7 @@ per_joint AS (                                     -- mean over repetitions, deg
         avg(template_range_deg)   AS template_range_deg,
         max(session_range_deg)    AS best_session_range_deg
     FROM current_rom
-    GROUP BY session_id, analysis_version, exercise, joint, anatomical, measure
+    GROUP BY session_id, analysis_version, segment, exercise, joint, anatomical, measure
 )
 SELECT
     s.patient_id,
@@ -46,10 +48,11 @@ SELECT
     s.recorded_on,
     CAST(date_trunc('week', s.recorded_on) AS DATE) AS week,   -- Monday of the ISO week
     pj.session_id,
+    pj.segment,
     coalesce(pj.anatomical, pj.joint)              AS anatomical,
     pj.joint,
     pj.measure,
-    pj.n_segments,
+    pj.n_repetitions,
     pj.session_peak_deg,
     pj.template_peak_deg,
     pj.deficit_deg,
@@ -63,38 +66,51 @@ SELECT
 FROM per_joint AS pj
 JOIN sessions AS s USING (session_id);
 
--- one row per session, ready to plot week by week
+-- one row per session segment, ready to plot week by week: a session of one exercise is one
+-- row, a routine one row per exercise it holds (and per stretch of no exercise), a session
+-- not analysed yet one row with segment NULL. Every trend counts every segment: a routine's
+-- squats are in the squat trend.
 CREATE OR REPLACE VIEW patient_progress AS
 WITH
+segments AS (                                      -- the segments of each session's current analysis
+    SELECT sg.*
+    FROM session_segments AS sg
+    JOIN recognitions AS rec
+      ON rec.session_id = sg.session_id
+     AND rec.analysis_version = sg.analysis_version
+),
 deviations AS (                                    -- pose error on frames the alignment is sure of
     SELECT
         session_id,
         analysis_version,
+        segment,
         sum(mean_angle_deg * n_sure) / nullif(sum(n_sure), 0) AS mean_deviation_deg  -- degrees
     FROM joint_deviation_summary
-    GROUP BY session_id, analysis_version
+    GROUP BY session_id, analysis_version, segment
 ),
-rom_joint AS (                                     -- key joints of the recognised exercise
+rom_joint AS (                                     -- key joints of the segment's exercise
     SELECT
         rom.session_id,
+        rom.segment,
         rom.joint,
-        count(*)                AS n_segments,
+        count(*)                    AS n_repetitions,
         avg(rom.session_peak_deg)   AS session_peak_deg,    -- degrees from neutral, mean over repetitions
         avg(rom.template_peak_deg)  AS template_peak_deg,
         avg(rom.session_range_deg)  AS session_range_deg,   -- degrees, sweep: peak minus bottom
         avg(rom.template_range_deg) AS template_range_deg,
         avg(rom.deficit_deg)        AS deficit_deg          -- template minus session peak
     FROM range_of_motion AS rom
-    JOIN recognitions AS rec
-      ON rec.session_id = rom.session_id
-     AND rec.analysis_version = rom.analysis_version
-     AND rec.exercise = rom.exercise
-    GROUP BY rom.session_id, rom.joint
+    JOIN segments AS sg
+      ON sg.session_id = rom.session_id
+     AND sg.analysis_version = rom.analysis_version
+     AND sg.segment = rom.segment
+     AND sg.exercise = rom.exercise
+    GROUP BY rom.session_id, rom.segment, rom.joint
 ),
 rom AS (                                           -- each key joint weighs the same
     SELECT
         session_id,
-        max(n_segments)         AS n_repetitions,
+        segment,
         count(*)                AS n_key_joints,
         avg(session_peak_deg)   AS mean_session_peak_deg,
         avg(template_peak_deg)  AS mean_template_peak_deg,
@@ -102,7 +118,7 @@ rom AS (                                           -- each key joint weighs the 
         avg(template_range_deg) AS mean_template_range_deg,
         avg(deficit_deg)        AS mean_deficit_deg
     FROM rom_joint
-    GROUP BY session_id
+    GROUP BY session_id, segment
 ),
 failures AS (                                      -- the latest failed analysis per session
     SELECT session_id, arg_max(analysis_version, failed_at) AS analysis_version,
@@ -110,29 +126,33 @@ failures AS (                                      -- the latest failed analysis
     FROM analysis_errors
     GROUP BY session_id
 ),
-messages AS (                                      -- corrective messages per session
-    SELECT session_id, analysis_version, count(*) AS n_feedback
+messages AS (                                      -- corrective messages per segment
+    SELECT session_id, analysis_version, segment, count(*) AS n_feedback
     FROM feedback
-    GROUP BY session_id, analysis_version
+    GROUP BY session_id, analysis_version, segment
 )
 SELECT
     s.patient_id,
-    rec.exercise,                                   -- NULL: not analysed or not recognised
+    sg.exercise,                                    -- NULL: not analysed, or no exercise there
     s.recorded_on,
     CAST(date_trunc('week', s.recorded_on) AS DATE) AS week,   -- Monday of the ISO week
     strftime(s.recorded_on, '%G-W%V')               AS iso_week,
     s.session_id,
+    sg.segment,                                     -- NULL: not analysed yet
+    rec.n_segments,                                 -- the session's segments (1: one exercise)
+    sg.start_s                                      AS segment_start_s,
+    sg.end_s                                        AS segment_end_s,
     s.n_frames,
     s.duration_s,
     s.prescribed_exercise,
-    rec.best_candidate,
-    rec.reason,
-    rec.score,
-    rec.coverage,                                   -- [0, 1]
-    rec.path_mean_confidence                        AS mean_confidence,  -- frames^-2
-    rec.path_unsure_share                           AS unsure_share,     -- [0, 1]
+    sg.best_candidate,
+    sg.reason,
+    sg.score,
+    sg.coverage,                                    -- [0, 1]
+    sg.mean_confidence,                             -- frames^-2
+    sg.unsure_share,                                -- [0, 1]
     d.mean_deviation_deg,                           -- degrees
-    r.n_repetitions,
+    sg.n_repetitions,
     r.n_key_joints,
     r.mean_session_peak_deg,                        -- degrees: range of motion from neutral
     r.mean_template_peak_deg,                       -- degrees
@@ -145,23 +165,25 @@ SELECT
     rec.library_version,                            --   its templates,
     rec.config_digest,                              --   its settings (recognitions.config),
     rec.code_version,                               --   and its code
-    CASE                                            -- what became of the session:
-        WHEN rec.session_id IS NOT NULL AND rec.exercise IS NOT NULL THEN 'recognised'
-        WHEN rec.session_id IS NOT NULL THEN 'not recognised'
+    CASE                                            -- what became of the segment:
+        WHEN sg.session_id IS NOT NULL AND sg.exercise IS NOT NULL THEN 'recognised'
+        WHEN sg.session_id IS NOT NULL THEN 'not recognised'
         WHEN ae.session_id IS NOT NULL THEN 'analysis failed'
         ELSE 'not analysed yet'
     END                                             AS analysis_status,
     ae.error                                        AS analysis_error   -- why the latest analysis failed
 FROM sessions AS s
 LEFT JOIN recognitions AS rec USING (session_id)
+LEFT JOIN segments AS sg
+       ON sg.session_id = s.session_id AND sg.analysis_version = rec.analysis_version
 LEFT JOIN failures AS ae                            -- (an older analysis, if any, is still shown)
        ON ae.session_id = s.session_id AND ae.analysis_version IS DISTINCT FROM rec.analysis_version
 LEFT JOIN deviations AS d
-       ON d.session_id = s.session_id AND d.analysis_version = rec.analysis_version
+       ON d.session_id = s.session_id AND d.analysis_version = rec.analysis_version AND d.segment = sg.segment
 LEFT JOIN rom AS r
-       ON r.session_id = s.session_id
+       ON r.session_id = s.session_id AND r.segment = sg.segment
 LEFT JOIN messages AS m
-       ON m.session_id = s.session_id AND m.analysis_version = rec.analysis_version;
+       ON m.session_id = s.session_id AND m.analysis_version = rec.analysis_version AND m.segment = sg.segment;
 
 -- one row per patient, recognised exercise and ISO week: the weekly means the clinic site
 -- draws and patient_trends compares (degrees; shares in [0, 1])
@@ -171,7 +193,8 @@ SELECT
     exercise,
     week,                                           -- Monday of the ISO week
     iso_week,
-    count(*)                         AS n_sessions,
+    count(DISTINCT session_id)       AS n_sessions,
+    count(*)                         AS n_segments,         -- a routine's repeated exercise counts twice
     max(recorded_on)                 AS last_recorded_on,
     avg(coverage)                    AS coverage,           -- [0, 1]
     avg(mean_session_range_deg)      AS rom_deg,            -- degrees, key joints
@@ -262,13 +285,26 @@ CROSS JOIN limits AS lim;
 
 -- one row per thing a therapist should look at: a file that failed to ingest, a session with
 -- no analysis, one no template matches, one recognised as another exercise than prescribed,
--- one recognised with low confidence. severity: 1 = most urgent.
+-- a prescribed exercise a routine lacks, a long stretch of no exercise, an exercise recognised
+-- with low confidence. severity: 1 = most urgent.
 CREATE OR REPLACE VIEW needs_attention AS
 WITH
-limits AS (                                        -- what counts as low confidence
+limits AS (                                        -- what counts as low confidence, and as long
     SELECT
         0.5  AS max_unsure_share,                  -- share of frames the alignment is unsure of
-        0.05 AS min_margin                         -- best score minus the runner-up's
+        0.05 AS min_margin,                        -- best score minus the runner-up's
+        20.0 AS long_none_s                        -- seconds of movement that is no exercise
+),
+current_segments AS (                              -- the segments of each session's current analysis
+    SELECT sg.*
+    FROM session_segments AS sg
+    JOIN recognitions AS rec
+      ON rec.session_id = sg.session_id AND rec.analysis_version = sg.analysis_version
+),
+prescribed AS (                                    -- one row per exercise a sidecar prescribes
+    SELECT s.session_id, p.exercise
+    FROM sessions AS s,
+         unnest(s.prescribed_exercises) AS p(exercise)
 ),
 problems AS (
     -- One row per problem, one UNION ALL branch per source: (severity, kind, session_id,
@@ -299,7 +335,28 @@ problems AS (
     JOIN recognitions AS r USING (session_id)
     WHERE r.exercise IS NOT NULL
       AND s.prescribed_exercise IS NOT NULL
-      AND r.exercise <> s.prescribed_exercise
+      AND s.prescribed_exercise NOT IN (           -- a routine's other segments count too
+          SELECT sg.exercise FROM current_segments AS sg
+          WHERE sg.session_id = s.session_id AND sg.exercise IS NOT NULL)
+    UNION ALL
+    SELECT 4, 'prescribed exercise missing', pe.session_id, NULL,
+           format('the routine prescribes {}; none of it was recognised', pe.exercise), r.decided_at
+    FROM prescribed AS pe
+    JOIN recognitions AS r USING (session_id)
+    WHERE pe.exercise NOT IN (
+          SELECT sg.exercise FROM current_segments AS sg
+          WHERE sg.session_id = pe.session_id AND sg.exercise IS NOT NULL)
+    UNION ALL
+    SELECT 5, 'long stretch of no exercise', sg.session_id, NULL,
+           format('{} s of movement from {} s to {} s matches no exercise (nearest {})',
+                  CAST(round(sg.end_s - sg.start_s) AS INTEGER), round(sg.start_s, 1), round(sg.end_s, 1),
+                  sg.best_candidate), r.decided_at
+    FROM current_segments AS sg
+    JOIN recognitions AS r USING (session_id)
+    CROSS JOIN limits AS lim
+    WHERE sg.exercise IS NULL
+      AND r.n_segments > 1                          -- a whole session of none is 'not recognised'
+      AND sg.end_s - sg.start_s >= lim.long_none_s
     UNION ALL
     SELECT 5, 'low confidence', p.session_id, NULL,
            format('alignment unsure on {}% of frames; margin over the runner-up {}',
@@ -309,7 +366,7 @@ problems AS (
     JOIN recognitions AS r USING (session_id)
     CROSS JOIN limits AS lim
     WHERE p.exercise IS NOT NULL
-      AND (p.unsure_share > lim.max_unsure_share OR r.margin < lim.min_margin)
+      AND (p.unsure_share > lim.max_unsure_share OR (p.n_segments = 1 AND r.margin < lim.min_margin))
 )
 SELECT
     pr.severity,
@@ -343,11 +400,16 @@ per_patient AS (
         min(s.recorded_on)                                           AS first_recorded_on,
         max(s.recorded_on)                                           AS last_recorded_on,
         first(s.session_id ORDER BY s.recorded_on DESC NULLS LAST, s.session_id DESC)
-                                                                     AS last_session_id,
-        string_agg(DISTINCT r.exercise, ', ' ORDER BY r.exercise)    AS exercises
+                                                                     AS last_session_id
     FROM sessions AS s
     LEFT JOIN recognitions AS r USING (session_id)
     GROUP BY s.patient_id
+),
+done AS (                                          -- every exercise recognised in any segment
+    SELECT patient_id, string_agg(DISTINCT exercise, ', ' ORDER BY exercise) AS exercises
+    FROM patient_progress
+    WHERE exercise IS NOT NULL
+    GROUP BY patient_id
 ),
 flagged AS (                                       -- sessions in needs_attention
     SELECT patient_id, count(DISTINCT session_id) AS n_needs_attention
@@ -367,10 +429,11 @@ SELECT
     p.first_recorded_on,
     p.last_recorded_on,
     p.last_session_id,
-    p.exercises,                                    -- recognised exercises, comma-separated
+    e.exercises,                                    -- recognised exercises (any segment), comma-separated
     coalesce(f.n_needs_attention, 0)                AS n_needs_attention,
     coalesce(t.n_worse, 0)                          AS n_worse
 FROM per_patient AS p
+LEFT JOIN done AS e ON e.patient_id IS NOT DISTINCT FROM p.patient_id
 LEFT JOIN flagged AS f ON f.patient_id IS NOT DISTINCT FROM p.patient_id
 LEFT JOIN trends AS t ON t.patient_id IS NOT DISTINCT FROM p.patient_id;
 

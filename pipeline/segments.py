@@ -1,0 +1,462 @@
+"""A session cut into the exercises it holds: the motion rule, and the segments of a routine.
+
+Public API
+----------
+- :class:`SignatureModel` : what the motion rule compares a stretch of movement with: the
+  library's take signatures, their structures, the metric and each take's spread; ``decide``
+  judges a list of bouts as one (the rule :mod:`pipeline.recognize` documents).
+- :class:`Decision` : what ``decide`` found.
+- :func:`bout_signatures` : the signatures of spans of a recording, each as a recording of its own.
+- :func:`cut_points` : where, inside a bout, the concatenated-library path changes exercise.
+- :func:`segments` : the cheapest cut of a session into segments (:class:`Segment`).
+
+The segmental model
+-------------------
+A routine is several exercises in one recording: ten squats, a pause, knee raises, a walk to
+the next station. The session's bouts (stretches between freezes) are its natural pieces; a bout
+holding two exercises back to back (no pause between) is cut where the concatenated-library
+path (:mod:`pipeline.recognize`'s decode) changes exercise for good (:func:`cut_points`). Then
+every way of grouping consecutive pieces into segments is priced (dynamic programming over the
+pieces, O(pieces^2)):
+
+- a segment judged as exercise ``e`` costs its frames times its signature distance over the
+  spread of ``e`` (the motion rule's ratio, refused beyond ``max_distance_ratio``); a refused
+  segment (no exercise, or an exercise the library lacks) costs its frames times that limit;
+- every segment also costs ``switch_s`` seconds of frames at the limit: a semi-Markov switching
+  cost, so a stretch becomes a segment of its own only when it is clearly better explained as
+  another exercise (one take of a set judged a little closer to a like exercise stays with its
+  set);
+- a segment's pieces of ``structure_s`` seconds or more must all move the same limbs, travel and
+  turn the same way (a walk and a walk with a turn are two exercises, whatever their distance).
+
+A session the model leaves in one segment is judged exactly as it was before routines existed
+(the same bouts, the same rule). Each segment's analysis covers its own frames and the pause
+around it up to the middle of the gap to its neighbours (``span_start``, ``span_stop``); its
+movement (``start``, ``stop``) is what the segment reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.config import MotionConfig, RecognitionConfig
+from pipeline.library import Library, active_span
+from pipeline.motion import Motion
+from pipeline.signature import (
+    KEY_POINTS,
+    MotionSignature,
+    Structure,
+    body_frame,
+    signature,
+    structure,
+)
+
+__all__ = ["Decision", "Segment", "SignatureModel", "bout_signatures", "cut_points", "cheapest_partition", "main_segment", "rest_points", "segments"]
+
+
+def bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple[int, int]] | None = None) -> list[MotionSignature]:
+    """Signatures of each span's active part (the whole recording as one bout by default)."""
+    mc = config.motion
+    out = []
+    for b0, b1 in spans or [(0, motion.n_frames)]:
+        part = motion if (b0, b1) == (0, motion.n_frames) else Motion(motion.skeleton, motion.frame_time, motion.values[b0:b1], motion.source, motion.sha256)
+        # the bout as a recording of its own: smoothing never reaches across a freeze into the
+        # next take (a composed session's takes need not face the same way)
+        a0, a1 = active_span(part, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
+        out.append(signature(part, a0, a1, smooth_s=mc.smooth_s, reversal_deg=mc.reversal_deg, repetition_share=mc.repetition_share,
+                             repetition_range_pct=mc.repetition_range_pct,
+                             min_excursion=mc.min_excursion))
+    return out
+
+
+def _structure(sig: MotionSignature, mc: MotionConfig) -> Structure:
+    return structure(sig, active_share=mc.active_share, min_excursion=mc.min_excursion, travel_speed=mc.travel_speed, turn_deg=mc.turn_deg)
+
+
+class _SignatureMetric:
+    """L1 distance between signatures: each feature over its spread among the library's
+    templates, each group of :data:`pipeline.signature.SIGNATURE_GROUPS` weighing the same."""
+
+    def __init__(self, template_signatures: list[MotionSignature], floors: dict[str, float]):
+        vecs = np.array([s.vector() for s in template_signatures])
+        sizes = MotionSignature.group_sizes()
+        floor = np.concatenate([np.full(n, floors[g]) for g, n in sizes.items()])
+        self.scale = np.maximum(vecs.std(axis=0), floor)
+        self.weight = np.concatenate([np.full(n, 1.0 / n) for n in sizes.values()])
+
+    def __call__(self, a: MotionSignature, b: MotionSignature) -> float:
+        return float(np.sum(self.weight * np.abs(a.vector() - b.vector()) / self.scale))
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The motion rule's judgement of a list of bouts (:meth:`SignatureModel.decide`).
+
+    ``best`` is the nearest compatible exercise (the nearest of all when none is compatible),
+    ``take`` the index of its nearest take in the library, ``accepted`` whether it is within
+    the refusal ratio, ``scores`` per exercise (``score``, ``distance``, ``distance_ratio``,
+    ``compatible``), ``margin`` the best score minus the runner-up's."""
+
+    best: str
+    take: int
+    accepted: bool
+    reason: str
+    structure: str
+    scores: dict
+    margin: float
+    n_bouts: int
+
+    @property
+    def exercise(self) -> str | None:
+        return self.best if self.accepted else None
+
+
+class SignatureModel:
+    """The library as the motion rule sees it, made once per library and config.
+
+    Attributes
+    ----------
+    signatures : list of MotionSignature
+        each take's (cached on its recording).
+    structures : list of Structure
+    spread : ndarray [n_takes]
+        each take's own spread: its distance to the nearest take of another exercise with the
+        same structure, never less than ``min_spread`` (also the spread of a take with no such
+        neighbour: a mirror image differs in structure, and the distance to an unlike exercise
+        says nothing about how far a like one may lie).
+    """
+
+    def __init__(self, library: Library, config: RecognitionConfig):
+        self.library, self.config = library, config
+        mc = config.motion
+        self.signatures = [_template_signature(t.motion, config) for t in library.templates]
+        self.structures = [_structure(s, mc) for s in self.signatures]
+        self.metric = _SignatureMetric(self.signatures, mc.scale_floors)
+        tmpl = library.templates
+
+        def spread(k: int) -> float:
+            same = [self.metric(self.signatures[k], self.signatures[j]) for j in range(len(tmpl))
+                    if tmpl[j].exercise != tmpl[k].exercise and self.structures[j] == self.structures[k]]  # fmt: skip
+            return max(min(same, default=0.0), mc.min_spread)
+
+        self.spread = np.array([spread(k) for k in range(len(tmpl))])
+        self._exercise_takes = {ex: [k for k, t in enumerate(tmpl) if t.exercise == ex] for ex in library.exercises}
+
+    def distances(self, sig: MotionSignature) -> np.ndarray:
+        """The distance of one signature to every take, ``[n_takes]``."""
+        return np.array([self.metric(sig, ts) for ts in self.signatures])
+
+    def decide(self, bouts: list[MotionSignature], stats: dict[str, dict] | None = None) -> Decision:
+        """Judge ``bouts`` as one stretch: the structure of the longest, the frame-weighted mean
+        distance to each take, the nearest compatible exercise, refused beyond the ratio.
+        ``stats``: per exercise, what the decode's path does there (copied into the scores)."""
+        mc = self.config.motion
+        s_struct = _structure(max(bouts, key=lambda s: s.frames), mc)
+        w = np.array([s.frames for s in bouts], dtype=np.float64)
+        dist = (w[:, None] * np.array([self.distances(s) for s in bouts])).sum(axis=0) / w.sum()
+        scores, best_take = {}, {}
+        for ex, ks in self._exercise_takes.items():
+            ok = [k for k in ks if self.structures[k] == s_struct]
+            k = min(ok or ks, key=lambda k: dist[k])
+            best_take[ex] = k
+            d = float(dist[k])
+            ratio = d / self.spread[k] if ok else float("nan")
+            scores[ex] = {"score": 1.0 / (1.0 + d) if ok else 0.0, "distance": d, "distance_ratio": float(ratio),
+                          "compatible": bool(ok), **(stats or {}).get(ex, {})}  # fmt: skip
+        order = sorted(self.library.exercises, key=lambda e: (not scores[e]["compatible"], scores[e]["distance"]))
+        best, k = order[0], best_take[order[0]]
+        margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
+        described = s_struct.describe()
+        if not scores[best]["compatible"]:
+            reason = (f"no exercise of the library does what this session does ({described}); nearest is {best} "
+                      f"({self.structures[k].describe()})")  # fmt: skip
+            accepted = False
+        elif scores[best]["distance_ratio"] > mc.max_distance_ratio:
+            reason = (f"moves like {best} ({described}) but its signature is {scores[best]['distance_ratio']:.1f} times the "
+                      f"library's spread there away (more than {mc.max_distance_ratio:g})")  # fmt: skip
+            accepted = False
+        else:
+            reason, accepted = "accepted", True
+        return Decision(best, k, accepted, reason, described, scores, float(margin), len(bouts))
+
+
+def _template_signature(motion: Motion, config: RecognitionConfig) -> MotionSignature:
+    mc = config.motion
+    key = ("template_signature", mc.smooth_s, mc.reversal_deg, mc.repetition_share, mc.repetition_range_pct, mc.min_excursion,
+           config.session_activity_deg, config.session_activity_s)  # fmt: skip
+    if key not in motion._cache:
+        motion._cache[key] = bout_signatures(motion, config)[0]
+    return motion._cache[key]
+
+
+# ------------------------------------------------------------------------------ segments
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One exercise of a session, or a stretch of movement that is none.
+
+    Attributes
+    ----------
+    start, stop : int
+        its movement, frames ``[start, stop)`` of the recording (its first bout's start to its
+        last bout's end).
+    span_start, span_stop : int
+        the frames its analysis covers: its movement and the pause around it up to the middle of
+        the gap to the next segment (the recording's ends for the first and the last).
+    decision : Decision
+        the motion rule's judgement of its bouts (``decision.exercise`` None: no exercise).
+    bouts : tuple of (int, int)
+        its pieces, frames ``[a, b)``.
+    """
+
+    start: int
+    stop: int
+    span_start: int
+    span_stop: int
+    decision: Decision
+    bouts: tuple[tuple[int, int], ...] = field(default=())
+
+    @property
+    def exercise(self) -> str | None:
+        return self.decision.exercise
+
+    @property
+    def frames(self) -> int:
+        return self.stop - self.start
+
+
+def main_segment(parts) -> Segment:
+    """A session's main segment: the one with most frames (of two as long, an accepted one):
+    what ``recognitions`` keeps of a routine, so a session's one exercise is its exercise."""
+    return max(parts, key=lambda p: (p.frames, p.exercise is not None))
+
+
+def cut_points(path_exercise: np.ndarray, bouts: list[tuple[int, int]], fps: float, config: RecognitionConfig) -> list[int]:
+    """Frames inside bouts where the path's exercise changes: the most frequent exercise over
+    ``cut_window_s`` before differs from the one after, ``min_s`` from the bout's ends and from
+    the previous cut; at most ``max_cuts`` a bout, the changes with the clearest majorities kept.
+
+    ``path_exercise [n_frames]``: the exercise (any label) of each frame's state on the
+    concatenated-library Viterbi path."""
+    sc = config.segments
+    h = max(1, int(round(sc.cut_window_s * fps)))
+    gap = max(1, int(round(sc.min_s * fps)))
+    labels = np.asarray(path_exercise)
+    out: list[int] = []
+    for a, b in bouts:
+        found: list[tuple[float, int]] = []
+        for f in np.flatnonzero(labels[a + 1 : b] != labels[a : b - 1]) + a + 1:
+            f = int(f)
+            if f - a < gap or b - f < gap:
+                continue
+            before, after = labels[max(a, f - h) : f], labels[f : min(b, f + h)]
+            vb, cb = np.unique(before, return_counts=True)
+            va, ca = np.unique(after, return_counts=True)
+            if vb[np.argmax(cb)] != va[np.argmax(ca)]:
+                found.append((cb.max() / len(before) + ca.max() / len(after), f))
+        kept: list[int] = []
+        for _, f in sorted(found, key=lambda x: (-x[0], x[1])):
+            if len(kept) < sc.max_cuts and all(abs(f - g) >= gap for g in kept):
+                kept.append(f)
+        out += sorted(kept)
+    return out
+
+
+def _rests(st: Structure) -> bool:
+    """A stretch that moves no limb and stays in place."""
+    return not st.travels and not any(on for _, on in st.limbs)
+
+
+def cheapest_partition(n: int, cost, boundary, earliest=None) -> list[tuple[int, int]]:
+    """The partition of items ``0..n-1`` into runs ``(i, j)`` (inclusive) that minimises
+    ``sum(cost(i, j) + boundary(i))`` over its runs: dynamic programming, O(n^2) calls of
+    ``cost``. ``cost`` may be ``inf`` (a run that may not be); the first cheapest wins ties.
+    ``earliest(j)``, optional: no run ending at ``j`` starts before it (runs known to cost
+    ``inf`` are then never priced)."""
+    if n == 0:
+        return []
+    best = np.full(n + 1, np.inf)
+    best[0] = 0.0
+    back = np.zeros(n + 1, dtype=np.int64)
+    for j in range(1, n + 1):
+        for i in range(0 if earliest is None else earliest(j - 1), j):
+            if np.isfinite(best[i]):
+                c = best[i] + cost(i, j - 1) + boundary(i)
+                if c < best[j]:
+                    best[j], back[j] = c, i
+    if not np.isfinite(best[n]):
+        raise ValueError(f"no partition of {n} items has a finite cost")
+    runs: list[tuple[int, int]] = []
+    j = n
+    while j > 0:
+        runs.append((int(back[j]), j - 1))
+        j = int(back[j])
+    return runs[::-1]
+
+
+def rest_points(motion: Motion, bouts: list[tuple[int, int]], still: list[tuple[int, int]], config: RecognitionConfig) -> list[int]:
+    """Frames inside bouts where the body comes back near its resting pose: candidate cuts.
+
+    Two exercises done back to back without a freeze between them still pass through standing:
+    the distance of the limbs' key points from the session's resting pose (their median over
+    the ``still`` runs, the freezes; over the stillest 5 % of frames when it has none), in body
+    sizes, has a local minimum there. One counts when it is at most ``rest_depth`` of the
+    bout's 95th percentile of that distance, ``min_s`` from the bout's ends and from the
+    others (the deepest kept first). A squat passes through standing at every repetition: the
+    segmentation prices a cut, it does not take every candidate."""
+    sc, mc = config.segments, config.motion
+    bf = body_frame(motion, smooth_s=mc.smooth_s)
+    limbs = [k for k, name in enumerate(KEY_POINTS) if name != "head"]
+    pts = bf.points[:, limbs]
+    n = motion.n_frames
+    mask = np.zeros(n, dtype=bool)
+    for a, b in still:
+        mask[a:b] = True
+    if mask.sum() < 3:
+        speed = np.zeros(n)
+        speed[1:] = np.linalg.norm(np.diff(pts, axis=0), axis=2).sum(axis=1)
+        mask = speed <= np.percentile(speed, 5)
+    rest = np.median(pts[mask], axis=0)
+    dist = np.linalg.norm(pts - rest, axis=2).mean(axis=1)
+    gap = max(1, int(round(sc.min_s * motion.fps)))
+    out: list[int] = []
+    for a, b in bouts:
+        d = dist[a:b]
+        if len(d) < 2 * gap + 1:
+            continue
+        top = np.percentile(d, 95)
+        inner = d[1:-1]
+        minima = np.flatnonzero((inner <= d[:-2]) & (inner < d[2:])) + 1
+        found = sorted((float(d[p]), int(p)) for p in minima if d[p] <= sc.rest_depth * top and gap <= p <= len(d) - gap)
+        kept: list[int] = []
+        for _, p in found:
+            if all(abs(p - q) >= gap for q in kept):
+                kept.append(p)
+        out += sorted(a + p for p in kept)
+    return out
+
+
+def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]], cuts: list[int] = (),
+             stats: dict[str, dict] | None = None) -> list[Segment]:  # fmt: skip
+    """The cheapest cut of ``motion`` into segments (see the module docstring).
+
+    Parameters
+    ----------
+    motion : Motion
+    model : SignatureModel
+    bouts : list of (int, int)
+        the session's bouts, frames ``[a, b)`` in order (:func:`pipeline.signature.activity_bouts`).
+    cuts : list of int
+        frames where a bout may be cut (:func:`cut_points`).
+    stats : dict, optional
+        per exercise, what the decode's path does there (copied into each decision's scores).
+
+    Returns
+    -------
+    list of Segment
+        in order, together covering the whole recording with their spans; neighbours judged
+        the same are one segment.
+    """
+    config = model.config
+    mc, sc = config.motion, config.segments
+    limit = mc.max_distance_ratio
+    atoms: list[tuple[int, int, int]] = []  # (a, b, bout index)
+    for i, (a, b) in enumerate(bouts):
+        edges = [a, *sorted(c for c in cuts if a < c < b), b]
+        atoms += [(x, y, i) for x, y in zip(edges[:-1], edges[1:], strict=True)]
+    n = len(atoms)
+    pieces: dict[tuple[int, int], tuple[MotionSignature, np.ndarray, Structure]] = {}
+
+    def piece(a: int, b: int):
+        if (a, b) not in pieces:
+            whole = [(a, b)] if (a, b) != (0, motion.n_frames) else None
+            sig = bout_signatures(motion, config, whole)[0]
+            pieces[(a, b)] = (sig, model.distances(sig), _structure(sig, mc))
+        return pieces[(a, b)]
+
+    def runs(i: int, j: int) -> list[tuple[int, int]]:
+        """The pieces of atoms i..j: maximal runs of atoms of one bout."""
+        out, k = [], i
+        while k <= j:
+            m = k
+            while m + 1 <= j and atoms[m + 1][2] == atoms[k][2]:
+                m += 1
+            out.append((atoms[k][0], atoms[m][1]))
+            k = m + 1
+        return out
+
+    def cost(i: int, j: int) -> float:
+        spans = runs(i, j)
+        got = [piece(a, b) for a, b in spans]
+        w = np.array([g[0].frames for g in got], dtype=np.float64)
+        moving = [k for k, g in enumerate(got) if not _rests(g[2])] or list(range(len(got)))
+        s_struct = got[max(moving, key=lambda k: w[k])][2]
+        # pieces that do different things are not one exercise: every whole bout of min_s or
+        # more moves the same limbs and travels or not as the segment; every piece of one bout
+        # of structure_s or more (its parts between cuts too) moves the same limbs, and also
+        # travels and turns the same way when it is all the segment holds of that bout. A
+        # piece that moves no limb and stays in place (standing between repetitions, where
+        # capture noise hides the freeze) belongs to any segment.
+        whole = set(bouts)
+        long = sc.structure_s * motion.fps
+        for a, b in {*spans, *((a, b) for a, b, _ in atoms[i : j + 1])}:
+            st = piece(a, b)[2]
+            if _rests(st):
+                continue
+            if b - a >= long and st.limbs != s_struct.limbs:
+                return np.inf
+            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (st.limbs, st.travels) != (s_struct.limbs, s_struct.travels):
+                return np.inf
+            if (a, b) in spans and b - a >= long and st != s_struct:
+                return np.inf
+        none = w.sum() * limit  # the stretch as no exercise
+        ok = np.array([st == s_struct for st in model.structures])
+        if not ok.any():
+            return none
+        d = np.array([g[1] for g in got])
+        k = int(np.flatnonzero(ok)[np.argmin((w[:, None] * d).sum(axis=0)[ok])])
+        # as exercise e: every piece at its own distance to e's take (an unlike piece inside a
+        # set costs what it is, not the refusal ratio), never more than the stretch as none
+        return min(float(w @ (d[:, k] / model.spread[k])), none)
+
+    long = sc.structure_s * motion.fps
+    switch = sc.switch_s * motion.fps * limit
+    inner = sc.cut_s * motion.fps * limit  # a boundary with no freeze at it
+    # a run holding two long atoms that move different limbs always costs inf (the rule above):
+    # the earliest atom a run ending at j may start at, so that a long routine prices no more
+    # pieces than it must
+    reach = []
+    for j in range(n):
+        seen: set = set()
+        i = j
+        while i >= 0:
+            a, b, _ = atoms[i]
+            st = piece(a, b)[2]
+            if b - a >= long and not _rests(st):
+                seen.add(st.limbs)
+                if len(seen) > 1:
+                    break
+            i -= 1
+        reach.append(i + 1)
+    groups = cheapest_partition(n, cost, lambda i: switch + (inner if 0 < i and atoms[i - 1][2] == atoms[i][2] else 0.0),
+                                lambda j: reach[j])  # fmt: skip
+    # each group judged by the rule itself (the cost above is its sum), neighbours judged the
+    # same made one (its pieces then the runs of all its atoms: a session left in one segment
+    # is judged on its whole bouts, as before routines were cut)
+    judged: list[tuple[int, int, Decision]] = []  # first atom, last atom, decision
+    for i, j in groups:
+        d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
+        if judged and judged[-1][2].exercise == d.exercise and judged[-1][2].best == d.best:
+            i = judged.pop()[0]
+            d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
+        judged.append((i, j, d))
+    judged = [(atoms[i][0], atoms[j][1], d, runs(i, j)) for i, j, d in judged]
+    out = []
+    for k, (a, b, d, spans) in enumerate(judged):
+        lo = 0 if k == 0 else (judged[k - 1][1] + a) // 2
+        hi = motion.n_frames if k == len(judged) - 1 else (b + judged[k + 1][0]) // 2
+        out.append(Segment(a, b, lo, hi, d, tuple(spans)))
+    return out

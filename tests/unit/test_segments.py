@@ -1,0 +1,241 @@
+"""Routines: a session cut into the exercises it holds (pipeline.segments, through recognize).
+
+The partition kernel against brute force, the rest-pose cut candidates against a frame-by-frame
+reference, synthetic routines with and without a pause between exercises, a one-exercise
+session that keeps the one-segment judgement, and a routine composed from real Bandai takes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.bvh import read_bvh
+from pipeline.bvh_write import write_bvh
+from pipeline.config import FreezeConfig, RecognitionConfig, SegmentConfig
+from pipeline.motion import Motion
+from pipeline.recognize import recognize
+from pipeline.segments import cheapest_partition, main_segment, rest_points
+from pipeline.signature import KEY_POINTS, activity_bouts, body_frame, freezes
+from pipeline.synth import EXERCISES, make_session, make_template
+from pipeline.templates import load_library
+
+SPECS = dict(EXERCISES)
+
+
+def _join(*motions: Motion) -> tuple[Motion, list[int]]:
+    """One recording of ``motions`` played one after another; the first frame of each."""
+    starts = np.cumsum([0, *(m.n_frames for m in motions)])[:-1]
+    values = np.concatenate([m.values for m in motions])
+    first = motions[0]
+    return Motion(first.skeleton, first.frame_time, values, "<routine>", ""), [int(s) for s in starts]
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    root = tmp_path_factory.mktemp("templates")
+    for name in ("elbow_flexion", "squat", "shoulder_abduction"):
+        write_bvh(make_template(SPECS[name], seed=1), root / f"{name}.bvh")
+    return load_library(root)
+
+
+# ------------------------------------------------------------------------ the partition kernel
+
+
+def _brute_force(n, cost, boundary):
+    best, arg = np.inf, None
+    for mask in itertools.product([False, True], repeat=n - 1):
+        starts = [0, *(k + 1 for k, cut in enumerate(mask) if cut)]
+        runs = [(a, b - 1) for a, b in zip(starts, [*starts[1:], n], strict=True)]
+        c = sum(cost(i, j) + boundary(i) for i, j in runs)
+        if c < best:
+            best, arg = c, runs
+    return best, arg
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_cheapest_partition_matches_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 9))
+    table = rng.uniform(0, 10, size=(n, n)) * (1 + np.arange(n))[None, :]
+    forbidden = rng.uniform(size=(n, n)) < 0.2
+    np.fill_diagonal(forbidden, False)  # a single item is always allowed
+    extra = rng.uniform(0, 3, size=n)
+
+    def cost(i, j):
+        return np.inf if forbidden[i, j] else float(table[i, j])
+
+    def boundary(i):
+        return float(extra[i])
+
+    runs = cheapest_partition(n, cost, boundary)
+    want, _ = _brute_force(n, cost, boundary)
+    assert [a for a, _ in runs][0] == 0 and runs[-1][1] == n - 1
+    assert all(b + 1 == c for (_, b), (c, _) in zip(runs[:-1], runs[1:], strict=True))
+    assert sum(cost(i, j) + boundary(i) for i, j in runs) == pytest.approx(want)
+
+
+def test_cheapest_partition_with_no_allowed_run_is_an_error():
+    with pytest.raises(ValueError, match="no partition of 2 items"):
+        cheapest_partition(2, lambda i, j: np.inf, lambda i: 0.0)
+    assert cheapest_partition(0, lambda i, j: 0.0, lambda i: 0.0) == []
+
+
+# ------------------------------------------------------------------------ rest-pose candidates
+
+
+def _rest_points_reference(motion, bouts, still, config):
+    """Frame by frame: the limbs' mean distance from their median resting pose, its local
+    minima deep enough and far enough from the bout's ends, the deepest first."""
+    sc = config.segments
+    pts = body_frame(motion, smooth_s=config.motion.smooth_s).points
+    limbs = [k for k, name in enumerate(KEY_POINTS) if name != "head"]
+    still_frames = [f for a, b in still for f in range(a, b)]
+    if len(still_frames) < 3:  # no freeze: the stillest 5 % of frames
+        speed = [0.0] + [sum(np.linalg.norm(pts[f, k] - pts[f - 1, k]) for k in limbs) for f in range(1, motion.n_frames)]
+        still_frames = [f for f in range(motion.n_frames) if speed[f] <= np.percentile(speed, 5)]
+    rest = np.median(pts[still_frames][:, limbs], axis=0)
+    dist = [float(np.mean([np.linalg.norm(pts[f, k] - rest[i]) for i, k in enumerate(limbs)])) for f in range(motion.n_frames)]
+    gap = round(sc.min_s * motion.fps)
+    out = []
+    for a, b in bouts:
+        d = dist[a:b]
+        if len(d) < 2 * gap + 1:
+            continue
+        top = np.percentile(d, 95)
+        cands = [p for p in range(1, len(d) - 1) if d[p] <= d[p - 1] and d[p] < d[p + 1] and d[p] <= sc.rest_depth * top and gap <= p <= len(d) - gap]
+        kept = []
+        for p in sorted(cands, key=lambda p: (d[p], p)):
+            if all(abs(p - q) >= gap for q in kept):
+                kept.append(p)
+        out += sorted(a + p for p in kept)
+    return out
+
+
+def test_rest_points_match_the_frame_by_frame_reference():
+    squats, _ = make_session(SPECS["squat"], n_reps=4, idle_start_s=1.5, idle_end_s=0.0, speed_jitter=0.0, seed=3)
+    arms, _ = make_session(SPECS["shoulder_abduction"], n_reps=3, idle_start_s=0.0, idle_end_s=1.5, seed=4)
+    motion, starts = _join(squats, arms)
+    config = RecognitionConfig()
+    freeze = FreezeConfig()
+    bouts = activity_bouts(motion, freeze, min_bout_s=config.motion.min_bout_s)
+    idle = [(0, int(1.5 * motion.fps)), (motion.n_frames - int(1.5 * motion.fps), motion.n_frames)]
+    for still in (freezes(motion, freeze), idle, []):
+        assert rest_points(motion, bouts, still, config) == _rest_points_reference(motion, bouts, still, config)
+    got = rest_points(motion, bouts, idle, config)
+    # the squats pass through standing between repetitions and into the arm raises
+    assert any(abs(f - starts[1]) <= 0.5 * motion.fps for f in got), (got, starts)
+
+
+# ------------------------------------------------------------------------ synthetic routines
+
+
+@pytest.mark.parametrize("pause_s", [2.0, 0.0])
+def test_a_synthetic_routine_is_cut_into_its_exercises(library, pause_s):
+    half = pause_s / 2
+    squats, _ = make_session(SPECS["squat"], n_reps=4, idle_start_s=1.5, idle_end_s=half, seed=21)
+    arms, _ = make_session(SPECS["shoulder_abduction"], n_reps=3, idle_start_s=half, idle_end_s=1.0, seed=22)
+    elbows, _ = make_session(SPECS["elbow_flexion"], n_reps=3, idle_start_s=half, idle_end_s=1.5, seed=23)
+    motion, starts = _join(squats, arms, elbows)
+    r = recognize(motion, library)
+    named = [s for s in r.segments if s.exercise is not None]
+    assert [s.exercise for s in named] == ["squat", "shoulder_abduction", "elbow_flexion"], [(s.start, s.stop, s.exercise, s.decision.reason) for s in r.segments]
+    # boundaries within half a second of where the next exercise starts moving
+    # (anywhere in the idle between them, the idle standing of the last repetition included)
+    for seg, start in zip(named[1:], starts[1:], strict=True):
+        idle = (start - (half + 1.0) * motion.fps, start + half * motion.fps)
+        assert idle[0] - 0.5 * motion.fps <= seg.start <= idle[1] + 0.5 * motion.fps, (seg.start, start)
+    # the spans tile the recording; recognitions keeps the longest (the four squats)
+    assert r.segments[0].span_start == 0 and r.segments[-1].span_stop == motion.n_frames
+    assert all(a.span_stop == b.span_start for a, b in itertools.pairwise(r.segments))
+    assert main_segment(r.segments).exercise == r.exercise == "squat"
+
+
+def test_an_unknown_exercise_inside_a_routine_is_no_exercise(library):
+    from pipeline.synth import EXTRA_ACTIONS
+
+    squats, _ = make_session(SPECS["squat"], n_reps=4, idle_start_s=1.5, idle_end_s=1.0, seed=31)
+    necks, _ = make_session(EXTRA_ACTIONS["neck_rotation"], n_reps=3, idle_start_s=1.0, idle_end_s=1.5, seed=32)
+    motion, starts = _join(squats, necks)
+    r = recognize(motion, library)
+    assert [s.exercise for s in r.segments] == ["squat", None], [(s.start, s.stop, s.exercise, s.decision.reason) for s in r.segments]
+    assert r.segments[1].start >= starts[1]
+
+
+def test_one_exercise_keeps_the_one_segment_judgement(library):
+    s, _ = make_session(SPECS["elbow_flexion"], n_reps=5, pause_s=1.5, seed=41)
+    on = recognize(s, library)
+    off = recognize(s, library, RecognitionConfig(segments=SegmentConfig(enabled=False)))
+    assert len(on.segments) == len(off.segments) == 1
+    assert on.exercise == off.exercise == "elbow_flexion"
+    np.testing.assert_equal(on.scores, off.scores)  # (NaN ratios of incompatible exercises equal too)
+    assert on.segments[0].bouts == off.segments[0].bouts
+    paper = recognize(s, library, RecognitionConfig.paper())
+    assert len(paper.segments) == 1 and (paper.segments[0].start, paper.segments[0].stop) == (0, s.n_frames)
+
+
+def test_segment_settings_are_checked():
+    from pipeline.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="rest_depth"):
+        SegmentConfig(rest_depth=1.5)
+    with pytest.raises(ParameterError, match="max_cuts"):
+        SegmentConfig(max_cuts=-1)
+    assert RecognitionConfig.paper().segments.enabled is False
+
+
+# ------------------------------------------------------------------------ real takes
+
+
+def test_a_routine_of_real_bandai_takes():
+    # a patient in the elderly style: two right-hand raises, a pause, a walk, straight into the
+    # both-hands raise; the library holds the therapist's normal takes of three of them
+    from tests.conftest import bandai_file
+
+    takes = [
+        ("raise_up_right_hand", "sessions/raise-up-right-hand/elderly_002.bvh"),
+        ("raise_up_right_hand", "sessions/raise-up-right-hand/elderly_003.bvh"),
+        ("walk", "sessions/walk/elderly_002.bvh"),
+        ("raise_up_both_hands", "sessions/raise-up-both-hands/elderly_002.bvh"),
+    ]
+    motions = [read_bvh(bandai_file(f)) for _, f in takes]
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("raise_up_right_hand", "walk", "raise_up_both_hands"):
+            os.symlink(bandai_file(f"templates/{name}.bvh"), Path(tmp) / f"{name}.bvh")
+        lib = load_library(tmp)
+    # the takes' root paths made continuous: each starts where the previous one ended
+    root = next(cols for j in motions[0].skeleton.joints if {"Xposition", "Zposition"} <= set(j.channels)
+                for cols in [[j.channel_start + j.channels.index(c) for c in ("Xposition", "Zposition")]]
+                if np.ptp(motions[0].values[:, cols], axis=0).max() > 0)  # fmt: skip
+    # as the routines benchmark composes them: the last pose held 15 frames between the takes
+    # of a set, 45 frames between exercises, none before the last (it starts at once)
+    holds = (15, 45, 0, 0)
+    parts, offset = [], np.zeros(2)
+    for m, hold in zip(motions, holds, strict=True):
+        v = m.values.copy()
+        v[:, root] += offset - v[0, root]
+        v = np.concatenate([v, np.repeat(v[-1:], hold, axis=0)])
+        offset = v[-1, root]
+        parts.append(Motion(m.skeleton, m.frame_time, v))
+    motion, starts = _join(*parts)
+    r = recognize(motion, lib)
+    named = [s.exercise for s in r.segments if s.exercise is not None]
+    assert named == ["raise_up_right_hand", "walk", "raise_up_both_hands"], [(s.start, s.stop, s.exercise, s.decision.reason) for s in r.segments]
+    # nine frames in ten of the takes (the holds between exercises left out) in a segment of
+    # their exercise, and each exercise's first segment within a second of where it starts
+    truth = np.full(motion.n_frames, "", dtype=object)
+    for (exercise, _), start, m in zip(takes, starts, motions, strict=True):
+        truth[start : start + m.n_frames + (15 if start == 0 else 0)] = exercise
+    said = np.full(motion.n_frames, None, dtype=object)
+    for seg in r.segments:
+        said[seg.start : seg.stop] = seg.exercise
+    scored = truth != ""
+    assert np.mean(said[scored] == truth[scored]) >= 0.9
+    for exercise, start in (("walk", starts[2]), ("raise_up_both_hands", starts[3])):
+        first = next(s for s in r.segments if s.exercise == exercise)
+        assert abs(first.start - start) <= 1.5 * motion.fps, (exercise, first.start, start)
