@@ -240,8 +240,8 @@ def test_full_run(clinic, reference):
     rec = run_sql(wh, "SELECT session_id, analysis_version FROM recognitions WHERE session_id IN "
                       "(SELECT session_id FROM joint_deviations) ORDER BY ALL")  # fmt: skip
     assert len(dev) > 0 and pairs.equals(rec) and dev.flexion_deg.notna().any()
-    got = run_sql(wh, "SELECT * FROM joint_deviation_summary ORDER BY session_id, joint")
-    want = deviation_summary_ref(dev).sort_values(["session_id", "joint"], ignore_index=True)
+    got = run_sql(wh, "SELECT * FROM joint_deviation_summary ORDER BY session_id, segment, joint")
+    want = deviation_summary_ref(dev).sort_values(["session_id", "segment", "joint"], ignore_index=True)
     pd.testing.assert_frame_equal(got, want, check_dtype=False, rtol=1e-9)
     paths = run_sql(wh, "SELECT session_id, analysis_version, confidence, unsure FROM frame_paths")
     paths["confidence"] = paths.confidence.where(np.isfinite(paths.confidence))
@@ -252,8 +252,11 @@ def test_full_run(clinic, reference):
     assert len(got) == len(good) and (got.path_unsure_share[got.rejected] == 1).all()
     pd.testing.assert_frame_equal(got.drop(columns="rejected"), want.sort_values("session_id", ignore_index=True),
                                   check_dtype=False, rtol=1e-9)  # fmt: skip
-    side = [e for e in manifest["sessions"] if e["sidecar"]]
-    notes = count(wh, "SELECT notes, prescribed_exercise FROM sessions WHERE notes IS NOT NULL")
+    side = [e for e in manifest["sessions"] if e["sidecar"] and not e.get("routine")]
+    notes = count(wh, "SELECT notes, prescribed_exercise FROM sessions WHERE notes IS NOT NULL AND prescribed_exercises IS NULL")
+    routine = [e for e in manifest["sessions"] if e.get("routine")]
+    assert count(wh, "SELECT prescribed_exercises FROM sessions WHERE prescribed_exercises IS NOT NULL") == [
+        ([r["exercise"] for r in routine[0]["routine"]],)]  # fmt: skip
     assert len(notes) == len(side) == 1 and notes[0][1] == json.loads((root / side[0]["sidecar"]).read_text())["prescribed_exercise"]
 
 
@@ -500,7 +503,7 @@ def test_one_changed_threshold_reanalyses_every_session_once(clinic, dask_cluste
         (s["analysis_version"], lib.version, cfg.digest())
     ]
     assert count(wh, "SELECT DISTINCT json_extract(config, '$.compare.threshold_deg')::DOUBLE FROM recognitions") == [(12.0,)]
-    assert count(wh, "SELECT count(*) FROM patient_progress WHERE config_digest = ?".replace("?", f"'{cfg.digest()}'"))[0][0] == n
+    assert count(wh, "SELECT count(DISTINCT session_id) FROM patient_progress WHERE config_digest = ?".replace("?", f"'{cfg.digest()}'"))[0][0] == n
     again = run(root, out, dask_address=dask_cluster, config=str(cfg_file))
     assert again["analysed"] == 0 and again["loaded_sessions"] == 0
 

@@ -835,8 +835,8 @@ def test_per_frame_tables_use_duckdb_compression(loaded):
 
 
 def test_summary_is_the_per_joint_reference(loaded, lake_root):
-    got = run_sql(loaded, "SELECT * FROM joint_deviation_summary ORDER BY session_id, joint")
-    want = read_lake(lake_root, "joint_deviation_summary").sort_values(["session_id", "joint"], ignore_index=True)
+    got = run_sql(loaded, "SELECT * FROM joint_deviation_summary ORDER BY session_id, segment, joint")
+    want = read_lake(lake_root, "joint_deviation_summary").sort_values(["session_id", "segment", "joint"], ignore_index=True)
     pd.testing.assert_frame_equal(got, want, check_dtype=False, rtol=1e-9)
 
 
