@@ -23,6 +23,7 @@ import numpy as np
 from pipeline.bvh_write import format_bvh, write_bvh
 from pipeline.errors import ParameterError
 from pipeline.files import make_dirs, write_bytes_atomic
+from pipeline.motion import Motion
 from pipeline.synth import EXERCISES, ExerciseSpec, make_session, make_template, rep_frames
 
 __all__ = ["make_demo_clinic"]
@@ -190,7 +191,7 @@ def make_demo_clinic(root: str | Path, *, n_patients: int = 4, n_weeks: int = 6,
             routine = [{"exercise": exercise, "start_frame": 0, "end_frame": motion.n_frames - 1, "n_reps": n_reps},
                        {"exercise": other, "start_frame": motion.n_frames, "end_frame": motion.n_frames + second.n_frames - 1,
                         "n_reps": max(2, n_reps - 2)}]  # fmt: skip
-            motion = type(motion)(motion.skeleton, motion.frame_time, np.concatenate([motion.values, second.values]), motion.source)
+            motion = Motion(motion.skeleton, motion.frame_time, np.concatenate([motion.values, second.values]), motion.source)
         rel = f"inbox/{item['pid']}/{item['date']}.bvh"
         entry = {
             "path": rel,

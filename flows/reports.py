@@ -101,8 +101,7 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         recognised=analysis.exercise,
         feedback=fb,
         segments=segs,
-        frame_offset=next((p.segment.span_start for p in analysis.segments if p.alignment is analysis.alignment), 0)
-        if analysis.alignment is not None else 0,
+        frame_offset=analysis.main.segment.span_start,
         meta={k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")},
     )
     return write_session_report(data, Path(out) / f"session-{_SAFE.sub('_', session_id)}.html")

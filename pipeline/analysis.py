@@ -90,6 +90,11 @@ class SessionAnalysis:
     def exercise(self) -> str | None:
         return self.recognition.exercise
 
+    @property
+    def main(self) -> SegmentAnalysis:
+        """The main segment's analysis (:func:`pipeline.segments.main_segment`: most frames)."""
+        return _main_part(self.segments, self.recognition)
+
 
 @dataclass(frozen=True)
 class AnalysisCost:
@@ -268,10 +273,15 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
     rec = recognize(motion, library, config.recognition, freeze=config.freeze, keep_matrices=keep_matrices)
     # 2. each segment aligned to its template and compared with it, over its own frames
     parts = [_segment(motion, library, k, seg, rec, config, keep_matrices) for k, seg in enumerate(rec.segments)]
-    main = next(p for p in parts if p.segment is main_segment(rec.segments))
+    main = _main_part(parts, rec)
     # 3. the result tables
     tables = _tables(motion, library, rec, parts, config, sid, version, model, now)
     return SessionAnalysis(sid, version, model, rec, main.alignment, main.template, tables, config, parts)
+
+
+def _main_part(parts: list, rec: Recognition) -> SegmentAnalysis:
+    main = main_segment(rec.segments)
+    return next(p for p in parts if p.segment is main)
 
 
 @dataclass
@@ -402,16 +412,17 @@ def _tables(motion, library, rec, parts, config, sid, version, model, now) -> di
         segs[c] = segs[c].astype(np.int32)
     segs["n_repetitions"] = segs["n_repetitions"].astype("Int32")
 
-    def per_segment(name: str, attr: str) -> pd.DataFrame:
-        got = [getattr(p, attr).assign(segment=np.int32(p.index)) for p in parts if getattr(p, attr) is not None]
+    def stacked(name: str, rows: list) -> pd.DataFrame:
+        """Each segment's rows of result ``name``, saying their segment (no rows: an empty table)."""
+        got = [df.assign(segment=np.int32(k)) for k, df in rows if df is not None]
         if not got:
             return pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.RESULT_DATASETS[name]})
         return pd.concat(got, ignore_index=True)
 
-    dev = per_segment("joint_deviations", "dev")
-    summary = [deviation_summary(p.dev).assign(segment=np.int32(p.index)) for p in parts if p.dev is not None]
-    summary = (pd.concat(summary, ignore_index=True) if summary
-               else pd.DataFrame({f.name: pd.Series(dtype=object) for f in schema.JOINT_DEVIATION_SUMMARY}))  # fmt: skip
+    dev = stacked("joint_deviations", [(p.index, p.dev) for p in parts])
+    summary = stacked("joint_deviation_summary", [(p.index, None if p.dev is None else deviation_summary(p.dev)) for p in parts])
+    rom = stacked("range_of_motion", [(p.index, p.rom) for p in parts])
+    fb = stacked("feedback", [(p.index, p.fb) for p in parts])
     return {
         "session_segments": _table(segs, "session_segments", sid, version),
         "recognitions": _table(recog, "recognitions", sid, version),
@@ -419,8 +430,8 @@ def _tables(motion, library, rec, parts, config, sid, version, model, now) -> di
         "frame_paths": _table(frame_paths, "frame_paths", sid, version),
         "joint_deviations": _table(dev, "joint_deviations", sid, version),
         "joint_deviation_summary": _table(summary, "joint_deviation_summary", sid, version),
-        "range_of_motion": _table(per_segment("range_of_motion", "rom"), "range_of_motion", sid, version),
-        "feedback": _table(per_segment("feedback", "fb"), "feedback", sid, version),
+        "range_of_motion": _table(rom, "range_of_motion", sid, version),
+        "feedback": _table(fb, "feedback", sid, version),
     }
 
 

@@ -283,7 +283,6 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
     out = _decode(session, library, config, keep_matrices)
     stats = _exercise_shares(library, out["per_template"])
     n = session.n_frames
-    a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
     if config.rule == "paper":
         order = sorted(library.exercises, key=lambda e: -stats[e]["path_share"])
         best = order[0]
@@ -315,6 +314,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         # frames confidently); the motion rule judged the whole active session (every bout),
         # so the exercise spans it (the path may wander into a like template for a repetition
         # or two, which would cut repetitions off the alignment)
+        a0, a1 = active_span(session, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)
         ks = np.array([t.exercise == d.best for t in library.templates])
         in_best = ks[out["which"]]
         span = np.zeros(n, dtype=bool)

@@ -388,6 +388,9 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             k = m + 1
         return out
 
+    whole = set(bouts)
+    long = sc.structure_s * motion.fps
+
     def cost(i: int, j: int) -> float:
         spans = runs(i, j)
         got = [piece(a, b) for a, b in spans]
@@ -400,8 +403,6 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         # travels and turns the same way when it is all the segment holds of that bout. A
         # piece that moves no limb and stays in place (standing between repetitions, where
         # capture noise hides the freeze) belongs to any segment.
-        whole = set(bouts)
-        long = sc.structure_s * motion.fps
         for a, b in {*spans, *((a, b) for a, b, _ in atoms[i : j + 1])}:
             st = piece(a, b)[2]
             if _rests(st):
@@ -422,7 +423,6 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         # set costs what it is, not the refusal ratio), never more than the stretch as none
         return min(float(w @ (d[:, k] / model.spread[k])), none)
 
-    long = sc.structure_s * motion.fps
     switch = sc.switch_s * motion.fps * limit
     inner = sc.cut_s * motion.fps * limit  # a boundary with no freeze at it
     # a run holding two long atoms that move different limbs always costs inf (the rule above):

@@ -76,15 +76,13 @@ def _routine_html(data: SessionReportData, segs: pd.DataFrame) -> str:
     e = html.escape
 
     def num(v, fmt):
-        return "–" if v is None or v != v else format(float(v), fmt)
+        return "–" if pd.isna(v) else format(float(v), fmt)
 
     rows, boxes = [], []
     fb = data.feedback if data.feedback is not None else pd.DataFrame(columns=["segment"])
     for r in segs.to_dict("records"):
-        ex = r.get("exercise")
-        ex = None if ex is None or ex != ex else str(ex)
-        reps = r.get("n_repetitions")
-        reps = None if reps is None or reps != reps or reps is pd.NA else int(reps)
+        ex = None if pd.isna(r.get("exercise")) else str(r["exercise"])
+        reps = None if pd.isna(r.get("n_repetitions")) else int(r["n_repetitions"])
         boxes.append({"start_s": r["start_s"], "end_s": r["end_s"], "exercise": ex, "n_repetitions": reps})
         n_msg = int((fb["segment"] == r["segment"]).sum()) if "segment" in fb else 0
         rows.append(
@@ -116,8 +114,7 @@ def _feedback_html(data: SessionReportData) -> str:
     if segs is not None and "segment" in fb:  # a routine: each segment's messages under its heading
         out = []
         for r in segs.to_dict("records"):
-            ex = r.get("exercise")
-            name = "no exercise" if ex is None or ex != ex else str(ex).replace("_", " ")
+            name = "no exercise" if pd.isna(r.get("exercise")) else str(r["exercise"]).replace("_", " ")
             mine = fb[fb["segment"] == r["segment"]]
             out.append(f"<h3>Segment {int(r['segment'])}: {html.escape(name)}, {float(r['start_s']):.1f}–{float(r['end_s']):.1f} s</h3>")
             out.append(_feedback_table(mine, data.fps) if len(mine) else

@@ -193,18 +193,19 @@ def timeline(duration_s: float, segments: Sequence[dict], *, label: str, width: 
         a, b = float(seg.get("start_s") or 0.0), float(seg.get("end_s") or 0.0)
         ex = seg.get("exercise")
         reps = seg.get("n_repetitions")
-        name = "no exercise" if ex is None or ex != ex else str(ex).replace("_", " ")
-        text = name + (f" ×{int(reps)}" if _finite(reps) and ex is not None else "")
+        none = ex is None or ex != ex  # None or NaN: no exercise
+        name = "no exercise" if none else str(ex).replace("_", " ")
+        text = name + (f" ×{int(reps)}" if _finite(reps) and not none else "")
         words.append(f"{a:.1f}–{b:.1f} s {text}")
         x0, x1 = x(max(0.0, a)), x(min(total, max(a, b)))
-        fill = "#a0aec0" if ex is None or ex != ex else colours.setdefault(ex, _SEGMENT_FILLS[len(colours) % len(_SEGMENT_FILLS)])
-        faint = ' fill-opacity="0.5"' if ex is None or ex != ex else ""
+        fill = "#a0aec0" if none else colours.setdefault(ex, _SEGMENT_FILLS[len(colours) % len(_SEGMENT_FILLS)])
+        faint = ' fill-opacity="0.5"' if none else ""
         boxes.append(
-            f'<rect class="segment" data-exercise="{html.escape(str(ex or ""))}" x="{x0:.1f}" y="4" '
+            f'<rect class="segment" data-exercise="{"" if none else html.escape(str(ex))}" x="{x0:.1f}" y="4" '
             f'width="{max(x1 - x0, 1.0):.1f}" height="22" rx="3" fill="{fill}"{faint}><title>{html.escape(words[-1])}</title></rect>'
         )
         if x1 - x0 >= 7.0 * len(text):
-            ink = "#1a202c" if ex is None or ex != ex else "#fff"
+            ink = "#1a202c" if none else "#fff"
             boxes.append(f'<text x="{(x0 + x1) / 2:.1f}" y="19" text-anchor="middle" font-size="12" fill="{ink}">{html.escape(text)}</text>')
     step = 10.0 if total <= 180 else 60.0
     ticks = []
