@@ -16,8 +16,7 @@ A routine is several exercises in one recording: ten squats, a pause, knee raise
 the next station. The session's bouts (stretches between freezes) are its natural pieces; a bout
 holding two exercises back to back (no pause between) is cut where the concatenated-library
 path (:mod:`pipeline.recognize`'s decode) changes exercise for good (:func:`cut_points`). Then
-every way of grouping consecutive pieces into segments is priced (dynamic programming over the
-pieces, O(pieces^2)):
+every way of grouping consecutive pieces into segments is priced:
 
 - a segment judged as exercise ``e`` costs its frames times its signature distance over the
   spread of ``e`` (the motion rule's ratio, refused beyond ``max_distance_ratio``); a refused
@@ -27,7 +26,13 @@ pieces, O(pieces^2)):
   another exercise (one take of a set judged a little closer to a like exercise stays with its
   set);
 - a segment's pieces of ``structure_s`` seconds or more must all move the same limbs, travel and
-  turn the same way (a walk and a walk with a turn are two exercises, whatever their distance).
+  turn the same way (a walk and a walk with a turn are two exercises, whatever their distance);
+- a boundary with no freeze at it costs ``cut_s`` more and needs evidence: the exercises
+  nearest to its two sides (among those that do what they do) differ, and where both sides
+  travel the body stops at it. A stretch of low range inside a set is not cut off as a refused
+  segment, nor the straight stretch of a walk that turns taken for a walk. The price of two
+  segments side by side then depends on both: the dynamic programming runs over the last
+  segment (O(pieces^3) boundary checks, O(pieces^2) segments priced).
 
 A session the model leaves in one segment is judged exactly as it was before routines existed
 (the same bouts, the same rule). Each segment's analysis covers its own frames and the pause
@@ -270,30 +275,43 @@ def _rests(st: Structure) -> bool:
     return not st.travels and not any(on for _, on in st.limbs)
 
 
-def cheapest_partition(n: int, cost, boundary, earliest=None) -> list[tuple[int, int]]:
+def cheapest_partition(n: int, cost, join, earliest=None) -> list[tuple[int, int]]:
     """The partition of items ``0..n-1`` into runs ``(i, j)`` (inclusive) that minimises
-    ``sum(cost(i, j) + boundary(i))`` over its runs: dynamic programming, O(n^2) calls of
-    ``cost``. ``cost`` may be ``inf`` (a run that may not be); the first cheapest wins ties.
-    ``earliest(j)``, optional: no run ending at ``j`` starts before it (runs known to cost
-    ``inf`` are then never priced)."""
+    ``sum(cost(run) + join(previous run, run))`` over its runs (the first run's previous is
+    ``None``): dynamic programming over the last run, O(n^2) calls of ``cost`` and O(n^3) of
+    ``join``. Either may be ``inf`` (a run, or two runs side by side, that may not be); the
+    first cheapest wins ties. ``earliest(j)``, optional: no run ending at ``j`` starts before
+    it (runs known to cost ``inf`` are then never priced)."""
     if n == 0:
         return []
-    best = np.full(n + 1, np.inf)
-    best[0] = 0.0
-    back = np.zeros(n + 1, dtype=np.int64)
-    for j in range(1, n + 1):
-        for i in range(0 if earliest is None else earliest(j - 1), j):
-            if np.isfinite(best[i]):
-                c = best[i] + cost(i, j - 1) + boundary(i)
-                if c < best[j]:
-                    best[j], back[j] = c, i
-    if not np.isfinite(best[n]):
+    # best[j][i]: the cheapest partition of items 0..j whose last run is (i, j), and the start
+    # of the run before it
+    best: list[dict[int, tuple[float, int]]] = [{} for _ in range(n)]
+    for j in range(n):
+        for i in range(0 if earliest is None else earliest(j), j + 1):
+            c = cost(i, j)
+            if not np.isfinite(c):
+                continue
+            if i == 0:
+                total, back = c + join(None, (0, j)), -1
+            else:
+                total, back = np.inf, -1
+                for h, (before, _) in best[i - 1].items():
+                    t = before + join((h, i - 1), (i, j)) + c
+                    if t < total:
+                        total, back = t, h
+            if np.isfinite(total):
+                best[j][i] = (float(total), back)
+    if not best[n - 1]:
         raise ValueError(f"no partition of {n} items has a finite cost")
-    runs: list[tuple[int, int]] = []
-    j = n
-    while j > 0:
-        runs.append((int(back[j]), j - 1))
-        j = int(back[j])
+    i = min(best[n - 1], key=lambda i: (best[n - 1][i][0], i))
+    runs, j = [], n - 1
+    while True:
+        runs.append((i, j))
+        h = best[j][i][1]
+        if h < 0:
+            break
+        i, j = h, i - 1
     return runs[::-1]
 
 
@@ -391,7 +409,16 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     whole = set(bouts)
     long = sc.structure_s * motion.fps
 
+    priced: dict[tuple[int, int], tuple[float, str, bool]] = {}
+
     def cost(i: int, j: int) -> float:
+        if (i, j) not in priced:
+            priced[(i, j)] = _price(i, j)
+        return priced[(i, j)][0]
+
+    def _price(i: int, j: int) -> tuple[float, str, bool]:
+        """The cost of atoms i..j as one segment, the exercise nearest to it that does what it
+        does (the one it is judged, when it is accepted; "" for none) and whether it travels."""
         spans = runs(i, j)
         got = [piece(a, b) for a, b in spans]
         w = np.array([g[0].frames for g in got], dtype=np.float64)
@@ -408,20 +435,29 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             if _rests(st):
                 continue
             if b - a >= long and st.limbs != s_struct.limbs:
-                return np.inf
+                return np.inf, "", False
             if (a, b) in whole and b - a >= sc.min_s * motion.fps and (st.limbs, st.travels) != (s_struct.limbs, s_struct.travels):
-                return np.inf
+                return np.inf, "", False
             if (a, b) in spans and b - a >= long and st != s_struct:
-                return np.inf
+                return np.inf, "", False
         none = w.sum() * limit  # the stretch as no exercise
-        ok = np.array([st == s_struct for st in model.structures])
-        if not ok.any():
-            return none
         d = np.array([g[1] for g in got])
-        k = int(np.flatnonzero(ok)[np.argmin((w[:, None] * d).sum(axis=0)[ok])])
+        total = (w[:, None] * d).sum(axis=0)
+        ok = np.array([st == s_struct for st in model.structures])
+        if not ok.any():  # unlike every exercise of the library
+            return none, "", s_struct.travels
+        k = int(np.flatnonzero(ok)[np.argmin(total[ok])])
+        nearest = model.library.templates[k].exercise
         # as exercise e: every piece at its own distance to e's take (an unlike piece inside a
         # set costs what it is, not the refusal ratio), never more than the stretch as none
-        return min(float(w @ (d[:, k] / model.spread[k])), none)
+        return min(float(w @ (d[:, k] / model.spread[k])), none), nearest, s_struct.travels
+
+    # the body stops where the pelvis slows below the travel speed near a frame
+    ground = np.linalg.norm(body_frame(motion, smooth_s=mc.smooth_s).velocity[:, [0, 2]], axis=1)
+    near = max(1, int(round(sc.cut_window_s * motion.fps)))
+
+    def stops(f: int) -> bool:
+        return bool(ground[max(0, f - near) : f + near + 1].min() < mc.travel_speed)
 
     switch = sc.switch_s * motion.fps * limit
     inner = sc.cut_s * motion.fps * limit  # a boundary with no freeze at it
@@ -441,8 +477,26 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
                     break
             i -= 1
         reach.append(i + 1)
-    groups = cheapest_partition(n, cost, lambda i: switch + (inner if 0 < i and atoms[i - 1][2] == atoms[i][2] else 0.0),
-                                lambda j: reach[j])  # fmt: skip
+
+    def join(before: tuple[int, int] | None, run: tuple[int, int]) -> float:
+        """The switching cost; a boundary inside a bout (no freeze at it) costs more, and needs
+        evidence (unless the two may not be one segment): the exercises nearest to its two
+        sides differ, and where both travel the body stops at it. A stretch of low range inside
+        a set (nearest to the exercise around it, but too far to be accepted) is then never
+        cut off as a refused segment of its own, nor the straight stretch of a walk that turns
+        as a walk of its own."""
+        if before is None or atoms[run[0] - 1][2] != atoms[run[0]][2]:
+            return switch
+        if before[0] < reach[run[1]] or not np.isfinite(cost(before[0], run[1])):
+            return switch + inner
+        (_, near_b, travels_b), (_, near_r, travels_r) = priced[before], priced[run]
+        if near_b == near_r:
+            return np.inf
+        if travels_b and travels_r and not stops(atoms[run[0]][0]):
+            return np.inf
+        return switch + inner
+
+    groups = cheapest_partition(n, cost, join, lambda j: reach[j])
     # each group judged by the rule itself (the cost above is its sum), neighbours judged the
     # same made one (its pieces then the runs of all its atoms: a session left in one segment
     # is judged on its whole bouts, as before routines were cut)

@@ -47,43 +47,54 @@ def library(tmp_path_factory):
 # ------------------------------------------------------------------------ the partition kernel
 
 
-def _brute_force(n, cost, boundary):
+def _brute_force(n, cost, join):
     best, arg = np.inf, None
     for mask in itertools.product([False, True], repeat=n - 1):
         starts = [0, *(k + 1 for k, cut in enumerate(mask) if cut)]
         runs = [(a, b - 1) for a, b in zip(starts, [*starts[1:], n], strict=True)]
-        c = sum(cost(i, j) + boundary(i) for i, j in runs)
+        c = sum(cost(*r) + join(prev, r) for prev, r in zip([None, *runs[:-1]], runs, strict=True))
         if c < best:
             best, arg = c, runs
     return best, arg
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", range(16))
 def test_cheapest_partition_matches_brute_force(seed):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 9))
     table = rng.uniform(0, 10, size=(n, n)) * (1 + np.arange(n))[None, :]
     forbidden = rng.uniform(size=(n, n)) < 0.2
     np.fill_diagonal(forbidden, False)  # a single item is always allowed
-    extra = rng.uniform(0, 3, size=n)
+    # the cost of two runs side by side depends on both (a pair may also be forbidden)
+    pair = rng.uniform(0, 3, size=(n, n, n))
+    no_pair = rng.uniform(size=(n, n, n)) < 0.15
 
     def cost(i, j):
         return np.inf if forbidden[i, j] else float(table[i, j])
 
-    def boundary(i):
-        return float(extra[i])
+    def join(prev, run):
+        if prev is None:
+            return float(pair[0, 0, run[1]])
+        return np.inf if no_pair[prev[0], run[0], run[1]] else float(pair[prev[0], run[0], run[1]])
 
-    runs = cheapest_partition(n, cost, boundary)
-    want, _ = _brute_force(n, cost, boundary)
+    want, _ = _brute_force(n, cost, join)
+    if not np.isfinite(want):
+        with pytest.raises(ValueError, match="no partition"):
+            cheapest_partition(n, cost, join)
+        return
+    runs = cheapest_partition(n, cost, join)
     assert [a for a, _ in runs][0] == 0 and runs[-1][1] == n - 1
     assert all(b + 1 == c for (_, b), (c, _) in zip(runs[:-1], runs[1:], strict=True))
-    assert sum(cost(i, j) + boundary(i) for i, j in runs) == pytest.approx(want)
+    got = sum(cost(*r) + join(prev, r) for prev, r in zip([None, *runs[:-1]], runs, strict=True))
+    assert got == pytest.approx(want)
 
 
 def test_cheapest_partition_with_no_allowed_run_is_an_error():
     with pytest.raises(ValueError, match="no partition of 2 items"):
-        cheapest_partition(2, lambda i, j: np.inf, lambda i: 0.0)
-    assert cheapest_partition(0, lambda i, j: 0.0, lambda i: 0.0) == []
+        cheapest_partition(2, lambda i, j: np.inf, lambda before, run: 0.0)
+    with pytest.raises(ValueError, match="no partition of 2 items"):  # every run allowed, no pair of them
+        cheapest_partition(2, lambda i, j: np.inf if (i, j) == (0, 1) else 1.0, lambda before, run: 0.0 if before is None else np.inf)
+    assert cheapest_partition(0, lambda i, j: 0.0, lambda before, run: 0.0) == []
 
 
 # ------------------------------------------------------------------------ rest-pose candidates
@@ -179,6 +190,18 @@ def test_one_exercise_keeps_the_one_segment_judgement(library):
     assert len(paper.segments) == 1 and (paper.segments[0].start, paper.segments[0].stop) == (0, s.n_frames)
 
 
+@pytest.mark.xfail(strict=True, reason="known limitation: the dropout's random angles make the stretch around it move "
+                   "other limbs, unlike every exercise, so it is cut off as no exercise")
+def test_a_glitch_inside_one_exercise_is_no_segment_of_its_own(library):
+    # a dropout of half a second in the middle of a set, no pause around it: the set should
+    # stay one segment
+    seed = 52
+    s, truth = make_session(SPECS["shoulder_abduction"], n_reps=6, idle_start_s=1.0, idle_end_s=1.0, glitch=(6.0, 0.5), seed=seed)
+    assert truth.glitch_frames is not None
+    r = recognize(s, library)
+    assert [g.exercise for g in r.segments] == ["shoulder_abduction"], [(g.start, g.stop, g.exercise, g.decision.best) for g in r.segments]
+
+
 def test_segment_settings_are_checked():
     from pipeline.errors import ParameterError
 
@@ -200,7 +223,9 @@ def test_a_routine_of_real_bandai_takes():
     takes = [
         ("raise_up_right_hand", "sessions/raise-up-right-hand/elderly_002.bvh"),
         ("raise_up_right_hand", "sessions/raise-up-right-hand/elderly_003.bvh"),
-        ("walk", "sessions/walk/elderly_002.bvh"),
+        # (elderly_002's walk bends left before it ends: a walk that turns, which this library
+        # does not hold; see test_a_walk_that_turns_is_not_cut_into_a_walk)
+        ("walk", "sessions/walk/elderly_003.bvh"),
         ("raise_up_both_hands", "sessions/raise-up-both-hands/elderly_002.bvh"),
     ]
     motions = [read_bvh(bandai_file(f)) for _, f in takes]
@@ -239,3 +264,19 @@ def test_a_routine_of_real_bandai_takes():
     for exercise, start in (("walk", starts[2]), ("raise_up_both_hands", starts[3])):
         first = next(s for s in r.segments if s.exercise == exercise)
         assert abs(first.start - start) <= 1.5 * motion.fps, (exercise, first.start, start)
+
+
+@pytest.mark.parametrize("take", ["active_002", "feminine_002", "masculine_003", "youthful_002"])
+def test_a_walk_that_turns_is_not_cut_into_a_walk(take):
+    # the library (the benchmark's open set) has a straight walk and no walk turning right: a
+    # turning walk is no exercise of it, even where its straight stretches look like the walk
+    from tests.conftest import bandai_file
+
+    motion = read_bvh(bandai_file(f"sessions/walk-turn-right/{take}.bvh"))
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in ("walk", "run", "wave_both_hands", "wave_left_hand", "raise_up_both_hands", "raise_up_left_hand", "walk_turn_left"):
+            os.symlink(bandai_file(f"templates/{name}.bvh"), Path(tmp) / f"{name}.bvh")
+        lib = load_library(tmp)
+    r = recognize(motion, lib)
+    assert r.exercise is None, [(g.start, g.stop, g.exercise) for g in r.segments]
+    assert [g.exercise for g in r.segments] == [None]
