@@ -8,6 +8,7 @@ release) on the same inbox in the same run, so the two rows compare under the sa
 
     python benchmarks/bench_nightly.py                                   # 25/100/400 x 3k, 12k, 48k frames
     python benchmarks/bench_nightly.py --nights 25x3000 --baseline /tmp/prev
+    python benchmarks/bench_nightly.py --nights 20x3000,20x3000r           # a routine against one exercise
 """
 
 from __future__ import annotations
@@ -26,12 +27,15 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
-def make_night(root: Path, n_sessions: int, n_frames: int, seed: int = 7) -> int:
-    """Templates (five exercises) and ``n_sessions`` inbox sessions; returns total frames."""
+def make_night(root: Path, n_sessions: int, n_frames: int, seed: int = 7, routines: bool = False) -> int:
+    """Templates (five exercises) and ``n_sessions`` inbox sessions; returns total frames.
+    ``routines``: each session three exercises one after another (2 s of standing between),
+    the same frames in all."""
     import numpy as np
 
     from flows.demo_clinic import make_demo_clinic
     from pipeline.bvh_write import write_bvh
+    from pipeline.motion import Motion
     from pipeline.synth import EXERCISES, make_session, rep_frames
 
     make_demo_clinic(root, n_patients=1, n_weeks=1, seed=seed)  # templates + sidecars
@@ -41,11 +45,16 @@ def make_night(root: Path, n_sessions: int, n_frames: int, seed: int = 7) -> int
     total = 0
     start = dt.date(2025, 1, 6)
     for i in range(n_sessions):
-        ex = names[i % len(names)]
         idle = 3.0
-        reps = max(1, min(100, round((n_frames - 2 * idle * 30) / rep_frames(ex))))
-        motion, _ = make_session(ex, n_reps=reps, idle_start_s=idle, idle_end_s=idle,
-                                 rom_scale=float(rng.uniform(0.6, 1.0)), seed=seed * 10_000 + i)  # fmt: skip
+        parts = []
+        exercises = [names[(i + k) % len(names)] for k in range(3)] if routines else [names[i % len(names)]]
+        for k, ex in enumerate(exercises):
+            frames = n_frames / len(exercises)
+            reps = max(1, min(100, round((frames - 2 * idle * 30) / rep_frames(ex))))
+            m, _ = make_session(ex, n_reps=reps, idle_start_s=idle if k == 0 else 1.0, idle_end_s=idle if k == len(exercises) - 1 else 1.0,
+                                rom_scale=float(rng.uniform(0.6, 1.0)), seed=seed * 10_000 + i * 10 + k)  # fmt: skip
+            parts.append(m)
+        motion = parts[0] if len(parts) == 1 else Motion(parts[0].skeleton, parts[0].frame_time, np.concatenate([m.values for m in parts]))
         p = root / "inbox" / f"p{i % 20 + 1:03d}" / f"{start + dt.timedelta(days=i // 20)}_{i:04d}.bvh"
         p.parent.mkdir(parents=True, exist_ok=True)
         write_bvh(motion, p)
@@ -90,6 +99,15 @@ def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict
     return json.loads(r.stdout.strip().splitlines()[-1]), wall, cpu, int(peak[-1]) if peak else after.ru_maxrss
 
 
+def _frames(inbox: Path) -> int:
+    """Frames of motion in every BVH under ``inbox`` (its ``Frames:`` lines)."""
+    total = 0
+    for f in inbox.rglob("*.bvh"):
+        with f.open() as fh:
+            total += next(int(line.split(":")[1]) for line in fh if line.startswith("Frames:"))
+    return total
+
+
 def _size(*paths: Path, seen: set | None = None) -> int:
     """Bytes on disk under ``paths``, each file once: a hard link (the warehouse's links to the
     lake's joint_deviations files) counts where it was first seen, in ``seen`` when given."""
@@ -104,12 +122,14 @@ def _size(*paths: Path, seen: set | None = None) -> int:
     return total
 
 
-def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path = REPO) -> dict:
+def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path = REPO, routines: bool = False) -> dict:
     """A night of ``n_sessions`` new sessions, then a night with nothing new (the fixed cost)."""
-    data = work / f"clinic-{n_sessions}x{n_frames}"
+    kind = "r" if routines else ""
+    data = work / f"clinic-{n_sessions}x{n_frames}{kind}"
     if not (data / "inbox").is_dir():
-        make_night(data, n_sessions, n_frames)
-    out = work / f"out-{n_sessions}x{n_frames}-{repo.name}"
+        make_night(data, n_sessions, n_frames, routines=routines)
+    motion_min = _frames(data / "inbox") / 30.0 / 60.0
+    out = work / f"out-{n_sessions}x{n_frames}{kind}-{repo.name}"
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     s, wall, cpu, rss = _night(data, out, workers, repo)
@@ -123,7 +143,8 @@ def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path
     n = max(1, s["analysed"])
     bvh = _size(data / "inbox")
     return {
-        "sessions": n_sessions, "frames": n_frames, "analysed": s["analysed"], "wall": wall, "cpu": cpu,
+        "sessions": n_sessions, "frames": n_frames, "routines": routines, "analysed": s["analysed"], "wall": wall, "cpu": cpu,
+        "analysis_cpu_per_min": ts["analysis_cpu"] / motion_min,
         "ingest_cpu": ts["ingest_cpu"] / n, "analysis_cpu": ts["analysis_cpu"] / n,
         "load": load / n, "load_share": load / cpu, "orchestration": max(0.0, cpu - task_cpu - load - cpu2) / cpu if not math.isnan(task_cpu) else nan,
         "fixed_wall": wall2, "fixed_cpu": cpu2, "peak_mib": rss / 1024, "cores_used": cpu / wall / workers,
@@ -134,7 +155,8 @@ def measure(work: Path, n_sessions: int, n_frames: int, workers: int, repo: Path
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--nights", default="25x3000,100x3000,400x3000,4x12000,2x48000",
-                    help="comma-separated SESSIONSxFRAMES nights (default: 25, 100, 400 sessions of 3k frames; 12k and 48k frames)")
+                    help="comma-separated SESSIONSxFRAMES nights (default: 25, 100, 400 sessions of 3k frames; 12k and 48k frames); "
+                         "a trailing r (25x3000r) makes each session a routine of three exercises")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline", type=Path, help="another checkout (the previous release) measured beside this one")
     ap.add_argument("--work", type=Path, default=REPO / "benchmarks" / "_work" / "nightly")
@@ -143,11 +165,13 @@ def main(argv=None) -> int:
 
     rows = []
     for spec in args.nights.split(","):
-        n_s, n_f = (int(x) for x in spec.lower().split("x"))
+        spec = spec.strip().lower()
+        routines = spec.endswith("r")
+        n_s, n_f = (int(x) for x in spec.rstrip("r").split("x"))
         for label, repo in [("previous", args.baseline), ("this", REPO)]:
             if repo is None:
                 continue
-            m = measure(args.work, n_s, n_f, args.workers, repo.resolve())
+            m = measure(args.work, n_s, n_f, args.workers, repo.resolve(), routines)
             rows.append((label, m))
             print(f"bench: {label} {n_s} x {n_f}: {m}", flush=True)
 
@@ -168,14 +192,15 @@ def main(argv=None) -> int:
         "load (one writer, no worker busy meanwhile), over tree CPU in `load / tree CPU`; orchestration = tree CPU minus task CPU, the load and "
         "the fixed cost, over tree CPU; fixed cost = a second night with nothing new.",
         "",
-        "| code | sessions x frames | wall s | tree CPU s | ingest CPU s/session | analysis CPU s/session | load s/session | load / tree CPU "
+        "| code | sessions x frames | wall s | tree CPU s | ingest CPU s/session | analysis CPU s/session | analysis CPU s/min of motion "
+        "| load s/session | load / tree CPU "
         "| orchestration | fixed cost s (wall / CPU) | peak MiB (largest process) | CPU / wall / workers | lake + warehouse / BVH |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]  # fmt: skip
     for label, m in rows:
         lines.append(
-            f"| {label} | {m['sessions']} x {m['frames']} | {m['wall']:.1f} | {m['cpu']:.1f} | {m['ingest_cpu']:.3f} | "
-            f"{m['analysis_cpu']:.3f} | {m['load']:.3f} | {m['load_share']:.1%} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
+            f"| {label} | {m['sessions']} x {m['frames']}{' routines' if m['routines'] else ''} | {m['wall']:.1f} | {m['cpu']:.1f} | {m['ingest_cpu']:.3f} | "
+            f"{m['analysis_cpu']:.3f} | {m['analysis_cpu_per_min']:.2f} | {m['load']:.3f} | {m['load_share']:.1%} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
             f"{m['peak_mib']:.0f} | {m['cores_used']:.2f} | {m['storage']:.2f}x |"
         )  # fmt: skip
     text = "\n".join(lines) + "\n"

@@ -102,8 +102,8 @@ def _routine_html(data: SessionReportData, segs: pd.DataFrame) -> str:
             "<figcaption>The recording from start to end; each box a segment, coloured by exercise, with its "
             "repetitions; grey: movement that is no exercise of the library.</figcaption></figure>\n"
             f"<table>{head}{''.join(rows)}</table>\n"
-            "<p><small>The figures below are drawn for the segment with most frames; the feedback is "
-            "listed per segment.</small></p></section>")  # fmt: skip
+            "<p><small>The feedback below is listed per segment; the figures after it are drawn for the "
+            "segment with most frames.</small></p></section>")  # fmt: skip
 
 
 def _feedback_html(data: SessionReportData) -> str:
@@ -167,6 +167,9 @@ def render_session_report(data: SessionReportData) -> str:
     segs = _routine(data)
     if segs is not None:
         parts.append(_routine_html(data, segs))
+    # what a therapist acts on first: the messages, then the figures that explain them
+    parts.append('<h2 id="feedback">Feedback</h2>')
+    parts.append(_feedback_html(data))
     figs = session_figures(data)
     sections = [
         ("Recognition", ["scores", "library"]),
@@ -178,8 +181,6 @@ def render_session_report(data: SessionReportData) -> str:
         for i in ids:
             t, c, f = figs[i]
             parts.append(_img(i, t, c, f))
-    parts.append("<h2>Feedback</h2>")
-    parts.append(_feedback_html(data))
     parts.append(f"<p><small>Generated {_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M} UTC by vtrainer report.</small></p>")
     return _page(f"Session report {data.session_id}", "\n".join(parts))
 

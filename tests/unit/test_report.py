@@ -190,6 +190,8 @@ def test_synthetic_session_report(synthetic, tmp_path):
     assert set(figs) == set(R.SESSION_FIGURES)
     assert "&lt;more&gt;" in page and "<more>" not in page  # messages are escaped
     assert 'data-feedback="2"' in page
+    # what a therapist acts on comes first: the messages above every figure
+    assert page.index('data-feedback="2"') < min(page.index(f'data-figure="{f}"') for f in R.SESSION_FIGURES)
     assert "p-test" in page and "2025-01-06" in page
     assert len(synthetic.poses) == 3
     frames = [m.frame for m in synthetic.poses]
