@@ -19,8 +19,8 @@ $(STAMP): pyproject.toml
 run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./data (made on first use)
 	$(BIN)/vtrainer demo --run
 
-test: $(STAMP) ## set up, then run the test suite
-	$(BIN)/python -m pytest -q
+test: $(STAMP) ## set up, then run the test suite (one worker per core; a module's tests stay on one)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP) ## benchmarks against the peers (installs the bench extras)
 	$(BIN)/python -m pip install -q -e '.[dev,bench]'

@@ -6,9 +6,10 @@ figures and pages themselves are :mod:`pipeline.report`. No argument parsing her
 
 Public API
 ----------
-- :func:`session_report` : one session's page: its warehouse rows (read-only), its motion from
-  the lake and the analysis re-run with ``keep_matrices=True`` (the difference and probability
-  matrices are never stored); writes ``<out>/session-<session_id>.html``.
+- :func:`session_report` : one session's page from its warehouse rows (read-only), the lake's
+  pictures of its matrices (``session_views``) and its motion (for the poses); the analysis is
+  run again only when those are missing or of another library or model; writes
+  ``<out>/session-<session_id>.html``.
 - :func:`progress_report` : one patient's page from ``patient_progress`` and the key joints'
   range of motion; writes ``<out>/patient-<patient_id>.html``.
 
@@ -18,6 +19,7 @@ does not hold.
 
 from __future__ import annotations
 
+import functools
 import re
 from pathlib import Path
 
@@ -30,17 +32,51 @@ def _rows(con, sql: str, params):
     return con.execute(sql, params).df(date_as_object=True)  # dates print as 2025-03-04
 
 
-def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None) -> Path:
-    """Gather one session's data, re-run its analysis with the matrices and write the report.
+def _files_key(folder: Path) -> tuple:
+    """What a template folder's files are now: names, sizes and modification times."""
+    return tuple(sorted((str(p.relative_to(folder)), st.st_size, st.st_mtime_ns)
+                        for p in folder.rglob("*") if p.is_file() for st in [p.stat()]))  # fmt: skip
 
-    Returns the path of the HTML file. Raises ``LookupError`` for a session that is not in the
-    warehouse or lake, ``FileNotFoundError`` for a missing templates folder.
-    """
-    from pipeline.analysis import analyse_session
-    from pipeline.config import AnalysisConfig
-    from pipeline.lake import read_motion
-    from pipeline.report import session_report_data, write_session_report
+
+@functools.lru_cache(maxsize=4)
+def _load_library(folder: str, key: tuple):
     from pipeline.templates import load_library
+
+    return load_library(Path(folder))
+
+
+def cached_library(templates):
+    """The template library in ``templates``, loaded once per process while its files stay the
+    same (a site draws many reports from one library; a changed file loads it again)."""
+    folder = Path(templates)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"template library {str(folder)!r} does not exist (set --templates)")
+    return _load_library(str(folder.resolve()), _files_key(folder))
+
+
+def _main_segment(segs) -> int | None:
+    """The main segment's index from SESSION_SEGMENTS rows, as :func:`pipeline.segments.main_segment`
+    picks it: most frames, of two as long an accepted one."""
+    if segs is None or not len(segs):
+        return None
+    rows = segs.sort_values("segment").to_dict("records")
+    best = max(rows, key=lambda r: (int(r["end_frame"]) - int(r["start_frame"]) + 1, r["exercise"] is not None and r["exercise"] == r["exercise"]))
+    return int(best["segment"])
+
+
+def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None, library=None) -> Path:
+    """Gather one session's stored results and draw its report: no analysis is run when the
+    warehouse holds this library's and model's results and the lake their pictures
+    (``session_views``); otherwise the analysis is run again here, and the page says so.
+
+    ``library`` is the loaded template library when the caller holds it (default: the one in
+    ``templates``, loaded once per process by :func:`cached_library`). Returns the path of the HTML file. Raises ``LookupError`` for a
+    session that is not in the warehouse or lake, ``FileNotFoundError`` for a missing templates
+    folder.
+    """
+    from pipeline.config import AnalysisConfig
+    from pipeline.lake import read_motion, read_result
+    from pipeline.report import session_report_data, write_session_report
     from pipeline.versions import analysis_version
     from warehouse.query import connect_readonly
 
@@ -53,31 +89,42 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         stored_model = str(rec["model"].iloc[0]) if len(rec) and rec["model"].notna().iloc[0] else "default"
         stored_lib = str(rec["analysis_version"].iloc[0]) if len(rec) else None
         model = model or stored_model
-        templates = Path(templates)
-        if not templates.is_dir():
-            raise FileNotFoundError(f"template library {str(templates)!r} does not exist (set --templates)")
-        library = load_library(templates)
+        if library is None:
+            library = cached_library(templates)
         version = analysis_version(library.version, AnalysisConfig.for_model(model))
-        fb = dev = segs = None
+        tables = None
         if stored_lib == version:  # the stored results are of this very library and model
             args = [session_id, version]
-            segs = _rows(con, "SELECT * FROM session_segments WHERE session_id = ? AND analysis_version = ? ORDER BY segment", args)
-            fb = _rows(con, "SELECT * FROM feedback WHERE session_id = ? AND analysis_version = ? ORDER BY frame_start", args)
-            dev = _rows(con, "SELECT * FROM joint_deviations WHERE session_id = ? AND analysis_version = ? ORDER BY frame, joint", args)
+            tables = {
+                name: _rows(con, f"SELECT * FROM {name} WHERE session_id = ? AND analysis_version = ? ORDER BY {order}", args)
+                for name, order in (("session_segments", "segment"), ("feedback", "frame_start"),
+                                    ("joint_deviations", "frame, joint"), ("frame_paths", "frame"),
+                                    ("recognition_scores", "exercise"))
+            }  # fmt: skip
+            tables["recognitions"] = rec
     finally:
         con.close()
 
     motion = read_motion(lake, session_id)
-    analysis = analyse_session(motion, library, session_id=session_id, model=model, keep_matrices=True)
-    if fb is None:
-        fb = analysis.tables["feedback"].to_pandas()
-        dev = analysis.tables["joint_deviations"].to_pandas()
-        segs = analysis.tables["session_segments"].to_pandas()
+    views = read_result(lake, "session_views", version, session_id) if tables is not None else None
+    if tables is None or views is None:
+        from pipeline.analysis import analyse_session
+
+        analysis = analyse_session(motion, library, session_id=session_id, model=model)
+        tables = {k: t.to_pandas() for k, t in analysis.tables.items()}
+        views = tables["session_views"]
         source = f"re-run (warehouse holds {stored_lib or 'no'} results, library is {version})"
     else:
+        views = views.to_pandas()
         source = "warehouse"
+    segs = tables["session_segments"]
+    main = _main_segment(segs)
+    row = segs[segs["segment"] == main].iloc[0] if main is not None else None
+    tpl = None
+    if row is not None and isinstance(row["template"], str):
+        tpl = next((t for t in library.templates if t.name == row["template"]), None)
+    r0 = tables["recognitions"].iloc[0] if len(tables["recognitions"]) else None
     s = sess.iloc[0]
-    tpl = analysis.template
     meta = {
         "patient": s.get("patient_id"),
         "recorded on": s.get("recorded_on"),
@@ -87,21 +134,27 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         "model": model,
         "feedback and deviations from": source,
     }
-    if analysis.exercise is None:
-        meta["not recognised because"] = analysis.recognition.reason
+    exercise = r0["exercise"] if r0 is not None and isinstance(r0["exercise"], str) else None
+    if exercise is None and r0 is not None:
+        meta["not recognised because"] = r0["reason"]
+    align_cfg = AnalysisConfig.for_model(model).alignment
+    dev = tables["joint_deviations"]
     data = session_report_data(
         motion,
         tpl.motion if tpl is not None else None,
-        analysis.alignment,
+        None,
         session_id=session_id,
         template_name=tpl.name if tpl is not None else None,
         template_start=tpl.start if tpl is not None else 0,
-        deviations=dev if dev is not None and len(dev) else None,
-        recognition=analysis.recognition,
-        recognised=analysis.exercise,
-        feedback=fb,
+        deviations=dev if len(dev) else None,
+        scores=tables["recognition_scores"],
+        recognised=exercise,
+        feedback=tables["feedback"],
         segments=segs,
-        frame_offset=analysis.main.segment.span_start,
+        frame_paths=tables["frame_paths"],
+        views=views,
+        segment=main,
+        confidence_threshold=align_cfg.confidence_threshold,
         meta={k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")},
     )
     return write_session_report(data, Path(out) / f"session-{_SAFE.sub('_', session_id)}.html")

@@ -124,6 +124,8 @@ class Alignment:
     config : AlignConfig
     D : ndarray [n_states, n_frames] at the analysis rate, only with ``keep_matrices``
     posterior : ndarray float32 [n_states, n_frames], only with ``keep_matrices``
+    views : dict or None, pictures of D and the posterior at the analysis rate
+        (``{"difference", "posterior"}`` -> :class:`pipeline.views.MatrixView`), with ``view``
     """
 
     viterbi_path: np.ndarray
@@ -145,6 +147,7 @@ class Alignment:
     D: np.ndarray | None = field(default=None, repr=False)
     posterior: np.ndarray | None = field(default=None, repr=False)
     hindsight: str = "analysis"  # how viterbi_path was made: see :class:`Hindsight`
+    views: dict | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
         return {
@@ -362,11 +365,12 @@ class Decoded:
     log_prob: float
     filter: object
     tau: float | None
+    views: dict | None = None  # pictures of D and P (:mod:`pipeline.views`), with ``view``
 
 
 def decode(
     D, config: AlignConfig, *, alpha: float, segments=None, cyclic=None, keep_posterior: bool = False,
-    memory_budget: int = MEMORY_BUDGET, n_threads: int | None = None,
+    memory_budget: int = MEMORY_BUDGET, n_threads: int | None = None, view: tuple[int, int] | None = None,
 ) -> Decoded:
     """Evidence from D, the Gaussian band, forward filter and Viterbi (analysis rate).
 
@@ -375,6 +379,8 @@ def decode(
     that takes under a quarter of ``memory_budget`` at 8 bytes a cell). Either way evidence and
     backpointers are streamed within ``memory_budget`` bytes
     (:func:`pipeline.hmm.forward_viterbi`): the same results as the whole-matrix decoders.
+    ``view`` (rows, columns) also makes pictures of D and P of at most that size
+    (``Decoded.views``, see :mod:`pipeline.views`).
     """
     if isinstance(D, DifferenceBlocks) and 8 * D.n_states * D.n_frames <= memory_budget // 4:
         # small enough to make once: the tau pass and the decode then read one matrix instead of
@@ -401,9 +407,9 @@ def decode(
         budget += 2 * D.shape[0] * D.shape[1] * (1 if band.width <= 127 else 2)
     res = forward_viterbi(
         D, band, n_frames=D.n_frames if isinstance(D, DifferenceBlocks) else None, evidence=config.evidence,
-        eps=config.eps, tau=tau, keep_posterior=keep_posterior, memory_budget=budget, n_threads=n_threads,
+        eps=config.eps, tau=tau, keep_posterior=keep_posterior, memory_budget=budget, n_threads=n_threads, view=view,
     )
-    return Decoded(res.viterbi_path, res.log_prob, res.filter, tau)
+    return Decoded(res.viterbi_path, res.log_prob, res.filter, tau, res.views)
 
 
 @dataclass(frozen=True)
@@ -519,8 +525,10 @@ def align_features(
     keep_matrices: bool = False,
     segments=None,
     cyclic=None,
+    view: tuple[int, int] | None = None,
 ) -> Alignment:
-    """Align pose features (see :func:`align`); ``segments`` makes a concatenated library."""
+    """Align pose features (see :func:`align`); ``segments`` makes a concatenated library;
+    ``view`` (rows, columns) keeps pictures of D and the posterior (``Alignment.views``)."""
     t_idx = resample_index(template.n_frames, template.fps, config.analysis_fps)
     e_idx = resample_index(exercise.n_frames, exercise.fps, config.analysis_fps)
     t_fps = template.fps if len(t_idx) == template.n_frames else config.analysis_fps
@@ -534,7 +542,7 @@ def align_features(
     if seg is not None and len(t_idx) != template.n_frames:
         # map segment starts (original frames) to analysis states
         seg = [int(np.searchsorted(t_idx, s)) for s in seg]
-    dec = decode(D, config, alpha=alpha, segments=seg, cyclic=cyclic, keep_posterior=keep_matrices)
+    dec = decode(D, config, alpha=alpha, segments=seg, cyclic=cyclic, keep_posterior=keep_matrices, view=view)
     vpath, filt, tau, log_prob = dec.viterbi_path, dec.filter, dec.tau, dec.log_prob
     dpath = dtw(D)
     along = D[vpath, np.arange(n_frames)].astype(np.float64)
@@ -570,6 +578,7 @@ def align_features(
         D=D if keep_matrices else None,
         posterior=filt.posterior if keep_matrices else None,
         hindsight=how,
+        views=dec.views,
     )
 
 

@@ -43,6 +43,7 @@ from pipeline.rom import range_of_motion
 from pipeline.segments import Segment, main_segment
 from pipeline.threads import numba_threads
 from pipeline.versions import analysis_version, code_version
+from pipeline.views import VIEW_SHAPE, view_rows
 from schemas import lake as schema
 
 __all__ = ["MODELS", "AnalysisCost", "SessionAnalysis", "analyse_session", "analysis_cost",
@@ -270,7 +271,7 @@ def _analyse_session(motion, library, *, session_id, config, model, keep_matrice
     version = analysis_version(library.version, config)
     now = dt.datetime.now(dt.UTC)
     # 1. which exercises the session holds, and where (a session of one exercise: one segment)
-    rec = recognize(motion, library, config.recognition, freeze=config.freeze, keep_matrices=keep_matrices)
+    rec = recognize(motion, library, config.recognition, freeze=config.freeze, keep_matrices=keep_matrices, view=VIEW_SHAPE)
     # 2. each segment aligned to its template and compared with it, over its own frames
     parts = [_segment(motion, library, k, seg, rec, config, keep_matrices) for k, seg in enumerate(rec.segments)]
     main = _main_part(parts, rec)
@@ -329,7 +330,8 @@ def _segment(motion: Motion, library: Library, k: int, seg: Segment, rec: Recogn
     cfg = template_config(config.alignment, template, part)
     active = template.active
     joints = pair_joints(active, part, cfg.joints)
-    alignment = align_features(features(active, joints, cfg), features(part, joints, cfg), cfg, keep_matrices=keep_matrices)
+    alignment = align_features(features(active, joints, cfg), features(part, joints, cfg), cfg, keep_matrices=keep_matrices,
+                               view=VIEW_SHAPE)
     path = alignment.viterbi_path + template.start
     frames = pd.DataFrame({
         "segment": np.full(b - a, k, dtype=np.int32), "frame": frame, "time_s": time_s, "exercise": seg.exercise,
@@ -432,6 +434,8 @@ def _tables(motion, library, rec, parts, config, sid, version, model, now) -> di
         "joint_deviation_summary": _table(summary, "joint_deviation_summary", sid, version),
         "range_of_motion": _table(rom, "range_of_motion", sid, version),
         "feedback": _table(fb, "feedback", sid, version),
+        "session_views": _table(view_rows(motion.n_frames, rec, [(p.index, p.segment.span_start, p.template.start if p.template else 0, p.alignment) for p in parts]),
+                                "session_views", sid, version),
     }
 
 

@@ -435,6 +435,7 @@ class ForwardViterbi:
     block_frames: int
     checkpointed: bool
     work_bytes: int
+    views: dict | None = None
 
 
 def _bp_dtype(width):
@@ -483,6 +484,7 @@ def forward_viterbi(
     block_frames=None,
     threads=False,
     n_threads=None,
+    view=None,
 ):
     """Forward filter and Viterbi of a difference matrix, streamed in blocks of frames.
 
@@ -520,6 +522,11 @@ def forward_viterbi(
     n_threads : int or None
         numba threads of the evidence kernel (and of a ``difference`` function that uses
         numba); :func:`pipeline.threads.numba_threads`.
+    view : (int, int), optional
+        Also make pictures of ``D`` and of the filtered ``P``, at most ``view`` (rows, columns)
+        each (:mod:`pipeline.views`), block by block: ``views`` of the result is then
+        ``{"difference": MatrixView (min-pooled), "posterior": MatrixView (max-pooled)}``. It
+        costs one block of ``P`` (float32) beside the budget, and changes no other output.
 
     Returns
     -------
@@ -583,6 +590,13 @@ def forward_viterbi(
     ext = np.empty(ext_src.shape[0])
     buf = np.empty((_BLOCK, n))
     dbuf = np.empty((2, n))
+    makers = None
+    if view is not None:
+        from pipeline.views import ViewMaker
+
+        makers = {"difference": ViewMaker(n, m, "min", view), "posterior": ViewMaker(n, m, "max", view)}
+        # the filter writes a block's P here when the whole P is not kept
+        post_blk = post if keep_posterior else np.empty((b, n), dtype=np.float32)
 
     def evidence_block(d, log):
         out = ev_buf[: d.size].reshape(d.shape)
@@ -594,9 +608,16 @@ def forward_viterbi(
         for i, t0 in enumerate(starts):
             t1 = min(m, t0 + b)
             d = _check_block(source(t0, t1), n, t1 - t0, t0)
-            _ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, bool(keep_posterior),
-                      path[t0:t1], pmax[t0:t1], conf[t0:t1], post[t0:t1] if keep_posterior else post,
-                      parallel, p, pred, ext, buf)
+            if makers is None:
+                _ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, bool(keep_posterior),
+                          path[t0:t1], pmax[t0:t1], conf[t0:t1], post[t0:t1] if keep_posterior else post,
+                          parallel, p, pred, ext, buf)
+            else:
+                blk = post_blk[t0:t1] if keep_posterior else post_blk[: t1 - t0]
+                _ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, True,
+                          path[t0:t1], pmax[t0:t1], conf[t0:t1], blk, parallel, p, pred, ext, buf)
+                makers["difference"].add(d, t0)
+                makers["posterior"].add(blk, t0, frames_first=True)
             le = evidence_block(d, True)
             del d
             if checkpointed:
@@ -619,7 +640,8 @@ def forward_viterbi(
                                bp[: t1 - t0], jump[t0:t1], parallel, dbuf, 0, ext, buf)
                 _backtrace(bp[: t1 - t0], jump[t0:t1], src, t0, vpath)
     filt = FilterResult(path, pmax, conf, post.T if keep_posterior else None)
-    return ForwardViterbi(filt, vpath, float(best), b, checkpointed, work)
+    views = {k: v.result() for k, v in makers.items()} if makers is not None else None
+    return ForwardViterbi(filt, vpath, float(best), b, checkpointed, work, views)
 
 
 def viterbi_window(log_evidence, lo, band):

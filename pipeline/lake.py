@@ -15,6 +15,7 @@ Public API
 - :func:`write_results` : store a session's analysis (its result tables), one atomic file per
   dataset, ``recognitions`` last.
 - :func:`results_complete` : whether the lake already holds a session's results for a version.
+- :func:`read_result` : one session's result dataset for a version (None when absent).
 - :func:`superseded_files` : a session's files at older analysis versions (removed once the
   warehouse holds a newer one).
 - :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
@@ -64,6 +65,7 @@ __all__ = [
     "ingest_file",
     "write_error",
     "remove_files",
+    "read_result",
     "update_session",
     "write_analysis_error",
     "analysis_error_path",
@@ -150,6 +152,13 @@ def write_results(
         p = result_path(lake, name, analysis.analysis_version, analysis.session_id)
         out.append(write_table_atomic(analysis.tables[name], p, file_mode=file_mode, dir_mode=dir_mode))
     return out
+
+
+def read_result(lake: str | os.PathLike, dataset: str, analysis_version: str, session_id: str) -> pa.Table | None:
+    """One session's result ``dataset`` for ``analysis_version``, or None when the lake has none."""
+    lfs = LakeFS.of(lake)
+    p = result_path(lfs, dataset, analysis_version, session_id)
+    return lfs.read_table(p) if lfs.is_file(p) else None
 
 
 def results_complete(lake: str | os.PathLike, analysis_version: str, session_id: str) -> bool:

@@ -111,6 +111,8 @@ class Recognition:
         for a session of one exercise (the fields above are its decision), several for a
         routine (the fields above are its main segment's: :func:`pipeline.segments.main_segment`).
     D, posterior : ndarrays or None (``keep_matrices``), analysis rate
+    views : dict or None, pictures of the concatenated D and posterior at the analysis rate
+        (``{"difference", "posterior"}`` -> :class:`pipeline.views.MatrixView`), with ``view``
     """
 
     exercise: str | None
@@ -133,6 +135,7 @@ class Recognition:
     segments: tuple = field(default=(), repr=False)
     D: np.ndarray | None = field(default=None, repr=False)
     posterior: np.ndarray | None = field(default=None, repr=False)
+    views: dict | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
         def num(v):
@@ -170,7 +173,7 @@ def library_joints(library: Library, session: Motion, config: AlignConfig) -> tu
         ) from None
 
 
-def _decode(session: Motion, library: Library, config: RecognitionConfig, keep_matrices: bool):
+def _decode(session: Motion, library: Library, config: RecognitionConfig, keep_matrices: bool, view=None):
     """The concatenated-library decode and what its path does in each template."""
     ac = config.align
     joints = library_joints(library, session, ac)
@@ -217,7 +220,7 @@ def _decode(session: Motion, library: Library, config: RecognitionConfig, keep_m
     blocks = DifferenceBlocks(tuple(feats_list), tuple(ws), exa, ac.distance)
     D = blocks.materialise() if keep_matrices else blocks
     alpha = ac.state_velocity * (t_rate / e_fps if ac.rate_aware else 1.0)
-    dec = decode(D, ac, alpha=alpha, segments=starts, cyclic=cyclic, keep_posterior=keep_matrices)
+    dec = decode(D, ac, alpha=alpha, segments=starts, cyclic=cyclic, keep_posterior=keep_matrices, view=view)
     vpath = dec.viterbi_path
     conf = dec.filter.confidence
     which = np.searchsorted(np.asarray(starts), vpath, side="right") - 1
@@ -261,7 +264,8 @@ def _exercise_shares(library: Library, per_template: list[dict]) -> dict[str, di
 
 
 def recognize(session: Motion, library: Library, config: RecognitionConfig | None = None, *,
-              freeze: FreezeConfig | None = None, keep_matrices: bool = False) -> Recognition:  # fmt: skip
+              freeze: FreezeConfig | None = None, keep_matrices: bool = False,
+              view: tuple[int, int] | None = None) -> Recognition:  # fmt: skip
     """Decide which exercise of ``library`` the ``session`` contains, or none.
 
     Parameters
@@ -274,13 +278,15 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         what a freeze between the session's bouts is (:attr:`AnalysisConfig.freeze`).
     keep_matrices : bool
         Keep the concatenated D and posterior (for reports).
+    view : (int, int), optional
+        Keep pictures of them of at most (rows, columns) instead (``Recognition.views``).
 
     Returns
     -------
     Recognition
     """
     config = config or RecognitionConfig()
-    out = _decode(session, library, config, keep_matrices)
+    out = _decode(session, library, config, keep_matrices, view)
     stats = _exercise_shares(library, out["per_template"])
     n = session.n_frames
     if config.rule == "paper":
@@ -348,4 +354,5 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         segments=tuple(parts),
         D=out["D"] if keep_matrices else None,
         posterior=out["dec"].filter.posterior if keep_matrices else None,
+        views=out["dec"].views,
     )

@@ -321,6 +321,30 @@ SESSION_SEGMENTS = _schema(
     doc="one row per session segment: an exercise of a routine, or a stretch of none",
 )
 
+#: what a session_views row pictures
+VIEW_KINDS = frozenset({"difference", "posterior", "library"})
+
+SESSION_VIEWS = _schema(
+    pa.field("session_id", pa.string(), nullable=False),
+    pa.field("analysis_version", pa.string(), nullable=False),
+    pa.field("segment", pa.int32()),  # the segment whose alignment it shows; NULL: the library view (whole session)
+    pa.field("view", pa.string(), nullable=False),  # one of VIEW_KINDS
+    pa.field("n_rows", pa.int32(), nullable=False),  # pixels down and across
+    pa.field("n_cols", pa.int32(), nullable=False),
+    pa.field("frame_start", pa.float64(), nullable=False),  # session frame at the left edge
+    pa.field("col_frames", pa.float64(), nullable=False),  # session frames per pixel column
+    pa.field("row_start", pa.float64(), nullable=False),  # template frame (library: state) at the top edge
+    pa.field("row_frames", pa.float64(), nullable=False),  # template frames (states) per pixel row
+    pa.field("scale", pa.string(), nullable=False),  # "linear" or "log10" (pipeline.views.SCALES)
+    pa.field("value_min", pa.float64(), nullable=False),  # the value of grey 0 (log10: its log)
+    pa.field("value_max", pa.float64(), nullable=False),  # the value of grey 255
+    pa.field("labels", pa.list_(pa.string())),  # library view: the templates, top to bottom
+    pa.field("label_rows", pa.list_(pa.int32())),  # their first states
+    pa.field("path", pa.list_(pa.int32())),  # library view: the Viterbi state at each pixel column
+    pa.field("png", pa.binary(), nullable=False),  # 8-bit grey PNG, row 0 on top
+    doc="one row per picture a session report draws of a matrix the analysis never stores whole",
+)
+
 RESULT_DATASETS: dict[str, pa.Schema] = {
     "session_segments": SESSION_SEGMENTS,
     "recognitions": RECOGNITIONS,
@@ -330,4 +354,5 @@ RESULT_DATASETS: dict[str, pa.Schema] = {
     "joint_deviation_summary": JOINT_DEVIATION_SUMMARY,
     "range_of_motion": RANGE_OF_MOTION,
     "feedback": FEEDBACK,
+    "session_views": SESSION_VIEWS,  # the lake's only: report pictures, not warehouse rows
 }

@@ -3,7 +3,8 @@
     python scripts/readme_figures.py
 
 A therapist's elbow-flexion template and a patient session reaching 55% of its range, analysed
-as the nightly job does; writes docs/img/difference.png and docs/img/poses.png.
+as the nightly job does; writes docs/img/difference.svg and docs/img/poses.svg (the report's own
+SVG figures).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def main() -> None:
         write_bvh(s, tmp / "session.bvh")
         session = read_bvh(tmp / "session.bvh")
         library = load_library(tmp / "templates")
-        a = analyse_session(session, library, keep_matrices=True)
+        a = analyse_session(session, library)
         t = a.template
         data = report.session_report_data(
             session,
@@ -50,9 +51,9 @@ def main() -> None:
         )
         out = ROOT / "docs" / "img"
         out.mkdir(parents=True, exist_ok=True)
-        (out / "difference.png").write_bytes(report.figure_png(report.figure_difference(data)))
-        (out / "poses.png").write_bytes(report.figure_png(report.figure_poses(data)))
-        print(f"wrote {out / 'difference.png'} and {out / 'poses.png'}")
+        for name, build in (("difference", report.figure_difference), ("poses", report.figure_poses)):
+            (out / f"{name}.svg").write_text(build(data) + "\n")
+        print(f"wrote {out / 'difference.svg'} and {out / 'poses.svg'}")
 
 
 if __name__ == "__main__":

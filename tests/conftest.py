@@ -2,11 +2,21 @@
 
 from __future__ import annotations
 
+import os
 import re
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# Tests run in parallel (pytest-xdist, `make test`): each worker process gets its own Prefect home,
+# so the ephemeral API's SQLite database is never shared between workers (it locks). Set before
+# any test module imports Prefect, which reads its settings then.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ["PREFECT_HOME"] = tempfile.mkdtemp(prefix=f"vtrainer-prefect-{os.environ['PYTEST_XDIST_WORKER']}-")
+    for _k in [k for k in os.environ if k.startswith("PREFECT_API_")]:
+        del os.environ[_k]
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_BVH = REPO.parent / "shared" / "data" / "bvh"

@@ -1,10 +1,11 @@
 """``vtrainer report``: one self-contained HTML report of a session, or of a patient's progress.
 
 ``vtrainer report SESSION_ID [--warehouse W] [--lake L] [--templates T] [--out DIR]``
-    Reads the session's row, recognition, feedback and joint deviations from the warehouse
-    (read-only), the motion from the lake, and the template library; re-runs the analysis with
-    ``keep_matrices=True`` for the difference and probability matrices (they are never stored);
-    writes ``DIR/session-<SESSION_ID>.html`` and prints its path.
+    Reads the session's rows (segments, paths, scores, feedback, joint deviations) from the
+    warehouse (read-only), the pictures of its matrices and its motion from the lake, and the
+    template library; runs no analysis unless the stored results are of another library or
+    model (or older than the pictures), and then says so on the page; writes
+    ``DIR/session-<SESSION_ID>.html`` and prints its path.
 
 ``vtrainer report --patient PATIENT_ID [--warehouse W] [--out DIR]``
     Per exercise over sessions (``patient_progress``, ``range_of_motion``): coverage, mean

@@ -8,13 +8,13 @@ Public API
 - :class:`SessionReportData` : everything a session report draws (plain arrays and tables).
 - :class:`PoseMoment` : a patient pose and its matched template pose, as joint positions.
 - :class:`ProgressReportData` : one patient's sessions and key-joint range of motion.
-- :func:`session_report_data` : build :class:`SessionReportData` from an
-  :class:`~pipeline.align.Alignment` (kept matrices) and the two motions.
+- :func:`session_report_data` : build :class:`SessionReportData` from the stored rows of an
+  analysis (or an :class:`~pipeline.align.Alignment` in memory) and the two motions.
 - :func:`pose_moments` : the moments of largest deviation, posed by forward kinematics.
 - :func:`range_moments` : the patient's and the template's extremes of a range-of-motion message.
 - :func:`deviation_matrix` : JOINT_DEVIATIONS rows -> ``[n_joints, n_frames]`` angles.
 - :func:`scores_frame` : recognition scores as a DataFrame with an ``exercise`` column.
-- :func:`library_view` : the concatenated-library posterior, its exercise bands and path.
+- :func:`views_by_kind` : SESSION_VIEWS rows as the pictures a report draws.
 
 Conventions
 -----------
@@ -37,7 +37,7 @@ __all__ = [
     "ProgressReportData",
     "SessionReportData",
     "deviation_matrix",
-    "library_view",
+    "views_by_kind",
     "pose_moments",
     "range_moments",
     "scores_frame",
@@ -84,10 +84,9 @@ class SessionReportData:
     fps, template_fps : float, frames per second of the session and the template
     n_template_frames : int, template frames the matrices' rows span
     template_offset : int, template frame of the matrices' first row (the aligned span's start)
-    D : ndarray [shape=(n_states, n_cols)] or None, difference matrix at the analysis rate, degrees
-    posterior : ndarray [shape=(n_states, n_cols)] or None, forward-filter path probability
-    template_index : ndarray [shape=(n_states,)], analysis state -> template frame
-    exercise_index : ndarray [shape=(n_cols,)], analysis column -> session frame
+    views : dict, ``{"difference" | "posterior" | "library": row}``, each a
+        :data:`schemas.lake.SESSION_VIEWS` row as a dict (its ``png``, extents and value scale):
+        the pictures of the main segment's D and posterior and of the library posterior
     viterbi_path, filtered_path : ndarray [shape=(n_frames,)] int, template frame per session frame
     confidence : ndarray [shape=(n_frames,)], 1/var of the state index, 1/states^2
     unsure : ndarray [shape=(n_frames,)] bool
@@ -97,12 +96,6 @@ class SessionReportData:
     scores : DataFrame or None, one row per candidate exercise: ``exercise``, ``score`` and any of
         ``coverage``, ``path_share``, ``cost_per_frame``
     recognised : str or None, the recognised exercise (None: rejected)
-    library_posterior : ndarray [shape=(n_lib_states, n_lib_cols)] or None, posterior over the
-        concatenated library
-    library_segments : list of (name, first_row, end_row) rows of ``library_posterior``
-        (end exclusive)
-    library_path : ndarray [shape=(n_frames,)] or None, row of ``library_posterior`` per session
-        frame (columns of ``library_posterior`` span the session evenly)
     feedback : DataFrame or None, FEEDBACK rows (frame_start, frame_end, joint, degrees, text, kind)
     poses : list of PoseMoment
     meta : dict, shown in the header (patient, date, library version, model, ...)
@@ -121,18 +114,12 @@ class SessionReportData:
     confidence: np.ndarray
     unsure: np.ndarray
     confidence_threshold: float
-    D: np.ndarray | None = None
-    posterior: np.ndarray | None = None
     template_offset: int = 0
-    template_index: np.ndarray | None = None
-    exercise_index: np.ndarray | None = None
+    views: dict = field(default_factory=dict)
     deviation: np.ndarray | None = None
     deviation_joints: list = field(default_factory=list)
     scores: pd.DataFrame | None = None
     recognised: str | None = None
-    library_posterior: np.ndarray | None = None
-    library_segments: list = field(default_factory=list)
-    library_path: np.ndarray | None = None
     feedback: pd.DataFrame | None = None
     poses: list = field(default_factory=list)
     meta: dict = field(default_factory=dict)
@@ -318,10 +305,49 @@ def pose_moments(
     return out
 
 
+def _views_of(recognition, alignment, template_start: int, frame_offset: int, n_frames: int) -> dict:
+    """The pictures an analysis made (``views``), or made here from matrices it kept
+    (``keep_matrices``): ``{kind: SESSION_VIEWS row}``."""
+    from types import SimpleNamespace
+
+    from pipeline.views import view_of, view_rows
+
+    rec = None
+    if recognition is not None:
+        v = getattr(recognition, "views", None)
+        P = getattr(recognition, "posterior", None)
+        if not v and P is not None:
+            v = {"posterior": view_of(P, "max")}
+        if v:
+            rec = SimpleNamespace(views=v, names=tuple(getattr(recognition, "names", ())),
+                                  block_starts=tuple(getattr(recognition, "block_starts", ())),
+                                  path=np.asarray(getattr(recognition, "path", np.zeros(n_frames, dtype=np.int64))))  # fmt: skip
+    aligned = []
+    if alignment is not None:
+        al = alignment
+        if not getattr(al, "views", None) and al.D is not None and al.posterior is not None:
+            al = SimpleNamespace(views={"difference": view_of(al.D, "min"), "posterior": view_of(al.posterior, "max")},
+                                 exercise_index=al.exercise_index, template_index=al.template_index)  # fmt: skip
+        aligned.append((0, frame_offset, template_start, al))
+    return views_by_kind(view_rows(n_frames, rec, aligned), segment=0)
+
+
+def views_by_kind(rows: pd.DataFrame | None, *, segment: int | None) -> dict:
+    """SESSION_VIEWS rows -> ``{kind: row dict}``: the library view and ``segment``'s pictures."""
+    if rows is None or not len(rows):
+        return {}
+    out = {}
+    for r in rows.to_dict("records"):
+        seg = r.get("segment")
+        if r["view"] == "library" or (segment is not None and seg is not None and not pd.isna(seg) and int(seg) == segment):
+            out[r["view"]] = r
+    return out
+
+
 def session_report_data(
     session,
     template,
-    alignment,
+    alignment=None,
     *,
     session_id: str,
     template_name: str | None,
@@ -335,44 +361,65 @@ def session_report_data(
     meta: dict | None = None,
     segments: pd.DataFrame | None = None,
     frame_offset: int = 0,
+    frame_paths: pd.DataFrame | None = None,
+    views: pd.DataFrame | None = None,
+    segment: int | None = None,
+    confidence_threshold: float | None = None,
 ) -> SessionReportData:
-    """Collect a session report's data from an alignment with kept matrices.
+    """Collect a session report's data: from an analysis in memory, or from its stored rows.
+
+    Either ``alignment`` (an analysis just run) or ``frame_paths`` (the stored rows) gives the
+    per-frame paths; ``views`` (stored SESSION_VIEWS rows) or the alignment's and recognition's
+    own pictures (or matrices kept with ``keep_matrices``) give the matrices' pictures.
 
     Parameters
     ----------
     session : Motion
     template : Motion or None, the whole template recording (None when nothing was recognised)
-    alignment : Alignment or None, from aligning ``session`` to ``template``'s frames
-        ``[template_start, ...)`` with ``keep_matrices=True`` (D and posterior may be None: those
-        figures then say so); None when nothing was recognised
+    alignment : Alignment or None, from aligning ``session`` (its frames from ``frame_offset``)
+        to ``template``'s frames ``[template_start, ...)``
     template_start : int, template frame of the alignment's template frame 0 (the active span)
     deviations : DataFrame, optional, JOINT_DEVIATIONS rows (template frames of the whole
         template); default: computed from the Viterbi path
     scores : DataFrame or ``Recognition.scores`` dict, optional
-    recognition : Recognition, optional; its concatenated-library posterior, bands and path
-        are drawn (see :func:`library_view`), and its scores when ``scores`` is None
+    recognition : Recognition, optional; its library picture (``views``, or its kept posterior)
+        is drawn, and its scores when ``scores`` is None
     recognised, feedback, meta, segments : see :class:`SessionReportData`
     frame_offset : int, the session frame of the alignment's first frame (a routine's main
         segment is aligned over its own span); frames outside it are unmatched and unsure
+    frame_paths : DataFrame, optional, FRAME_PATHS rows of the session (instead of ``alignment``)
+    views : DataFrame, optional, SESSION_VIEWS rows of the session
+    segment : int, optional, the main segment (the rows of ``frame_paths`` and ``views`` drawn)
+    confidence_threshold : float, optional, with ``frame_paths`` (default ``AlignConfig()``'s)
     """
     n = session.n_frames
     if scores is None and recognition is not None:
         scores = getattr(recognition, "scores", None)
-    lib_P, lib_segs, lib_path = library_view(recognition) if recognition is not None else (None, [], None)
+    if views is not None:
+        pictures = views_by_kind(views, segment=segment)
+    else:
+        pictures = _views_of(recognition, alignment, template_start, frame_offset, n)
     common = dict(
         session_id=session_id,
         fps=float(session.fps),
         scores=scores_frame(scores) if scores is not None else None,
         recognised=recognised,
-        library_posterior=lib_P,
-        library_segments=lib_segs,
-        library_path=lib_path,
         feedback=feedback,
         meta=dict(meta or {}),
         segments=segments,
+        views=pictures,
     )
-    if alignment is None or template is None:
+    threshold = float(confidence_threshold if confidence_threshold is not None else AlignConfig().confidence_threshold)
+    mine = None
+    if frame_paths is not None and template is not None and len(frame_paths):
+        fp = frame_paths
+        if segment is not None and "segment" in fp:
+            fp = fp[fp["segment"] == segment]
+        mine = fp[fp["template_frame"].notna()]
+    if (alignment is None and (mine is None or not len(mine))) or template is None:
         conf = np.asarray(getattr(recognition, "confidence", np.full(n, np.nan)), dtype=np.float64)
+        if frame_paths is not None and len(frame_paths) == n:
+            conf = frame_paths.sort_values("frame")["confidence"].to_numpy(np.float64, na_value=np.nan)
         return SessionReportData(
             template_name=template_name or "none",
             template_fps=float(session.fps),
@@ -381,21 +428,34 @@ def session_report_data(
             filtered_path=np.full(n, -1, dtype=np.int64),
             confidence=conf,
             unsure=np.ones(n, dtype=bool),
-            confidence_threshold=float(AlignConfig().confidence_threshold),
-            **common,
+            confidence_threshold=threshold,
+            **{**common, "views": {k: v for k, v in pictures.items() if k == "library"}},
         )
     start = int(template_start)
-    off, m = int(frame_offset), len(alignment.viterbi_path)
-    if off < 0 or off + m > n:
-        raise ParameterError(f"alignment has {m} frames from frame {off}, session {session_id!r} has {n}")
 
-    def pad(x, fill, dtype):  # the aligned frames in place in the recording
+    def placed(frames, values, fill, dtype):  # per-frame values in place in the recording
         out = np.full(n, fill, dtype=dtype)
-        out[off : off + m] = x
+        f = np.asarray(frames, dtype=np.int64)
+        ok = (f >= 0) & (f < n)
+        out[f[ok]] = np.asarray(values)[ok]
         return out
 
-    path = pad(np.asarray(alignment.viterbi_path, dtype=np.int64) + start, -1, np.int64)
-    unsure = pad(np.asarray(alignment.unsure, dtype=bool), True, bool)
+    if alignment is not None:
+        off, m = int(frame_offset), len(alignment.viterbi_path)
+        if off < 0 or off + m > n:
+            raise ParameterError(f"alignment has {m} frames from frame {off}, session {session_id!r} has {n}")
+        frames = np.arange(off, off + m)
+        path = placed(frames, np.asarray(alignment.viterbi_path, dtype=np.int64) + start, -1, np.int64)
+        filtered = placed(frames, np.asarray(alignment.filtered_path, dtype=np.int64) + start, -1, np.int64)
+        confidence = placed(frames, np.asarray(alignment.confidence, dtype=np.float64), np.nan, np.float64)
+        unsure = placed(frames, np.asarray(alignment.unsure, dtype=bool), True, bool)
+        threshold = float(alignment.config.confidence_threshold)
+    else:
+        frames = mine["frame"].to_numpy(np.int64)
+        path = placed(frames, mine["template_frame"].to_numpy(np.int64), -1, np.int64)
+        filtered = placed(frames, mine["filtered_template_frame"].to_numpy(np.int64, na_value=-1), -1, np.int64)
+        confidence = placed(frames, mine["confidence"].to_numpy(np.float64, na_value=np.nan), np.nan, np.float64)
+        unsure = placed(frames, mine["unsure"].to_numpy(bool), True, bool)
     if deviations is None:
         from pipeline.deviations import joint_deviations
 
@@ -406,29 +466,21 @@ def session_report_data(
     poses = pose_moments(
         session, template, path, dev, labels, unsure=unsure, n=max(1, n_moments - len(peaks)), skeleton_joints=skel_names
     ) if len(labels) else []
-    poses = peaks + poses
-    ti = np.asarray(alignment.template_index)
-    n_span = int(ti[-1]) + 1 if len(ti) else template.n_frames - start
-    if len(ti) > 1:  # the span's frame count: resampled rows cover it evenly
-        step = (ti[-1] - ti[0]) / (len(ti) - 1)
-        n_span = int(min(template.n_frames - start, round(len(ti) * step)))
+    matched = path[path >= 0]
+    n_span = int(matched.max() - start + 1) if len(matched) else template.n_frames - start
     return SessionReportData(
         template_name=template_name or "template",
         template_fps=float(template.fps),
         n_template_frames=max(n_span, 1),
         viterbi_path=path,
-        filtered_path=pad(np.asarray(alignment.filtered_path, dtype=np.int64) + start, -1, np.int64),
-        confidence=pad(np.asarray(alignment.confidence, dtype=np.float64), np.nan, np.float64),
+        filtered_path=filtered,
+        confidence=confidence,
         unsure=unsure,
-        confidence_threshold=float(alignment.config.confidence_threshold),
-        D=alignment.D,
-        posterior=alignment.posterior,
+        confidence_threshold=threshold,
         template_offset=start,
-        template_index=ti,
-        exercise_index=np.asarray(alignment.exercise_index) + off,
         deviation=dev,
         deviation_joints=labels,
-        poses=poses,
+        poses=peaks + poses,
         **common,
     )
 
@@ -441,27 +493,6 @@ def scores_frame(scores) -> pd.DataFrame:
     if isinstance(scores, pd.DataFrame):
         return scores.reset_index(drop=True)
     return pd.DataFrame([{"exercise": k, **dict(v)} for k, v in dict(scores).items()])
-
-
-def library_view(recognition) -> tuple[np.ndarray | None, list[tuple[str, int, int]], np.ndarray | None]:
-    """The concatenated-library posterior, its exercise bands and the path, from a
-    :class:`~pipeline.recognize.Recognition` (duck-typed: ``posterior``, ``names``,
-    ``block_starts`` (first row of each template), ``path`` (row per session frame)).
-
-    Returns
-    -------
-    posterior : ndarray [shape=(n_rows, n_cols)] or None
-    segments : list of (name, first_row, end_row), end exclusive
-    path : ndarray [shape=(n_frames,)] or None
-    """
-    P = getattr(recognition, "posterior", None)
-    names = list(getattr(recognition, "names", ()) or ())
-    starts = [int(x) for x in (getattr(recognition, "block_starts", ()) or ())]
-    n_rows = P.shape[0] if P is not None else (int(starts[-1]) + 1 if starts else 0)
-    segs = [(names[k], starts[k], starts[k + 1] if k + 1 < len(starts) else n_rows)
-            for k in range(min(len(names), len(starts)))]
-    path = getattr(recognition, "path", None)
-    return P, segs, (np.asarray(path) if path is not None else None)
 
 
 @dataclass

@@ -41,8 +41,15 @@ table{border-collapse:collapse;font-size:.9em;margin:.5em 0}
 th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top}
 th{background:#f2f2f2}td.num{text-align:right;font-variant-numeric:tabular-nums}
 figure{margin:1em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
+figure svg.figure{width:100%;max-width:900px;height:auto;border:1px solid #eee}
 figcaption{font-size:.85em;color:#555;margin-top:.3em}.meta td:first-child{font-weight:600}
 """
+
+
+def _svg_figure(fig_id: str, title: str, caption: str, svg: str) -> str:
+    e = html.escape
+    return (f'<figure data-figure="{e(fig_id)}" id="fig-{e(fig_id)}" aria-label="{e(title)}">\n{svg}\n'
+            f"<figcaption>{e(caption)}</figcaption>\n</figure>")  # fmt: skip
 
 
 def _img(fig_id: str, title: str, caption: str, fig: Figure) -> str:
@@ -153,7 +160,7 @@ def _page(title: str, body: str) -> str:
 
 
 def render_session_report(data: SessionReportData) -> str:
-    """The session report as one self-contained HTML page (figures as base64 PNG)."""
+    """The session report as one self-contained HTML page (figures as inline SVG)."""
     unsure = int(data.unsure.sum())
     meta = {
         "session": data.session_id,
@@ -180,7 +187,7 @@ def render_session_report(data: SessionReportData) -> str:
         parts.append(f"<h2>{html.escape(heading)}</h2>")
         for i in ids:
             t, c, f = figs[i]
-            parts.append(_img(i, t, c, f))
+            parts.append(_svg_figure(i, t, c, f))
     parts.append(f"<p><small>Generated {_dt.datetime.now(_dt.UTC):%Y-%m-%d %H:%M} UTC by vtrainer report.</small></p>")
     return _page(f"Session report {data.session_id}", "\n".join(parts))
 

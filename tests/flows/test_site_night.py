@@ -74,10 +74,16 @@ def test_the_night_writes_the_site(night):
     assert (site / "index.html").is_file()
     for pid in sessions.patient_id.unique():
         assert (site / "patients" / f"{pid}.html").is_file()
+    recognised = set(sql(night, "SELECT session_id FROM recognitions WHERE exercise IS NOT NULL").session_id)
+    assert 0 < len(recognised) < len(sessions)
     for sid in sessions.session_id:
         page = (site / "sessions" / f"session-{sid}.html").read_text()
         assert 'data-placeholder="1"' not in page, sid
-        assert page.count("data:image/png;base64,") >= 7, sid  # the seven figures of a report
+        assert page.count('<svg class="figure"') == 7, sid  # the seven figures of a report
+        # the matrices drawn from the analysis' stored pictures (no analysis is run for a
+        # report): the library's, and for an aligned session its D, posterior and deviations
+        assert page.count("data:image/png;base64,") == (4 if sid in recognised else 1), sid
+        assert "feedback and deviations from</td><td>warehouse" in page, sid
     for f in site.rglob("*"):
         if f.is_file():
             assert stat.S_IMODE(f.stat().st_mode) == 0o660, f
@@ -263,7 +269,9 @@ def test_browser_index_patient_and_report(browser, served, night, tmp_path):
         index.locator("table.sessions a").first.click()
         index.wait_for_load_state("load")
         assert "/sessions/session-" in index.url and index.title().startswith("Session report")
-        assert index.locator("figure img").count() >= 7
+        figures = index.locator("figure svg.figure")
+        assert figures.count() == 7
+        assert all(figures.nth(k).bounding_box()["width"] > 300 for k in range(7))
         v.check()
         index.screenshot(path=str(tmp_path / "report.png"))
     finally:

@@ -6,6 +6,7 @@ import base64
 import datetime as dt
 import io
 import re
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -22,10 +23,13 @@ TAKES = SHARED_BVH / "animated-drawings-27j"
 NO_SHARED = f"real BVH set not found at {TAKES} (../shared is not part of a fresh clone)"
 
 _IMG = re.compile(r'<img alt="([^"]+)" data-figure="([^"]+)" src="data:image/png;base64,([A-Za-z0-9+/=]+)">')
+_SVG_FIG = re.compile(r'<figure data-figure="([^"]+)" id="fig-[^"]+" aria-label="([^"]+)">\n(<svg .*?</svg>)\n<figcaption>', re.S)
+_SVG_NS = "{http://www.w3.org/2000/svg}"
+_MATRICES = {"difference", "posterior", "library", "deviation"}  # figures drawn around a picture
 
 
 def figures_in(page: str) -> dict[str, np.ndarray]:
-    """``{data-figure id: RGBA pixels}`` of every embedded PNG in ``page``."""
+    """``{data-figure id: RGBA pixels}`` of every embedded PNG ``<img>`` in ``page`` (progress figures)."""
     out = {}
     for alt, fid, b64 in _IMG.findall(page):
         assert alt.strip(), f"figure {fid} has an empty alt text"
@@ -33,22 +37,57 @@ def figures_in(page: str) -> dict[str, np.ndarray]:
     return out
 
 
-def check_figures(page: str, ids) -> dict[str, np.ndarray]:
-    """Every id is a ``<figure data-figure=...>`` with a PNG that is not blank."""
+def svg_figures_in(page: str) -> dict[str, ET.Element]:
+    """``{data-figure id: parsed <svg>}`` of every inline SVG figure in ``page`` (session figures)."""
+    out = {}
+    for fid, label, svg in _SVG_FIG.findall(page):
+        assert label.strip(), f"figure {fid} has an empty label"
+        out[fid] = ET.fromstring(svg)  # well-formed XML, or this raises
+    return out
+
+
+def svg_pictures(svg: ET.Element) -> list[np.ndarray]:
+    """The RGBA pixels of every ``data:`` PNG ``<image>`` in an SVG."""
+    out = []
+    for im in svg.iter(f"{_SVG_NS}image"):
+        href = im.get("href")
+        assert href.startswith("data:image/png;base64,"), href[:40]
+        out.append(mpimg.imread(io.BytesIO(base64.b64decode(href.split(",", 1)[1])), format="png"))
+    return out
+
+
+def _check_png(fid: str, px: np.ndarray, *, min_shape=(150, 300)) -> None:
+    px = px[..., :3]
+    assert px.shape[0] >= min_shape[0] and px.shape[1] >= min_shape[1], (fid, px.shape)
+    colours = np.unique((px.reshape(-1, 3) * 255).astype(np.uint8), axis=0)
+    assert len(colours) > 20, f"figure {fid} has only {len(colours)} colours"
+    assert px.var() > 1e-3, f"figure {fid} is nearly blank (variance {px.var():.2e})"
+    ink = np.mean(px.mean(axis=-1) < 0.9)  # share of pixels clearly not white
+    assert ink > 0.01, f"figure {fid} has almost no ink ({ink:.3%})"
+
+
+def check_figures(page: str, ids) -> dict:
+    """Every id is a ``<figure data-figure=...>`` that is not blank: a PNG with ink (progress), or
+    an SVG with axes, words and marks, its matrix picture (if any) a PNG with many colours."""
     assert page.startswith("<!DOCTYPE html>") and page.rstrip().endswith("</html>")
-    assert "<script" not in page and 'src="http' not in page  # self-contained
-    figs = figures_in(page)
+    assert "<script" not in page and 'src="http' not in page and 'href="http' not in page.replace('xmlns="http', "")
+    pngs, svgs = figures_in(page), svg_figures_in(page)
     for fid in ids:
         assert f'<figure data-figure="{fid}"' in page, f"figure {fid} missing"
-        assert fid in figs, f"figure {fid} has no embedded PNG"
-        px = figs[fid][..., :3]
-        assert px.shape[0] > 150 and px.shape[1] > 300, (fid, px.shape)
-        colours = np.unique((px.reshape(-1, 3) * 255).astype(np.uint8), axis=0)
-        assert len(colours) > 20, f"figure {fid} has only {len(colours)} colours"
-        assert px.var() > 1e-3, f"figure {fid} is nearly blank (variance {px.var():.2e})"
-        ink = np.mean(px.mean(axis=-1) < 0.9)  # share of pixels clearly not white
-        assert ink > 0.01, f"figure {fid} has almost no ink ({ink:.3%})"
-    return figs
+        if fid in pngs:
+            _check_png(fid, pngs[fid])
+            continue
+        assert fid in svgs, f"figure {fid} has neither a PNG nor an SVG"
+        svg = svgs[fid]
+        words = [t.text for t in svg.iter(f"{_SVG_NS}text") if t.text and t.text.strip()]
+        assert len(words) >= 3, f"figure {fid} has only {len(words)} words"
+        marks = sum(1 for tag in ("polyline", "path", "rect", "circle", "line", "image") for _ in svg.iter(f"{_SVG_NS}{tag}"))
+        assert marks >= 6, f"figure {fid} has only {marks} marks"
+        if fid in _MATRICES:
+            pics = svg_pictures(svg)
+            assert pics, f"figure {fid} has no picture of its matrix"
+            _check_png(fid, pics[0], min_shape=(2, 50))
+    return {**pngs, **svgs}
 
 
 # ------------------------------------------------------------------ a synthetic skeleton
@@ -180,6 +219,7 @@ def synthetic():
         session, template, al, session_id="synthetic01", template_name="wave", recognition=Rec(),
         recognised="wave", feedback=feedback, meta={"patient": "p-test", "recorded on": dt.date(2025, 1, 6)},
     )
+    data.meta_for_tests = {"recognition": Rec, "alignment": al, "session": session, "template": template}
     return data
 
 
@@ -187,7 +227,7 @@ def test_synthetic_session_report(synthetic, tmp_path):
     path = R.write_session_report(synthetic, tmp_path / "s.html")
     page = path.read_text()
     figs = check_figures(page, R.SESSION_FIGURES)
-    assert set(figs) == set(R.SESSION_FIGURES)
+    assert set(figs) == set(R.SESSION_FIGURES) and set(svg_figures_in(page)) == set(R.SESSION_FIGURES)
     assert "&lt;more&gt;" in page and "<more>" not in page  # messages are escaped
     assert 'data-feedback="2"' in page
     # what a therapist acts on comes first: the messages above every figure
@@ -198,7 +238,7 @@ def test_synthetic_session_report(synthetic, tmp_path):
     assert frames == sorted(frames) and min(np.diff(frames)) >= synthetic.n_frames // 10
     for m in synthetic.poses:
         assert m.session_xyz.shape == m.template_xyz.shape and m.session_xyz.shape[1] == 3
-        assert 0 <= m.template_frame < synthetic.n_template_frames
+        assert 0 <= m.template_frame < synthetic.meta_for_tests["template"].n_frames
         assert m.highlight and m.session_marked.shape[0] >= 1
 
 
@@ -244,11 +284,13 @@ def test_pose_moments_rejects_mismatched_frames(synthetic):
 
 
 def test_unrecognised_session_report(synthetic):
+    known = synthetic.meta_for_tests["recognition"]
+
     class Rec:
         names = ("wave",)
         block_starts = (0,)
-        posterior = synthetic.library_posterior[: synthetic.library_segments[1][1]]
-        path = synthetic.library_path
+        posterior = known.posterior[: known.block_starts[1]]
+        path = known.path
         confidence = synthetic.confidence
         scores = {"wave": {"score": 0.01, "coverage": 0.2}}
 
@@ -258,8 +300,9 @@ def test_unrecognised_session_report(synthetic):
 
     data = R.session_report_data(Session(), None, None, session_id="none01", template_name=None, recognition=Rec())
     page = R.render_session_report(data)
-    figs = figures_in(page)
+    figs = svg_figures_in(page)
     assert set(figs) == set(R.SESSION_FIGURES)  # placeholders say why instead of drawing
+    assert "no exercise recognised, so the session was not aligned" in page
     check_figures(page, ["scores", "library", "confidence"])
     assert "No corrective messages" in page
 
