@@ -308,8 +308,8 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
         if config.segments.enabled:
             names = np.array([t.exercise for t in library.templates])
             cuts = cut_points(names[out["which"]], bouts, session.fps, config)
-            cuts = sorted({*cuts, *rest_points(session, bouts, freezes(session, freeze), config)})
-            parts = segments(session, model, bouts, cuts, stats)
+            rests = rest_points(session, bouts, freezes(session, freeze), config)
+            parts = segments(session, model, bouts, cuts, stats, rests=rests)
         else:
             parts = [Segment(bouts[0][0], bouts[-1][1], 0, n, model.decide(bout_signatures(session, config, bouts), stats), tuple(bouts))]
     main = main_segment(parts)

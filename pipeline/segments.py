@@ -358,7 +358,7 @@ def rest_points(motion: Motion, bouts: list[tuple[int, int]], still: list[tuple[
 
 
 def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]], cuts: list[int] = (),
-             stats: dict[str, dict] | None = None) -> list[Segment]:  # fmt: skip
+             stats: dict[str, dict] | None = None, rests: list[int] = ()) -> list[Segment]:  # fmt: skip
     """The cheapest cut of ``motion`` into segments (see the module docstring).
 
     Parameters
@@ -381,11 +381,6 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     config = model.config
     mc, sc = config.motion, config.segments
     limit = mc.max_distance_ratio
-    atoms: list[tuple[int, int, int]] = []  # (a, b, bout index)
-    for i, (a, b) in enumerate(bouts):
-        edges = [a, *sorted(c for c in cuts if a < c < b), b]
-        atoms += [(x, y, i) for x, y in zip(edges[:-1], edges[1:], strict=True)]
-    n = len(atoms)
     pieces: dict[tuple[int, int], tuple[MotionSignature, np.ndarray, Structure]] = {}
 
     def piece(a: int, b: int):
@@ -394,6 +389,38 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             sig = bout_signatures(motion, config, whole)[0]
             pieces[(a, b)] = (sig, model.distances(sig), _structure(sig, mc))
         return pieces[(a, b)]
+
+    long = sc.structure_s * motion.fps
+
+    def cut_up(at) -> list[tuple[int, int, int]]:  # (a, b, bout index)
+        out = []
+        for i, (a, b) in enumerate(bouts):
+            edges = [a, *sorted(c for c in at if a < c < b), b]
+            out += [(x, y, i) for x, y in zip(edges[:-1], edges[1:], strict=True)]
+        return out
+
+    def label(a: int, b: int):
+        """What a stretch looks like on its own: its structure and the nearest exercise that does the same."""
+        _, d, st = piece(a, b)
+        ok = [k for k, other in enumerate(model.structures) if other == st]
+        return st, (model.library.templates[min(ok, key=lambda k: d[k] / model.spread[k])].exercise if ok else "")
+
+    # a bout with more than max_cuts resting poses (a set passes through its resting pose at
+    # every repetition) keeps as candidate cuts only those where the movement around them
+    # changes: the stretches of evidence_s before and after (within the bout) look different.
+    # A shorter bout keeps them all: the partition then prices O(max_cuts^2) pieces a bout at
+    # most, where a long set priced every grouping of its repetitions
+    window = max(1, int(round(sc.evidence_s * motion.fps)))
+    extra = sorted(set(rests) - set(cuts))
+    kept = []
+    for a, b in bouts:
+        mine = [r for r in extra if a < r < b]
+        if len(mine) > sc.max_cuts:
+            mine = [r for r in mine if label(max(a, r - window), r) != label(r, min(b, r + window))]
+        kept += mine
+    cuts = sorted({*cuts, *kept})
+    atoms = cut_up(cuts)
+    n = len(atoms)
 
     def runs(i: int, j: int) -> list[tuple[int, int]]:
         """The pieces of atoms i..j: maximal runs of atoms of one bout."""
@@ -407,7 +434,6 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         return out
 
     whole = set(bouts)
-    long = sc.structure_s * motion.fps
 
     priced: dict[tuple[int, int], tuple[float, str, bool]] = {}
 

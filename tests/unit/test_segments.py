@@ -190,6 +190,24 @@ def test_one_exercise_keeps_the_one_segment_judgement(library):
     assert len(paper.segments) == 1 and (paper.segments[0].start, paper.segments[0].stop) == (0, s.n_frames)
 
 
+def test_a_long_set_prices_few_pieces(library, monkeypatch):
+    """A set passes through its resting pose at every repetition; those are no candidate cut
+    when the movement on both sides looks the same, so a long set costs signatures in
+    proportion to its repetitions, not to their square (issue 23: 1,383 signatures, 58 s of
+    CPU for a 3,000-frame set before)."""
+    import pipeline.segments as S
+
+    s, _ = make_session(SPECS["elbow_flexion"], n_reps=30, idle_start_s=2.0, idle_end_s=2.0, seed=43)
+    calls = []
+    real = S.bout_signatures
+    monkeypatch.setattr(S, "bout_signatures", lambda *a, **k: calls.append(1) or real(*a, **k))
+    rests = rest_points(s, activity_bouts(s, FreezeConfig()) or [(0, s.n_frames)], freezes(s, FreezeConfig()), RecognitionConfig())
+    r = recognize(s, library)
+    assert len(rests) >= 20  # a resting pose at (nearly) every repetition
+    assert [g.exercise for g in r.segments] == ["elbow_flexion"]
+    assert len(calls) <= 4 * len(rests), (len(calls), len(rests))
+
+
 @pytest.mark.xfail(strict=True, reason="known limitation: the dropout's random angles make the stretch around it move "
                    "other limbs, unlike every exercise, so it is cut off as no exercise")
 def test_a_glitch_inside_one_exercise_is_no_segment_of_its_own(library):
