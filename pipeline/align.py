@@ -39,7 +39,7 @@ import numpy as np
 
 from pipeline.config import CENTERS, DISTANCES, EVIDENCE, WEIGHTINGS, AlignConfig
 from pipeline.distance import difference_band, difference_euler, difference_quaternion
-from pipeline.dtw import dtw
+from pipeline.dtw import dtw, dtw_streamed
 from pipeline.errors import ParameterError
 from pipeline.hmm import MEMORY_BUDGET, forward_viterbi, transition_gaussian, viterbi_window
 from pipeline.joints import pair_joints
@@ -535,17 +535,27 @@ def align_features(
     e_fps = exercise.fps if len(e_idx) == exercise.n_frames else config.analysis_fps
     ta, ea = template.take(t_idx, t_fps), exercise.take(e_idx, e_fps)
     w = config_weights(template, config) if weights is None else np.asarray(weights, dtype=np.float64)
-    D = difference(ta, ea, w, config.distance)
-    n_states, n_frames = D.shape
+    blocks = DifferenceBlocks((ta,), (w,), ea, config.distance)
+    n_states, n_frames = blocks.shape
+    # D whole when it fits a quarter of the decode's budget (or a report keeps it); otherwise made
+    # a block of frames at a time by every pass (the decode, the DTW baseline, the path's cells)
+    itemsize = 8 if config.distance == "euler" else 4
+    streamed = not keep_matrices and itemsize * n_states * n_frames > MEMORY_BUDGET // 4
+    D = blocks if streamed else difference(ta, ea, w, config.distance)
     alpha = config.state_velocity * (t_fps / e_fps if config.rate_aware else 1.0)
     seg = segments
     if seg is not None and len(t_idx) != template.n_frames:
         # map segment starts (original frames) to analysis states
         seg = [int(np.searchsorted(t_idx, s)) for s in seg]
-    dec = decode(D, config, alpha=alpha, segments=seg, cyclic=cyclic, keep_posterior=keep_matrices, view=view)
+    dec = decode(D, config, alpha=alpha, segments=seg, cyclic=cyclic, keep_posterior=keep_matrices, view=view,
+                 memory_budget=MEMORY_BUDGET)
     vpath, filt, tau, log_prob = dec.viterbi_path, dec.filter, dec.tau, dec.log_prob
-    dpath = dtw(D)
-    along = D[vpath, np.arange(n_frames)].astype(np.float64)
+    if streamed:
+        dpath, _ = dtw_streamed(blocks, n_states, n_frames, block_frames=blocks.block_frames(MEMORY_BUDGET))
+        along = blocks.along(vpath)
+    else:
+        dpath = dtw(D)
+        along = D[vpath, np.arange(n_frames)].astype(np.float64)
     # map back to original exercise frames (nearest analysis frame)
     if len(e_idx) == exercise.n_frames:
         back = np.arange(exercise.n_frames)

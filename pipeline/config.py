@@ -164,7 +164,10 @@ class AlignConfig(_Config):
         frame); ``"full"`` decodes again at the recordings' own rates (the analysis-rate
         ``tau``); ``"refined"`` decodes at the recordings' own rates only inside a band of
         ``refine_radius_s`` around the analysis-rate path (coarse-to-fine,
-        :func:`pipeline.align.hindsight_path`). No effect without resampling (the paper).
+        :func:`pipeline.align.hindsight_path`; the default: 99.99% of frames right on 16
+        re-timed real takes, worst 99.86%, against 99.84% / 98.52% at 30 fps, for 1.02x a
+        session's analysis CPU, ``benchmarks/hindsight_default.py``). No effect without
+        resampling (the paper).
     refine_radius_s : float, template seconds
         Half-width of the refinement band around the upsampled analysis-rate path.
     refine_widen : int
@@ -193,7 +196,7 @@ class AlignConfig(_Config):
     center: str | None = None
     rest_s: float = 0.5
     smooth_s: float = 0.0
-    hindsight: str = "analysis"
+    hindsight: str = "refined"
     refine_radius_s: float = 0.25
     refine_widen: int = 2
 

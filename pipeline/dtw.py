@@ -6,6 +6,9 @@ dtw
     One template frame per exercise frame along the cheapest warping path.
 dtw_cost
     The cost of that path.
+dtw_streamed
+    :func:`dtw` of a matrix given a block of exercise frames at a time (the whole matrix is never
+    held: two bits a cell of moves, one block of ``D``).
 
 The difference matrix is ``D[n_states, n_frames]`` (template frames as rows,
 exercise frames as columns). Steps, in (state, frame) terms: ``(1, 1)``
@@ -28,7 +31,7 @@ from numba import njit
 
 from pipeline.errors import ParameterError
 
-__all__ = ["dtw", "dtw_cost"]
+__all__ = ["dtw", "dtw_cost", "dtw_streamed"]
 
 _DIAG = 0
 _FRAME = 1
@@ -158,3 +161,108 @@ def dtw(D, *, open_begin=True, open_end=True):
 def dtw_cost(D, *, open_begin=True, open_end=True):
     """Sum of ``D`` along the path :func:`dtw` returns (every cell it visits), float."""
     return _run(D, open_begin, open_end)[1]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _put(move, r, t, code):
+    move[r, t >> 2] |= np.uint8(code << ((t & 3) * 2))
+
+
+@njit(cache=True, nogil=True)
+def _dtw_columns(D, t0, open_begin, prev, cur, move):
+    """Columns ``t0 ...`` of the accumulated cost, a block ``D [n, k]`` at a time, column by
+    column: the same cells, sums and tie order as :func:`_dtw_kernel` (diagonal, then the frame
+    step, then the state step). ``prev`` holds the previous column's cost and ends holding this
+    block's last; ``move [n, ceil(n_frames / 4)]`` uint8, zeroed, gets the block's moves at two
+    bits a cell."""
+    n, k = D.shape
+    for j in range(k):
+        t = t0 + j
+        for r in range(n):
+            d = np.float64(D[r, j])
+            if t == 0:
+                if r == 0 or open_begin:
+                    cur[r] = d
+                    _put(move, r, t, _START)
+                else:
+                    cur[r] = d + cur[r - 1]
+                    _put(move, r, t, _STATE)
+                continue
+            f = prev[r]  # frame step: same template frame, previous exercise frame
+            if r == 0:
+                cur[r] = d + f
+                _put(move, r, t, _FRAME)
+                continue
+            dg = prev[r - 1]
+            st = cur[r - 1]
+            # the row-wise kernel: a = better of diagonal and state step (diagonal on ties), then
+            # a against the frame step (a on "<", or on "==" when a is the diagonal)
+            if dg <= st:
+                a, c = dg, _DIAG
+            else:
+                a, c = st, _STATE
+            if a < f or (a == f and c == _DIAG):
+                cur[r] = d + a
+                _put(move, r, t, c)
+            else:
+                cur[r] = d + f
+                _put(move, r, t, _FRAME)
+        for r in range(n):
+            prev[r] = cur[r]
+
+
+@njit(cache=True, nogil=True)
+def _dtw_back(move, m, last, open_end, path):
+    n = move.shape[0]
+    if open_end:
+        r = 0
+        best = last[0]
+        for i in range(1, n):
+            if last[i] < best:
+                best = last[i]
+                r = i
+    else:
+        r = n - 1
+        best = last[n - 1]
+    t = m - 1
+    path[t] = r
+    while True:
+        k = (move[r, t >> 2] >> ((t & 3) * 2)) & 3
+        if k == _START:
+            break
+        if k == _DIAG:
+            r -= 1
+            t -= 1
+            path[t] = r
+        elif k == _FRAME:
+            t -= 1
+            path[t] = r
+        else:
+            r -= 1
+    return best
+
+
+def dtw_streamed(source, n_states: int, n_frames: int, *, block_frames: int = 256, open_begin=True, open_end=True):
+    """:func:`dtw` (and its cost) of the matrix ``source(t0, t1) -> D[:, t0:t1]``, asked for
+    once, in increasing blocks of ``block_frames`` exercise frames: memory is two bits a cell
+    (the moves) and one block, not the float matrix (50,000 x 10,000 frames: 125 MB). Equal to
+    :func:`dtw` on the whole matrix (the same sums in the same order, the same ties).
+
+    Returns
+    -------
+    path : ndarray [shape=(n_frames,)], int64
+    cost : float
+    """
+    if n_states < 1 or n_frames < 1 or block_frames < 1:
+        raise ParameterError(f"n_states={n_states}, n_frames={n_frames}, block_frames={block_frames}: each must be >= 1")
+    move = np.zeros((n_states, (n_frames + 3) // 4), dtype=np.uint8)
+    prev, cur = np.empty(n_states), np.empty(n_states)
+    for t0 in range(0, n_frames, block_frames):
+        t1 = min(n_frames, t0 + block_frames)
+        block = _check_D(source(t0, t1))
+        if block.shape != (n_states, t1 - t0):
+            raise ParameterError(f"block at frame {t0} has shape {block.shape!r}, expected ({n_states}, {t1 - t0})")
+        _dtw_columns(block, t0, bool(open_begin), prev, cur, move)
+    path = np.empty(n_frames, dtype=np.int64)
+    cost = _dtw_back(move, n_frames, prev, bool(open_end), path)
+    return path, float(cost)

@@ -3,6 +3,7 @@ dense references: bit for bit, at every block length, with and without checkpoin
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -210,7 +211,9 @@ def test_real_align_unchanged_paper_and_default():
 
     tpl = _take("animated-drawings-27j/wave_hello_1.bvh")
     ex = _take("animated-drawings-27j/wave_hello_2.bvh")
-    for cfg in (AlignConfig.paper(), AlignConfig(), replace(AlignConfig(), analysis_fps=None)):
+    # the default's hindsight path is refined at full rate (tested below); the analysis-rate
+    # path is what the decode gives
+    for cfg in (AlignConfig.paper(), replace(AlignConfig(), hindsight="analysis"), replace(AlignConfig(), analysis_fps=None)):
         a = align(tpl, ex, cfg, keep_matrices=True)
         (vp, _), filt, _ = _old_decode(a.D, cfg, a.alpha)
         if len(a.exercise_index) != ex.n_frames:
@@ -271,9 +274,9 @@ def test_refined_hindsight_equals_the_full_rate_decode(warp):
          "pause": Warp(name="pause", pause=(n // 2, 240))}[warp]
     ex, truth = warp_motion(tpl, w)
     full = align(tpl, ex, replace(AlignConfig(), hindsight="full"))
-    ref = align(tpl, ex, replace(AlignConfig(), hindsight="refined"))
-    coarse = align(tpl, ex)
-    assert full.hindsight == "full" and ref.hindsight.startswith("refined") and coarse.hindsight == "analysis"
+    ref = align(tpl, ex)  # the default (issue 24)
+    coarse = align(tpl, ex, replace(AlignConfig(), hindsight="analysis"))
+    assert AlignConfig().hindsight == "refined" and full.hindsight == "full" and ref.hindsight.startswith("refined") and coarse.hindsight == "analysis"
     assert np.mean(ref.viterbi_path == full.viterbi_path) >= 0.99
     ok = truth >= 0
     err = lambda a: np.mean(np.abs(a.viterbi_path[ok] - truth[ok]) <= 3)  # noqa: E731
@@ -301,3 +304,40 @@ def test_hindsight_config_is_validated():
         AlignConfig(refine_radius_s=0)
     with pytest.raises(ParameterError, match="refine_widen"):
         AlignConfig(refine_widen=-1)
+
+
+# ------------------------------------------------------------------------------ a whole alignment streamed
+
+
+def test_dtw_streamed_equals_the_whole_matrix_dtw(rng):
+    from pipeline.dtw import dtw, dtw_cost, dtw_streamed
+
+    for _ in range(120):
+        n, m = int(rng.integers(1, 40)), int(rng.integers(1, 60))
+        D = rng.integers(0, 4, size=(n, m)).astype(np.float32)  # small integers: many ties
+        for ob, oe in itertools.product((True, False), repeat=2):
+            path, cost = dtw_streamed(lambda a, b, D=D: D[:, a:b], n, m, block_frames=int(rng.integers(1, 9)), open_begin=ob, open_end=oe)
+            np.testing.assert_array_equal(path, dtw(D, open_begin=ob, open_end=oe))
+            assert cost == dtw_cost(D, open_begin=ob, open_end=oe)
+    with pytest.raises(ParameterError, match="block at frame 0"):
+        dtw_streamed(lambda a, b: np.zeros((3, 2)), 4, 2)
+
+
+@pytest.mark.parametrize("model", ["default", "paper"])
+def test_align_streamed_when_the_matrix_does_not_fit_equals_the_whole_matrix(monkeypatch, model):
+    """Past a quarter of the decode's budget, align() never makes D whole: every output is the same."""
+    import pipeline.align as A
+
+    tpl = _take("animated-drawings-27j/wave_hello_1.bvh")
+    ex = _take("animated-drawings-27j/wave_hello_2.bvh")
+    cfg = AlignConfig.paper() if model == "paper" else AlignConfig()
+    whole = A.align(tpl, ex, cfg)
+    made = []
+    real = A.DifferenceBlocks.__call__
+    monkeypatch.setattr(A.DifferenceBlocks, "__call__", lambda self, a, b: made.append(b - a) or real(self, a, b))
+    monkeypatch.setattr(A, "MEMORY_BUDGET", 1 << 16)
+    streamed = A.align(tpl, ex, cfg)
+    assert made and max(made) < len(whole.exercise_index)  # blocks of analysis frames, never the whole matrix
+    for f in ("viterbi_path", "filtered_path", "confidence", "max_probability", "unsure", "difference", "dtw_path"):
+        np.testing.assert_array_equal(getattr(streamed, f), getattr(whole, f), err_msg=f)
+    assert streamed.path_cost == whole.path_cost and streamed.log_prob == whole.log_prob
