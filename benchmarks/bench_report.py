@@ -52,7 +52,8 @@ def draw(repo: Path, out: Path, data: Path, repeat: int) -> list[dict]:
     """Every session's report drawn by ``repo`` from the night in ``out``: one row per report."""
     env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(out / "prefect-home")}
     r = subprocess.run([sys.executable, "-c", _DRAW, str(out / "clinic.duckdb"), str(out / "lake"), str(data / "templates"),
-                        str(out / "reports"), str(repeat)], capture_output=True, text=True, env=env, check=False)  # fmt: skip
+                        str(out / "reports"), str(repeat)], capture_output=True, text=True, env=env, check=False,
+                       cwd=repo)  # fmt: skip  (cwd: `python -c` puts it first on sys.path)
     if r.returncode:
         raise SystemExit(f"drawing the reports with {repo} failed:\n{r.stderr[-3000:]}")
     return json.loads(r.stdout.strip().splitlines()[-1])

@@ -32,6 +32,11 @@ def _rows(con, sql: str, params):
     return con.execute(sql, params).df(date_as_object=True)  # dates print as 2025-03-04
 
 
+def _frame_rows(con, sql: str, params):
+    """Per-frame rows through Arrow: plain numpy and object columns, fast to read."""
+    return con.sql(sql, params=params).to_arrow_table().to_pandas()
+
+
 def _files_key(folder: Path) -> tuple:
     """What a template folder's files are now: names, sizes and modification times."""
     return tuple(sorted((str(p.relative_to(folder)), st.st_size, st.st_mtime_ns)
@@ -95,12 +100,17 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         tables = None
         if stored_lib == version:  # the stored results are of this very library and model
             args = [session_id, version]
+            where = "WHERE session_id = ? AND analysis_version = ?"
             tables = {
-                name: _rows(con, f"SELECT * FROM {name} WHERE session_id = ? AND analysis_version = ? ORDER BY {order}", args)
-                for name, order in (("session_segments", "segment"), ("feedback", "frame_start"),
-                                    ("joint_deviations", "frame, joint"), ("frame_paths", "frame"),
-                                    ("recognition_scores", "exercise"))
-            }  # fmt: skip
+                name: _rows(con, f"SELECT * FROM {name} {where} ORDER BY {order}", args)
+                for name, order in (("session_segments", "segment"), ("feedback", "frame_start"), ("recognition_scores", "exercise"))
+            }
+            # the per-frame tables: only what the figures draw
+            tables["joint_deviations"] = _frame_rows(
+                con, f"SELECT frame, joint, anatomical, angle_deg FROM joint_deviations {where} ORDER BY frame, joint", args)
+            tables["frame_paths"] = _frame_rows(
+                con, "SELECT segment, frame, confidence, unsure, template_frame, filtered_template_frame "
+                f"FROM frame_paths {where} ORDER BY frame", args)  # fmt: skip
             tables["recognitions"] = rec
     finally:
         con.close()

@@ -138,20 +138,17 @@ def deviation_matrix(deviations: pd.DataFrame, n_frames: int, *, label: str = "a
     """
     if deviations is None or len(deviations) == 0:
         return np.full((0, n_frames), np.nan), []
-    joints = list(dict.fromkeys(deviations["joint"]))
-    labels = []
-    for j in joints:
-        a = None
-        if label in deviations.columns:
-            vals = deviations.loc[deviations["joint"] == j, label].dropna()
-            a = vals.iloc[0] if len(vals) else None
-        labels.append(f"{a} ({j})" if a else str(j))
-    row = {j: i for i, j in enumerate(joints)}
+    codes, joints = pd.factorize(deviations["joint"].to_numpy(dtype=object), sort=False)  # first-seen order
+    names: list = [None] * len(joints)
+    if label in deviations.columns:
+        first = pd.Series(deviations[label].to_numpy(dtype=object)).groupby(codes).first()  # first non-null
+        for k, a in first.items():
+            names[int(k)] = a
+    labels = [f"{a} ({j})" if isinstance(a, str) and a else str(j) for a, j in zip(names, joints, strict=True)]
     m = np.full((len(joints), n_frames), np.nan)
     f = deviations["frame"].to_numpy(np.int64)
     ok = (f >= 0) & (f < n_frames)
-    r = deviations["joint"].map(row).to_numpy(np.int64)
-    m[r[ok], f[ok]] = deviations["angle_deg"].to_numpy(np.float64)[ok]
+    m[codes[ok], f[ok]] = deviations["angle_deg"].to_numpy(np.float64)[ok]
     return m, labels
 
 
@@ -461,7 +458,7 @@ def session_report_data(
 
         deviations = joint_deviations(session, template, path, unsure=unsure)
     dev, labels = deviation_matrix(deviations, n)
-    skel_names = list(dict.fromkeys(deviations["joint"])) if len(deviations) else []
+    skel_names = [str(j) for j in pd.unique(deviations["joint"].to_numpy(dtype=object))] if len(deviations) else []
     peaks = range_moments(session, template, feedback, n=1)
     poses = pose_moments(
         session, template, path, dev, labels, unsure=unsure, n=max(1, n_moments - len(peaks)), skeleton_joints=skel_names
