@@ -416,8 +416,10 @@ class SegmentConfig(_Config):
         (:func:`pipeline.segments.rest_points`; two exercises back to back pass through
         standing, and walking into an exercise does not stop the path's template at once).
     max_cuts : int
-        At most this many of the path's cuts inside one bout (the clearest kept); a bout with
-        more rest poses than this keeps only those with evidence (``evidence_s``).
+        At most this many of the path's cuts inside one bout (the clearest kept).
+    max_rests : int
+        A bout with more rest poses than this keeps only those with evidence (``evidence_s``);
+        one with fewer keeps them all (the partition prices O(max_rests^2) pieces a bout).
     evidence_s : float
         In such a bout a rest pose is a candidate cut only where the movement this long before
         it and this long after it (within the bout) differ: in structure, or in the exercise
@@ -433,6 +435,7 @@ class SegmentConfig(_Config):
     cut_window_s: float = 0.5
     rest_depth: float = 0.4
     max_cuts: int = 8
+    max_rests: int = 20
     evidence_s: float = 3.0
 
     def _check(self) -> None:
@@ -445,6 +448,8 @@ class SegmentConfig(_Config):
         _finite("cut_window_s", self.cut_window_s, lo=0.0, hi=60.0, lo_open=True)
         _share("rest_depth", self.rest_depth)
         _finite("evidence_s", self.evidence_s, lo=0.0, hi=60.0, lo_open=True)
+        if isinstance(self.max_rests, bool) or not isinstance(self.max_rests, int) or not 0 <= self.max_rests <= 1000:
+            raise ParameterError(f"max_rests={self.max_rests!r}, must be an integer in [0, 1000]")
         if isinstance(self.max_cuts, bool) or not isinstance(self.max_cuts, int) or not 0 <= self.max_cuts <= 1000:
             raise ParameterError(f"max_cuts={self.max_cuts!r}, must be an integer in [0, 1000]")
 

@@ -405,17 +405,17 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         ok = [k for k, other in enumerate(model.structures) if other == st]
         return st, (model.library.templates[min(ok, key=lambda k: d[k] / model.spread[k])].exercise if ok else "")
 
-    # a bout with more than max_cuts resting poses (a set passes through its resting pose at
-    # every repetition) keeps as candidate cuts only those where the movement around them
+    # a bout with more than max_rests resting poses (a long set passes through its resting pose
+    # at every repetition) keeps as candidate cuts only those where the movement around them
     # changes: the stretches of evidence_s before and after (within the bout) look different.
-    # A shorter bout keeps them all: the partition then prices O(max_cuts^2) pieces a bout at
+    # A shorter bout keeps them all: the partition then prices O(max_rests^2) pieces a bout at
     # most, where a long set priced every grouping of its repetitions
     window = max(1, int(round(sc.evidence_s * motion.fps)))
     extra = sorted(set(rests) - set(cuts))
     kept = []
     for a, b in bouts:
         mine = [r for r in extra if a < r < b]
-        if len(mine) > sc.max_cuts:
+        if len(mine) > sc.max_rests:
             mine = [r for r in mine if label(max(a, r - window), r) != label(r, min(b, r + window))]
         kept += mine
     cuts = sorted({*cuts, *kept})
