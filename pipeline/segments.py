@@ -407,16 +407,21 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
 
     # a bout with more than max_rests resting poses (a long set passes through its resting pose
     # at every repetition) keeps as candidate cuts only those where the movement around them
-    # changes: the stretches of evidence_s before and after (within the bout) look different.
-    # A shorter bout keeps them all: the partition then prices O(max_rests^2) pieces a bout at
-    # most, where a long set priced every grouping of its repetitions
+    # changes: the stretches of evidence_s before and after (within the bout) look different,
+    # at most max_rests of them (the clearest changes). A shorter bout keeps them all: the
+    # partition then prices O(max_rests^2) pieces a bout at most, where a long set priced every
+    # grouping of its repetitions
     window = max(1, int(round(sc.evidence_s * motion.fps)))
     extra = sorted(set(rests) - set(cuts))
     kept = []
     for a, b in bouts:
         mine = [r for r in extra if a < r < b]
         if len(mine) > sc.max_rests:
-            mine = [r for r in mine if label(max(a, r - window), r) != label(r, min(b, r + window))]
+            sides = {r: ((max(a, r - window), r), (r, min(b, r + window))) for r in mine}
+            mine = [r for r in mine if label(*sides[r][0]) != label(*sides[r][1])]
+            if len(mine) > sc.max_rests:  # still more: the clearest changes, in distance to the library's takes
+                change = {r: float(np.abs((piece(*sides[r][0])[1] - piece(*sides[r][1])[1]) / model.spread).sum()) for r in mine}
+                mine = sorted(sorted(mine, key=lambda r: -change[r])[: sc.max_rests])
         kept += mine
     cuts = sorted({*cuts, *kept})
     atoms = cut_up(cuts)
