@@ -148,7 +148,8 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     if exercise is None and r0 is not None:
         meta["not recognised because"] = r0["reason"]
     align_cfg = AnalysisConfig.for_model(model).alignment
-    dev = tables["joint_deviations"]
+    # the warehouse's order (frame, joint) whichever way the rows came: the figure's joint rows alike
+    dev = tables["joint_deviations"].sort_values(["frame", "joint"], kind="stable").reset_index(drop=True)
     data = session_report_data(
         motion,
         tpl.motion if tpl is not None else None,

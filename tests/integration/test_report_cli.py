@@ -153,3 +153,52 @@ def test_the_night_names_progress_reports_as_the_report_command_does(synthetic_c
 
     assert _write_reports(synthetic_clinic["warehouse"], tmp_path) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["patient-p1.html"]
+
+
+def test_the_template_library_is_loaded_once_until_a_file_changes(tmp_path):
+    """A site draws many reports from one library: loaded once per process, again when its files change."""
+    import os
+
+    from flows.reports import cached_library
+    from pipeline.bvh_write import write_bvh
+    from pipeline.synth import EXERCISES, make_template
+
+    write_bvh(make_template(EXERCISES["squat"], seed=1), tmp_path / "squat.bvh")
+    first = cached_library(tmp_path)
+    assert cached_library(tmp_path) is first
+    (tmp_path / "squat.toml").write_text('description = "knees over toes"\n')
+    os.utime(tmp_path / "squat.toml", ns=(1, 1))
+    second = cached_library(tmp_path)
+    assert second is not first and second.version != first.version
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        cached_library(tmp_path / "missing")
+
+
+def test_a_session_without_stored_pictures_is_analysed_again_for_its_page(clinic, tmp_path):
+    """The report draws the matrices from the lake's session_views; without them (a lake from an
+    older release) it runs the analysis for the page, and says so."""
+    import shutil as sh
+
+    from flows.reports import session_report
+    from pipeline.lake import result_path
+
+    lake = tmp_path / "lake"
+    sh.copytree(clinic["lake"], lake)
+    sid = clinic["sessions"][1]
+    import duckdb
+
+    con = duckdb.connect(str(clinic["warehouse"]), read_only=True)
+    version = con.execute("SELECT analysis_version FROM recognitions WHERE session_id = ?", [sid]).fetchone()[0]
+    con.close()
+    kw = dict(warehouse=clinic["warehouse"], lake=lake, templates=clinic["templates"], out=tmp_path / "r")
+    stored = session_report(sid, **kw).read_text()
+    assert "feedback and deviations from</td><td>warehouse" in stored
+    Path(result_path(lake, "session_views", version, sid)).unlink()
+    again = session_report(sid, **kw).read_text()
+    assert "feedback and deviations from</td><td>re-run" in again
+    check_figures(again, SESSION_FIGURES)
+    # the same figures either way: the analysis is deterministic
+    import re
+
+    svgs = lambda page: re.findall(r"<svg class=\"figure\".*?</svg>", page, re.S)  # noqa: E731
+    assert svgs(stored) == svgs(again)

@@ -110,3 +110,29 @@ def test_matrices_kept_only_on_request(library, tmp_path):
     full = analyse_session(s, library, keep_matrices=True)
     assert full.alignment.D is not None and full.recognition.posterior is not None
     np.testing.assert_array_equal(full.alignment.viterbi_path, lean.alignment.viterbi_path)
+
+
+def test_the_analysis_keeps_pictures_of_its_matrices_for_the_report(library, tmp_path):
+    """session_views: the library posterior over the whole session and the aligned segment's D
+    and posterior, as grey PNGs whose extents span what they picture (issue 24)."""
+    from pipeline.images import read_gray_png
+
+    s, _ = _session(tmp_path, EXERCISES["elbow_flexion"], n_reps=3, seed=12)
+    a = analyse_session(s, library, keep_matrices=True)
+    v = a.tables["session_views"].to_pandas().set_index("view")
+    assert sorted(v.index) == ["difference", "library", "posterior"]
+    for kind, row in v.iterrows():
+        px = read_gray_png(row.png)
+        assert px.shape == (row.n_rows, row.n_cols) and px.max() > px.min(), kind
+    lib = v.loc["library"]
+    assert pd.isna(lib.segment) and lib.frame_start == 0 and abs(lib.n_cols * lib.col_frames - s.n_frames) < lib.col_frames
+    assert list(lib.labels) == list(library.names) and len(lib.path) == lib.n_cols
+    d = v.loc["difference"]
+    t = a.template
+    assert d.segment == 0 and d.row_start == t.start
+    assert abs(d.n_rows * d.row_frames - (t.stop - t.start)) <= d.row_frames  # the template's active span
+    # the picture is D itself where no pooling was needed: its darkest cell is where D is least
+    D = a.alignment.D
+    levels = read_gray_png(d.png).astype(float)
+    if d.row_frames == 1 and d.col_frames == 1:
+        np.testing.assert_allclose(levels / 255 * d.value_max, np.minimum(D, d.value_max), atol=d.value_max / 255)
