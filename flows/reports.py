@@ -29,12 +29,9 @@ _SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
 def _rows(con, sql: str, params):
-    return con.execute(sql, params).df(date_as_object=True)  # dates print as 2025-03-04
-
-
-def _frame_rows(con, sql: str, params):
-    """Per-frame rows through Arrow: plain numpy and object columns, fast to read."""
-    return con.sql(sql, params=params).to_arrow_table().to_pandas()
+    """Rows through Arrow: numpy and object columns, fast to read; dates as ``datetime.date``
+    (they print as 2025-03-04)."""
+    return con.sql(sql, params=params).to_arrow_table().to_pandas(date_as_object=True)
 
 
 def _files_key(folder: Path) -> tuple:
@@ -69,13 +66,16 @@ def _main_segment(segs) -> int | None:
     return int(best["segment"])
 
 
-def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None, library=None) -> Path:
+def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None, library=None,
+                   con=None) -> Path:  # fmt: skip
     """Gather one session's stored results and draw its report: no analysis is run when the
     warehouse holds this library's and model's results and the lake their pictures
     (``session_views``); otherwise the analysis is run again here, and the page says so.
 
     ``library`` is the loaded template library when the caller holds it (default: the one in
-    ``templates``, loaded once per process by :func:`cached_library`). Returns the path of the HTML file. Raises ``LookupError`` for a
+    ``templates``, loaded once per process by :func:`cached_library`); ``con`` a read-only
+    connection to ``warehouse`` the caller holds open for many reports (default: one opened and
+    closed here). Returns the path of the HTML file. Raises ``LookupError`` for a
     session that is not in the warehouse or lake, ``FileNotFoundError`` for a missing templates
     folder.
     """
@@ -85,7 +85,8 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     from pipeline.versions import analysis_version
     from warehouse.query import connect_readonly
 
-    con = connect_readonly(warehouse)
+    own = con is None
+    con = connect_readonly(warehouse) if own else con
     try:
         sess = _rows(con, "SELECT * FROM sessions WHERE session_id = ?", [session_id])
         if sess.empty:
@@ -106,14 +107,15 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
                 for name, order in (("session_segments", "segment"), ("feedback", "frame_start"), ("recognition_scores", "exercise"))
             }
             # the per-frame tables: only what the figures draw
-            tables["joint_deviations"] = _frame_rows(
+            tables["joint_deviations"] = _rows(
                 con, f"SELECT frame, joint, anatomical, angle_deg FROM joint_deviations {where} ORDER BY frame, joint", args)
-            tables["frame_paths"] = _frame_rows(
+            tables["frame_paths"] = _rows(
                 con, "SELECT segment, frame, confidence, unsure, template_frame, filtered_template_frame "
                 f"FROM frame_paths {where} ORDER BY frame", args)  # fmt: skip
             tables["recognitions"] = rec
     finally:
-        con.close()
+        if own:
+            con.close()
 
     motion = read_motion(lake, session_id)
     views = read_result(lake, "session_views", version, session_id) if tables is not None else None

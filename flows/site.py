@@ -194,38 +194,62 @@ def _read_manifest(folder: Path) -> dict:
     return reports if isinstance(reports, dict) else {}
 
 
-def _draw_report(args: tuple) -> tuple[str, str | None]:
-    """One session report (in this process or a worker); ``(session_id, error or None)``."""
-    session_id, warehouse, lake, templates, out = args
-    from flows.reports import session_report
+def _draw_batch(args: tuple) -> list[tuple[str, str | None]]:
+    """A batch of session reports (in this process or a worker) over one read-only connection
+    and one loaded library: ``[(session_id, error or None), ...]``."""
+    session_ids, warehouse, lake, templates, out = args
+    from flows.reports import cached_library, session_report
+    from warehouse.query import connect_readonly
 
+    results = []
     try:
-        session_report(session_id, warehouse=warehouse, lake=lake, templates=templates, out=out)
-    except Exception as exc:
-        # Deliberately broad: one session's report (its analysis re-run, a figure) must not stop
-        # the site; the session's link leads to a page that says what went wrong instead.
-        return session_id, f"{type(exc).__name__}: {exc}"
-    return session_id, None
+        con = connect_readonly(warehouse)
+    except Exception as exc:  # noqa: BLE001 - the same message on every page of the batch
+        return [(sid, f"{type(exc).__name__}: {exc}") for sid in session_ids]
+    try:
+        try:
+            library = cached_library(templates)
+        except Exception as exc:  # noqa: BLE001
+            return [(sid, f"{type(exc).__name__}: {exc}") for sid in session_ids]
+        for sid in session_ids:
+            try:
+                session_report(sid, warehouse=warehouse, lake=lake, templates=templates, out=out, library=library, con=con)
+            except Exception as exc:
+                # Deliberately broad: one session's report (its analysis re-run, a figure) must
+                # not stop the site; the session's link leads to a page that says what went
+                # wrong instead.
+                results.append((sid, f"{type(exc).__name__}: {exc}"))
+            else:
+                results.append((sid, None))
+    finally:
+        con.close()
+    return results
+
+
+#: reports per batch a worker draws over one connection (progress is said per batch)
+_BATCH = 10
 
 
 def _draw_reports(todo: list[str], *, warehouse, lake, templates, out: Path, workers: int, say) -> dict[str, str | None]:
-    """Draw the reports of ``todo``: in this process, or on ``workers`` processes for many."""
-    jobs = [(sid, str(warehouse), str(lake), str(templates), str(out)) for sid in todo]
+    """Draw the reports of ``todo`` in batches: in this process, or on ``workers`` processes for
+    many (a worker costs seconds to start, a report a fraction of one)."""
+    batches = [todo[k : k + _BATCH] for k in range(0, len(todo), _BATCH)]
+    jobs = [(b, str(warehouse), str(lake), str(templates), str(out)) for b in batches]
     n = min(max(int(workers), 1), len(jobs))
     results: dict[str, str | None] = {}
-    if n <= 1 or len(jobs) < 4:
-        for k, job in enumerate(jobs, 1):
-            sid, err = _draw_report(job)
-            results[sid] = err
-            if k % 10 == 0:
-                say(f"site: {k}/{len(jobs)} session reports drawn")
+
+    def record(done):
+        results.update(done)
+        say(f"site: {len(results)}/{len(todo)} session reports drawn")
+
+    if n <= 1 or len(todo) < 40:
+        for job in jobs:
+            record(_draw_batch(job))
         return results
     # spawn: a fresh interpreter per worker, nothing inherited from a process that runs threads
     with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn")) as pool:
-        for k, (sid, err) in enumerate(pool.map(_draw_report, jobs), 1):
-            results[sid] = err
-            if k % 10 == 0:
-                say(f"site: {k}/{len(jobs)} session reports drawn")
+        for done in pool.map(_draw_batch, jobs):
+            record(done)
     return results
 
 

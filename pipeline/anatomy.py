@@ -31,7 +31,9 @@ orients its joints' local axes. Time is axis 0.
 
 from __future__ import annotations
 
+import functools
 import re
+from typing import NamedTuple
 
 import numpy as np
 
@@ -177,9 +179,20 @@ def anatomical_name(joint_name: str, skeleton: Skeleton | None = None) -> str | 
     return f"{side} {word}" if side else word
 
 
+class _Named(NamedTuple):
+    name: str
+    parent: int
+
+
 def anatomical_names(skeleton: Skeleton) -> dict[str, str | None]:
     """Anatomical name of every joint of ``skeleton`` (joint name -> name or ``None``)."""
-    joints = skeleton.joints
+    # the names depend on the joints' names and parents alone: found once per hierarchy
+    return dict(_anatomical_names(tuple((j.name, j.parent) for j in skeleton.joints)))
+
+
+@functools.lru_cache(maxsize=64)
+def _anatomical_names(hierarchy: tuple[tuple[str, int], ...]) -> dict[str, str | None]:
+    joints = [_Named(name, parent) for name, parent in hierarchy]
     parsed = [_parse(j.name) for j in joints]
     children: dict[int, list[int]] = {}
     for i, j in enumerate(joints):

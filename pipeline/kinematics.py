@@ -6,6 +6,7 @@ Public API
 - :func:`kinematics` : positions, global rotation matrices and End Site positions together.
 - :class:`Kinematics` : what :func:`kinematics` returns.
 - :func:`local_rotations` : every joint's local rotation matrix per frame.
+- :func:`world_positions` : positions with the roots' motion, memoised on the Motion.
 
 Conventions
 -----------
@@ -180,6 +181,20 @@ def kinematics(motion: Motion, *, frames=None, include_root_motion: bool = False
         end_site_joints=np.asarray(owners, dtype=np.int64),
         frames=idx,
     )
+
+
+def world_positions(motion: Motion) -> np.ndarray:
+    """Joint positions with the body roots' motion (:func:`kinematics` with
+    ``include_root_motion=True``), ``[n_frames, n_joints, 3]``, read-only.
+
+    Memoised on the Motion (its values never change), and shared with its parts
+    (:meth:`pipeline.motion.Motion.part`): a part's positions are the whole's frames, so whether
+    a joint's position channels hold world positions is decided once, on the whole recording."""
+    if "world_positions" not in motion._cache:
+        pos = kinematics(motion, include_root_motion=True).positions
+        pos.setflags(write=False)
+        motion._cache["world_positions"] = pos
+    return motion._cache["world_positions"]
 
 
 def forward_kinematics(motion: Motion, *, frames=None, include_root_motion: bool = False) -> np.ndarray:

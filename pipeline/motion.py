@@ -35,6 +35,11 @@ __all__ = ["Joint", "Skeleton", "Motion", "check_frame_rate"]
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 
 
+#: Memoised results (keys of ``Motion._cache``) whose value at a frame depends on that frame
+#: alone: a part of a recording (:meth:`Motion.part`) takes them from the whole, sliced.
+PER_FRAME_RESULTS = ("euler_xyz", "quaternions", "world_positions")
+
+
 @dataclass(frozen=True)
 class Joint:
     """One ROOT or JOINT entry of the hierarchy.
@@ -169,6 +174,20 @@ class Motion:
     def session_id(self) -> str:
         """Content id of the recording: the first 16 hex digits of its sha256."""
         return session_id_of(self.sha256)
+
+    def part(self, start: int, stop: int) -> Motion:
+        """Frames ``[start, stop)`` as a recording of its own (same skeleton, rate, source and
+        sha256), sharing what the whole has already computed frame by frame
+        (:data:`PER_FRAME_RESULTS`, sliced: no copy). The whole itself for the whole range."""
+        if not 0 <= start < stop <= self.n_frames:
+            raise ValueError(f"start={start}, stop={stop}, must satisfy 0 <= start < stop <= {self.n_frames}")
+        if (start, stop) == (0, self.n_frames):
+            return self
+        out = Motion(self.skeleton, self.frame_time, self.values[start:stop], self.source, self.sha256)
+        for key in PER_FRAME_RESULTS:
+            if key in self._cache:
+                out._cache[key] = self._cache[key][start:stop]
+        return out
 
     def euler_xyz(self) -> np.ndarray:
         """Rotation angles about X, Y and Z as written.

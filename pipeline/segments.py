@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.config import MotionConfig, RecognitionConfig
+from pipeline.kinematics import world_positions
 from pipeline.library import Library, active_span
 from pipeline.motion import Motion
 from pipeline.signature import (
@@ -65,8 +66,11 @@ def bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple
     """Signatures of each span's active part (the whole recording as one bout by default)."""
     mc = config.motion
     out = []
-    for b0, b1 in spans or [(0, motion.n_frames)]:
-        part = motion if (b0, b1) == (0, motion.n_frames) else Motion(motion.skeleton, motion.frame_time, motion.values[b0:b1], motion.source, motion.sha256)
+    spans = spans or [(0, motion.n_frames)]
+    if len(spans) > 1 or spans[0] != (0, motion.n_frames):
+        motion.quaternions(), world_positions(motion)  # once for the whole; every part slices them
+    for b0, b1 in spans:
+        part = motion.part(b0, b1)
         # the bout as a recording of its own: smoothing never reaches across a freeze into the
         # next take (a composed session's takes need not face the same way)
         a0, a1 = active_span(part, threshold_deg=config.session_activity_deg, smooth_s=config.session_activity_s)

@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.ndimage import uniform_filter1d
 
 from pipeline.anatomy import anatomical_names
@@ -45,7 +46,7 @@ from pipeline.config import FreezeConfig, MotionConfig
 from pipeline.errors import ParameterError
 from pipeline.geometry import true_runs
 from pipeline.joints import body_roots, rotating_joints
-from pipeline.kinematics import kinematics
+from pipeline.kinematics import world_positions
 from pipeline.motion import Motion
 from pipeline.rotations import median_rotation, quat_angle, quat_relative, smooth_quaternions
 
@@ -208,7 +209,7 @@ def body_frame(motion: Motion, *, smooth_s: float = MotionConfig.smooth_s) -> Bo
     size = _chain_length(motion, idx["left ankle"], pelvis) + _chain_length(motion, idx["head"], pelvis)
     if not size > 0:
         raise ParameterError(f"{motion.source}: the skeleton has no length between ankle and head")
-    pos = _smooth(kinematics(motion, include_root_motion=True).positions, max(1, int(round(smooth_s * motion.fps))))
+    pos = _smooth(world_positions(motion), max(1, int(round(smooth_s * motion.fps))))
     pel = pos[:, pelvis]
     up_vec = (pos[:, idx["head"]] - pel).mean(axis=0)
     axis = int(np.argmax(np.abs(up_vec)))
@@ -283,35 +284,52 @@ def activity_bouts(motion: Motion, freeze: FreezeConfig | None = None, *,
 
 def reversals(x: np.ndarray, threshold: float) -> int:
     """Changes of direction of ``x`` that undo at least ``threshold`` (hysteresis)."""
+    x = np.ascontiguousarray(x, dtype=np.float64).ravel()
+    return int(_reversals(x, float(threshold))) if x.size else 0
+
+
+@njit(cache=True, nogil=True)
+def _reversals(x: np.ndarray, threshold: float) -> int:
     count, direction = 0, 0
-    extreme = float(x[0])
-    for v in x[1:]:
-        v = float(v)
+    extreme = x[0]
+    for i in range(1, x.shape[0]):
+        v = x[i]
         if direction >= 0 and v < extreme - threshold:
-            count += direction > 0
+            if direction > 0:
+                count += 1
             direction, extreme = -1, v
         elif direction <= 0 and v > extreme + threshold:
-            count += direction < 0
+            if direction < 0:
+                count += 1
             direction, extreme = 1, v
         elif (direction > 0 and v > extreme) or (direction < 0 and v < extreme):
             extreme = v
     return count
 
 
-def _joint_reversals(quat: np.ndarray, fps: float, threshold_deg: float) -> int:
-    """The most changes of direction, along any principal axis of a joint's local rotation,
-    that undo at least ``threshold_deg`` (a wave's oscillations however small, a raise's one)."""
+def _joint_reversals(quat: np.ndarray, fps: float, threshold_deg: float) -> np.ndarray:
+    """Per joint of ``quat [n_frames, n_joints, 4]``: the most changes of direction, along any
+    principal axis of its local rotation, that undo at least ``threshold_deg`` (a wave's
+    oscillations however small, a raise's one). All joints at once; each joint's numbers are
+    those it would have alone (the steps are per element, per joint or order statistics)."""
     from scipy.spatial.transform import Rotation
 
+    n, n_joints = quat.shape[:2]
+    counts = np.zeros(n_joints, dtype=np.float64)
+    if n < 3 or n_joints == 0:
+        return counts
     rel = quat_relative(median_rotation(quat)[None], quat)
-    rv = np.degrees(Rotation.from_quat(rel).as_rotvec())
+    rv = np.degrees(Rotation.from_quat(rel.reshape(-1, 4)).as_rotvec()).reshape(n, n_joints, 3)
     rv = _smooth(rv, max(1, int(round(0.1 * fps))))
     x = rv - rv.mean(axis=0)
-    if x.shape[0] < 3 or not np.any(x):
-        return 0
-    _, _, vt = np.linalg.svd(x, full_matrices=False)
-    ys = x @ vt.T
-    return max(reversals(ys[:, k], threshold_deg) for k in range(ys.shape[1]))
+    moving = np.any(x != 0, axis=(0, 2))
+    if not moving.any():
+        return counts
+    xs = np.ascontiguousarray(x[:, moving].transpose(1, 0, 2))  # [joints, frames, 3]
+    _, _, vt = np.linalg.svd(xs, full_matrices=False)
+    ys = [x_j @ vt_j.T for x_j, vt_j in zip(xs, vt)]
+    counts[moving] = [max(reversals(y[:, k], threshold_deg) for k in range(y.shape[1])) for y in ys]
+    return counts
 
 
 def _repetitions(track: np.ndarray, share: float, range_pct: float = MotionConfig.repetition_range_pct) -> int:
@@ -429,11 +447,10 @@ def signature(
     by_name = {}
     for j, joint in enumerate(motion.skeleton.joints):
         by_name.setdefault(names.get(joint.name), j)
-    q = motion.quaternions()[start:stop]
-    counts = np.array(
-        [_joint_reversals(q[:, by_name[a]], motion.fps, reversal_deg) if a in by_name else 0 for a in LIMB_JOINTS],
-        dtype=np.float64,
-    )
+    present = [k for k, a in enumerate(LIMB_JOINTS) if a in by_name]
+    counts = np.zeros(len(LIMB_JOINTS), dtype=np.float64)
+    q = motion.quaternions()[start:stop][:, [by_name[LIMB_JOINTS[k]] for k in present]]
+    counts[present] = _joint_reversals(q, motion.fps, reversal_deg)
     reps = _repetitions(pts[:, int(np.argmax(reach))], repetition_share, repetition_range_pct)
     seconds = (stop - start) / motion.fps
     speed = float(np.median(np.linalg.norm(bf.velocity[start:stop][:, [0, 2]], axis=1)))

@@ -187,6 +187,9 @@ def test_left_shoulder_is_the_collarbone_only_where_the_hierarchy_says_so():
     assert anatomical_names(mb)["LeftHand"] == "left wrist"
     names = anatomical_names(mb)
     assert (names["LowerBack"], names["Spine"], names["Spine1"]) == ("lower back", "mid back", "upper back")
+    # found once per hierarchy: a caller's changes to its copy do not reach the next caller
+    names["Spine"] = "changed"
+    assert anatomical_names(mb)["Spine"] == "mid back"
 
 
 HINGE_NAMES = {

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.ndimage import uniform_filter1d
 from scipy.spatial.transform import Rotation
 
+from pipeline.bvh import read_bvh
 from pipeline.config import FreezeConfig
 from pipeline.errors import ParameterError
+from pipeline.kinematics import world_positions
 from pipeline.motion import Joint, Motion, Skeleton
 from pipeline.signature import (
     KEY_POINTS,
+    _joint_reversals,
     _repetitions,
     activity_bouts,
     body_frame,
@@ -19,6 +23,7 @@ from pipeline.signature import (
     structure,
 )
 from pipeline.synth import EXERCISES, EXTRA_ACTIONS, make_session, make_template
+from tests.conftest import real_file
 
 
 def _turned_and_moved(m: Motion, yaw_deg: float, shift, scale: float = 1.0) -> Motion:
@@ -119,3 +124,71 @@ def test_signature_counts_repetitions_and_per_repetition_duration():
     assert abs(three.duration[0] - one.duration[0]) < 0.2  # seconds per repetition (log)
     with pytest.raises(ParameterError, match="start=5, stop=3"):
         signature(make_template(EXERCISES["squat"], seed=1), 5, 3)
+
+
+def _reversals_loop(x, threshold):
+    """The obvious reference: hysteresis on a plain Python loop."""
+    count, direction, extreme = 0, 0, float(x[0])
+    for v in map(float, x[1:]):
+        if direction >= 0 and v < extreme - threshold:
+            count += direction > 0
+            direction, extreme = -1, v
+        elif direction <= 0 and v > extreme + threshold:
+            count += direction < 0
+            direction, extreme = 1, v
+        elif (direction > 0 and v > extreme) or (direction < 0 and v < extreme):
+            extreme = v
+    return count
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_reversals_equal_the_plain_loop(seed):
+    rng = np.random.default_rng(seed)
+    walk = np.cumsum(rng.normal(size=2000))
+    steps = np.round(walk)  # plateaus and exact ties at the threshold
+    for x in (walk, steps, walk.astype(np.float32)):
+        for threshold in (0.0, 0.5, 1.0, 3.0, 10.0):
+            assert reversals(x, threshold) == _reversals_loop(x, threshold)
+    assert reversals(np.array([]), 1.0) == 0
+
+
+def _joint_reversals_one(quat, fps, threshold_deg):
+    """One joint ``[n, 4]`` at a time, the way the signature first counted them."""
+    from pipeline.rotations import median_rotation, quat_relative
+
+    rel = quat_relative(median_rotation(quat)[None], quat)
+    rv = np.degrees(Rotation.from_quat(rel).as_rotvec())
+    w = max(1, int(round(0.1 * fps)))
+    rv = uniform_filter1d(rv, size=w, axis=0, mode="nearest") if w > 1 else rv
+    x = rv - rv.mean(axis=0)
+    if x.shape[0] < 3 or not np.any(x):
+        return 0
+    _, _, vt = np.linalg.svd(x, full_matrices=False)
+    ys = x @ vt.T
+    return max(_reversals_loop(ys[:, k], threshold_deg) for k in range(3))
+
+
+def test_joint_reversals_all_joints_at_once_equal_one_by_one():
+    m = read_bvh(real_file("bandai-namco/dataset-2_walk_normal_001.bvh"))
+    q = m.quaternions()[10:260]
+    q = np.concatenate([q, np.broadcast_to(q[:1, :1], (q.shape[0], 1, 4))], axis=1)  # a still joint: 0
+    got = _joint_reversals(q, m.fps, 10.0)
+    want = [_joint_reversals_one(q[:, j], m.fps, 10.0) for j in range(q.shape[1])]
+    np.testing.assert_array_equal(got, want)
+    assert got[-1] == 0 and got.max() >= 4  # a walk's hips and knees swing back and forth
+
+
+def test_a_part_of_a_recording_is_judged_as_a_recording_of_its_own():
+    m = read_bvh(real_file("bandai-namco/dataset-2_walk_normal_001.bvh"))
+    m.quaternions(), world_positions(m)  # the whole's per-frame results, shared with its parts
+    part = m.part(20, 250)
+    alone = Motion(m.skeleton, m.frame_time, m.values[20:250].copy(), m.source, m.sha256)
+    assert np.shares_memory(part.quaternions(), m.quaternions())
+    np.testing.assert_array_equal(part.quaternions(), alone.quaternions())
+    np.testing.assert_array_equal(world_positions(part), world_positions(alone))
+    a, b = signature(part), signature(alone)
+    np.testing.assert_array_equal(a.vector(), b.vector())
+    assert (a.frames, a.repetitions) == (b.frames, b.repetitions) == (230, b.repetitions)
+    assert m.part(0, m.n_frames) is m
+    with pytest.raises(ValueError, match="start=5, stop=5"):
+        m.part(5, 5)
