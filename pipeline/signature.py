@@ -327,7 +327,7 @@ def _joint_reversals(quat: np.ndarray, fps: float, threshold_deg: float) -> np.n
         return counts
     xs = np.ascontiguousarray(x[:, moving].transpose(1, 0, 2))  # [joints, frames, 3]
     _, _, vt = np.linalg.svd(xs, full_matrices=False)
-    ys = [x_j @ vt_j.T for x_j, vt_j in zip(xs, vt)]
+    ys = [x_j @ vt_j.T for x_j, vt_j in zip(xs, vt, strict=True)]
     counts[moving] = [max(reversals(y[:, k], threshold_deg) for k in range(y.shape[1])) for y in ys]
     return counts
 
