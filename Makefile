@@ -10,10 +10,17 @@ STAMP  := $(VENV)/.installed
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
 
+# uv installs in seconds what pip takes two minutes for; pip where uv cannot be had.
+define install
+	@if $(BIN)/python -m pip install -q 'uv>=0.5' && $(BIN)/uv pip install -q --python $(BIN)/python -e '$(1)'; then :; else \
+		echo "uv could not install: installing with pip (a few minutes)"; \
+		$(BIN)/python -m pip install -q --upgrade pip && $(BIN)/python -m pip install -q -e '$(1)'; fi
+endef
+
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	@echo "installing into $(VENV) ..."
+	$(call install,.[dev])
 	@touch $(STAMP)
 
 run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./data (made on first use)
@@ -23,7 +30,7 @@ test: $(STAMP) ## set up, then run the test suite (one worker per core; a module
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP) ## benchmarks against the peers (installs the bench extras)
-	$(BIN)/python -m pip install -q -e '.[dev,bench]'
+	$(call install,.[dev,bench])
 	$(BIN)/python benchmarks/bench_parse.py
 	$(BIN)/python benchmarks/bench_align.py
 	$(BIN)/python benchmarks/bench_nightly.py

@@ -159,7 +159,7 @@ def _matvec_tile(weight, tiles, ext, out, ti):
 @njit(cache=True, nogil=True, parallel=True)
 def _matvec_parallel(weight, tiles, ext, out):
     for ti in prange(tiles.shape[0]):
-        _matvec_tile(weight, tiles, ext, out, ti)
+        _matvec_tile(weight, tiles, ext, out, np.int64(ti))  # one specialisation: prange counts unsigned
 
 
 @njit(cache=True, nogil=True)
@@ -383,7 +383,7 @@ def _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti):
 @njit(cache=True, nogil=True, parallel=True)
 def _vit_parallel(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row):
     for ti in prange(tiles.shape[0]):
-        _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, ti)
+        _vit_tile(log_weight, src, tiles, ext, fv, garg, le_col, out, bp_row, np.int64(ti))  # as above
 
 
 @njit(cache=True, nogil=True)
@@ -396,7 +396,7 @@ def _viterbi_step(log_weight, src, ext_src, tiles, delta, ext, log_floor, le_col
     """
     n = delta.shape[0]
     gmax = -np.inf
-    garg = 0
+    garg = np.int64(0)  # not a literal: one specialisation of the callees
     for s in range(n):
         if delta[s] > gmax:
             gmax = delta[s]
