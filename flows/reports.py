@@ -23,6 +23,8 @@ import functools
 import re
 from pathlib import Path
 
+import numpy as np
+
 __all__ = ["progress_report", "session_report"]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
@@ -61,9 +63,11 @@ def _main_segment(segs) -> int | None:
     picks it: most frames, of two as long an accepted one."""
     if segs is None or not len(segs):
         return None
-    rows = segs.sort_values("segment").to_dict("records")
-    best = max(rows, key=lambda r: (int(r["end_frame"]) - int(r["start_frame"]) + 1, r["exercise"] is not None and r["exercise"] == r["exercise"]))
-    return int(best["segment"])
+    segs = segs.sort_values("segment")
+    frames = segs["end_frame"].to_numpy(np.int64) - segs["start_frame"].to_numpy(np.int64) + 1
+    named = segs["exercise"].notna().to_numpy()
+    best = max(range(len(segs)), key=lambda k: (frames[k], named[k]))  # the first of equals, as max does
+    return int(segs["segment"].iloc[best])
 
 
 def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None, library=None,

@@ -6,7 +6,8 @@ Public API
 - :func:`kinematics` : positions, global rotation matrices and End Site positions together.
 - :class:`Kinematics` : what :func:`kinematics` returns.
 - :func:`local_rotations` : every joint's local rotation matrix per frame.
-- :func:`world_positions` : positions with the roots' motion, memoised on the Motion.
+- :func:`body_kinematics`, :func:`world_positions` : every frame's kinematics (body frame) and
+  positions with the roots' motion, memoised on the Motion.
 
 Conventions
 -----------
@@ -181,6 +182,14 @@ def kinematics(motion: Motion, *, frames=None, include_root_motion: bool = False
         end_site_joints=np.asarray(owners, dtype=np.int64),
         frames=idx,
     )
+
+
+def body_kinematics(motion: Motion) -> Kinematics:
+    """:func:`kinematics` of every frame in the body frame (root motion removed), memoised on
+    the Motion (its values never change)."""
+    if "kinematics" not in motion._cache:
+        motion._cache["kinematics"] = kinematics(motion)
+    return motion._cache["kinematics"]
 
 
 def world_positions(motion: Motion) -> np.ndarray:

@@ -33,7 +33,7 @@ from pipeline.deviations import check_inputs
 from pipeline.errors import ParameterError
 from pipeline.geometry import angle_between, true_runs
 from pipeline.joints import pair_joints, rotating_joints
-from pipeline.kinematics import kinematics
+from pipeline.kinematics import body_kinematics
 from pipeline.motion import Motion
 from pipeline.repetitions import _odd, repetitions
 from pipeline.rotations import continuous_sign, median_rotation, quat_angle
@@ -76,13 +76,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-12)
 
 
-def _kinematics(motion: Motion):
-    """:func:`pipeline.kinematics.kinematics` of a recording (body frame), computed once per Motion."""
-    if "kinematics" not in motion._cache:
-        motion._cache["kinematics"] = kinematics(motion)
-    return motion._cache["kinematics"]
-
-
 def _kind(motion: Motion, name: str) -> tuple[str | None, str]:
     """(anatomical, measure kind) of a joint: "flexion", "elevation" or "rotation"."""
     anat, measure = joint_measures(motion.skeleton)[motion.skeleton.index(name)]
@@ -93,7 +86,7 @@ def _kind(motion: Motion, name: str) -> tuple[str | None, str]:
 
 def _in_frame(motion: Motion, frame_joint: int, a: int, b: int) -> np.ndarray:
     """Unit vectors from joint ``a`` to joint ``b`` in joint ``frame_joint``'s frame, per frame."""
-    k = _kinematics(motion)
+    k = body_kinematics(motion)
     return _unit(np.einsum("fij,fi->fj", k.rotations[:, frame_joint], k.positions[:, b] - k.positions[:, a]))
 
 
@@ -179,7 +172,7 @@ def _upper_bone(motion: Motion, anat: str) -> np.ndarray:
     """The proximal bone of a hinge (pointing to the hinge), in the frame :func:`_raw` uses."""
     sk = motion.skeleton
     prox, hinge, _ = hinge_joints(sk)[anat]
-    k = _kinematics(motion)
+    k = body_kinematics(motion)
     bone = k.positions[:, hinge] - k.positions[:, prox]
     return _unit(np.einsum("fij,fi->fj", k.rotations[:, sk.joints[hinge].parent], bone))
 
@@ -188,7 +181,7 @@ def _down_axis(motion: Motion, anat: str) -> np.ndarray:
     """The trunk's down axis (shoulder midpoint to hip midpoint, as
     :func:`pipeline.anatomy.elevation_angles`) in the frame :func:`_raw` uses for a shoulder or
     hip: the median over the recording, one unit vector."""
-    k = _kinematics(motion)
+    k = body_kinematics(motion)
     down = _trunk_down(k.positions, motion.skeleton)
     local = np.einsum("fij,fi->fj", k.rotations[:, trunk_segments(motion.skeleton)[anat]], down)
     return _unit(np.median(_unit(local), axis=0))

@@ -154,11 +154,12 @@ def deviation_matrix(deviations: pd.DataFrame, n_frames: int, *, label: str = "a
 
 def _skeleton_points(motion, frames: np.ndarray):
     """Joint and End Site positions (root motion removed) and bone index pairs."""
-    from pipeline.kinematics import kinematics
+    from pipeline.kinematics import body_kinematics
 
-    k = kinematics(motion, frames=np.asarray(frames, dtype=np.int64))
+    k = body_kinematics(motion)  # every frame once per Motion: a report poses several
+    frames = np.asarray(frames, dtype=np.int64)
     n_j = motion.n_joints
-    pts = np.concatenate([k.positions, k.end_sites], axis=1)
+    pts = np.concatenate([k.positions[frames], k.end_sites[frames]], axis=1)
     bones = [(j.parent, i) for i, j in enumerate(motion.skeleton.joints) if j.parent >= 0]
     bones += [(int(o), n_j + e) for e, o in enumerate(k.end_site_joints)]
     return pts, np.asarray(bones, dtype=np.int64).reshape(-1, 2)
@@ -191,7 +192,11 @@ def range_moments(session, template, feedback: pd.DataFrame | None, *, n: int = 
     rng = feedback[feedback["kind"] == "range"].sort_values("degrees", ascending=False)
     if rng.empty:
         return []
-    s_series, t_series = joint_series(session), joint_series(template)
+    from pipeline.kinematics import body_kinematics
+
+    # the session's kinematics are those its poses are drawn from; the template's series is
+    # memoised on it (one library serves many reports)
+    s_series, t_series = joint_series(session, positions=body_kinematics(session).positions), joint_series(template)
     out, seen = [], set()
     for row in rng.itertuples():
         joint = getattr(row, "skeleton_joint", None)
