@@ -4,6 +4,11 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
+# Python keeps the bytecode of what it imports (in .venv and the ignored __pycache__ folders),
+# even where PYTHONDONTWRITEBYTECODE is set: every process of a night or a test run (CLI, Dask
+# workers, the site's pool) would otherwise compile pandas, prefect and ours again, seconds each.
+unexport PYTHONDONTWRITEBYTECODE
+
 .DEFAULT_GOAL := help
 .PHONY: help run test bench lint clean demo
 
@@ -12,7 +17,7 @@ help: ## list the targets
 
 # uv installs in seconds what pip takes two minutes for; pip where uv cannot be had.
 define install
-	@if $(BIN)/python -m pip install -q 'uv>=0.5' && $(BIN)/uv pip install -q --compile-bytecode --python $(BIN)/python -e '$(1)'; then :; else \
+	@if $(BIN)/python -m pip install -q 'uv>=0.5' && $(BIN)/uv pip install -q --python $(BIN)/python -e '$(1)'; then :; else \
 		echo "uv could not install: installing with pip (a few minutes)"; \
 		$(BIN)/python -m pip install -q --upgrade pip && $(BIN)/python -m pip install -q -e '$(1)'; fi
 endef
@@ -21,9 +26,6 @@ $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@echo "installing into $(VENV) ..."
 	$(call install,.[dev])
-	@# bytecode now, once: every process (CLI, Dask workers, tests) imports it instead of
-	@# compiling the sources again where PYTHONDONTWRITEBYTECODE is set
-	@$(BIN)/python -m compileall -q -j 0 pipeline flows schemas warehouse >/dev/null
 	@touch $(STAMP)
 
 run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./data (made on first use)
