@@ -31,7 +31,16 @@ $(STAMP): pyproject.toml
 run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./data (made on first use)
 	$(BIN)/vtrainer demo --run
 
-test: $(STAMP) ## set up, then run the test suite (one worker per core; a module's tests stay on one)
+# The test suite starts hundreds of processes (CLI runs, nights, Dask workers): all of .venv's
+# bytecode once, before it, is cheaper than each process compiling the sources it imports where
+# PYTHONDONTWRITEBYTECODE is set. `make run` starts a few and does without (install 10 s, not 45).
+COMPILED := $(VENV)/.compiled
+$(COMPILED): $(STAMP)
+	@echo "compiling .venv's bytecode for the test processes ..."
+	@$(BIN)/python -m compileall -q -j 0 $(VENV)/lib pipeline flows schemas warehouse tests >/dev/null
+	@touch $(COMPILED)
+
+test: $(COMPILED) ## set up, then run the test suite (one worker per core; a module's tests stay on one)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP) ## benchmarks against the peers (installs the bench extras)

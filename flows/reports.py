@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["progress_report", "session_report"]
+__all__ = ["progress_report", "report_rows", "session_report"]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -70,8 +70,66 @@ def _main_segment(segs) -> int | None:
     return int(segs["segment"].iloc[best])
 
 
+#: The result tables a report reads: (columns, order within a session). Per-frame tables: only
+#: the columns the figures draw.
+_RESULT_QUERIES = {
+    "session_segments": ("*", "segment"),
+    "feedback": ("*", "frame_start"),
+    "recognition_scores": ("*", "exercise"),
+    "joint_deviations": ("frame, joint, anatomical, angle_deg", "frame, joint"),
+    "frame_paths": ("segment, frame, confidence, unsure, template_frame, filtered_template_frame", "frame"),
+}
+
+
+def _by_session(df, ids) -> dict:
+    """Rows of ``df`` per session id, each with a fresh index (as a query of one session gives)."""
+    groups = {sid: g.reset_index(drop=True) for sid, g in df.groupby("session_id", sort=False)} if len(df) else {}
+    return {sid: groups.get(sid, df.iloc[:0].reset_index(drop=True)) for sid in ids}
+
+
+def report_rows(con, session_ids, library, *, model: str | None = None) -> dict[str, dict]:
+    """What :func:`session_report` reads from the warehouse, for many sessions at once: one
+    query per table, not per session and table.
+
+    Returns ``{session_id: {"sessions", "recognitions", "model", "version", "tables"}}`` for the
+    sessions the warehouse holds; ``tables`` is ``None`` where the stored results are not of
+    ``library``'s version and the session's model (``model``: default each session's stored one).
+    """
+    from pipeline.config import AnalysisConfig
+    from pipeline.versions import analysis_version
+
+    ids = list(dict.fromkeys(session_ids))
+    any_of = "session_id IN (SELECT unnest(?::VARCHAR[]))"
+    sess = _by_session(_rows(con, f"SELECT * FROM sessions WHERE {any_of} ORDER BY session_id", [ids]), ids)
+    recs = _by_session(_rows(con, f"SELECT * FROM recognitions WHERE {any_of} ORDER BY session_id", [ids]), ids)
+    out = {}
+    for sid in ids:
+        if sess[sid].empty:
+            continue
+        rec = recs[sid]
+        stored_model = str(rec["model"].iloc[0]) if len(rec) and rec["model"].notna().iloc[0] else "default"
+        m = model or stored_model
+        version = analysis_version(library.version, AnalysisConfig.for_model(m))
+        stored = str(rec["analysis_version"].iloc[0]) if len(rec) else None
+        out[sid] = {"sessions": sess[sid], "recognitions": rec, "model": m, "version": version,
+                    "tables": {"recognitions": rec} if stored == version else None}  # fmt: skip
+    current = [sid for sid, r in out.items() if r["tables"] is not None]
+    if current:
+        versions = sorted({out[sid]["version"] for sid in current})
+        for name, (cols, order) in _RESULT_QUERIES.items():
+            select = "*" if cols == "*" else f"session_id, analysis_version, {cols}"
+            df = _rows(con, f"SELECT {select} FROM {name} WHERE {any_of} AND analysis_version IN (SELECT unnest(?::VARCHAR[])) "
+                            f"ORDER BY session_id, {order}", [current, versions])  # fmt: skip
+            parts = _by_session(df, current)
+            for sid in current:
+                part = parts[sid]
+                part = part[part["analysis_version"] == out[sid]["version"]].reset_index(drop=True) if len(versions) > 1 else part
+                out[sid]["tables"][name] = part if cols == "*" else part.drop(columns=["session_id", "analysis_version"])
+    return out
+
+
 def session_report(session_id: str, *, warehouse, lake, templates, out, model: str | None = None, library=None,
-                   con=None) -> Path:  # fmt: skip
+                   con=None, rows: dict | None = None) -> Path:  # fmt: skip
     """Gather one session's stored results and draw its report: no analysis is run when the
     warehouse holds this library's and model's results and the lake their pictures
     (``session_views``); otherwise the analysis is run again here, and the page says so.
@@ -79,47 +137,30 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     ``library`` is the loaded template library when the caller holds it (default: the one in
     ``templates``, loaded once per process by :func:`cached_library`); ``con`` a read-only
     connection to ``warehouse`` the caller holds open for many reports (default: one opened and
-    closed here). Returns the path of the HTML file. Raises ``LookupError`` for a
+    closed here); ``rows`` this session's entry of :func:`report_rows` when the caller fetched
+    many sessions' rows at once (then no query is run here). Returns the path of the HTML file. Raises ``LookupError`` for a
     session that is not in the warehouse or lake, ``FileNotFoundError`` for a missing templates
     folder.
     """
     from pipeline.config import AnalysisConfig
     from pipeline.lake import read_motion, read_result
     from pipeline.report import session_report_data, write_session_report
-    from pipeline.versions import analysis_version
     from warehouse.query import connect_readonly
 
-    own = con is None
-    con = connect_readonly(warehouse) if own else con
-    try:
-        sess = _rows(con, "SELECT * FROM sessions WHERE session_id = ?", [session_id])
-        if sess.empty:
-            raise LookupError(f"session {session_id!r} is not in the warehouse {str(warehouse)!r}")
-        rec = _rows(con, "SELECT * FROM recognitions WHERE session_id = ?", [session_id])
-        stored_model = str(rec["model"].iloc[0]) if len(rec) and rec["model"].notna().iloc[0] else "default"
-        stored_lib = str(rec["analysis_version"].iloc[0]) if len(rec) else None
-        model = model or stored_model
-        if library is None:
-            library = cached_library(templates)
-        version = analysis_version(library.version, AnalysisConfig.for_model(model))
-        tables = None
-        if stored_lib == version:  # the stored results are of this very library and model
-            args = [session_id, version]
-            where = "WHERE session_id = ? AND analysis_version = ?"
-            tables = {
-                name: _rows(con, f"SELECT * FROM {name} {where} ORDER BY {order}", args)
-                for name, order in (("session_segments", "segment"), ("feedback", "frame_start"), ("recognition_scores", "exercise"))
-            }
-            # the per-frame tables: only what the figures draw
-            tables["joint_deviations"] = _rows(
-                con, f"SELECT frame, joint, anatomical, angle_deg FROM joint_deviations {where} ORDER BY frame, joint", args)
-            tables["frame_paths"] = _rows(
-                con, "SELECT segment, frame, confidence, unsure, template_frame, filtered_template_frame "
-                f"FROM frame_paths {where} ORDER BY frame", args)  # fmt: skip
-            tables["recognitions"] = rec
-    finally:
-        if own:
-            con.close()
+    if library is None:
+        library = cached_library(templates)
+    if rows is None:
+        own = con is None
+        con = connect_readonly(warehouse) if own else con
+        try:
+            rows = report_rows(con, [session_id], library, model=model).get(session_id)
+        finally:
+            if own:
+                con.close()
+    if rows is None:
+        raise LookupError(f"session {session_id!r} is not in the warehouse {str(warehouse)!r}")
+    sess, rec, model, version, tables = rows["sessions"], rows["recognitions"], rows["model"], rows["version"], rows["tables"]
+    stored_lib = str(rec["analysis_version"].iloc[0]) if len(rec) else None
 
     motion = read_motion(lake, session_id)
     views = read_result(lake, "session_views", version, session_id) if tables is not None else None

@@ -195,10 +195,10 @@ def _read_manifest(folder: Path) -> dict:
 
 
 def _draw_batch(args: tuple) -> list[tuple[str, str | None]]:
-    """A batch of session reports (in this process or a worker) over one read-only connection
-    and one loaded library: ``[(session_id, error or None), ...]``."""
+    """A batch of session reports (in this process or a worker) over one read-only connection,
+    one loaded library and one query per table: ``[(session_id, error or None), ...]``."""
     session_ids, warehouse, lake, templates, out = args
-    from flows.reports import cached_library, session_report
+    from flows.reports import cached_library, report_rows, session_report
     from warehouse.query import connect_readonly
 
     results = []
@@ -209,11 +209,13 @@ def _draw_batch(args: tuple) -> list[tuple[str, str | None]]:
     try:
         try:
             library = cached_library(templates)
+            rows = report_rows(con, session_ids, library)  # one query per table for the batch
         except Exception as exc:  # noqa: BLE001
             return [(sid, f"{type(exc).__name__}: {exc}") for sid in session_ids]
         for sid in session_ids:
             try:
-                session_report(sid, warehouse=warehouse, lake=lake, templates=templates, out=out, library=library, con=con)
+                session_report(sid, warehouse=warehouse, lake=lake, templates=templates, out=out, library=library, con=con,
+                               rows=rows.get(sid))  # fmt: skip
             except Exception as exc:
                 # Deliberately broad: one session's report (its analysis re-run, a figure) must
                 # not stop the site; the session's link leads to a page that says what went

@@ -7,6 +7,7 @@ import datetime as dt
 import shutil
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from flows.cli import main
@@ -202,3 +203,37 @@ def test_a_session_without_stored_pictures_is_analysed_again_for_its_page(clinic
 
     svgs = lambda page: re.findall(r"<svg class=\"figure\".*?</svg>", page, re.S)  # noqa: E731
     assert svgs(stored) == svgs(again)
+
+
+def test_a_batch_of_reports_reads_the_rows_each_report_reads_alone(synthetic_clinic, tmp_path):
+    """The site fetches a batch's rows in one query per table; every table of every session is
+    the one a report of that session alone reads, and so is its page."""
+    import re
+
+    from flows.reports import cached_library, report_rows, session_report
+    from warehouse.query import connect_readonly
+
+    c = synthetic_clinic
+    library = cached_library(c["templates"])
+    con = connect_readonly(c["warehouse"])
+    try:
+        both = report_rows(con, [*c["sessions"], "not-a-session"], library)
+        alone = {sid: report_rows(con, [sid], library)[sid] for sid in c["sessions"]}
+    finally:
+        con.close()
+    assert sorted(both) == sorted(c["sessions"])  # a session the warehouse lacks is left out
+    for sid in c["sessions"]:
+        a, b = alone[sid], both[sid]
+        assert (a["model"], a["version"]) == (b["model"], b["version"])
+        assert b["tables"] is not None and sorted(a["tables"]) == sorted(b["tables"])
+        for name, df in a["tables"].items():
+            assert len(df) > 0 or name == "feedback"
+            pd.testing.assert_frame_equal(b["tables"][name], df)
+            if "session_id" in df:
+                assert set(df["session_id"]) <= {sid}
+    kw = dict(warehouse=c["warehouse"], lake=c["lake"], templates=c["templates"], library=library)
+    stamp = lambda page: re.sub(r"Generated [0-9: -]+ UTC", "", page)  # noqa: E731
+    sid = c["sessions"][1]
+    batch = session_report(sid, out=tmp_path / "batch", rows=both[sid], **kw).read_text()
+    single = session_report(sid, out=tmp_path / "single", **kw).read_text()
+    assert stamp(batch) == stamp(single) and "<td>warehouse" in batch
