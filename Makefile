@@ -37,7 +37,8 @@ run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./dat
 COMPILED := $(VENV)/.compiled
 $(COMPILED): $(STAMP)
 	@echo "compiling .venv's bytecode for the test processes ..."
-	@$(BIN)/python -m compileall -q -j 0 $(VENV)/lib pipeline flows schemas warehouse tests >/dev/null
+	@# (a package may ship a file for another Python that does not compile: that one is skipped)
+	@$(BIN)/python -m compileall -q -j 0 $(VENV)/lib pipeline flows schemas warehouse tests >/dev/null 2>&1 || true
 	@touch $(COMPILED)
 
 test: $(COMPILED) ## set up, then run the test suite (one worker per core; a module's tests stay on one)
