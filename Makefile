@@ -31,17 +31,7 @@ $(STAMP): pyproject.toml
 run: $(STAMP) ## set up, then run the nightly job on the demo clinic under ./data (made on first use)
 	$(BIN)/vtrainer demo --run
 
-# The test suite starts hundreds of processes (CLI runs, nights, Dask workers): all of .venv's
-# bytecode once, before it, is cheaper than each process compiling the sources it imports where
-# PYTHONDONTWRITEBYTECODE is set. `make run` starts a few and does without (install 10 s, not 45).
-COMPILED := $(VENV)/.compiled
-$(COMPILED): $(STAMP)
-	@echo "compiling .venv's bytecode for the test processes ..."
-	@# (a package may ship a file for another Python that does not compile: that one is skipped)
-	@$(BIN)/python -m compileall -q -j 0 $(VENV)/lib pipeline flows schemas warehouse tests >/dev/null 2>&1 || true
-	@touch $(COMPILED)
-
-test: $(COMPILED) ## set up, then run the test suite (one worker per core; a module's tests stay on one)
+test: $(STAMP) ## set up, then run the test suite (one worker per core; a module's tests stay on one)
 	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP) ## benchmarks against the peers (installs the bench extras)
