@@ -91,7 +91,8 @@ def report_rows(con, session_ids, library, *, model: str | None = None) -> dict[
     """What :func:`session_report` reads from the warehouse, for many sessions at once: one
     query per table, not per session and table.
 
-    Returns ``{session_id: {"sessions", "recognitions", "model", "version", "tables"}}`` for the
+    Returns ``{session_id: {"sessions", "recognitions", "model", "version", "stored_version",
+    "tables"}}`` for the
     sessions the warehouse holds; ``tables`` is ``None`` where the stored results are not of
     ``library``'s version and the session's model (``model``: default each session's stored one).
     """
@@ -111,7 +112,7 @@ def report_rows(con, session_ids, library, *, model: str | None = None) -> dict[
         m = model or stored_model
         version = analysis_version(library.version, AnalysisConfig.for_model(m))
         stored = str(rec["analysis_version"].iloc[0]) if len(rec) else None
-        out[sid] = {"sessions": sess[sid], "recognitions": rec, "model": m, "version": version,
+        out[sid] = {"sessions": sess[sid], "recognitions": rec, "model": m, "version": version, "stored_version": stored,
                     "tables": {"recognitions": rec} if stored == version else None}  # fmt: skip
     current = [sid for sid, r in out.items() if r["tables"] is not None]
     if current:
@@ -159,8 +160,7 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
                 con.close()
     if rows is None:
         raise LookupError(f"session {session_id!r} is not in the warehouse {str(warehouse)!r}")
-    sess, rec, model, version, tables = rows["sessions"], rows["recognitions"], rows["model"], rows["version"], rows["tables"]
-    stored_lib = str(rec["analysis_version"].iloc[0]) if len(rec) else None
+    sess, model, version, stored_lib, tables = (rows[k] for k in ("sessions", "model", "version", "stored_version", "tables"))
 
     motion = read_motion(lake, session_id)
     views = read_result(lake, "session_views", version, session_id) if tables is not None else None

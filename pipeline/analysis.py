@@ -303,17 +303,10 @@ class SegmentAnalysis:
     fb: pd.DataFrame | None = field(default=None, repr=False)
 
 
-def _part(motion: Motion, a: int, b: int) -> Motion:
-    """Frames ``[a, b)`` of ``motion`` as a recording of its own (the whole: the motion itself)."""
-    if (a, b) == (0, motion.n_frames):
-        return motion
-    return Motion(motion.skeleton, motion.frame_time, motion.values[a:b], motion.source, motion.sha256)
-
-
 def _segment(motion: Motion, library: Library, k: int, seg: Segment, rec: Recognition, config: AnalysisConfig,
              keep_matrices: bool) -> SegmentAnalysis:  # fmt: skip
     a, b = seg.span_start, seg.span_stop
-    part = _part(motion, a, b)
+    part = motion.part(a, b)
     frame = np.arange(a, b, dtype=np.int32)
     time_s = frame * motion.frame_time
     if seg.exercise is None:  # no exercise: not aligned, so every frame is unsure

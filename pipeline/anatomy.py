@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import functools
 import re
-from typing import NamedTuple
 
 import numpy as np
 
@@ -179,20 +178,14 @@ def anatomical_name(joint_name: str, skeleton: Skeleton | None = None) -> str | 
     return f"{side} {word}" if side else word
 
 
-class _Named(NamedTuple):
-    name: str
-    parent: int
-
-
 def anatomical_names(skeleton: Skeleton) -> dict[str, str | None]:
     """Anatomical name of every joint of ``skeleton`` (joint name -> name or ``None``)."""
-    # the names depend on the joints' names and parents alone: found once per hierarchy
-    return dict(_anatomical_names(tuple((j.name, j.parent) for j in skeleton.joints)))
+    return dict(_anatomical_names(skeleton.joints))  # a copy: the caller may change it
 
 
 @functools.lru_cache(maxsize=64)
-def _anatomical_names(hierarchy: tuple[tuple[str, int], ...]) -> dict[str, str | None]:
-    joints = [_Named(name, parent) for name, parent in hierarchy]
+def _anatomical_names(joints: tuple) -> dict[str, str | None]:
+    """:func:`anatomical_names`, found once per hierarchy."""
     parsed = [_parse(j.name) for j in joints]
     children: dict[int, list[int]] = {}
     for i, j in enumerate(joints):

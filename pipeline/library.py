@@ -97,10 +97,7 @@ class Template:
     @cached_property
     def active(self) -> Motion:
         """The active span as a Motion of its own (made once, so its caches persist)."""
-        if self.start == 0 and self.stop == self.motion.n_frames:
-            return self.motion
-        m = self.motion
-        return Motion(m.skeleton, m.frame_time, m.values[self.start : self.stop], m.source, m.sha256)
+        return self.motion.part(self.start, self.stop)
 
 
 @dataclass(frozen=True)

@@ -66,10 +66,8 @@ def bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple
     """Signatures of each span's active part (the whole recording as one bout by default)."""
     mc = config.motion
     out = []
-    spans = spans or [(0, motion.n_frames)]
-    if len(spans) > 1 or spans[0] != (0, motion.n_frames):
-        motion.quaternions(), world_positions(motion)  # once for the whole; every part slices them
-    for b0, b1 in spans:
+    motion.quaternions(), world_positions(motion)  # once for the whole; every part slices them
+    for b0, b1 in spans or [(0, motion.n_frames)]:
         part = motion.part(b0, b1)
         # the bout as a recording of its own: smoothing never reaches across a freeze into the
         # next take (a composed session's takes need not face the same way)
