@@ -72,8 +72,8 @@ sys.exit(code)
 """
 
 
-def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict, float, float, int]:
-    """One ``vtrainer nightly --no-site --json`` of ``repo`` as a child process: (summary, wall
+def _night(data: Path, out: Path, workers: int, repo: Path = REPO, site: bool = False) -> tuple[dict, float, float, int]:
+    """One ``vtrainer nightly --no-site --json`` (``site``: with the site) of ``repo`` as a child process: (summary, wall
     seconds, CPU seconds of the whole process tree, peak RSS of its largest process in KiB).
     The tree's CPU is read from ``RUSAGE_CHILDREN``: the flow process and every process it
     waited for (the local cluster's workers), so nothing the night spent is missed; the peak
@@ -87,7 +87,7 @@ def _night(data: Path, out: Path, workers: int, repo: Path = REPO) -> tuple[dict
     env = {**os.environ, "PYTHONPATH": str(repo), "PREFECT_HOME": str(out / "prefect-home")}
     cmd = [str(REPO / ".venv" / "bin" / "vtrainer"), "nightly", "--inbox", str(data / "inbox"),
            "--templates", str(data / "templates"), "--lake", str(out / "lake"), "--warehouse", str(out / "clinic.duckdb"),
-           "--workers", str(workers), "--no-site", "--json"]  # fmt: skip
+           "--workers", str(workers), "--json"] + ([] if site else ["--no-site"])  # fmt: skip
     t = time.perf_counter()
     r = subprocess.run([sys.executable, "-c", _PEAK_OF, *cmd], capture_output=True, text=True, env=env, check=False)
     wall = time.perf_counter() - t

@@ -10,6 +10,12 @@ Public API
   pictures of its matrices (``session_views``) and its motion (for the poses); the analysis is
   run again only when those are missing or of another library or model; writes
   ``<out>/session-<session_id>.html``.
+- :func:`predraw_report` : the same page from an analysis just run, its tables in memory (what a
+  night's worker stores in the lake's ``report_pages`` for the site to copy), with
+  :func:`page_inputs` (the session facts and report code it was drawn with, for the site to
+  compare), :func:`report_meta` (those facts), :func:`report_code_digest` and
+  :func:`report_file` (the page's file name).
+- :func:`report_rows` : what many sessions' reports read from the warehouse, one query per table.
 - :func:`progress_report` : one patient's page from ``patient_progress`` and the key joints'
   range of motion; writes ``<out>/patient-<patient_id>.html``.
 
@@ -25,7 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["progress_report", "report_rows", "session_report"]
+__all__ = ["cached_library", "page_inputs", "predraw_report", "progress_report", "report_code_digest", "report_file",
+           "report_meta", "report_rows", "session_report"]
 
 _SAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
@@ -47,6 +54,18 @@ def _load_library(folder: str, key: tuple):
     from pipeline.templates import load_library
 
     return load_library(Path(folder))
+
+
+@functools.lru_cache(maxsize=1)
+def report_code_digest() -> str:
+    """Digest of the code that gathers and draws a session report (this module,
+    :mod:`pipeline.report`), its raw bytes (:func:`pipeline.versions.bytes_digest`): a change
+    redraws every report. Once per process: the code a process runs does not change under it."""
+    import pipeline.report
+    from pipeline.versions import bytes_digest
+
+    files = sorted(Path(pipeline.report.__file__).parent.glob("*.py")) + [Path(__file__)]
+    return bytes_digest(files)[:16]
 
 
 def cached_library(templates):
@@ -143,9 +162,8 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     session that is not in the warehouse or lake, ``FileNotFoundError`` for a missing templates
     folder.
     """
-    from pipeline.config import AnalysisConfig
     from pipeline.lake import read_motion, read_result
-    from pipeline.report import session_report_data, write_session_report
+    from pipeline.report import write_session_report
     from warehouse.query import connect_readonly
 
     if library is None:
@@ -174,6 +192,37 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     else:
         views = views.to_pandas()
         source = "warehouse"
+    meta = report_meta(sess.iloc[0], version=version, model=model, source=source)
+    data = _report_data(session_id, motion, library, tables, views, model=model, meta=meta)
+    return write_session_report(data, Path(out) / report_file(session_id))
+
+
+def report_file(session_id: str) -> str:
+    """A session report's file name: ``session-<session_id>.html`` (unsafe characters as ``_``)."""
+    return f"session-{_SAFE.sub('_', session_id)}.html"
+
+
+#: the session columns a report's page shows (its "meta" table)
+_META_COLUMNS = {"patient": "patient_id", "recorded on": "recorded_on", "prescribed exercise": "prescribed_exercise",
+                 "source file": "source_path"}  # fmt: skip
+
+
+def report_meta(session, *, version: str, model: str, source: str) -> dict:
+    """The facts a session report lists above its figures, from the session's row (a warehouse
+    ``sessions`` row or the lake's: any mapping with ``get``), the analysis version and model,
+    and where the results came from; missing values left out."""
+    meta = {label: session.get(col) for label, col in _META_COLUMNS.items()}
+    meta.update({"library version": version, "model": model, "feedback and deviations from": source})
+    return {k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")}
+
+
+def _report_data(session_id: str, motion, library, tables: dict, views, *, model: str, meta: dict):
+    """:class:`pipeline.report.SessionReportData` of one session from its result tables
+    (pandas, as :func:`report_rows` gives them), its pictures and its motion."""
+    from pipeline.config import AnalysisConfig
+    from pipeline.report import session_report_data
+
+    meta = dict(meta)
     segs = tables["session_segments"]
     main = _main_segment(segs)
     row = segs[segs["segment"] == main].iloc[0] if main is not None else None
@@ -181,23 +230,13 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
     if row is not None and isinstance(row["template"], str):
         tpl = next((t for t in library.templates if t.name == row["template"]), None)
     r0 = tables["recognitions"].iloc[0] if len(tables["recognitions"]) else None
-    s = sess.iloc[0]
-    meta = {
-        "patient": s.get("patient_id"),
-        "recorded on": s.get("recorded_on"),
-        "prescribed exercise": s.get("prescribed_exercise"),
-        "source file": s.get("source_path"),
-        "library version": version,
-        "model": model,
-        "feedback and deviations from": source,
-    }
     exercise = r0["exercise"] if r0 is not None and isinstance(r0["exercise"], str) else None
     if exercise is None and r0 is not None:
         meta["not recognised because"] = r0["reason"]
     align_cfg = AnalysisConfig.for_model(model).alignment
     # the warehouse's order (frame, joint) whichever way the rows came: the figure's joint rows alike
     dev = tables["joint_deviations"].sort_values(["frame", "joint"], kind="stable").reset_index(drop=True)
-    data = session_report_data(
+    return session_report_data(
         motion,
         tpl.motion if tpl is not None else None,
         None,
@@ -215,7 +254,47 @@ def session_report(session_id: str, *, warehouse, lake, templates, out, model: s
         confidence_threshold=align_cfg.confidence_threshold,
         meta={k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")},
     )
-    return write_session_report(data, Path(out) / f"session-{_SAFE.sub('_', session_id)}.html")
+
+
+def _analysis_tables(analysis) -> dict:
+    """An analysis's result tables as :func:`report_rows` reads them from the warehouse: the
+    same columns, in the same order within the session."""
+    out = {}
+    for name, table in analysis.tables.items():
+        df = table.to_pandas(date_as_object=True)
+        if name in _RESULT_QUERIES:
+            cols, order = _RESULT_QUERIES[name]
+            df = df.sort_values([c.strip() for c in order.split(",")], kind="stable").reset_index(drop=True)
+            if cols != "*":
+                df = df[[c.strip() for c in cols.split(",")]]
+        out[name] = df
+    return out
+
+
+def page_inputs(meta: dict, code: str) -> str:
+    """What a pre-drawn page was drawn from beyond its analysis's results (the session facts it
+    lists, the report code's digest), as the text a site compares before it uses the page."""
+    import json
+
+    return json.dumps({"meta": {k: str(v) for k, v in meta.items()}, "code": code}, sort_keys=True)
+
+
+def predraw_report(analysis, motion, library, session: dict, *, model: str, code: str) -> dict:
+    """The session report of an analysis just run, drawn from its tables in memory (no query,
+    no lake read): what the site would draw from the warehouse once the night has loaded them.
+
+    ``session`` is the lake's sessions row; ``code`` the report code's digest
+    (:func:`flows.site.report_code_digest`). Returns one REPORT_PAGES row as a dict; the site
+    uses the page when the warehouse holds this analysis and ``inputs`` still match
+    (:func:`page_inputs`)."""
+    from pipeline.report import render_session_report
+
+    tables = _analysis_tables(analysis)
+    meta = report_meta(session, version=analysis.analysis_version, model=model, source="warehouse")
+    page = render_session_report(_report_data(analysis.session_id, motion, library, tables, tables["session_views"],
+                                              model=model, meta=meta))  # fmt: skip
+    return {"session_id": analysis.session_id, "analysis_version": analysis.analysis_version,
+            "inputs": page_inputs(meta, code), "html": page}  # fmt: skip
 
 
 _ROM_SQL = """

@@ -16,11 +16,14 @@ Public API
 Rebuilt only where something changed
 ------------------------------------
 Index and patient pages are rendered every time (milliseconds) and written only when their
-bytes differ from the file's. A session report costs seconds (its analysis is re-run for the
-matrices and seven figures are drawn), so it is redrawn only when its inputs change: the
+bytes differ from the file's. A session report is redrawn only when its inputs change: the
 session's warehouse rows (``sessions``, ``recognitions``: the analysis version and decision
 time), and the report code. Those inputs' digest per session is kept in ``.manifest.json`` in
-the site folder. A session whose report cannot be drawn gets a page saying why (tried again on
+the site folder. A night's workers draw each report while its analysis is still in memory
+(:func:`flows.reports.predraw_report`, stored in the lake's ``report_pages``); the site copies
+such a page when the warehouse holds that analysis and the session's facts on the page are
+still the warehouse's, and draws the rest from the warehouse (:func:`flows.reports.session_report`,
+in batches). A session whose report cannot be drawn gets a page saying why (tried again on
 the next build), so every link of the site leads to a page.
 """
 
@@ -33,6 +36,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from flows.reports import report_code_digest
 from pipeline.errors import PipelineError
 
 __all__ = [
@@ -156,18 +160,6 @@ def clinic_data(warehouse):
     return data, sessions
 
 
-def _report_code_digest() -> str:
-    """Digest of the code that gathers and draws a session report (:mod:`flows.reports`,
-    :mod:`pipeline.report`), its raw bytes (:func:`pipeline.versions.bytes_digest`): a change
-    redraws every report."""
-    import flows.reports
-    import pipeline.report
-    from pipeline.versions import bytes_digest
-
-    files = sorted(Path(pipeline.report.__file__).parent.glob("*.py")) + [Path(flows.reports.__file__)]
-    return bytes_digest(files)[:16]
-
-
 def _report_key(row: dict, code: str) -> str:
     import hashlib
 
@@ -192,6 +184,35 @@ def _read_manifest(folder: Path) -> dict:
         return {}
     reports = data.get("reports") if isinstance(data, dict) else None
     return reports if isinstance(reports, dict) else {}
+
+
+def _copy_predrawn(todo: list[str], rows: dict, *, lake, code: str, out: Path, file_mode: int,
+                   dir_mode: int) -> list[str]:  # fmt: skip
+    """Write the pages the night's workers drew right after each analysis
+    (:func:`flows.reports.predraw_report`) where the warehouse holds that analysis and the page
+    shows what the warehouse says of the session now; returns the sessions so written (the rest
+    are drawn from the warehouse)."""
+    from flows.reports import page_inputs, report_file, report_meta
+    from pipeline.files import write_bytes_atomic
+    from pipeline.lake import read_page
+
+    done = []
+    for sid in todo:
+        row = rows[sid]
+        version = row.get("analysis_version")
+        if _missing(version):
+            continue
+        model = "default" if _missing(row.get("model")) else str(row["model"])
+        try:
+            page = read_page(lake, "report_pages", str(version), sid)
+        except Exception:  # noqa: BLE001 - an unreadable page is drawn again, as a missing one
+            page = None
+        meta = report_meta(row, version=str(version), model=model, source="warehouse")
+        if page is None or page["inputs"] != page_inputs(meta, code):
+            continue
+        write_bytes_atomic(out / report_file(sid), page["html"].encode("utf-8"), file_mode=file_mode, dir_mode=dir_mode)
+        done.append(sid)
+    return done
 
 
 def _draw_batch(args: tuple) -> list[tuple[str, str | None]]:
@@ -304,7 +325,7 @@ def build_site(warehouse, out=None, *, lake, templates, workers: int = 1, file_m
 
     # session reports: redraw those whose inputs changed (or that had none last time)
     rows = {str(r["session_id"]): r for r in sessions.to_dict("records")}
-    code = _report_code_digest()
+    code = report_code_digest()
     known = _read_manifest(out)
     keys = {sid: _report_key(r, code) for sid, r in rows.items()}
     todo = []
@@ -315,10 +336,16 @@ def build_site(warehouse, out=None, *, lake, templates, workers: int = 1, file_m
             result.reports_kept += 1
         else:
             todo.append(sid)
+    copied = _copy_predrawn(todo, rows, lake=lake, code=code, out=out / "sessions", file_mode=file_mode,
+                            dir_mode=dir_mode) if todo else []  # fmt: skip
+    todo = [sid for sid in todo if sid not in set(copied)]
+    if copied:
+        say(f"site: {len(copied)} session report(s) as the night's workers drew them")
     if todo:
         say(f"site: drawing {len(todo)} session report(s)")
-    drawn = _draw_reports(todo, warehouse=warehouse, lake=lake, templates=templates,
-                          out=out / "sessions", workers=workers, say=say)  # fmt: skip
+    drawn = dict.fromkeys(copied)
+    drawn.update(_draw_reports(todo, warehouse=warehouse, lake=lake, templates=templates,
+                               out=out / "sessions", workers=workers, say=say))  # fmt: skip
     manifest = {sid: known[sid] for sid in keys if sid in known and sid not in drawn}
     placeholders = {}
     for sid, err in drawn.items():

@@ -16,6 +16,8 @@ Public API
   dataset, ``recognitions`` last.
 - :func:`results_complete` : whether the lake already holds a session's results for a version.
 - :func:`read_result` : one session's result dataset for a version (None when absent).
+- :func:`write_page`, :func:`read_page` : a session's pre-drawn report page beside its results
+  (``PAGE_DATASETS``: the site's to copy, not warehouse rows).
 - :func:`superseded_files` : a session's files at older analysis versions (removed once the
   warehouse holds a newer one).
 - :class:`IngestResult` : the outcome of one ingest, as ``vtrainer ingest --json`` prints it.
@@ -54,6 +56,7 @@ from pipeline.ids import is_session_id, validate_session_id, validate_version
 from pipeline.motion import Joint, Motion, Skeleton, check_frame_rate
 from pipeline.storage import LakeFS, is_url, write_local_atomic
 from schemas import lake as schema
+from schemas.pages import PAGE_DATASETS
 
 if TYPE_CHECKING:  # annotations only: the lake never imports the analysis
     from pipeline.analysis import SessionAnalysis
@@ -74,6 +77,8 @@ __all__ = [
     "session_exists",
     "list_sessions",
     "write_table_atomic",
+    "write_page",
+    "read_page",
     "result_path",
     "write_results",
     "results_complete",
@@ -126,8 +131,8 @@ def write_table_atomic(
 def result_path(lake: str | os.PathLike, dataset: str, analysis_version: str, session_id: str) -> Path | str:
     """Path of one session's analysis result ``dataset`` for ``analysis_version`` (a URL string
     when ``lake`` is a non-local fsspec URL)."""
-    if dataset not in schema.RESULT_DATASETS:
-        raise ParameterError(f"dataset={dataset!r}, must be one of {sorted(schema.RESULT_DATASETS)}")
+    if dataset not in schema.RESULT_DATASETS and dataset not in PAGE_DATASETS:
+        raise ParameterError(f"dataset={dataset!r}, must be one of {sorted({**schema.RESULT_DATASETS, **PAGE_DATASETS})}")
     validate_version(analysis_version)
     return LakeFS.of(lake).path("results", dataset, analysis_version, f"{validate_session_id(session_id)}.parquet")
 
@@ -161,6 +166,22 @@ def read_result(lake: str | os.PathLike, dataset: str, analysis_version: str, se
     return lfs.read_table(p) if lfs.is_file(p) else None
 
 
+def write_page(lake: str | os.PathLike, dataset: str, row: dict, *, file_mode: int = FILE_MODE,
+               dir_mode: int = DIR_MODE) -> Path | str:  # fmt: skip
+    """Write one row of a :data:`schemas.lake.PAGE_DATASETS` dataset (e.g. a session's
+    pre-drawn report page) beside its analysis's results; returns the path."""
+    sch = PAGE_DATASETS[dataset]
+    table = pa.Table.from_pylist([row], schema=sch)
+    p = result_path(lake, dataset, row["analysis_version"], row["session_id"])
+    return write_table_atomic(table, p, file_mode=file_mode, dir_mode=dir_mode)
+
+
+def read_page(lake: str | os.PathLike, dataset: str, analysis_version: str, session_id: str) -> dict | None:
+    """The row :func:`write_page` wrote, or None when the lake has none."""
+    t = read_result(lake, dataset, analysis_version, session_id)
+    return t.to_pylist()[0] if t is not None and t.num_rows else None
+
+
 def results_complete(lake: str | os.PathLike, analysis_version: str, session_id: str) -> bool:
     """True when the lake holds a complete analysis of ``session_id`` for ``analysis_version``."""
     lake = LakeFS.of(lake)
@@ -174,7 +195,7 @@ def superseded_files(lake: str | os.PathLike, session_id: str, versions) -> list
     lfs = LakeFS.of(lake)
     out = []
     for v in versions:
-        out.extend(result_path(lfs, name, v, session_id) for name in schema.RESULT_DATASETS)
+        out.extend(result_path(lfs, name, v, session_id) for name in (*schema.RESULT_DATASETS, *PAGE_DATASETS))
         out.append(analysis_error_path(lfs, v, session_id))
     return [p for p in out if lfs.is_file(p)]
 

@@ -131,6 +131,7 @@ def night(
     t_start = time.perf_counter()
     n = _open(inbox, templates, lake, warehouse, workers=workers, dask_address=dask_address, model=model,
               config=config, prefect=prefect, backlog=backlog, hooks=hooks)  # fmt: skip
+    n.predraw = bool(site)  # the site copies the pages its workers drew while each analysis was in memory
     s = n.summary
     try:
         with night_lock(n.warehouse, n.lake_fs, wait_s=n.settings.lock_wait_s, file_mode=n.settings.file_mode,

@@ -87,6 +87,7 @@ class Night:
     prefect: bool = False
     backlog: int | None = None
     hooks: NightHooks = field(default_factory=NightHooks)
+    predraw: bool = False  # the workers draw each session's report page beside its results (a night with a site)
     # what the steps found
     tasks: Counter = field(default_factory=Counter)
     found: list[InboxFile] = field(default_factory=list)
@@ -325,7 +326,7 @@ def analyse(n: Night, runner) -> None:
                 f"on {s.n_workers} worker(s)")  # fmt: skip
         n.params = {"lake": n.lake, "templates": str(n.templates), "library_version": n.library_id,
                     "config": n.config.to_dict(), **n.modes, **budgets, "hard_timeout": not n.dask_address,
-                    "hooks": n.hooks.to_dict()}  # fmt: skip
+                    "hooks": n.hooks.to_dict(), "predraw": n.predraw}  # fmt: skip
     futures = _submit(runner, new, n.params)
     n.pending = _submit(runner, n.analysis_plan.backlog, n.params)
     n.progress = _Progress(len(futures) + len(n.pending))

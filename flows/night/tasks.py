@@ -9,7 +9,7 @@ Public API
 ----------
 - :func:`ingest_files` : a few inbox files into the lake.
 - :func:`analyse_one` : one session's analysis, under its memory and time budgets, into the
-  lake; a failure is its ``analysis_errors`` row.
+  lake, and its report page drawn from it in memory; a failure is its ``analysis_errors`` row.
 - :func:`load_warehouse` : the single writer: the sessions whose warehouse rows differ, each at
   the version it should hold; errors; the night's ``current_analysis``; compaction.
 - :func:`prune_superseded` : the lake's files of analyses the warehouse no longer holds.
@@ -76,6 +76,27 @@ def _library(templates: str, version: str, template_config=None):
     return lib
 
 
+def _predraw(analysis, motion, library, lake: str, model: str, modes: dict) -> float:
+    """Draw the session's report page while its analysis is in memory and store it beside its
+    results (:func:`flows.reports.predraw_report`): the site copies it instead of reading the
+    rows back and drawing them. Returns the seconds it took; a page that cannot be drawn is
+    left to the site (and an older one at this version removed)."""
+    from flows.reports import predraw_report, report_code_digest
+    from pipeline.lake import read_session, remove_files, result_path, write_page
+
+    t0 = time.perf_counter()
+    try:
+        row = predraw_report(analysis, motion, library, read_session(lake, analysis.session_id), model=model,
+                             code=report_code_digest())  # fmt: skip
+        write_page(lake, "report_pages", row, **modes)
+    except Exception:  # noqa: BLE001 - the results are stored; the site draws this page from them
+        try:
+            remove_files(lake, [result_path(lake, "report_pages", analysis.analysis_version, analysis.session_id)])
+        except OSError:
+            pass
+    return time.perf_counter() - t0
+
+
 class _BudgetExceeded(Exception):
     """An analysis would need more memory than its budget."""
 
@@ -96,7 +117,8 @@ def record_failure(lake, session_id: str, version: str, model: str, kind: str, e
 @step(name="analyse-session", retries=0)
 def analyse_one(session_id: str, lake: str, templates: str, library_version: str, config: dict,
                 file_mode: int = 0o660, dir_mode: int = 0o770, memory_budget_mb: int | None = None,
-                time_budget_s: float | None = None, hard_timeout: bool = False, hooks: dict | None = None) -> dict:  # fmt: skip
+                time_budget_s: float | None = None, hard_timeout: bool = False, hooks: dict | None = None,
+                predraw: bool = False) -> dict:  # fmt: skip
     """Analyse one lake session and write its results; returns a small summary dict.
 
     ``library_version`` is the template library's content hash (checked against the library
@@ -109,7 +131,9 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
     (:func:`flows.runtime.time_limit`; with ``hard_timeout`` the worker process exits a minute
     later if compiled code does not return). A failure is recorded in ``analysis_errors``
     (``"recorded": True``) unless reading the lake failed (an ``OSError``: tried again next
-    night). ``hooks``: a test's :class:`~flows.night.hooks.NightHooks` as a dict.
+    night). ``hooks``: a test's :class:`~flows.night.hooks.NightHooks` as a dict. ``predraw``:
+    draw the session's report page from the analysis in memory, for the site to copy
+    (``seconds["report"]``; a page that cannot be drawn is the site's to draw).
     """
     from flows.runtime import TimeLimitExceeded, time_limit
     from pipeline.analysis import analyse_session, analysis_cost
@@ -144,6 +168,8 @@ def analyse_one(session_id: str, lake: str, templates: str, library_version: str
         remove_files(lake, [analysis_error_path(lake, version, session_id)])  # a retry that worked
         t4 = time.perf_counter()
         t = {"library": t1 - t0, "read": t2 - t1, "analyse": t3 - t2, "write": t4 - t3, "analysis_cpu": time.thread_time() - c0}
+        if predraw:
+            t["report"] = _predraw(analysis, motion, library, lake, cfg.model, modes)
     except OSError as exc:
         # the lake or the templates could not be read or written: not the session's fault, so
         # nothing is recorded and the next night tries again

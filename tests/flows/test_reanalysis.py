@@ -144,6 +144,44 @@ def test_a_session_over_its_time_budget_is_recorded_once(tmp_path):
     assert plan_analysis([sid], set(), {}, failed, time_budget_s=60.0).new == [sid]
 
 
+def test_the_worker_draws_the_report_page_and_a_page_it_cannot_draw_costs_the_analysis_nothing(tmp_path, monkeypatch):
+    """With ``predraw`` the worker stores the session's report page beside its results; when
+    drawing it fails the results stand (the site draws that page) and no older page is left."""
+    import flows.reports
+    from flows.night.tasks import analyse_one
+    from pipeline.config import AnalysisConfig
+    from pipeline.lake import read_page, results_complete, superseded_files
+    from pipeline.templates import library_version, load_library
+    from pipeline.versions import analysis_version
+
+    _clinic(tmp_path, 1)
+    (bvh,) = (tmp_path / "inbox").rglob("*.bvh")
+    from pipeline.lake import ingest_file
+
+    lake, templates, cfg = tmp_path / "lake", tmp_path / "templates", AnalysisConfig()
+    sid = ingest_file(bvh, lake).session_id
+    version = analysis_version(load_library(templates).version, cfg)
+    args = (sid, str(lake), str(templates), library_version(templates), cfg.to_dict())
+    plain = analyse_one.fn(*args)
+    assert plain["error"] is None and "report" not in plain["seconds"]
+    assert read_page(lake, "report_pages", version, sid) is None
+    drawn = analyse_one.fn(*args, predraw=True)
+    assert drawn["error"] is None and drawn["seconds"]["report"] > 0
+    page = read_page(lake, "report_pages", version, sid)
+    assert page["session_id"] == sid and page["analysis_version"] == version
+    assert page["html"].startswith("<!DOCTYPE html>") and f"Session report: {sid}" in page["html"]
+    # the page goes with its analysis when a newer one replaces it
+    assert any("report_pages" in str(f) for f in superseded_files(lake, sid, [version]))
+
+    def broken(*a, **k):
+        raise RuntimeError("a figure failed")
+
+    monkeypatch.setattr(flows.reports, "predraw_report", broken)
+    failed = analyse_one.fn(*args, predraw=True)
+    assert failed["error"] is None and results_complete(lake, version, sid)
+    assert read_page(lake, "report_pages", version, sid) is None
+
+
 _TRY_LOCK = """
 import fcntl, sys
 fd = open(sys.argv[1], "a")

@@ -132,6 +132,54 @@ def test_page_numbers_equal_sql(night):
         assert shown == [f"{100 * v:.0f}%" for v in cov]
 
 
+_STAMP = re.compile(r"Generated \d{4}-\d\d-\d\d \d\d:\d\d UTC")
+
+
+def test_the_site_pages_are_the_ones_the_workers_drew_and_equal_the_warehouse_report(night, tmp_path):
+    """The workers draw each report while its analysis is in memory; the site copies those pages,
+    and each is the page `vtrainer report` draws from the warehouse (but its time stamp)."""
+    from flows.reports import session_report
+    from pipeline.lake import read_page
+
+    root = night["root"]
+    rows = sql(night, "SELECT session_id, analysis_version FROM recognitions ORDER BY session_id")
+    assert len(rows) >= 4
+    for sid, version in rows.itertuples(index=False):
+        page = read_page(root / "lake", "report_pages", version, sid)
+        assert page is not None, sid
+        on_site = (night["site"] / "sessions" / f"session-{sid}.html").read_text(encoding="utf-8")
+        assert on_site == page["html"]
+        drawn = session_report(sid, warehouse=night["warehouse"], lake=root / "lake", templates=root / "templates",
+                               out=tmp_path).read_text(encoding="utf-8")  # fmt: skip
+        assert "<td>feedback and deviations from</td><td>warehouse</td>" in drawn
+        assert _STAMP.sub("", drawn) == _STAMP.sub("", on_site), sid
+
+
+def test_a_page_drawn_for_other_session_facts_is_drawn_again(night, tmp_path):
+    """A pre-drawn page whose inputs no longer match (here: tampered, as a changed sidecar would
+    leave it) is not copied: the site draws that report from the warehouse."""
+    from flows.site import build_site
+    from pipeline.lake import read_page, write_page
+
+    root = night["root"]
+    sid, version = sql(night, "SELECT session_id, analysis_version FROM recognitions ORDER BY session_id").iloc[0]
+    page = read_page(root / "lake", "report_pages", version, sid)
+    said = []
+    try:
+        write_page(root / "lake", "report_pages", {**page, "inputs": page["inputs"].replace("warehouse", "elsewhere"),
+                                                    "html": "STALE"})  # fmt: skip
+        r = build_site(night["warehouse"], tmp_path / "site", lake=root / "lake", templates=root / "templates",
+                       say=said.append)  # fmt: skip
+    finally:
+        write_page(root / "lake", "report_pages", page)
+    n = len(sql(night, "SELECT * FROM sessions"))
+    assert len(r.reports_written) == n and not r.placeholders
+    assert f"site: {n - 1} session report(s) as the night's workers drew them" in said
+    assert "site: drawing 1 session report(s)" in said
+    drawn = (tmp_path / "site" / "sessions" / f"session-{sid}.html").read_text(encoding="utf-8")
+    assert "STALE" not in drawn and _STAMP.sub("", drawn) == _STAMP.sub("", page["html"])
+
+
 def test_a_second_build_rewrites_nothing(night):
     from flows.site import build_site
 
