@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline", type=Path, help="another checkout (the previous release) measured beside this one")
+    ap.add_argument("--warmup", action="store_true",
+                    help="first one discarded night per checkout (a fresh checkout's first night compiles the numba kernels)")
     ap.add_argument("--work", type=Path, default=REPO / "benchmarks" / "_work" / "site")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "site.md")
     args = ap.parse_args(argv)
@@ -56,6 +58,11 @@ def main(argv=None) -> int:
     repos = [("previous", args.baseline.resolve())] if args.baseline else []
     repos.append(("this", REPO))
     runs: dict[tuple[str, bool], list[dict]] = {}
+    for name, repo in repos if args.warmup else []:
+        out = args.work / f"out-{name}-warmup"
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        _night(data, out, args.workers, repo)
     for k in range(args.rounds):
         for name, repo in repos:
             for site in (True, False):
