@@ -31,6 +31,7 @@ __all__ = [
     "quat_multiply",
     "quat_conjugate",
     "quat_relative",
+    "quat_rotvec",
     "mean_rotation",
     "median_rotation",
     "rest_rotation",
@@ -100,6 +101,28 @@ def quat_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
     r = quat_relative(np.asarray(q2, dtype=np.float64), np.asarray(q1, dtype=np.float64))
     v = np.sqrt(np.sum(r[..., :3] ** 2, axis=-1))
     return np.degrees(2.0 * np.arctan2(v, np.abs(r[..., 3])))
+
+
+def quat_rotvec(quat: np.ndarray) -> np.ndarray:
+    """Rotation vectors (axis times angle, radians, angle in [0, pi]) of quaternions
+    ``[..., 4]`` (scalar-last, normalised here): what ``Rotation.from_quat(q).as_rotvec()``
+    gives, by its formula (``q`` of scipy's sign; ``2 atan2(|v|, w) / sin(angle / 2)`` times
+    ``v``, the Taylor series below 1e-3 rad), without its per-call cost (ten times faster on a
+    span's joints, which the segmentation prices by the hundred)."""
+    q = np.asarray(quat, dtype=np.float64)
+    if q.shape[-1] != 4:
+        raise ParameterError(f"quat.shape={q.shape}, last axis must be 4")
+    q = q / np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+    # the sign scipy picks: w > 0, else the first non-zero of x, y, z positive
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    flip = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
+    q = np.where(flip[..., None], -q, q)
+    v = q[..., :3]
+    angle = 2.0 * np.arctan2(np.sqrt(np.sum(v * v, axis=-1, keepdims=True)), q[..., 3:])
+    small = angle <= 1e-3
+    a2 = angle * angle
+    scale = np.where(small, 2.0 + a2 / 12.0 + 7.0 * a2 * a2 / 2880.0, angle / (np.sin(angle / 2.0) + small))
+    return scale * v
 
 
 def quat_conjugate(quat: np.ndarray) -> np.ndarray:

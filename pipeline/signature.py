@@ -48,7 +48,7 @@ from pipeline.geometry import true_runs
 from pipeline.joints import body_roots, rotating_joints
 from pipeline.kinematics import world_positions
 from pipeline.motion import Motion
-from pipeline.rotations import median_rotation, quat_angle, quat_relative, smooth_quaternions
+from pipeline.rotations import median_rotation, quat_angle, quat_relative, quat_rotvec, smooth_quaternions
 
 __all__ = [
     "KEY_POINTS",
@@ -312,14 +312,12 @@ def _joint_reversals(quat: np.ndarray, fps: float, threshold_deg: float) -> np.n
     principal axis of its local rotation, that undo at least ``threshold_deg`` (a wave's
     oscillations however small, a raise's one). All joints at once; each joint's numbers are
     those it would have alone (the steps are per element, per joint or order statistics)."""
-    from scipy.spatial.transform import Rotation
-
     n, n_joints = quat.shape[:2]
     counts = np.zeros(n_joints, dtype=np.float64)
     if n < 3 or n_joints == 0:
         return counts
     rel = quat_relative(median_rotation(quat)[None], quat)
-    rv = np.degrees(Rotation.from_quat(rel.reshape(-1, 4)).as_rotvec()).reshape(n, n_joints, 3)
+    rv = np.degrees(quat_rotvec(rel))
     rv = _smooth(rv, max(1, int(round(0.1 * fps))))
     x = rv - rv.mean(axis=0)
     moving = np.any(x != 0, axis=(0, 2))

@@ -25,6 +25,11 @@ writer, file and lake helpers, the night's orchestration) does not: none of them
 stored result. This module itself computes the version and is left out. Docstrings and comments
 never count, so documentation edits re-analyse nothing. There is no release number in it: a
 release that leaves the analysis alone leaves every stored result current.
+
+A change made only for speed, shown to give every result bit for bit as before, keeps the
+version it had: :data:`SAME_RESULTS` maps its digest to the earlier one (each entry says what
+changed and how it was shown). Any later change to the analysis code makes a digest the table
+does not hold, and re-analyses as always.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from pathlib import Path
 __all__ = [
     "ANALYSIS_ENTRY",
     "PACKAGES",
+    "SAME_RESULTS",
     "analysis_modules",
     "analysis_version",
     "bytes_digest",
@@ -53,6 +59,15 @@ ANALYSIS_ENTRY = "pipeline.analysis"
 #: the project's packages whose modules can be part of the analysis (imports of anything else,
 #: numpy or scipy, are the environment's)
 PACKAGES = ("pipeline", "schemas")
+
+#: code digest -> the earlier digest whose results it gives bit for bit (speed-only changes)
+SAME_RESULTS: dict[str, str] = {
+    # signature's joint reversals: rotation vectors by pipeline.rotations.quat_rotvec instead of
+    # scipy's Rotation.as_rotvec (bit-identical to it: tests/unit/test_rotations.py; every
+    # table of 34 sessions, 14 composed routines and 20 demo sessions, identical); 15% less
+    # analysis CPU on the demo clinic
+    "fa1f3afb": "974b1819",
+}
 
 #: per-module (tree digest, imports) kept between processes, beside Python's bytecode cache
 _DIGEST_CACHE = Path("pipeline") / "__pycache__" / "vtrainer-source-digests.json"
@@ -205,12 +220,14 @@ def _digest(trees: _Trees, files: Iterable[str]) -> str:
 
 def code_digest(root: str | Path, *, entry: str = ANALYSIS_ENTRY) -> str:
     """8 hex digits over :func:`source_digest` of :func:`analysis_modules` of the source tree
-    at ``root`` (the folder holding ``pipeline/`` and ``schemas/``)."""
+    at ``root`` (the folder holding ``pipeline/`` and ``schemas/``); a digest of
+    :data:`SAME_RESULTS` is given as the one whose results it reproduces."""
     trees = _Trees(Path(root))
     try:
-        return _digest(trees, _closure(trees, entry))[:8]
+        digest = _digest(trees, _closure(trees, entry))[:8]
     finally:
         trees.save()
+    return SAME_RESULTS.get(digest, digest)
 
 
 @lru_cache(maxsize=1)

@@ -119,3 +119,31 @@ def test_equals_scipy_from_euler_sign_and_all(order, rng):
     angles = rng.uniform(-360, 360, size=(7, 11, len(order)))
     want = Rotation.from_euler(order, angles.reshape(-1, len(order)), degrees=True).as_quat().reshape(7, 11, 4)
     np.testing.assert_allclose(euler_to_quat(angles, order), want, rtol=0, atol=1e-15)
+
+
+def test_rotvec_equals_scipy_bit_for_bit_and_the_axis_angle_formula(rng):
+    """quat_rotvec is scipy's as_rotvec without its per-call cost: the same numbers, the signs
+    it picks where w is 0 and the Taylor series near identity included; and it is axis times
+    angle (the slow obvious reference) where the angle is defined."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.rotations import quat_rotvec
+
+    q = rng.normal(size=(6000, 4)) * rng.uniform(0.5, 2.0, size=(6000, 1))  # not unit: normalised as scipy does
+    q[:50] = [0.0, 0.0, 0.0, 1.0]
+    q[50:100, :3] = rng.normal(size=(50, 3)) * 1e-6  # below the series' 1e-3 rad
+    q[50:100, 3] = -1.0
+    q[100:150, 3] = 0.0  # half turns: the sign of x decides
+    q[150:200, [0, 3]] = 0.0  # ... then y
+    q[200:250, [0, 1, 3]] = 0.0  # ... then z
+    got = quat_rotvec(q.reshape(-1, 6, 4)).reshape(-1, 3)
+    assert np.array_equal(got, Rotation.from_quat(q).as_rotvec())
+    u = q / np.linalg.norm(q, axis=1, keepdims=True)
+    u = np.where(u[:, 3:] < 0, -u, u)
+    angle = 2 * np.arccos(np.clip(u[:, 3], -1, 1))
+    ok = (angle > 1e-3) & (u[:, 3] > 0)  # a half turn's axis has either sign
+    axis = u[ok, :3] / np.linalg.norm(u[ok, :3], axis=1, keepdims=True)
+    assert np.allclose(got[ok], axis * angle[ok, None], atol=1e-9)
+    assert np.all(np.linalg.norm(got, axis=1) <= np.pi + 1e-12)
+    with pytest.raises(ParameterError, match="last axis must be 4"):
+        quat_rotvec(np.zeros((3, 3)))

@@ -94,6 +94,30 @@ def test_a_module_the_analysis_starts_to_import_joins_it(tree):
     assert "pipeline/warps.py" in analysis_modules(tree) and code_digest(tree) != before
 
 
+def test_a_speed_only_change_listed_in_same_results_keeps_the_version_and_no_other_does(tree, monkeypatch):
+    """SAME_RESULTS maps a speed-only change's digest to the one whose results it gives; the
+    next change to the analysis is not in the table and moves the version again."""
+    import pipeline.versions as versions
+
+    monkeypatch.setattr(versions, "SAME_RESULTS", {})
+    before = code_digest(tree)
+    _edit(tree / "pipeline/repetitions.py", "def ", "def _faster():\n    return 1\n\n\ndef ")
+    faster = code_digest(tree)
+    assert faster != before
+    monkeypatch.setattr(versions, "SAME_RESULTS", {faster: before})
+    assert code_digest(tree) == before
+    _edit(tree / "pipeline/repetitions.py", "def _faster():", "def _faster_still():")
+    assert code_digest(tree) not in (before, faster)
+
+
+def test_same_results_maps_to_digests_not_themselves_mapped():
+    """Each entry names a digest some released code had, never another entry (no chains: a
+    later speed-only change maps straight to the results it keeps)."""
+    from pipeline.versions import SAME_RESULTS
+
+    assert all(len(k) == len(v) == 8 and v not in SAME_RESULTS and k != v for k, v in SAME_RESULTS.items())
+
+
 def test_code_version_is_the_installed_tree():
     assert code_version() == code_digest(REPO) and len(code_version()) == 8
 
