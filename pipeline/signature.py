@@ -48,7 +48,13 @@ from pipeline.geometry import true_runs
 from pipeline.joints import body_roots, rotating_joints
 from pipeline.kinematics import world_positions
 from pipeline.motion import Motion
-from pipeline.rotations import median_rotation, quat_angle, quat_relative, quat_rotvec, smooth_quaternions
+from pipeline.rotations import (
+    median_rotation,
+    quat_angle,
+    quat_relative,
+    quat_rotvec,
+    smooth_quaternions,
+)
 
 __all__ = [
     "KEY_POINTS",
