@@ -99,6 +99,22 @@ def _night(data: Path, out: Path, workers: int, repo: Path = REPO, site: bool = 
     return json.loads(r.stdout.strip().splitlines()[-1]), wall, cpu, int(peak[-1]) if peak else after.ru_maxrss
 
 
+def load_average() -> str:
+    """The machine's 1, 5 and 15 minute load averages, for a result's header ("n/a" where unknown)."""
+    try:
+        return " ".join(f"{x:.1f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
+def write_table(out: Path, lines: list[str]) -> None:
+    """Print a benchmark's Markdown result and write it to ``out`` (its folder made)."""
+    text = "\n".join(lines) + "\n"
+    print(text)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+
+
 def _frames(inbox: Path) -> int:
     """Frames of motion in every BVH under ``inbox`` (its ``Frames:`` lines)."""
     total = 0
@@ -175,10 +191,7 @@ def main(argv=None) -> int:
             rows.append((label, m))
             print(f"bench: {label} {n_s} x {n_f}: {m}", flush=True)
 
-    try:
-        load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    except OSError:
-        load = "n/a"
+    load = load_average()
     lines = [
         "# Nightly job: CPU, fixed cost, memory and storage per session",
         "",
@@ -203,10 +216,7 @@ def main(argv=None) -> int:
             f"{m['analysis_cpu']:.3f} | {m['analysis_cpu_per_min']:.2f} | {m['load']:.3f} | {m['load_share']:.1%} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
             f"{m['peak_mib']:.0f} | {m['cores_used']:.2f} | {m['storage']:.2f}x |"
         )  # fmt: skip
-    text = "\n".join(lines) + "\n"
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    write_table(args.out, lines)
     return 0
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
-from bench_nightly import _night, make_night  # noqa: E402  (the same inbox and night)
+from bench_nightly import _night, make_night, write_table  # noqa: E402  (the same inbox and night)
 
 _DRAW = r"""
 import json, sys, time
@@ -105,10 +105,7 @@ def main(argv=None) -> int:
     for name, r in results.items():
         lines.append(f"| {name} | {r['cpu']:.3f} | {r['wall']:.3f} | {r['first_cpu']:.2f} | {r['kib']:.0f} | {r['cpu'] / mine['cpu']:.1f}x |")
     lines += ["", f"Reproduce: `python benchmarks/bench_report.py{' --baseline DIR' if args.baseline else ''}`"]
-    text = "\n".join(lines) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    print(text)
+    write_table(args.out, lines)
     return 0
 
 

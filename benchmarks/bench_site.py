@@ -27,7 +27,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
-from bench_nightly import _night  # noqa: E402  (the same child-process night)
+from bench_nightly import _night, load_average, write_table  # noqa: E402  (the same child-process night)
 
 
 def _demo(data: Path) -> Path:
@@ -79,10 +79,7 @@ def main(argv=None) -> int:
     def med(name, site, key):
         return statistics.median(r[key] for r in runs[(name, site)])
 
-    try:
-        load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    except OSError:
-        load = "n/a"
+    load = load_average()
     lines = [
         "# The clinic site's share of a night",
         "",
@@ -106,10 +103,7 @@ def main(argv=None) -> int:
             f"| {med(name, True, 'site'):.1f} | {med(name, True, 'site') / on:.1%} | {(on - off) / on:.1%} "
             f"| {med(name, True, 'report_s'):.1f} |"
         )
-    text = "\n".join(lines) + "\n"
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    write_table(args.out, lines)
     return 0
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
-from bench_nightly import _night, _size, make_night  # noqa: E402  (the same inbox, night and sizes)
+from bench_nightly import _night, _size, make_night, write_table  # noqa: E402  (the same inbox, night and sizes)
 
 
 def measure(out: Path, n: int) -> dict:
@@ -90,10 +90,7 @@ def main(argv=None) -> int:
     lines += ["", "Warehouse by table (DuckDB blocks of 256 KiB), MB per session:", "",
               "| table | " + " | ".join(r[0] for r in rows) + " |", "|---|" + "---:|" * len(rows)]  # fmt: skip
     lines += [f"| {k} | " + " | ".join(f"{m['tables'].get(k, 0) / mb:.3f}" for *_, m in rows) + " |" for k in keys]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    write_table(args.out, lines)
     return 0
 
 

@@ -89,14 +89,15 @@ def _main_segment(segs) -> int | None:
     return int(segs["segment"].iloc[best])
 
 
-#: The result tables a report reads: (columns, order within a session). Per-frame tables: only
-#: the columns the figures draw.
-_RESULT_QUERIES = {
-    "session_segments": ("*", "segment"),
-    "feedback": ("*", "frame_start"),
-    "recognition_scores": ("*", "exercise"),
-    "joint_deviations": ("frame, joint, anatomical, angle_deg", "frame, joint"),
-    "frame_paths": ("segment, frame, confidence, unsure, template_frame, filtered_template_frame", "frame"),
+#: The result tables a report reads: (columns, None for all; order within a session). Per-frame
+#: tables: only the columns the figures draw. The warehouse's queries (:func:`report_rows`) and
+#: an analysis in memory (:func:`_analysis_tables`) give the report the same frames from it.
+_RESULT_QUERIES: dict[str, tuple[tuple[str, ...] | None, tuple[str, ...]]] = {
+    "session_segments": (None, ("segment",)),
+    "feedback": (None, ("frame_start",)),
+    "recognition_scores": (None, ("exercise",)),
+    "joint_deviations": (("frame", "joint", "anatomical", "angle_deg"), ("frame", "joint")),
+    "frame_paths": (("segment", "frame", "confidence", "unsure", "template_frame", "filtered_template_frame"), ("frame",)),
 }
 
 
@@ -137,14 +138,14 @@ def report_rows(con, session_ids, library, *, model: str | None = None) -> dict[
     if current:
         versions = sorted({out[sid]["version"] for sid in current})
         for name, (cols, order) in _RESULT_QUERIES.items():
-            select = "*" if cols == "*" else f"session_id, analysis_version, {cols}"
+            select = "*" if cols is None else ", ".join(("session_id", "analysis_version", *cols))
             df = _rows(con, f"SELECT {select} FROM {name} WHERE {any_of} AND analysis_version IN (SELECT unnest(?::VARCHAR[])) "
-                            f"ORDER BY session_id, {order}", [current, versions])  # fmt: skip
+                            f"ORDER BY session_id, {', '.join(order)}", [current, versions])  # fmt: skip
             parts = _by_session(df, current)
             for sid in current:
                 part = parts[sid]
                 part = part[part["analysis_version"] == out[sid]["version"]].reset_index(drop=True) if len(versions) > 1 else part
-                out[sid]["tables"][name] = part if cols == "*" else part.drop(columns=["session_id", "analysis_version"])
+                out[sid]["tables"][name] = part if cols is None else part.drop(columns=["session_id", "analysis_version"])
     return out
 
 
@@ -213,7 +214,12 @@ def report_meta(session, *, version: str, model: str, source: str) -> dict:
     and where the results came from; missing values left out."""
     meta = {label: session.get(col) for label, col in _META_COLUMNS.items()}
     meta.update({"library version": version, "model": model, "feedback and deviations from": source})
-    return {k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")}
+    return {k: v for k, v in meta.items() if _shown(v)}
+
+
+def _shown(value) -> bool:
+    """A value a report's facts list shows: not missing (None, NaN, NaT) nor empty."""
+    return value is not None and str(value) not in ("", "NaT", "nan", "None")
 
 
 def _report_data(session_id: str, motion, library, tables: dict, views, *, model: str, meta: dict):
@@ -231,7 +237,7 @@ def _report_data(session_id: str, motion, library, tables: dict, views, *, model
         tpl = next((t for t in library.templates if t.name == row["template"]), None)
     r0 = tables["recognitions"].iloc[0] if len(tables["recognitions"]) else None
     exercise = r0["exercise"] if r0 is not None and isinstance(r0["exercise"], str) else None
-    if exercise is None and r0 is not None:
+    if exercise is None and r0 is not None and _shown(r0["reason"]):
         meta["not recognised because"] = r0["reason"]
     align_cfg = AnalysisConfig.for_model(model).alignment
     # the warehouse's order (frame, joint) whichever way the rows came: the figure's joint rows alike
@@ -252,7 +258,7 @@ def _report_data(session_id: str, motion, library, tables: dict, views, *, model
         views=views,
         segment=main,
         confidence_threshold=align_cfg.confidence_threshold,
-        meta={k: v for k, v in meta.items() if v is not None and str(v) not in ("", "NaT", "nan", "None")},
+        meta=meta,
     )
 
 
@@ -264,9 +270,9 @@ def _analysis_tables(analysis) -> dict:
         df = table.to_pandas(date_as_object=True)
         if name in _RESULT_QUERIES:
             cols, order = _RESULT_QUERIES[name]
-            df = df.sort_values([c.strip() for c in order.split(",")], kind="stable").reset_index(drop=True)
-            if cols != "*":
-                df = df[[c.strip() for c in cols.split(",")]]
+            df = df.sort_values(list(order), kind="stable").reset_index(drop=True)
+            if cols is not None:
+                df = df[list(cols)]
         out[name] = df
     return out
 
@@ -284,7 +290,7 @@ def predraw_report(analysis, motion, library, session: dict, *, model: str, code
     no lake read): what the site would draw from the warehouse once the night has loaded them.
 
     ``session`` is the lake's sessions row; ``code`` the report code's digest
-    (:func:`flows.site.report_code_digest`). Returns one REPORT_PAGES row as a dict; the site
+    (:func:`report_code_digest`). Returns one REPORT_PAGES row as a dict; the site
     uses the page when the warehouse holds this analysis and ``inputs`` still match
     (:func:`page_inputs`)."""
     from pipeline.report import render_session_report

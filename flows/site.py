@@ -338,7 +338,8 @@ def build_site(warehouse, out=None, *, lake, templates, workers: int = 1, file_m
             todo.append(sid)
     copied = _copy_predrawn(todo, rows, lake=lake, code=code, out=out / "sessions", file_mode=file_mode,
                             dir_mode=dir_mode) if todo else []  # fmt: skip
-    todo = [sid for sid in todo if sid not in frozenset(copied)] if copied else todo
+    copied_ids = set(copied)
+    todo = [sid for sid in todo if sid not in copied_ids]
     if copied:
         say(f"site: {len(copied)} session report(s) as the night's workers drew them")
     if todo:

@@ -107,7 +107,7 @@ def quat_rotvec(quat: np.ndarray) -> np.ndarray:
     """Rotation vectors (axis times angle, radians, angle in [0, pi]) of quaternions
     ``[..., 4]`` (scalar-last, normalised here): what ``Rotation.from_quat(q).as_rotvec()``
     gives, by its formula (``q`` of scipy's sign; ``2 atan2(|v|, w) / sin(angle / 2)`` times
-    ``v``, the Taylor series below 1e-3 rad), without its per-call cost (ten times faster on a
+    ``v``, the Taylor series below 1e-3 rad), without its per-call cost (about four times faster on a
     span's joints, which the segmentation prices by the hundred)."""
     q = np.asarray(quat, dtype=np.float64)
     if q.shape[-1] != 4:
