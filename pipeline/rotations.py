@@ -19,6 +19,7 @@ and time is axis 0 of every per-frame array.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.spatial.transform import Rotation
 
 from pipeline.errors import ParameterError
@@ -96,11 +97,14 @@ def quat_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
 
     The angle of ``conj(q2) q1`` as ``2 atan2(|v|, |w|)``: exact near 0, where
     ``2 arccos(|q1 . q2|)`` loses half its digits (an angle of 1e-4 degrees comes out as ~0.03).
-    ``q`` and ``-q`` are one rotation.
+    ``q`` and ``-q`` are one rotation. The product and ``|v|`` are one compiled pass, the
+    operations of :func:`quat_relative` in its order (the same bits as the NumPy formula, tested).
     """
-    r = quat_relative(np.asarray(q2, dtype=np.float64), np.asarray(q1, dtype=np.float64))
-    v = np.sqrt(np.sum(r[..., :3] ** 2, axis=-1))
-    return np.degrees(2.0 * np.arctan2(v, np.abs(r[..., 3])))
+    ref, quat, shape = _broadcast_rows(q2, q1)
+    v = np.empty(ref.shape[0])
+    w = np.empty(ref.shape[0])
+    _relative_vw(ref, quat, v, w)
+    return np.degrees(2.0 * np.arctan2(v, w)).reshape(shape[:-1])[()]
 
 
 def quat_rotvec(quat: np.ndarray) -> np.ndarray:
@@ -148,8 +152,56 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def quat_relative(ref: np.ndarray, quat: np.ndarray) -> np.ndarray:
-    """``conj(ref) quat`` (scalar-last), broadcast over frames: rotation relative to ``ref``."""
-    return quat_multiply(quat_conjugate(ref), np.asarray(quat, dtype=np.float64))
+    """``conj(ref) quat`` (scalar-last), broadcast over frames: rotation relative to ``ref``.
+
+    :func:`quat_multiply` of :func:`quat_conjugate` in one compiled pass, the same operations in
+    the same order (the same bits, tested), without its temporaries: the segmentation takes
+    hundreds a session."""
+    ref, quat, shape = _broadcast_rows(ref, quat)
+    out = np.empty((ref.shape[0], 4))
+    _relative(ref, quat, out)
+    return out.reshape(shape)
+
+
+def _broadcast_rows(a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    """``a`` and ``b`` (float64 ``[..., 4]``) broadcast to one shape, as contiguous ``[n, 4]``
+    rows, and that shape."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.shape[-1:] != (4,) or b.shape[-1:] != (4,):
+        raise ParameterError(f"quaternion shapes {a.shape} and {b.shape}: the last axis must be 4")
+    shape = np.broadcast_shapes(a.shape, b.shape)
+    rows = lambda x: np.ascontiguousarray(np.broadcast_to(x, shape)).reshape(-1, 4)  # noqa: E731
+    return rows(a), rows(b), shape
+
+
+@njit(cache=True, nogil=True)
+def _product_conj(ref, quat, i):
+    """Components of ``conj(ref[i]) quat[i]``: :func:`quat_multiply`'s expressions, term by term."""
+    x1, y1, z1, w1 = -ref[i, 0], -ref[i, 1], -ref[i, 2], ref[i, 3]
+    x2, y2, z2, w2 = quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3]
+    return (
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+    )
+
+
+@njit(cache=True, nogil=True)
+def _relative(ref, quat, out):
+    for i in range(ref.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = _product_conj(ref, quat, i)
+
+
+@njit(cache=True, nogil=True)
+def _relative_vw(ref, quat, v, w):
+    """``|v|`` (summed x, y, z in that order, as NumPy's sum over the last axis) and ``|w|`` of
+    ``conj(ref) quat``, row by row."""
+    for i in range(ref.shape[0]):
+        x, y, z, s = _product_conj(ref, quat, i)
+        v[i] = np.sqrt(x * x + y * y + z * z)
+        w[i] = abs(s)
 
 
 def _sign_aligned(quat: np.ndarray) -> np.ndarray:

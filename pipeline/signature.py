@@ -215,8 +215,12 @@ def body_frame(motion: Motion, *, smooth_s: float = MotionConfig.smooth_s) -> Bo
     size = _chain_length(motion, idx["left ankle"], pelvis) + _chain_length(motion, idx["head"], pelvis)
     if not size > 0:
         raise ParameterError(f"{motion.source}: the skeleton has no length between ankle and head")
-    pos = _smooth(world_positions(motion), max(1, int(round(smooth_s * motion.fps))))
-    pel = pos[:, pelvis]
+    # only the joints used are smoothed (each joint's track on its own: the same numbers)
+    used = sorted({pelvis, *idx.values()})
+    col = {j: c for c, j in enumerate(used)}
+    idx = {k: col[j] for k, j in idx.items()}
+    pos = _smooth(world_positions(motion)[:, used], max(1, int(round(smooth_s * motion.fps))))
+    pel = pos[:, col[pelvis]]
     up_vec = (pos[:, idx["head"]] - pel).mean(axis=0)
     axis = int(np.argmax(np.abs(up_vec)))
     up = np.zeros(3)
@@ -350,7 +354,7 @@ def _repetitions(track: np.ndarray, share: float, range_pct: float = MotionConfi
         return 1
     _, _, vt = np.linalg.svd(x, full_matrices=False)
     y = x @ vt[0]
-    rng = float(np.percentile(y, 100 - range_pct) - np.percentile(y, range_pct))
+    rng = float(np.subtract(*np.percentile(y, [100 - range_pct, range_pct])))
     return max(1, (reversals(y, share * rng) + 1) // 2) if rng > 0 else 1
 
 
@@ -443,10 +447,11 @@ def signature(
         raise ParameterError(f"start={start}, stop={stop}, must satisfy 0 <= start < stop <= {motion.n_frames}")
     bf = body_frame(motion, smooth_s=smooth_s)
     pts = bf.points[start:stop]
-    excursion = np.percentile(pts, 95, axis=0) - np.percentile(pts, 5, axis=0)
+    lo, hi = np.percentile(pts, [5, 95], axis=0)  # one partition for both: the same numbers
+    excursion = hi - lo
     reach = np.linalg.norm(excursion, axis=1)
     pattern = reach / max(float(reach.max()), min_excursion)
-    height = np.percentile(pts[:, :, 1], 95, axis=0)
+    height = hi[:, 1]
     names = anatomical_names(motion.skeleton)
     by_name = {}
     for j, joint in enumerate(motion.skeleton.joints):
@@ -466,7 +471,7 @@ def signature(
         reversals=np.log1p(counts / reps),
         reversal_rate=np.log1p(counts / max(seconds, 1e-9)),
         speed=np.array([speed]),
-        bounce=np.array([float(np.percentile(bf.height[start:stop], 95) - np.percentile(bf.height[start:stop], 5))]),
+        bounce=np.array([float(np.subtract(*np.percentile(bf.height[start:stop], [95, 5])))]),
         turn=np.array([turn]),
         duration=np.array([np.log(max(seconds / reps, 1e-3))]),
         frames=stop - start,

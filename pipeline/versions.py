@@ -67,6 +67,11 @@ SAME_RESULTS: dict[str, str] = {
     # table of 34 sessions, 14 composed routines and 20 demo sessions, identical); 15% less
     # analysis CPU on the demo clinic
     "fa1f3afb": "974b1819",
+    # quat_relative and quat_angle compiled (numba, quat_multiply's expressions in its order:
+    # bit-identical to the NumPy formula, tests/unit/test_rotations.py), body_frame smoothing only
+    # the joints it uses, paired percentiles from one partition: every table of the same 34
+    # sessions identical; 15-20% less analysis CPU on demo sessions
+    "aa364295": "974b1819",
 }
 
 #: per-module (tree digest, imports) kept between processes, beside Python's bytecode cache

@@ -112,6 +112,40 @@ def test_mean_median_and_rest_rotation():
     np.testing.assert_allclose(np.linalg.norm(sm, axis=-1), 1.0)
 
 
+def _relative_numpy(ref, quat):
+    """The slow obvious reference: conj(ref) quat by quat_multiply's NumPy expressions."""
+    from pipeline.rotations import quat_conjugate, quat_multiply
+
+    return quat_multiply(quat_conjugate(ref), np.asarray(quat, dtype=np.float64))
+
+
+def _angle_numpy(q1, q2):
+    r = _relative_numpy(q2, q1)
+    return np.degrees(2.0 * np.arctan2(np.sqrt(np.sum(r[..., :3] ** 2, axis=-1)), np.abs(r[..., 3])))
+
+
+@pytest.mark.parametrize("shapes", [((300, 17, 4), (1, 17, 4)), ((299, 17, 4), (299, 17, 4)), ((4,), (4,)),
+                                    ((4,), (50, 4)), ((0, 3, 4), (1, 3, 4)), ((7, 1, 4), (1, 5, 4))])  # fmt: skip
+def test_relative_and_angle_are_the_numpy_formula_bit_for_bit(shapes, rng):
+    """quat_relative and quat_angle run compiled (the segmentation calls them by the thousand a
+    session) and give the NumPy formula's bits, broadcasting as it does: random rotations, exact
+    copies (angle 0), q against -q and non-unit inputs."""
+    from pipeline.rotations import quat_relative
+
+    a = rng.normal(size=shapes[0])
+    b = rng.normal(size=shapes[1])
+    if shapes[0] == shapes[1] and a.size:
+        b[::3] = a[::3]
+        b[1::3] = -a[1::3]
+    for x, y in ((a, b), (b, a)):
+        got, want = quat_relative(x, y), _relative_numpy(x, y)
+        assert got.shape == want.shape and got.tobytes() == want.tobytes()
+        got, want = quat_angle(x, y), _angle_numpy(x, y)
+        assert np.shape(got) == np.shape(want) and np.asarray(got).tobytes() == np.asarray(want).tobytes()
+    with pytest.raises(ParameterError, match="last axis must be 4"):
+        quat_angle(np.zeros((3, 3)), np.zeros((3, 4)))
+
+
 @pytest.mark.parametrize("order", [*sorted(EULER_ORDERS), "X", "Z", "YX", "ZX"])
 def test_equals_scipy_from_euler_sign_and_all(order, rng):
     from scipy.spatial.transform import Rotation
