@@ -67,3 +67,26 @@ def shared_bvh() -> Path:
     if not SHARED_BVH.is_dir():
         pytest.skip(NO_SHARED)
     return SHARED_BVH
+
+
+@pytest.fixture(scope="session")
+def prefect_template_db(tmp_path_factory):
+    """The migrated empty Prefect database of this test run (see tests/prefect_api.py), in the
+    folder every xdist worker's temporary folder is made under."""
+    from tests.prefect_api import migrated_database
+
+    base = tmp_path_factory.getbasetemp()
+    return migrated_database(base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base)
+
+
+@pytest.fixture(scope="session")
+def prefect_test_server(tmp_path_factory, prefect_template_db):
+    """One Prefect API server for this test process (see tests/prefect_api.py); enter
+    ``tests.prefect_api.prefect_api(server)`` to run nights against it."""
+    from tests.prefect_api import start_server
+
+    server = start_server(tmp_path_factory.mktemp("prefect-api") / "prefect.db", prefect_template_db)
+    try:
+        yield server
+    finally:
+        server.stop()

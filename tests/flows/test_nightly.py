@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from tests.prefect_api import prefect_api
 from tests.snapshots import assert_same, snapshot
 
 REPO = Path(__file__).resolve().parents[2]
@@ -98,11 +99,9 @@ def stop(procs) -> None:
 
 
 @pytest.fixture
-def prefect_server():
-    """A Prefect test server for one test: with it the night runs as the Prefect flow."""
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=300):
+def prefect_server(prefect_test_server):
+    """The test process's Prefect test API for one test: with it the night runs as the Prefect flow."""
+    with prefect_api(prefect_test_server):
         yield
 
 
@@ -322,19 +321,23 @@ def _task_runs(expected: int, timeout_s: float = 120.0) -> dict[str, int]:
         time.sleep(1.0)
 
 
-def test_prefect_records_every_night_on_long_lived_workers(clinic, dask_cluster, tmp_path_factory):
+def test_prefect_records_every_night_on_long_lived_workers(clinic, dask_cluster, tmp_path_factory, prefect_template_db):
     """Two Prefect nights, each with its own temporary API, on the same ``dask worker``s: each
     API holds every task run of its night. (Prefect binds a process's events service to the API
     of the night that first used it; the workers' second night went to the first's, gone.)"""
-    from prefect.testing.utilities import prefect_test_harness
+    from tests.prefect_api import start_server
 
     root, _ = clinic
     for night in ("first", "second"):
         out = tmp_path_factory.mktemp(f"api-{night}")
-        with prefect_test_harness(server_startup_timeout=300):
-            s = run(root, out, dask_address=dask_cluster)
-            assert s["prefect"] is True and s["analysed"] > 0, night
-            got = _task_runs(s["analysed"] + 2)  # and at least one ingest, one load
+        server = start_server(out / "prefect.db", prefect_template_db)
+        try:
+            with prefect_api(server):
+                s = run(root, out, dask_address=dask_cluster)
+                assert s["prefect"] is True and s["analysed"] > 0, night
+                got = _task_runs(s["analysed"] + 2)  # and at least one ingest, one load
+        finally:
+            server.stop()
         assert got.get("analyse-session") == s["analysed"], (night, got)
         assert got.get("ingest-files", 0) >= 1 and got.get("load-warehouse") == 1, (night, got)
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import pytest
 
 from scripts.site_screenshots import TABLET, chromium_path, launch_chromium
+from tests.prefect_api import prefect_api
 
 pytestmark = [
     pytest.mark.slow,
@@ -41,9 +42,7 @@ pytestmark = [
 
 
 @pytest.fixture(scope="module")
-def night(tmp_path_factory):
-    from prefect.testing.utilities import prefect_test_harness
-
+def night(tmp_path_factory, prefect_test_server):
     from flows.cli import main
     from flows.demo_clinic import make_demo_clinic
 
@@ -51,7 +50,7 @@ def night(tmp_path_factory):
     manifest = make_demo_clinic(root, n_patients=2, n_weeks=1, seed=3)
     argv = ["nightly", "--inbox", str(root / "inbox"), "--templates", str(root / "templates"),
             "--lake", str(root / "lake"), "--warehouse", str(root / "clinic.duckdb"), "--workers", "2"]  # fmt: skip
-    with prefect_test_harness(server_startup_timeout=120):
+    with prefect_api(prefect_test_server):  # the night as the Prefect flow, the site one of its tasks
         rc = main(argv)
     assert rc == 0
     return {"root": root, "manifest": manifest, "warehouse": root / "clinic.duckdb", "site": root / "site"}
@@ -195,17 +194,15 @@ def test_make_run_ends_with_the_index_page(tmp_path, capsys, monkeypatch):
     """``make run`` is ``vtrainer demo --run`` in the checkout, with the default ``./data``: on a
     fresh data folder its last line names the clinic site's index, which exists (the issue: a
     therapist must be told where to look). The default is relative; the night's paths are made
-    absolute (a fresh clone's `make run` once stopped there, comparing the two)."""
-    from prefect.testing.utilities import prefect_test_harness
-
+    absolute (a fresh clone's `make run` once stopped there, comparing the two). No Prefect API,
+    as in `make run`: the night's steps on Dask alone."""
     from flows.cli import main
 
     for k in [k for k in os.environ if k.startswith("VTRAINER_")]:
         monkeypatch.delenv(k)
     monkeypatch.chdir(tmp_path)
     data = tmp_path / "data"
-    with prefect_test_harness(server_startup_timeout=120):
-        rc = main(["demo", "--run", "--patients", "1", "--weeks", "1", "--workers", "1"])
+    rc = main(["demo", "--run", "--patients", "1", "--weeks", "1", "--workers", "1"])
     out = capsys.readouterr().out
     assert rc == 0, out
     last = out.strip().splitlines()[-1]

@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import uuid
 from pathlib import Path
 
@@ -193,35 +195,28 @@ def test_warehouse_from_memory_lake_equals_local_lake(tmp_path, mem_lake):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_nightly_with_file_url_lake_equals_plain_path(tmp_path):
-    from prefect.testing.utilities import prefect_test_harness
-
+def test_nightly_with_file_url_lake_equals_plain_path(tmp_path, prefect_test_server):
+    """A night on a ``file://`` lake as the Prefect flow (the URL a flow parameter) gives the
+    warehouse and lake files of a night on the plain path on Dask alone; a second night on the URL
+    finds nothing to do."""
     from flows.demo_clinic import make_demo_clinic
     from flows.night import run_nightly
+    from tests.prefect_api import prefect_api
     from tests.snapshots import assert_same as same_warehouse
     from tests.snapshots import snapshot as wh_snapshot
 
     clinic = tmp_path / "clinic"
     make_demo_clinic(clinic, n_patients=2, n_weeks=1, seed=3)
+    url = f"file://{tmp_path / 'url' / 'lake'}"
     out = {}
-    with prefect_test_harness(server_startup_timeout=120):
-        for name, lake in (
-            ("plain", tmp_path / "plain" / "lake"),
-            ("url", f"file://{tmp_path / 'url' / 'lake'}"),
-        ):
-            s = run_nightly(
-                clinic / "inbox",
-                clinic / "templates",
-                lake,
-                tmp_path / name / "clinic.duckdb",
-                workers=2,
-            )
-            assert s["analysis_failed"] == 0 and s["analysed"] >= 2 and s["failed"] == 1, s[
-                "problems"
-            ]
-            out[name] = s
-        again = run_nightly(clinic / "inbox", clinic / "templates", f"file://{tmp_path / 'url' / 'lake'}",
-                            tmp_path / "url" / "clinic.duckdb", workers=2)  # fmt: skip
+    for name, lake in (("plain", tmp_path / "plain" / "lake"), ("url", url)):
+        with prefect_api(prefect_test_server) if name == "url" else contextlib.nullcontext():
+            s = run_nightly(clinic / "inbox", clinic / "templates", lake, tmp_path / name / "clinic.duckdb",
+                            workers=2)  # fmt: skip
+        assert s["prefect"] is (name == "url")
+        assert s["analysis_failed"] == 0 and s["analysed"] >= 2 and s["failed"] == 1, s["problems"]
+        out[name] = s
+    again = run_nightly(clinic / "inbox", clinic / "templates", url, tmp_path / "url" / "clinic.duckdb", workers=2)
     assert again["ingested_new"] == 0 and again["analysed"] == 0 and again["failed_new"] == 0
     assert out["plain"]["analysed"] == out["url"]["analysed"]
     same_warehouse(wh_snapshot(tmp_path / "plain" / "clinic.duckdb", timestamps=False),
