@@ -29,13 +29,19 @@ def start_server(db: Path, template: Path | None = None):
     from prefect.settings import PREFECT_SERVER_DATABASE_CONNECTION_URL, temporary_settings
 
     if template is not None:
-        for suffix in _SQLITE_FILES:
-            if Path(f"{template}{suffix}").exists():
-                shutil.copyfile(f"{template}{suffix}", f"{db}{suffix}")
+        copy_database(template, db)
     server = SubprocessASGIServer(port=_free_port())  # a port of its own: SubprocessASGIServer() is one shared instance
     with temporary_settings(updates={PREFECT_SERVER_DATABASE_CONNECTION_URL: f"sqlite+aiosqlite:///{db}"}):
         server.start(timeout=300)
     return server
+
+
+def copy_database(template: Path, db: Path) -> None:
+    """The SQLite database ``template`` (a stopped server's: its files) copied to ``db``."""
+    db.parent.mkdir(parents=True, exist_ok=True)
+    for suffix in _SQLITE_FILES:
+        if Path(f"{template}{suffix}").exists():
+            shutil.copyfile(f"{template}{suffix}", f"{db}{suffix}")
 
 
 def _free_port() -> int:

@@ -288,10 +288,15 @@ def _children(pid: int) -> set[int]:
 
 
 @pytest.mark.timeout(2400)
-def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_path):
+def test_a_second_night_exits_at_once_and_kill_9_leaves_no_prefect_server(tmp_path, prefect_template_db):
     """Two nights on one lake and warehouse did the work twice (or one died at start-up); kill -9
-    of a night left its temporary Prefect API server running for good."""
+    of a night left its temporary Prefect API server running for good. (The night's Prefect home
+    starts with a migrated empty database, as a clinic's has after its first night: the server
+    starts in 13 s instead of 32 on this machine.)"""
+    from tests.prefect_api import copy_database
+
     _clinic(tmp_path, n_patients=1)
+    copy_database(prefect_template_db, tmp_path / "prefect-home" / "prefect.db")
     hang = tmp_path / "hang"
     hang.mkdir()
     log = open(tmp_path / "first.log", "w")

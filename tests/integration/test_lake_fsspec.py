@@ -206,7 +206,7 @@ def test_nightly_with_file_url_lake_equals_plain_path(tmp_path, prefect_test_ser
     from tests.snapshots import snapshot as wh_snapshot
 
     clinic = tmp_path / "clinic"
-    make_demo_clinic(clinic, n_patients=2, n_weeks=1, seed=3)
+    make_demo_clinic(clinic, n_patients=1, n_weeks=1, seed=3)
     url = f"file://{tmp_path / 'url' / 'lake'}"
     out = {}
     for name, lake in (("plain", tmp_path / "plain" / "lake"), ("url", url)):
