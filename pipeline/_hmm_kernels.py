@@ -61,6 +61,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from pipeline.threads import serial_twin
+
 #: Floor on the state-index variance (states^2) in the confidence ``1 / var``:
 #: a delta distribution gets confidence ``1 / VAR_FLOOR = 1e6``.
 VAR_FLOOR = 1e-6
@@ -154,6 +156,10 @@ def _matvec_tile(weight, tiles, ext, out, ti):
             wj = weight[j, r0:r1]
             for i in range(nt):
                 acc[i] += e[i] * wj[i]
+
+
+#: :func:`_evidence_kernel` on one thread (see :func:`pipeline.threads.serial_twin`)
+_evidence_kernel_serial = serial_twin(_evidence_kernel)
 
 
 @njit(cache=True, nogil=True, parallel=True)

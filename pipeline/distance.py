@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit, prange
 
 from pipeline.errors import ParameterError
+from pipeline.threads import serial_twin, threaded
 
 __all__ = ["difference_euler", "difference_quaternion", "difference_band", "acos_approx", "ACOS_MAX_ERROR_RAD"]
 
@@ -176,6 +177,10 @@ def _quaternion_kernel(tmpl, ex_t, weights, out):
             row[t] = acc[t]
 
 
+#: :func:`_quaternion_kernel` on one thread (see :func:`pipeline.threads.serial_twin`)
+_quaternion_kernel_serial = serial_twin(_quaternion_kernel)
+
+
 def _check_dtype(dtype):
     dt = np.dtype(dtype)
     if dt not in _DTYPES:
@@ -293,7 +298,7 @@ def difference_quaternion(template, exercise, *, weights=None, dtype=np.float32)
     tmpl = np.ascontiguousarray(_unit(t, "template"))
     ex_t = np.ascontiguousarray(np.transpose(_unit(e, "exercise"), (1, 2, 0)))
     out = np.empty((tmpl.shape[0], ex_t.shape[2]), dtype=dt)
-    _quaternion_kernel(tmpl, ex_t, w, out)
+    threaded(_quaternion_kernel, _quaternion_kernel_serial)(tmpl, ex_t, w, out)
     return out
 
 
@@ -328,6 +333,10 @@ def _quaternion_band_kernel(tmpl_t, ex, weights, lo, out):
         o = out[t]
         for k in range(width):
             o[k] = acc[k]
+
+
+#: :func:`_quaternion_band_kernel` on one thread (see :func:`pipeline.threads.serial_twin`)
+_quaternion_band_kernel_serial = serial_twin(_quaternion_band_kernel)
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath=True)
@@ -391,7 +400,7 @@ def difference_band(template, exercise, lo, width, *, distance="quaternion", wei
     out = np.empty((e.shape[0], int(width)), dtype=dt)
     if k == 4:
         tmpl_t = np.ascontiguousarray(np.transpose(_unit(t, "template"), (1, 2, 0)))
-        _quaternion_band_kernel(tmpl_t, np.ascontiguousarray(_unit(e, "exercise")), w, lo_a, out)
+        threaded(_quaternion_band_kernel, _quaternion_band_kernel_serial)(tmpl_t, np.ascontiguousarray(_unit(e, "exercise")), w, lo_a, out)
     else:
         _euler_band_kernel(np.ascontiguousarray(t, dtype=dt), np.ascontiguousarray(e, dtype=dt), w.astype(dt), lo_a, out)
     return out

@@ -83,6 +83,7 @@ from pipeline._hmm_kernels import (
     _backtrace,
     _band_matvec,
     _evidence_kernel,
+    _evidence_kernel_serial,
     _ff_block,
     _ff_finish,
     _ff_run,
@@ -91,7 +92,7 @@ from pipeline._hmm_kernels import (
     _viterbi_window_run,
 )
 from pipeline.errors import ParameterError
-from pipeline.threads import numba_threads
+from pipeline.threads import numba_threads, threaded
 from pipeline.transition import (
     EDGE_MODES,
     GaussianBand,
@@ -160,7 +161,7 @@ def _check_difference(D, name="D"):
 
 def _evidence(D, kind, eps, tau, log, dtype):
     out = np.empty(D.shape, dtype=dtype)
-    _evidence_kernel(D, kind, eps, tau, log, out)
+    threaded(_evidence_kernel, _evidence_kernel_serial)(D, kind, eps, tau, log, out)
     return out
 
 
@@ -600,7 +601,7 @@ def forward_viterbi(
 
     def evidence_block(d, log):
         out = ev_buf[: d.size].reshape(d.shape)
-        _evidence_kernel(d, kind, eps_f, tau_f, log, out)
+        threaded(_evidence_kernel, _evidence_kernel_serial)(d, kind, eps_f, tau_f, log, out)
         return out
 
     with numba_threads(n_threads):
@@ -756,7 +757,7 @@ class OnlineTracker:
             raise ParameterError(f"d_column shape={d.shape!r}, must be ({n},)")
         d = _check_difference(d.reshape(n, 1), name="d_column")
         e = np.empty((n, 1), dtype=self._dtype)
-        _evidence_kernel(d, self._kind, self._eps, self._tau, False, e)
+        threaded(_evidence_kernel, _evidence_kernel_serial)(d, self._kind, self._eps, self._tau, False, e)
         e_col = np.ascontiguousarray(e[:, 0])
         if self.n_frames == 0:
             arg, _, conf = _ff_finish(np.ones(n), 0.0, e_col, self._p)

@@ -6,6 +6,8 @@ Public API
   setting.
 - :func:`numba_threads` : context manager that runs a block with that many numba threads and
   restores the previous setting.
+- :func:`serial_twin`, :func:`threaded` : a ``parallel=True`` kernel compiled without it, and
+  the one of the two this thread should call.
 
 Why
 ---
@@ -24,17 +26,23 @@ worker's task thread can limit itself without touching other tasks:
 Every kernel is compiled with ``nogil=True``, so a worker's event loop (or another task thread)
 runs while a kernel computes. The thread count never changes a result: every parallel kernel
 splits work by rows or column blocks whose arithmetic does not depend on the split.
+
+A ``parallel=True`` kernel costs several times a plain one to compile (about 30% of the seconds
+a fresh worker spends compiling the analysis, measured), and a night's worker runs one thread:
+the top-level parallel kernels have a :func:`serial_twin` (``prange`` runs as ``range``: the same
+arithmetic in the same order), which :func:`threaded` picks where this thread has one thread.
 """
 
 from __future__ import annotations
 
+import types
 from contextlib import contextmanager
 
 import numba
 
 from pipeline.errors import ParameterError
 
-__all__ = ["resolve_threads", "numba_threads"]
+__all__ = ["resolve_threads", "numba_threads", "serial_twin", "threaded"]
 
 
 def resolve_threads(n_threads: int | None = None) -> int:
@@ -73,3 +81,20 @@ def numba_threads(n_threads: int | None = None):
     finally:
         if n != before:
             numba.set_num_threads(before)
+
+
+def serial_twin(kernel, **options):
+    """``kernel`` (a ``parallel=True`` numba dispatcher) compiled without ``parallel``, cached
+    under its own name (``<name>_serial``: numba names a cache by the function's qualified name
+    and line). ``options``: its other flags (``cache=True, nogil=True`` always)."""
+    f = kernel.py_func
+    twin = types.FunctionType(f.__code__, f.__globals__, f"{f.__name__}_serial", f.__defaults__, f.__closure__)
+    twin.__qualname__ = f"{f.__qualname__}_serial"
+    twin.__module__ = f.__module__
+    twin.__doc__ = f.__doc__
+    return numba.njit(cache=True, nogil=True, **options)(twin)
+
+
+def threaded(kernel, twin):
+    """``twin`` where this Python thread runs numba on one thread, else ``kernel``."""
+    return twin if numba.get_num_threads() == 1 else kernel

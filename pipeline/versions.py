@@ -72,6 +72,12 @@ SAME_RESULTS: dict[str, str] = {
     # the joints it uses, paired percentiles from one partition: every table of the same 34
     # sessions identical; 15-20% less analysis CPU on demo sessions
     "aa364295": "974b1819",
+    # serial twins of the top-level parallel kernels (evidence, quaternion distance, its band),
+    # called where a thread runs numba on one thread (a night's worker): prange as range, the
+    # same arithmetic (bit for bit against the parallel kernels: tests/unit/test_threads.py;
+    # every table of the same 34 sessions identical with NUMBA_NUM_THREADS=1); a fresh worker
+    # compiles the analysis in 25 s instead of 31-35
+    "00fffa34": "974b1819",
 }
 
 #: per-module (tree digest, imports) kept between processes, beside Python's bytecode cache

@@ -79,3 +79,40 @@ def test_kernels_in_two_threads_agree(rng):
         t.join()
     for o in out:
         np.testing.assert_array_equal(o, want)
+
+
+def test_serial_twins_give_the_parallel_kernels_bits_and_are_picked_on_one_thread(rng):
+    """A night's worker (one numba thread) calls each top-level parallel kernel's serial twin,
+    compiled in a third of the time; its numbers are the parallel kernel's, bit for bit."""
+    from pipeline.threads import threaded
+
+    pairs = [(hk._evidence_kernel, hk._evidence_kernel_serial), (dist._quaternion_kernel, dist._quaternion_kernel_serial),
+             (dist._quaternion_band_kernel, dist._quaternion_band_kernel_serial)]  # fmt: skip
+    for kernel, twin in pairs:
+        assert kernel.targetoptions.get("parallel") and not twin.targetoptions.get("parallel")
+        assert twin.py_func.__code__ is kernel.py_func.__code__ and twin.py_func.__qualname__.endswith("_serial")
+        with numba_threads(1):
+            assert threaded(kernel, twin) is twin
+        if numba.config.NUMBA_NUM_THREADS > 1:
+            with numba_threads(2):
+                assert threaded(kernel, twin) is kernel
+
+    def unit(x):
+        return x / np.linalg.norm(x, axis=-1, keepdims=True)
+
+    D = rng.uniform(0.0, 50.0, size=(37, 300)).astype(np.float32)
+    tmpl = unit(rng.normal(size=(37, 6, 4)))
+    ex = unit(rng.normal(size=(300, 6, 4)))
+    w = rng.uniform(0.0, 2.0, size=6)
+    w[2] = 0.0
+    lo = np.minimum(np.arange(300) // 10, 37 - 9).astype(np.int64)
+    calls = [
+        *[(pairs[0], (D, kind, 1e-3, 2.5, log, np.empty((37, 300), np.float32))) for kind in (0, 1) for log in (False, True)],
+        (pairs[1], (tmpl, np.ascontiguousarray(ex.transpose(1, 2, 0)), w, np.empty((37, 300)))),
+        (pairs[2], (np.ascontiguousarray(tmpl.transpose(1, 2, 0)), ex, w, lo, np.empty((300, 9)))),
+    ]
+    for (kernel, twin), args in calls:
+        a, b = args[-1], np.empty_like(args[-1])
+        kernel(*args)
+        twin(*args[:-1], b)
+        assert a.tobytes() == b.tobytes(), kernel.py_func.__name__
