@@ -547,3 +547,19 @@ def _viterbi_window_run(log_evidence, lo, log_weight, src, log_floor, bp, jump, 
         k = bp[t, path[t] - lo[t]]
         path[t - 1] = jump[t] if k < 0 else lo[t - 1] + k
     return best
+
+
+# --------------------------------------------------------------------------- serial twins
+
+# The per-step kernels below with every call to a parallel=True kernel replaced by its serial
+# twin (see pipeline.threads.serial_twin): what a caller uses when it does not thread the steps
+# (``parallel`` false), so that a night's worker compiles no parfor it never runs. The same
+# arithmetic in the same order (tests/unit/test_threads.py).
+_matvec_parallel_serial = serial_twin(_matvec_parallel)
+_band_matvec_serial = serial_twin(_band_matvec, {"_matvec_parallel": _matvec_parallel_serial})
+_ff_block_serial = serial_twin(_ff_block, {"_band_matvec": _band_matvec_serial})
+_ff_run_serial = serial_twin(_ff_run, {"_ff_block": _ff_block_serial})
+_vit_parallel_serial = serial_twin(_vit_parallel)
+_viterbi_step_serial = serial_twin(_viterbi_step, {"_vit_parallel": _vit_parallel_serial})
+_vit_block_serial = serial_twin(_vit_block, {"_viterbi_step": _viterbi_step_serial})
+_viterbi_run_serial = serial_twin(_viterbi_run, {"_vit_block": _vit_block_serial})

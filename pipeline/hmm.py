@@ -81,14 +81,18 @@ from pipeline._hmm_kernels import (
     VAR_FLOOR,
     _argmax_first,
     _backtrace,
-    _band_matvec,
+    _band_matvec_serial,
     _evidence_kernel,
     _evidence_kernel_serial,
     _ff_block,
+    _ff_block_serial,
     _ff_finish,
     _ff_run,
+    _ff_run_serial,
     _vit_block,
+    _vit_block_serial,
     _viterbi_run,
+    _viterbi_run_serial,
     _viterbi_window_run,
 )
 from pipeline.errors import ParameterError
@@ -319,8 +323,9 @@ def forward_filter(evidence, band, *, prior=None, keep_posterior=False, threads=
     pmax = np.empty(m)
     conf = np.empty(m)
     post = np.empty((m, n) if keep_posterior else (0, n), dtype=np.float32)
-    _ff_run(ev, pr, use_prior, band.weight, band.ext_src, band.tiles, band.floor / n,
-            bool(keep_posterior), path, pmax, conf, post, _use_threads(band, threads))
+    parallel = _use_threads(band, threads)
+    threaded(_ff_run, _ff_run_serial, parallel)(ev, pr, use_prior, band.weight, band.ext_src, band.tiles, band.floor / n,
+                                                bool(keep_posterior), path, pmax, conf, post, parallel)  # fmt: skip
     return FilterResult(path, pmax, conf, post.T if keep_posterior else None)
 
 
@@ -396,8 +401,10 @@ def viterbi(log_evidence, band, *, log_prior=None, threads=False):
     jump = np.zeros(m, dtype=np.int64)
     path = np.empty(m, dtype=np.int64)
     log_floor = math.log(band.floor / n) if band.floor > 0 else -np.inf
-    log_prob = _viterbi_run(le, lp, use_prior, band.log_weight, band.src, band.ext_src,
-                            band.tiles, log_floor, bp, jump, path, _use_threads(band, threads))
+    parallel = _use_threads(band, threads)
+    log_prob = threaded(_viterbi_run, _viterbi_run_serial, parallel)(le, lp, use_prior, band.log_weight, band.src,
+                                                                    band.ext_src, band.tiles, log_floor, bp, jump, path,
+                                                                    parallel)  # fmt: skip
     return path, float(log_prob)
 
 
@@ -604,18 +611,20 @@ def forward_viterbi(
         threaded(_evidence_kernel, _evidence_kernel_serial)(d, kind, eps_f, tau_f, log, out)
         return out
 
+    ff_block = threaded(_ff_block, _ff_block_serial, parallel)
+    vit_block = threaded(_vit_block, _vit_block_serial, parallel)
     with numba_threads(n_threads):
         cur = 0
         for i, t0 in enumerate(starts):
             t1 = min(m, t0 + b)
             d = _check_block(source(t0, t1), n, t1 - t0, t0)
             if makers is None:
-                _ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, bool(keep_posterior),
+                ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, bool(keep_posterior),
                           path[t0:t1], pmax[t0:t1], conf[t0:t1], post[t0:t1] if keep_posterior else post,
                           parallel, p, pred, ext, buf)
             else:
                 blk = post_blk[t0:t1] if keep_posterior else post_blk[: t1 - t0]
-                _ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, True,
+                ff_block(evidence_block(d, False), t0 == 0, no_prior, False, weight, ext_src, tiles, floor_n, True,
                           path[t0:t1], pmax[t0:t1], conf[t0:t1], blk, parallel, p, pred, ext, buf)
                 makers["difference"].add(d, t0)
                 makers["posterior"].add(blk, t0, frames_first=True)
@@ -624,7 +633,7 @@ def forward_viterbi(
             if checkpointed:
                 ckpt[i] = dbuf[cur]
             rows = bp[: t1 - t0] if checkpointed else bp[t0:t1]
-            cur = _vit_block(le, t0 == 0, no_prior, False, log_weight, src, ext_src, tiles, log_floor,
+            cur = vit_block(le, t0 == 0, no_prior, False, log_weight, src, ext_src, tiles, log_floor,
                              rows, jump[t0:t1], parallel, dbuf, cur, ext, buf)
         arg, best = _argmax_first(dbuf[cur])
         vpath[m - 1] = arg
@@ -637,7 +646,7 @@ def forward_viterbi(
                 if i < len(starts) - 1:  # the last block's backpointers are still in bp
                     le = evidence_block(_check_block(source(t0, t1), n, t1 - t0, t0), True)
                     dbuf[0] = ckpt[i]
-                    _vit_block(le, t0 == 0, no_prior, False, log_weight, src, ext_src, tiles, log_floor,
+                    vit_block(le, t0 == 0, no_prior, False, log_weight, src, ext_src, tiles, log_floor,
                                bp[: t1 - t0], jump[t0:t1], parallel, dbuf, 0, ext, buf)
                 _backtrace(bp[: t1 - t0], jump[t0:t1], src, t0, vpath)
     filt = FilterResult(path, pmax, conf, post.T if keep_posterior else None)
@@ -763,7 +772,7 @@ class OnlineTracker:
             arg, _, conf = _ff_finish(np.ones(n), 0.0, e_col, self._p)
         else:
             b = self.band
-            _band_matvec(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred, False)
+            _band_matvec_serial(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred, False)
             arg, _, conf = _ff_finish(self._pred, b.floor / n, e_col, self._p)
         self.n_frames += 1
         return int(arg), float(conf)

@@ -83,18 +83,25 @@ def numba_threads(n_threads: int | None = None):
             numba.set_num_threads(before)
 
 
-def serial_twin(kernel, **options):
-    """``kernel`` (a ``parallel=True`` numba dispatcher) compiled without ``parallel``, cached
-    under its own name (``<name>_serial``: numba names a cache by the function's qualified name
-    and line). ``options``: its other flags (``cache=True, nogil=True`` always)."""
+def serial_twin(kernel, calls: dict | None = None, **options):
+    """``kernel`` (a numba dispatcher) compiled without ``parallel``, cached under its own name
+    (``<name>_serial``: numba names a cache by the function's qualified name and line), calling
+    ``calls`` (name -> dispatcher: the serial twins of the kernels it calls, so that none of
+    them is compiled with ``parallel=True`` either) in place of the module's. With ``calls`` its
+    globals are the module's as they are now: make such twins at the end of the module.
+    ``options``: its other flags (``cache=True, nogil=True`` always)."""
     f = kernel.py_func
-    twin = types.FunctionType(f.__code__, f.__globals__, f"{f.__name__}_serial", f.__defaults__, f.__closure__)
+    env = {**f.__globals__, **calls} if calls else f.__globals__
+    twin = types.FunctionType(f.__code__, env, f"{f.__name__}_serial", f.__defaults__, f.__closure__)
     twin.__qualname__ = f"{f.__qualname__}_serial"
     twin.__module__ = f.__module__
     twin.__doc__ = f.__doc__
     return numba.njit(cache=True, nogil=True, **options)(twin)
 
 
-def threaded(kernel, twin):
-    """``twin`` where this Python thread runs numba on one thread, else ``kernel``."""
+def threaded(kernel, twin, parallel: bool | None = None):
+    """``twin`` where this Python thread runs numba on one thread (or, given, where ``parallel``
+    is false: the kernel's threaded branch is not taken), else ``kernel``."""
+    if parallel is not None:
+        return kernel if parallel else twin
     return twin if numba.get_num_threads() == 1 else kernel

@@ -78,6 +78,12 @@ SAME_RESULTS: dict[str, str] = {
     # every table of the same 34 sessions identical with NUMBA_NUM_THREADS=1); a fresh worker
     # compiles the analysis in 25 s instead of 31-35
     "00fffa34": "974b1819",
+    # serial twins of the per-step filter and Viterbi kernels (their calls to parallel kernels
+    # replaced by serial twins), called where a decode does not thread its steps: bit for bit
+    # against the threaded decode (tests/unit/test_threads.py), every table of the same 34
+    # sessions identical with NUMBA_NUM_THREADS=1; a fresh one-thread process compiles the
+    # analysis in 22 s instead of 26-28
+    "3e28dc35": "974b1819",
 }
 
 #: per-module (tree digest, imports) kept between processes, beside Python's bytecode cache

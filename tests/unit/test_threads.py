@@ -116,3 +116,35 @@ def test_serial_twins_give_the_parallel_kernels_bits_and_are_picked_on_one_threa
         kernel(*args)
         twin(*args[:-1], b)
         assert a.tobytes() == b.tobytes(), kernel.py_func.__name__
+
+
+def test_the_per_step_kernels_serial_twins_call_no_parallel_kernel_and_give_the_threaded_bits(rng):
+    """Where a decode does not thread its steps it calls the serial twins of the per-step kernels,
+    whose calls lead to no parallel=True kernel (a night's worker compiles none of them); the
+    paths, log probabilities and filter outputs are the threaded decode's, bit for bit."""
+    from pipeline.hmm import _use_threads, forward_filter, forward_viterbi, viterbi
+
+    chain = {"_ff_run_serial": ("_ff_block", "_ff_block_serial"), "_ff_block_serial": ("_band_matvec", "_band_matvec_serial"),
+             "_band_matvec_serial": ("_matvec_parallel", "_matvec_parallel_serial"),
+             "_viterbi_run_serial": ("_vit_block", "_vit_block_serial"), "_vit_block_serial": ("_viterbi_step", "_viterbi_step_serial"),
+             "_viterbi_step_serial": ("_vit_parallel", "_vit_parallel_serial")}  # fmt: skip
+    for twin, (name, callee) in chain.items():
+        assert getattr(hk, twin).py_func.__globals__[name] is getattr(hk, callee), twin
+    for twin in ("_matvec_parallel_serial", "_vit_parallel_serial"):
+        assert not getattr(hk, twin).targetoptions.get("parallel")
+
+    n, m = 10000, 60
+    D = rng.uniform(0.1, 10, size=(n, m))
+    band = transition_gaussian(n, sigma2=20.0, floor=1e-3)
+    assert _use_threads(band, True) and not _use_threads(band, False)  # big enough to thread its steps
+    le = log_evidence_inverse(D)
+    with numba_threads(2):
+        threaded_vit, serial_vit = viterbi(le, band, threads=True), viterbi(le, band, threads=False)
+        threaded_ff, serial_ff = forward_filter(np.exp(le), band, threads=True), forward_filter(np.exp(le), band, threads=False)
+        threaded_fv = forward_viterbi(D.astype(np.float32), band, threads=True)
+        serial_fv = forward_viterbi(D.astype(np.float32), band, threads=False)
+    assert threaded_vit[0].tobytes() == serial_vit[0].tobytes() and threaded_vit[1] == serial_vit[1]
+    for a, b in ((threaded_ff, serial_ff), (threaded_fv.filter, serial_fv.filter)):
+        for field in ("filtered_path", "max_probability", "confidence"):
+            assert getattr(a, field).tobytes() == getattr(b, field).tobytes(), field
+    assert threaded_fv.viterbi_path.tobytes() == serial_fv.viterbi_path.tobytes()
