@@ -17,6 +17,12 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     os.environ["PREFECT_HOME"] = tempfile.mkdtemp(prefix=f"vtrainer-prefect-{os.environ['PYTEST_XDIST_WORKER']}-")
     for _k in [k for k in os.environ if k.startswith("PREFECT_API_")]:
         del os.environ[_k]
+    # one test process per core, as one night worker per core: each runs numba on one thread
+    # (the kernels' serial twins, those a night's worker compiles, not a second, threaded set;
+    # a test that threads asks for it with numba_threads)
+    import numba
+
+    numba.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_BVH = REPO.parent / "shared" / "data" / "bvh"
