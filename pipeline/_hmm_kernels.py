@@ -158,8 +158,7 @@ def _matvec_tile(weight, tiles, ext, out, ti):
                 acc[i] += e[i] * wj[i]
 
 
-#: :func:`_evidence_kernel` on one thread (see :func:`pipeline.threads.serial_twin`)
-_evidence_kernel_serial = serial_twin(_evidence_kernel)
+serial_twin(_evidence_kernel)  # what threaded() calls on one thread
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -558,8 +557,8 @@ def _viterbi_window_run(log_evidence, lo, log_weight, src, log_floor, bp, jump, 
 _matvec_parallel_serial = serial_twin(_matvec_parallel)
 _band_matvec_serial = serial_twin(_band_matvec, {"_matvec_parallel": _matvec_parallel_serial})
 _ff_block_serial = serial_twin(_ff_block, {"_band_matvec": _band_matvec_serial})
-_ff_run_serial = serial_twin(_ff_run, {"_ff_block": _ff_block_serial})
+serial_twin(_ff_run, {"_ff_block": _ff_block_serial})
 _vit_parallel_serial = serial_twin(_vit_parallel)
 _viterbi_step_serial = serial_twin(_viterbi_step, {"_vit_parallel": _vit_parallel_serial})
 _vit_block_serial = serial_twin(_vit_block, {"_viterbi_step": _viterbi_step_serial})
-_viterbi_run_serial = serial_twin(_viterbi_run, {"_vit_block": _vit_block_serial})
+serial_twin(_viterbi_run, {"_vit_block": _vit_block_serial})

@@ -177,8 +177,7 @@ def _quaternion_kernel(tmpl, ex_t, weights, out):
             row[t] = acc[t]
 
 
-#: :func:`_quaternion_kernel` on one thread (see :func:`pipeline.threads.serial_twin`)
-_quaternion_kernel_serial = serial_twin(_quaternion_kernel)
+serial_twin(_quaternion_kernel)  # what threaded() calls on one thread
 
 
 def _check_dtype(dtype):
@@ -298,7 +297,7 @@ def difference_quaternion(template, exercise, *, weights=None, dtype=np.float32)
     tmpl = np.ascontiguousarray(_unit(t, "template"))
     ex_t = np.ascontiguousarray(np.transpose(_unit(e, "exercise"), (1, 2, 0)))
     out = np.empty((tmpl.shape[0], ex_t.shape[2]), dtype=dt)
-    threaded(_quaternion_kernel, _quaternion_kernel_serial)(tmpl, ex_t, w, out)
+    threaded(_quaternion_kernel)(tmpl, ex_t, w, out)
     return out
 
 
@@ -335,8 +334,7 @@ def _quaternion_band_kernel(tmpl_t, ex, weights, lo, out):
             o[k] = acc[k]
 
 
-#: :func:`_quaternion_band_kernel` on one thread (see :func:`pipeline.threads.serial_twin`)
-_quaternion_band_kernel_serial = serial_twin(_quaternion_band_kernel)
+serial_twin(_quaternion_band_kernel)  # what threaded() calls on one thread
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath=True)
@@ -400,7 +398,7 @@ def difference_band(template, exercise, lo, width, *, distance="quaternion", wei
     out = np.empty((e.shape[0], int(width)), dtype=dt)
     if k == 4:
         tmpl_t = np.ascontiguousarray(np.transpose(_unit(t, "template"), (1, 2, 0)))
-        threaded(_quaternion_band_kernel, _quaternion_band_kernel_serial)(tmpl_t, np.ascontiguousarray(_unit(e, "exercise")), w, lo_a, out)
+        threaded(_quaternion_band_kernel)(tmpl_t, np.ascontiguousarray(_unit(e, "exercise")), w, lo_a, out)
     else:
         _euler_band_kernel(np.ascontiguousarray(t, dtype=dt), np.ascontiguousarray(e, dtype=dt), w.astype(dt), lo_a, out)
     return out

@@ -81,18 +81,13 @@ from pipeline._hmm_kernels import (
     VAR_FLOOR,
     _argmax_first,
     _backtrace,
-    _band_matvec_serial,
+    _band_matvec,
     _evidence_kernel,
-    _evidence_kernel_serial,
     _ff_block,
-    _ff_block_serial,
     _ff_finish,
     _ff_run,
-    _ff_run_serial,
     _vit_block,
-    _vit_block_serial,
     _viterbi_run,
-    _viterbi_run_serial,
     _viterbi_window_run,
 )
 from pipeline.errors import ParameterError
@@ -165,7 +160,7 @@ def _check_difference(D, name="D"):
 
 def _evidence(D, kind, eps, tau, log, dtype):
     out = np.empty(D.shape, dtype=dtype)
-    threaded(_evidence_kernel, _evidence_kernel_serial)(D, kind, eps, tau, log, out)
+    threaded(_evidence_kernel)(D, kind, eps, tau, log, out)
     return out
 
 
@@ -324,8 +319,8 @@ def forward_filter(evidence, band, *, prior=None, keep_posterior=False, threads=
     conf = np.empty(m)
     post = np.empty((m, n) if keep_posterior else (0, n), dtype=np.float32)
     parallel = _use_threads(band, threads)
-    threaded(_ff_run, _ff_run_serial, parallel)(ev, pr, use_prior, band.weight, band.ext_src, band.tiles, band.floor / n,
-                                                bool(keep_posterior), path, pmax, conf, post, parallel)  # fmt: skip
+    threaded(_ff_run, parallel)(ev, pr, use_prior, band.weight, band.ext_src, band.tiles, band.floor / n,
+                                bool(keep_posterior), path, pmax, conf, post, parallel)  # fmt: skip
     return FilterResult(path, pmax, conf, post.T if keep_posterior else None)
 
 
@@ -402,9 +397,8 @@ def viterbi(log_evidence, band, *, log_prior=None, threads=False):
     path = np.empty(m, dtype=np.int64)
     log_floor = math.log(band.floor / n) if band.floor > 0 else -np.inf
     parallel = _use_threads(band, threads)
-    log_prob = threaded(_viterbi_run, _viterbi_run_serial, parallel)(le, lp, use_prior, band.log_weight, band.src,
-                                                                    band.ext_src, band.tiles, log_floor, bp, jump, path,
-                                                                    parallel)  # fmt: skip
+    log_prob = threaded(_viterbi_run, parallel)(le, lp, use_prior, band.log_weight, band.src, band.ext_src, band.tiles,
+                                                log_floor, bp, jump, path, parallel)  # fmt: skip
     return path, float(log_prob)
 
 
@@ -608,11 +602,10 @@ def forward_viterbi(
 
     def evidence_block(d, log):
         out = ev_buf[: d.size].reshape(d.shape)
-        threaded(_evidence_kernel, _evidence_kernel_serial)(d, kind, eps_f, tau_f, log, out)
+        threaded(_evidence_kernel)(d, kind, eps_f, tau_f, log, out)
         return out
 
-    ff_block = threaded(_ff_block, _ff_block_serial, parallel)
-    vit_block = threaded(_vit_block, _vit_block_serial, parallel)
+    ff_block, vit_block = threaded(_ff_block, parallel), threaded(_vit_block, parallel)
     with numba_threads(n_threads):
         cur = 0
         for i, t0 in enumerate(starts):
@@ -766,13 +759,13 @@ class OnlineTracker:
             raise ParameterError(f"d_column shape={d.shape!r}, must be ({n},)")
         d = _check_difference(d.reshape(n, 1), name="d_column")
         e = np.empty((n, 1), dtype=self._dtype)
-        threaded(_evidence_kernel, _evidence_kernel_serial)(d, self._kind, self._eps, self._tau, False, e)
+        threaded(_evidence_kernel)(d, self._kind, self._eps, self._tau, False, e)
         e_col = np.ascontiguousarray(e[:, 0])
         if self.n_frames == 0:
             arg, _, conf = _ff_finish(np.ones(n), 0.0, e_col, self._p)
         else:
             b = self.band
-            _band_matvec_serial(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred, False)
+            threaded(_band_matvec, False)(b.weight, b.ext_src, b.tiles, self._p, self._ext, self._pred, False)
             arg, _, conf = _ff_finish(self._pred, b.floor / n, e_col, self._p)
         self.n_frames += 1
         return int(arg), float(conf)

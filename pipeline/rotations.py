@@ -171,8 +171,8 @@ def _broadcast_rows(a, b) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     if a.shape[-1:] != (4,) or b.shape[-1:] != (4,):
         raise ParameterError(f"quaternion shapes {a.shape} and {b.shape}: the last axis must be 4")
     shape = np.broadcast_shapes(a.shape, b.shape)
-    rows = lambda x: np.ascontiguousarray(np.broadcast_to(x, shape)).reshape(-1, 4)  # noqa: E731
-    return rows(a), rows(b), shape
+    a, b = (np.ascontiguousarray(np.broadcast_to(x, shape)).reshape(-1, 4) for x in (a, b))
+    return a, b, shape
 
 
 @njit(cache=True, nogil=True)

@@ -27,10 +27,11 @@ Every kernel is compiled with ``nogil=True``, so a worker's event loop (or anoth
 runs while a kernel computes. The thread count never changes a result: every parallel kernel
 splits work by rows or column blocks whose arithmetic does not depend on the split.
 
-A ``parallel=True`` kernel costs several times a plain one to compile (about 30% of the seconds
-a fresh worker spends compiling the analysis, measured), and a night's worker runs one thread:
-the top-level parallel kernels have a :func:`serial_twin` (``prange`` runs as ``range``: the same
-arithmetic in the same order), which :func:`threaded` picks where this thread has one thread.
+A ``parallel=True`` kernel costs several times a plain one to compile, and numba compiles every
+kernel a kernel calls, taken branch or not; a night's worker runs one thread. Each parallel
+kernel, and each kernel that calls one, has a :func:`serial_twin` (``prange`` runs as ``range``,
+the calls go to the callees' twins: the same arithmetic in the same order), which
+:func:`threaded` picks where this thread has one thread or the caller does not thread its steps.
 """
 
 from __future__ import annotations
@@ -83,25 +84,31 @@ def numba_threads(n_threads: int | None = None):
             numba.set_num_threads(before)
 
 
+#: kernel -> its serial twin (filled by :func:`serial_twin`, read by :func:`threaded`)
+_TWINS: dict = {}
+
+
 def serial_twin(kernel, calls: dict | None = None, **options):
     """``kernel`` (a numba dispatcher) compiled without ``parallel``, cached under its own name
     (``<name>_serial``: numba names a cache by the function's qualified name and line), calling
     ``calls`` (name -> dispatcher: the serial twins of the kernels it calls, so that none of
     them is compiled with ``parallel=True`` either) in place of the module's. With ``calls`` its
     globals are the module's as they are now: make such twins at the end of the module.
-    ``options``: its other flags (``cache=True, nogil=True`` always)."""
+    ``options``: its other flags (``cache=True, nogil=True`` always). :func:`threaded` finds it."""
     f = kernel.py_func
     env = {**f.__globals__, **calls} if calls else f.__globals__
     twin = types.FunctionType(f.__code__, env, f"{f.__name__}_serial", f.__defaults__, f.__closure__)
     twin.__qualname__ = f"{f.__qualname__}_serial"
     twin.__module__ = f.__module__
     twin.__doc__ = f.__doc__
-    return numba.njit(cache=True, nogil=True, **options)(twin)
+    _TWINS[kernel] = numba.njit(cache=True, nogil=True, **options)(twin)
+    return _TWINS[kernel]
 
 
-def threaded(kernel, twin, parallel: bool | None = None):
-    """``twin`` where this Python thread runs numba on one thread (or, given, where ``parallel``
-    is false: the kernel's threaded branch is not taken), else ``kernel``."""
-    if parallel is not None:
-        return kernel if parallel else twin
-    return twin if numba.get_num_threads() == 1 else kernel
+def threaded(kernel, parallel: bool | None = None):
+    """``kernel``'s :func:`serial_twin` where this Python thread runs numba on one thread (or,
+    given, where ``parallel`` is false: the kernel's threaded branch is not taken), else
+    ``kernel``."""
+    if parallel is None:
+        parallel = numba.get_num_threads() > 1
+    return kernel if parallel else _TWINS[kernel]

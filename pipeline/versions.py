@@ -84,6 +84,10 @@ SAME_RESULTS: dict[str, str] = {
     # sessions identical with NUMBA_NUM_THREADS=1; a fresh one-thread process compiles the
     # analysis in 22 s instead of 26-28
     "3e28dc35": "974b1819",
+    # the review: threaded() finds each kernel's serial twin (pipeline.threads) instead of each
+    # call naming the pair; the same kernels called (tests/unit/test_threads.py), every table
+    # of the same 34 sessions identical with NUMBA_NUM_THREADS=1
+    "19f479bd": "974b1819",
 }
 
 #: per-module (tree digest, imports) kept between processes, beside Python's bytecode cache

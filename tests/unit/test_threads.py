@@ -84,18 +84,17 @@ def test_kernels_in_two_threads_agree(rng):
 def test_serial_twins_give_the_parallel_kernels_bits_and_are_picked_on_one_thread(rng):
     """A night's worker (one numba thread) calls each top-level parallel kernel's serial twin,
     compiled in a third of the time; its numbers are the parallel kernel's, bit for bit."""
-    from pipeline.threads import threaded
+    from pipeline.threads import _TWINS, threaded
 
-    pairs = [(hk._evidence_kernel, hk._evidence_kernel_serial), (dist._quaternion_kernel, dist._quaternion_kernel_serial),
-             (dist._quaternion_band_kernel, dist._quaternion_band_kernel_serial)]  # fmt: skip
+    pairs = [(k, _TWINS[k]) for k in (hk._evidence_kernel, dist._quaternion_kernel, dist._quaternion_band_kernel)]
     for kernel, twin in pairs:
         assert kernel.targetoptions.get("parallel") and not twin.targetoptions.get("parallel")
         assert twin.py_func.__code__ is kernel.py_func.__code__ and twin.py_func.__qualname__.endswith("_serial")
         with numba_threads(1):
-            assert threaded(kernel, twin) is twin
+            assert threaded(kernel) is twin
         if numba.config.NUMBA_NUM_THREADS > 1:
             with numba_threads(2):
-                assert threaded(kernel, twin) is kernel
+                assert threaded(kernel) is kernel
 
     def unit(x):
         return x / np.linalg.norm(x, axis=-1, keepdims=True)
@@ -123,15 +122,14 @@ def test_the_per_step_kernels_serial_twins_call_no_parallel_kernel_and_give_the_
     whose calls lead to no parallel=True kernel (a night's worker compiles none of them); the
     paths, log probabilities and filter outputs are the threaded decode's, bit for bit."""
     from pipeline.hmm import _use_threads, forward_filter, forward_viterbi, viterbi
+    from pipeline.threads import _TWINS
 
-    chain = {"_ff_run_serial": ("_ff_block", "_ff_block_serial"), "_ff_block_serial": ("_band_matvec", "_band_matvec_serial"),
-             "_band_matvec_serial": ("_matvec_parallel", "_matvec_parallel_serial"),
-             "_viterbi_run_serial": ("_vit_block", "_vit_block_serial"), "_vit_block_serial": ("_viterbi_step", "_viterbi_step_serial"),
-             "_viterbi_step_serial": ("_vit_parallel", "_vit_parallel_serial")}  # fmt: skip
-    for twin, (name, callee) in chain.items():
-        assert getattr(hk, twin).py_func.__globals__[name] is getattr(hk, callee), twin
-    for twin in ("_matvec_parallel_serial", "_vit_parallel_serial"):
-        assert not getattr(hk, twin).targetoptions.get("parallel")
+    chain = {"_ff_run": "_ff_block", "_ff_block": "_band_matvec", "_band_matvec": "_matvec_parallel",
+             "_viterbi_run": "_vit_block", "_vit_block": "_viterbi_step", "_viterbi_step": "_vit_parallel"}  # fmt: skip
+    for kernel, callee in chain.items():
+        assert _TWINS[getattr(hk, kernel)].py_func.__globals__[callee] is _TWINS[getattr(hk, callee)], kernel
+    for kernel in ("_matvec_parallel", "_vit_parallel"):
+        assert not _TWINS[getattr(hk, kernel)].targetoptions.get("parallel")
 
     n, m = 10000, 60
     D = rng.uniform(0.1, 10, size=(n, m))
