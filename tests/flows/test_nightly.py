@@ -1,13 +1,14 @@
 """The nightly flow end to end on a small synthetic clinic (real Prefect, real Dask, real DuckDB).
 
 One small demo clinic; the nights run on Dask alone (the default without a Prefect API) except
-D, which runs as the Prefect flow beside a Prefect test server. Runs:
+D and D2, which run as the Prefect flow, each with a Prefect test server of its own. Runs:
 
 - P (fixture ``reference``): a clean run on a LocalCluster -> the reference lake and warehouse,
   their snapshots taken at once;
 - P again: nothing parsed, nothing analysed, warehouse contents identical (timestamps too);
-- D: the same inbox as the Prefect flow against ``dask scheduler`` + two ``dask worker``
-  processes -> equal to P;
+- D, D2 (fixture ``prefect_nights``): the same inbox as the Prefect flow against ``dask
+  scheduler`` + two ``dask worker`` processes, each night in a fresh folder -> D equal to P, its
+  site the pages the workers drew; each night's API holds every task run of its night;
 - K: ``vtrainer nightly`` in a subprocess, SIGKILLed mid-analysis, rerun -> equal to P;
 - one new file (fixture ``extended``: P plus one recording) -> only it is ingested and analysed;
 - a changed template on top of that -> every session re-analysed under the new analysis_version;
@@ -96,13 +97,6 @@ def stop(procs) -> None:
 
 
 # ---------------------------------------------------------------------------- fixtures
-
-
-@pytest.fixture
-def prefect_server(prefect_test_server):
-    """The test process's Prefect test API for one test: with it the night runs as the Prefect flow."""
-    with prefect_api(prefect_test_server):
-        yield
 
 
 @pytest.fixture(scope="module")
@@ -293,17 +287,6 @@ def test_second_run_changes_nothing(clinic, reference):
     assert sorted((p, p.stat().st_mtime_ns) for p in (out / "lake").rglob("*.parquet")) == lake_files
 
 
-def test_dask_address_equals_local_run(prefect_server, clinic, dask_cluster, tmp_path_factory, reference):
-    """The night as the Prefect flow (an API is there) on an existing Dask cluster gives the same
-    warehouse as the local night on Dask alone."""
-    root, _ = clinic
-    out = tmp_path_factory.mktemp("D")
-    s = run(root, out, dask_address=dask_cluster)
-    assert s["prefect"] is True and reference.summary["prefect"] is False
-    assert s["n_workers"] == 2 and s["analysis_failed"] == 0
-    assert_same(snapshot(out / "clinic.duckdb", timestamps=False), reference.plain)
-
-
 def _task_runs(expected: int, timeout_s: float = 120.0) -> dict[str, int]:
     """Task runs by name on the current Prefect API, once ``expected`` have arrived (the server
     records them from events, a moment after the tasks end) or the time is up."""
@@ -321,25 +304,64 @@ def _task_runs(expected: int, timeout_s: float = 120.0) -> dict[str, int]:
         time.sleep(1.0)
 
 
-def test_prefect_records_every_night_on_long_lived_workers(clinic, dask_cluster, tmp_path_factory, prefect_template_db):
-    """Two Prefect nights, each with its own temporary API, on the same ``dask worker``s: each
-    API holds every task run of its night. (Prefect binds a process's events service to the API
-    of the night that first used it; the workers' second night went to the first's, gone.)"""
+@dataclass(frozen=True)
+class PrefectNight:
+    """A night as the Prefect flow on the module's ``dask worker``s, with its own Prefect API:
+    the night, and the task runs its API recorded (by name)."""
+
+    night: Night
+    task_runs: dict[str, int]
+
+
+@pytest.fixture(scope="module")
+def prefect_nights(clinic, dask_cluster, tmp_path_factory, prefect_template_db) -> list[PrefectNight]:
+    """D and D2: two nights of the clinic as the Prefect flow, one after the other on the same
+    long-lived ``dask worker``s, each in a fresh folder with its own temporary API (started on
+    a copy of the run's migrated database, stopped after its night). D writes the site too."""
     from tests.prefect_api import start_server
 
     root, _ = clinic
-    for night in ("first", "second"):
-        out = tmp_path_factory.mktemp(f"api-{night}")
-        server = start_server(out / "prefect.db", prefect_template_db)
+    out = []
+    for name, site in (("D", True), ("D2", False)):
+        folder = tmp_path_factory.mktemp(name)
+        server = start_server(folder / "prefect.db", prefect_template_db)
         try:
             with prefect_api(server):
-                s = run(root, out, dask_address=dask_cluster)
-                assert s["prefect"] is True and s["analysed"] > 0, night
+                s = run(root, folder, dask_address=dask_cluster, site=site)
                 got = _task_runs(s["analysed"] + 2)  # and at least one ingest, one load
         finally:
             server.stop()
-        assert got.get("analyse-session") == s["analysed"], (night, got)
-        assert got.get("ingest-files", 0) >= 1 and got.get("load-warehouse") == 1, (night, got)
+        out.append(PrefectNight(finished(folder, s), got))
+    return out
+
+
+def test_dask_address_equals_local_run(prefect_nights, reference):
+    """The night as the Prefect flow (an API is there) on an existing Dask cluster gives the same
+    warehouse as the local night on Dask alone, and its site the pages its workers drew."""
+    from pipeline.lake import read_page
+
+    d = prefect_nights[0].night
+    s = d.summary
+    assert s["prefect"] is True and reference.summary["prefect"] is False
+    assert s["n_workers"] == 2 and s["analysis_failed"] == 0 and s["analysed"] > 0
+    assert_same(d.plain, reference.plain)
+    rows = count(d.out / "clinic.duckdb", "SELECT session_id, analysis_version FROM recognitions ORDER BY ALL")
+    assert (d.out / "site" / "index.html").is_file() and len(rows) == s["analysed"]
+    for sid, version in rows:
+        page = read_page(d.out / "lake", "report_pages", version, sid)
+        assert page is not None, sid
+        assert (d.out / "site" / "sessions" / f"session-{sid}.html").read_text(encoding="utf-8") == page["html"], sid
+
+
+def test_prefect_records_every_night_on_long_lived_workers(prefect_nights):
+    """Two Prefect nights, each with its own temporary API, on the same ``dask worker``s: each
+    API holds every task run of its night. (Prefect binds a process's events service to the API
+    of the night that first used it; the workers' second night went to the first's, gone.)"""
+    for name, p in zip(("D", "D2"), prefect_nights, strict=True):
+        s, got = p.night.summary, p.task_runs
+        assert s["prefect"] is True and s["analysed"] > 0, name
+        assert got.get("analyse-session") == s["analysed"], (name, got)
+        assert got.get("ingest-files", 0) >= 1 and got.get("load-warehouse") == 1, (name, got)
 
 
 def test_external_cluster_with_relative_paths_survives_a_worker_lost_mid_night(clinic, tmp_path_factory, reference):

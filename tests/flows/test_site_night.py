@@ -1,7 +1,8 @@
 """The clinic site of a fresh small demo night, checked against SQL and opened in a real browser.
 
-One module-scoped night: ``vtrainer nightly`` (the CLI, so the site is written by default) over
-a two-patient demo clinic with a rejected session and a truncated file. Then:
+One module-scoped night: ``vtrainer nightly`` (the CLI, so the site is written by default), on
+Dask alone as ``make run`` runs it (test_nightly's D writes the site of a Prefect night), over a
+two-patient demo clinic with a rejected session and a truncated file. Then:
 
 - the site holds a page per patient and a real report per session, files 0o660;
 - the "needs a look" list is exactly the demo's rejected and failed recordings;
@@ -28,7 +29,6 @@ from pathlib import Path
 import pytest
 
 from scripts.site_screenshots import TABLET, chromium_path, launch_chromium
-from tests.prefect_api import prefect_api
 
 pytestmark = [
     pytest.mark.slow,
@@ -42,7 +42,7 @@ pytestmark = [
 
 
 @pytest.fixture(scope="module")
-def night(tmp_path_factory, prefect_test_server):
+def night(tmp_path_factory):
     from flows.cli import main
     from flows.demo_clinic import make_demo_clinic
 
@@ -50,8 +50,7 @@ def night(tmp_path_factory, prefect_test_server):
     manifest = make_demo_clinic(root, n_patients=2, n_weeks=1, seed=3)
     argv = ["nightly", "--inbox", str(root / "inbox"), "--templates", str(root / "templates"),
             "--lake", str(root / "lake"), "--warehouse", str(root / "clinic.duckdb"), "--workers", "2"]  # fmt: skip
-    with prefect_api(prefect_test_server):  # the night as the Prefect flow, the site one of its tasks
-        rc = main(argv)
+    rc = main(argv)  # on Dask alone, as `make run` (the site of a Prefect night: test_nightly's D)
     assert rc == 0
     return {"root": root, "manifest": manifest, "warehouse": root / "clinic.duckdb", "site": root / "site"}
 
