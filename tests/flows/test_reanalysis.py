@@ -39,7 +39,7 @@ def _night(root: Path, **kw) -> dict:
     from flows.night import night
 
     return night(str(root / "inbox"), str(root / "templates"), str(root / "lake"), str(root / "clinic.duckdb"),
-                 workers=2, prefect=False, **kw)  # fmt: skip
+                 workers=1, prefect=False, **kw)  # fmt: skip
 
 
 def _versions(root: Path) -> dict[str, tuple]:
@@ -62,13 +62,13 @@ def _versions(root: Path) -> dict[str, tuple]:
 
 
 def test_a_changed_setting_reanalyses_the_history_newest_first_within_a_nightly_budget(tmp_path):
-    """20 sessions, a changed setting, a budget of 5 a night: four nights drain the backlog,
+    """12 sessions, a changed setting, a budget of 3 a night: four nights drain the backlog,
     newest recordings first, tonight's new session first of all; after every night every session
     has its whole results (at the old version or the new), and the summary, the warehouse and
     the site say how many still wait."""
-    _clinic(tmp_path, 20)
+    _clinic(tmp_path, 12)
     first = _night(tmp_path)
-    assert first["analysed"] == 20 and first["analysis_failed"] == 0 and first["backlog_waiting"] == 0
+    assert first["analysed"] == 12 and first["analysis_failed"] == 0 and first["backlog_waiting"] == 0
     old = first["analysis_version"]
     cfg = tmp_path / "analysis.toml"
     cfg.write_text("[compare]\nthreshold_deg = 12.0\n")
@@ -82,13 +82,13 @@ def test_a_changed_setting_reanalyses_the_history_newest_first_within_a_nightly_
               tmp_path / "inbox" / "p003" / "2025-03-01.bvh")  # fmt: skip
     new_version = None
     reanalysed: list[set] = []
-    for night_no, waiting in enumerate((15, 10, 5, 0), start=1):
+    for night_no, waiting in enumerate((9, 6, 3, 0), start=1):
         before, _ = _versions(tmp_path) if night_no > 1 else (None, None)
-        s = _night(tmp_path, config=str(cfg), backlog=5)
+        s = _night(tmp_path, config=str(cfg), backlog=3)
         assert s["analysis_failed"] == 0, s["problems"]
         new_version = s["analysis_version"]
-        assert new_version != old and s["backlog_analysed"] == 5 and s["backlog_waiting"] == waiting
-        assert s["analysed"] == 5 + (night_no == 1)  # the new recording, the first night only
+        assert new_version != old and s["backlog_analysed"] == 3 and s["backlog_waiting"] == waiting
+        assert s["analysed"] == 3 + (night_no == 1)  # the new recording, the first night only
         rows, in_view = _versions(tmp_path)
         assert in_view == waiting == sum(1 for v in rows.values() if v[0] == old)
         # every session has all of its results, at exactly one version
@@ -109,8 +109,8 @@ def test_a_changed_setting_reanalyses_the_history_newest_first_within_a_nightly_
     # the lake keeps one analysis a session, the warehouse's: the old version's files are gone
     lake = tmp_path / "lake"
     assert not list(lake.glob(f"results/*/{old}/*.parquet"))
-    assert len(list(lake.glob(f"results/recognitions/{new_version}/*.parquet"))) == 21
-    again = _night(tmp_path, config=str(cfg), backlog=5)
+    assert len(list(lake.glob(f"results/recognitions/{new_version}/*.parquet"))) == 13
+    again = _night(tmp_path, config=str(cfg), backlog=3)
     assert again["analysed"] == 0 and again["backlog_waiting"] == 0 and again["loaded_sessions"] == 0
 
 

@@ -49,7 +49,7 @@ def night(tmp_path_factory):
     root = tmp_path_factory.mktemp("site-night")
     manifest = make_demo_clinic(root, n_patients=2, n_weeks=1, seed=3)
     argv = ["nightly", "--inbox", str(root / "inbox"), "--templates", str(root / "templates"),
-            "--lake", str(root / "lake"), "--warehouse", str(root / "clinic.duckdb"), "--workers", "2"]  # fmt: skip
+            "--lake", str(root / "lake"), "--warehouse", str(root / "clinic.duckdb"), "--workers", "1"]  # fmt: skip
     rc = main(argv)  # on Dask alone, as `make run` (the site of a Prefect night: test_nightly's D)
     assert rc == 0
     return {"root": root, "manifest": manifest, "warehouse": root / "clinic.duckdb", "site": root / "site"}

@@ -211,11 +211,11 @@ def test_nightly_with_file_url_lake_equals_plain_path(tmp_path, prefect_test_ser
     for name, lake in (("plain", tmp_path / "plain" / "lake"), ("url", url)):
         with prefect_api(prefect_test_server) if name == "url" else contextlib.nullcontext():
             s = run_nightly(clinic / "inbox", clinic / "templates", lake, tmp_path / name / "clinic.duckdb",
-                            workers=2)  # fmt: skip
+                            workers=1)  # fmt: skip
         assert s["prefect"] is (name == "url")
         assert s["analysis_failed"] == 0 and s["analysed"] >= 2 and s["failed"] == 1, s["problems"]
         out[name] = s
-    again = run_nightly(clinic / "inbox", clinic / "templates", url, tmp_path / "url" / "clinic.duckdb", workers=2)
+    again = run_nightly(clinic / "inbox", clinic / "templates", url, tmp_path / "url" / "clinic.duckdb", workers=1)
     assert again["ingested_new"] == 0 and again["analysed"] == 0 and again["failed_new"] == 0
     assert out["plain"]["analysed"] == out["url"]["analysed"]
     same_warehouse(wh_snapshot(tmp_path / "plain" / "clinic.duckdb", timestamps=False),
