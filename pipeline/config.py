@@ -423,8 +423,12 @@ class SegmentConfig(_Config):
     evidence_s : float
         In such a bout a rest pose is a candidate cut only where the movement this long before
         it and this long after it (within the bout) differ: in structure, or in the exercise
-        nearest to it that does the same (a set passes through its rest pose at every
-        repetition).
+        nearest to it that does the same (a set passes its rest pose at every repetition).
+    wave_reversals : float
+        A stretch waves when a joint of an active arm turns back this often a repetition; it is
+        compatible only with takes that wave as it does, and so are a segment's bouts and its
+        pieces from rest to rest (``structure_s`` or more). Raises <= 6, waves >= 9 on every dev
+        take: the middle of that gap in log(1 + n). Not judged while travelling; off: 0.
     """
 
     enabled: bool = True
@@ -437,6 +441,7 @@ class SegmentConfig(_Config):
     max_cuts: int = 8
     max_rests: int = 20
     evidence_s: float = 3.0
+    wave_reversals: float = 7.3
 
     def _check(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -448,6 +453,7 @@ class SegmentConfig(_Config):
         _finite("cut_window_s", self.cut_window_s, lo=0.0, hi=60.0, lo_open=True)
         _share("rest_depth", self.rest_depth)
         _finite("evidence_s", self.evidence_s, lo=0.0, hi=60.0, lo_open=True)
+        _finite("wave_reversals", self.wave_reversals, lo=0.0, hi=1000.0)
         if isinstance(self.max_rests, bool) or not isinstance(self.max_rests, int) or not 0 <= self.max_rests <= 1000:
             raise ParameterError(f"max_rests={self.max_rests!r}, must be an integer in [0, 1000]")
         if isinstance(self.max_cuts, bool) or not isinstance(self.max_cuts, int) or not 0 <= self.max_cuts <= 1000:

@@ -27,6 +27,9 @@ every way of grouping consecutive pieces into segments is priced:
   set);
 - a segment's pieces of ``structure_s`` seconds or more must all move the same limbs, travel and
   turn the same way (a walk and a walk with a turn are two exercises, whatever their distance);
+  its whole bouts, and its pieces from rest to rest (a take: a bout's ends and its resting poses
+  at both sides), must also wave as it does (``wave_reversals``: a raise is a wave without the
+  waving, near it in signature), and an exercise whose take waves otherwise is not compatible;
 - a boundary with no freeze at it costs ``cut_s`` more and needs evidence: the exercises
   nearest to its two sides (among those that do what they do) differ, and where both sides
   travel the body stops at it. A stretch of low range inside a set is not cut off as a refused
@@ -52,6 +55,7 @@ from pipeline.library import Library, active_span
 from pipeline.motion import Motion
 from pipeline.signature import (
     KEY_POINTS,
+    LIMB_JOINTS,
     MotionSignature,
     Structure,
     body_frame,
@@ -149,6 +153,9 @@ class SignatureModel:
             return max(min(same, default=0.0), mc.min_spread)
 
         self.spread = np.array([spread(k) for k in range(len(tmpl))])
+        # which arms of each take wave: a stretch is compatible with a take that moves as it does
+        # (its structure) and waves the same arms (the spreads stay those of the structures)
+        self.waving = [_waving(s, st, config.segments) for s, st in zip(self.signatures, self.structures, strict=True)]
         self._exercise_takes = {ex: [k for k, t in enumerate(tmpl) if t.exercise == ex] for ex in library.exercises}
 
     def distances(self, sig: MotionSignature) -> np.ndarray:
@@ -160,12 +167,14 @@ class SignatureModel:
         distance to each take, the nearest compatible exercise, refused beyond the ratio.
         ``stats``: per exercise, what the decode's path does there (copied into the scores)."""
         mc = self.config.motion
-        s_struct = _structure(max(bouts, key=lambda s: s.frames), mc)
+        longest = max(bouts, key=lambda s: s.frames)
+        s_struct = _structure(longest, mc)
+        s_wave = _waving(longest, s_struct, self.config.segments)
         w = np.array([s.frames for s in bouts], dtype=np.float64)
         dist = (w[:, None] * np.array([self.distances(s) for s in bouts])).sum(axis=0) / w.sum()
         scores, best_take = {}, {}
         for ex, ks in self._exercise_takes.items():
-            ok = [k for k in ks if self.structures[k] == s_struct]
+            ok = [k for k in ks if self.structures[k] == s_struct and self.waving[k] == s_wave]
             k = min(ok or ks, key=lambda k: dist[k])
             best_take[ex] = k
             d = float(dist[k])
@@ -175,10 +184,10 @@ class SignatureModel:
         order = sorted(self.library.exercises, key=lambda e: (not scores[e]["compatible"], scores[e]["distance"]))
         best, k = order[0], best_take[order[0]]
         margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
-        described = s_struct.describe()
+        described = s_struct.describe() + (", waves" if s_wave == (True,) else "")
         if not scores[best]["compatible"]:
             reason = (f"no exercise of the library does what this session does ({described}); nearest is {best} "
-                      f"({self.structures[k].describe()})")  # fmt: skip
+                      f"({self.structures[k].describe()}{', waves' if self.waving[k] == (True,) else ''})")  # fmt: skip
             accepted = False
         elif scores[best]["distance_ratio"] > mc.max_distance_ratio:
             reason = (f"moves like {best} ({described}) but its signature is {scores[best]['distance_ratio']:.1f} times the "
@@ -270,6 +279,19 @@ def cut_points(path_exercise: np.ndarray, bouts: list[tuple[int, int]], fps: flo
                 kept.append(f)
         out += sorted(kept)
     return out
+
+
+def _waving(sig: MotionSignature, st: Structure, sc) -> tuple[bool, ...]:
+    """``(True,)`` when an active arm waves: one of its joints (shoulder, elbow, wrist) changes
+    direction at least ``sc.wave_reversals`` times a repetition; ``(False,)`` when none does;
+    ``()`` for a stretch that travels (a walk swings its arms) or with the rule off."""
+    if sc.wave_reversals <= 0 or st.travels:
+        return ()
+    limit = np.log1p(sc.wave_reversals)
+    on = dict(st.limbs)
+    joints = [LIMB_JOINTS.index(f"{side} {j}") for side in ("left", "right") if on[f"{side} arm"]
+              for j in ("shoulder", "elbow", "wrist")]  # fmt: skip
+    return (bool(joints) and bool(sig.reversals[joints].max() >= limit),)
 
 
 def _rests(st: Structure) -> bool:
@@ -384,13 +406,21 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     mc, sc = config.motion, config.segments
     limit = mc.max_distance_ratio
     pieces: dict[tuple[int, int], tuple[MotionSignature, np.ndarray, Structure]] = {}
+    kinds: dict[tuple[int, int], tuple] = {}
 
     def piece(a: int, b: int):
         if (a, b) not in pieces:
             whole = [(a, b)] if (a, b) != (0, motion.n_frames) else None
             sig = bout_signatures(motion, config, whole)[0]
-            pieces[(a, b)] = (sig, model.distances(sig), _structure(sig, mc))
+            st = _structure(sig, mc)
+            pieces[(a, b)] = (sig, model.distances(sig), st)
+            kinds[(a, b)] = (st.limbs, _waving(sig, st, sc))
         return pieces[(a, b)]
+
+    def kind(a: int, b: int) -> tuple:
+        """What a piece moves: its active limbs, and which of its arms wave."""
+        piece(a, b)
+        return kinds[(a, b)]
 
     long = sc.structure_s * motion.fps
 
@@ -404,7 +434,7 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     def label(a: int, b: int):
         """What a stretch looks like on its own: its structure and the nearest exercise that does the same."""
         _, d, st = piece(a, b)
-        ok = [k for k, other in enumerate(model.structures) if other == st]
+        ok = [k for k, other in enumerate(model.structures) if other == st and model.waving[k] == kind(a, b)[1]]
         return st, (model.library.templates[min(ok, key=lambda k: d[k] / model.spread[k])].exercise if ok else "")
 
     # a bout with more than max_rests resting poses (a long set passes through its resting pose
@@ -427,6 +457,8 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         kept += mine
     cuts = sorted({*cuts, *kept})
     atoms = cut_up(cuts)
+    # where the limbs are at rest: a bout's ends and its resting poses (a take starts and ends there)
+    still = {*rests, *(f for bout in bouts for f in bout)}
     n = len(atoms)
 
     def runs(i: int, j: int) -> list[tuple[int, int]]:
@@ -460,23 +492,27 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         # pieces that do different things are not one exercise: every whole bout of min_s or
         # more moves the same limbs and travels or not as the segment; every piece of one bout
         # of structure_s or more (its parts between cuts too) moves the same limbs, and also
-        # travels and turns the same way when it is all the segment holds of that bout. A
+        # travels and turns the same way when it is all the segment holds of that bout; every
+        # whole bout, and every such piece from rest to rest, waves as the segment does. A
         # piece that moves no limb and stays in place (standing between repetitions, where
         # capture noise hides the freeze) belongs to any segment.
+        main = spans[max(moving, key=lambda k: w[k])]
         for a, b in {*spans, *((a, b) for a, b, _ in atoms[i : j + 1])}:
             st = piece(a, b)[2]
             if _rests(st):
                 continue
             if b - a >= long and st.limbs != s_struct.limbs:
                 return np.inf, "", False
-            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (st.limbs, st.travels) != (s_struct.limbs, s_struct.travels):
+            if b - a >= long and a in still and b in still and kind(a, b) != kind(*main):
+                return np.inf, "", False
+            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (kind(a, b), st.travels) != (kind(*main), s_struct.travels):
                 return np.inf, "", False
             if (a, b) in spans and b - a >= long and st != s_struct:
                 return np.inf, "", False
         none = w.sum() * limit  # the stretch as no exercise
         d = np.array([g[1] for g in got])
         total = (w[:, None] * d).sum(axis=0)
-        ok = np.array([st == s_struct for st in model.structures])
+        ok = np.array([st == s_struct and wv == kind(*main)[1] for st, wv in zip(model.structures, model.waving, strict=True)])
         if not ok.any():  # unlike every exercise of the library
             return none, "", s_struct.travels
         k = int(np.flatnonzero(ok)[np.argmin(total[ok])])
@@ -536,7 +572,8 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     judged: list[tuple[int, int, Decision]] = []  # first atom, last atom, decision
     for i, j in groups:
         d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
-        if judged and judged[-1][2].exercise == d.exercise and judged[-1][2].best == d.best:
+        # (again while it holds: two neighbours made one may be judged as the one before them)
+        while judged and judged[-1][2].exercise == d.exercise and judged[-1][2].best == d.best:
             i = judged.pop()[0]
             d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
         judged.append((i, j, d))

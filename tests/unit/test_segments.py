@@ -233,6 +233,31 @@ def test_segment_settings_are_checked():
 # ------------------------------------------------------------------------ real takes
 
 
+def _compose(motions: list[Motion], holds) -> tuple[Motion, list[int]]:
+    """Takes played one after another as the routines benchmark composes them: each root path
+    starts where the previous one ended, each take's last pose held ``holds[k]`` frames."""
+    root = next(cols for j in motions[0].skeleton.joints if {"Xposition", "Zposition"} <= set(j.channels)
+                for cols in [[j.channel_start + j.channels.index(c) for c in ("Xposition", "Zposition")]]
+                if np.ptp(motions[0].values[:, cols], axis=0).max() > 0)  # fmt: skip
+    parts, offset = [], np.zeros(2)
+    for m, hold in zip(motions, holds, strict=True):
+        v = m.values.copy()
+        v[:, root] += offset - v[0, root]
+        v = np.concatenate([v, np.repeat(v[-1:], hold, axis=0)])
+        offset = v[-1, root]
+        parts.append(Motion(m.skeleton, m.frame_time, v))
+    return _join(*parts)
+
+
+def _bandai_library(names) -> object:
+    from tests.conftest import bandai_file
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            os.symlink(bandai_file(f"templates/{name}.bvh"), Path(tmp) / f"{name}.bvh")
+        return load_library(tmp)
+
+
 def test_a_routine_of_real_bandai_takes():
     # a patient in the elderly style: two right-hand raises, a pause, a walk, straight into the
     # both-hands raise; the library holds the therapist's normal takes of three of them
@@ -251,21 +276,9 @@ def test_a_routine_of_real_bandai_takes():
         for name in ("raise_up_right_hand", "walk", "raise_up_both_hands"):
             os.symlink(bandai_file(f"templates/{name}.bvh"), Path(tmp) / f"{name}.bvh")
         lib = load_library(tmp)
-    # the takes' root paths made continuous: each starts where the previous one ended
-    root = next(cols for j in motions[0].skeleton.joints if {"Xposition", "Zposition"} <= set(j.channels)
-                for cols in [[j.channel_start + j.channels.index(c) for c in ("Xposition", "Zposition")]]
-                if np.ptp(motions[0].values[:, cols], axis=0).max() > 0)  # fmt: skip
     # as the routines benchmark composes them: the last pose held 15 frames between the takes
     # of a set, 45 frames between exercises, none before the last (it starts at once)
-    holds = (15, 45, 0, 0)
-    parts, offset = [], np.zeros(2)
-    for m, hold in zip(motions, holds, strict=True):
-        v = m.values.copy()
-        v[:, root] += offset - v[0, root]
-        v = np.concatenate([v, np.repeat(v[-1:], hold, axis=0)])
-        offset = v[-1, root]
-        parts.append(Motion(m.skeleton, m.frame_time, v))
-    motion, starts = _join(*parts)
+    motion, starts = _compose(motions, (15, 45, 0, 0))
     r = recognize(motion, lib)
     named = [s.exercise for s in r.segments if s.exercise is not None]
     assert named == ["raise_up_right_hand", "walk", "raise_up_both_hands"], [(s.start, s.stop, s.exercise, s.decision.reason) for s in r.segments]
@@ -298,3 +311,52 @@ def test_a_walk_that_turns_is_not_cut_into_a_walk(take):
     r = recognize(motion, lib)
     assert r.exercise is None, [(g.start, g.stop, g.exercise) for g in r.segments]
     assert [g.exercise for g in r.segments] == [None]
+
+
+_ARM_CONTENTS = ("raise-up-right-hand", "wave-right-hand", "raise-up-left-hand", "wave-left-hand", "raise-up-both-hands", "wave-both-hands")
+_STYLES = ("active", "elderly", "exhausted", "feminine", "masculine", "normal", "youthful")
+
+
+@pytest.mark.parametrize("content", _ARM_CONTENTS)
+def test_a_wave_waves_and_a_raise_does_not_in_every_style(content):
+    # the rule behind SegmentConfig.wave_reversals, on every dev take and the template: a
+    # moving arm of a wave changes direction many times a repetition, a raise's few times
+    from pipeline.config import RecognitionConfig
+    from pipeline.segments import _structure, _waving, bout_signatures
+    from tests.conftest import bandai_file
+
+    cfg = RecognitionConfig()
+    want = (content.startswith("wave"),)
+    files = [f"templates/{content.replace('-', '_')}.bvh"] + [f"sessions/{content}/{s}_00{k}.bvh" for s in _STYLES for k in (2, 3)]
+    got = {}
+    for f in files:
+        sig = bout_signatures(read_bvh(bandai_file(f)), cfg)[0]
+        got[f] = _waving(sig, _structure(sig, cfg.motion), cfg.segments)
+    assert {f: w for f, w in got.items() if w != want} == {}
+    assert _waving(sig, _structure(sig, cfg.motion), SegmentConfig(wave_reversals=0.0)) == ()  # off
+
+
+def test_real_waves_of_another_dataset_wave():
+    # animated-drawings-27j's waves (another capture, other people): each waves with the arm it
+    # waves with, far above the threshold of the Bandai takes
+    from pipeline.config import RecognitionConfig
+    from pipeline.segments import _structure, _waving, bout_signatures
+    from tests.conftest import real_file
+
+    cfg = RecognitionConfig()
+    for name in ("wave_hello_1", "wave_hello_2", "fair1_wave_hello"):
+        sig = bout_signatures(read_bvh(real_file(f"animated-drawings-27j/{name}.bvh")), cfg)[0]
+        assert _waving(sig, _structure(sig, cfg.motion), cfg.segments) == (True,), name
+
+
+def test_a_raise_is_not_judged_a_wave_of_the_same_hand():
+    # masculine_003's raise of the right hand, against the ten dev templates: its signature is
+    # nearest the wave of the same hand (a raise is a wave without the waving), so it was judged
+    # one, alone and beside waves in a routine; a take that does not wave is not a wave's
+    from tests.conftest import bandai_file
+
+    lib = _bandai_library(("raise_up_right_hand", "wave_right_hand", "raise_up_left_hand", "wave_left_hand", "raise_up_both_hands",
+                           "wave_both_hands", "walk", "run", "walk_turn_left", "walk_turn_right"))  # fmt: skip
+    r = recognize(read_bvh(bandai_file("sessions/raise-up-right-hand/masculine_003.bvh")), lib)
+    assert r.exercise == "raise_up_right_hand", r.scores
+    assert r.scores["wave_right_hand"]["compatible"] is False
