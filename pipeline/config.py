@@ -425,10 +425,10 @@ class SegmentConfig(_Config):
         it and this long after it (within the bout) differ: in structure, or in the exercise
         nearest to it that does the same (a set passes its rest pose at every repetition).
     wave_reversals : float
-        A stretch waves when a joint of an active arm turns back this often a repetition; it is
-        compatible only with takes that wave as it does, and so are a segment's bouts and its
-        pieces from rest to rest (``structure_s`` or more). Raises <= 6, waves >= 9 on every dev
-        take: the middle of that gap in log(1 + n). Not judged while travelling; off: 0.
+        A stretch waves when a joint of an active arm turns back this often a repetition; a
+        segment's bouts and its pieces from rest to rest (``structure_s`` or more) wave as it
+        does. Raises <= 6, waves >= 9 on every dev take: the middle of that gap in log(1 + n).
+        Not judged while travelling; off: 0.
     """
 
     enabled: bool = True

@@ -29,7 +29,7 @@ every way of grouping consecutive pieces into segments is priced:
   turn the same way (a walk and a walk with a turn are two exercises, whatever their distance);
   its whole bouts, and its pieces from rest to rest (a take: a bout's ends and its resting poses
   at both sides), must also wave as it does (``wave_reversals``: a raise is a wave without the
-  waving, near it in signature), and an exercise whose take waves otherwise is not compatible;
+  waving, near it in signature, and was taken into a wave set beside it);
 - a boundary with no freeze at it costs ``cut_s`` more and needs evidence: the exercises
   nearest to its two sides (among those that do what they do) differ, and where both sides
   travel the body stops at it. A stretch of low range inside a set is not cut off as a refused
@@ -153,9 +153,6 @@ class SignatureModel:
             return max(min(same, default=0.0), mc.min_spread)
 
         self.spread = np.array([spread(k) for k in range(len(tmpl))])
-        # which arms of each take wave: a stretch is compatible with a take that moves as it does
-        # (its structure) and waves the same arms (the spreads stay those of the structures)
-        self.waving = [_waving(s, st, config.segments) for s, st in zip(self.signatures, self.structures, strict=True)]
         self._exercise_takes = {ex: [k for k, t in enumerate(tmpl) if t.exercise == ex] for ex in library.exercises}
 
     def distances(self, sig: MotionSignature) -> np.ndarray:
@@ -167,14 +164,12 @@ class SignatureModel:
         distance to each take, the nearest compatible exercise, refused beyond the ratio.
         ``stats``: per exercise, what the decode's path does there (copied into the scores)."""
         mc = self.config.motion
-        longest = max(bouts, key=lambda s: s.frames)
-        s_struct = _structure(longest, mc)
-        s_wave = _waving(longest, s_struct, self.config.segments)
+        s_struct = _structure(max(bouts, key=lambda s: s.frames), mc)
         w = np.array([s.frames for s in bouts], dtype=np.float64)
         dist = (w[:, None] * np.array([self.distances(s) for s in bouts])).sum(axis=0) / w.sum()
         scores, best_take = {}, {}
         for ex, ks in self._exercise_takes.items():
-            ok = [k for k in ks if self.structures[k] == s_struct and self.waving[k] == s_wave]
+            ok = [k for k in ks if self.structures[k] == s_struct]
             k = min(ok or ks, key=lambda k: dist[k])
             best_take[ex] = k
             d = float(dist[k])
@@ -184,10 +179,10 @@ class SignatureModel:
         order = sorted(self.library.exercises, key=lambda e: (not scores[e]["compatible"], scores[e]["distance"]))
         best, k = order[0], best_take[order[0]]
         margin = scores[best]["score"] - (scores[order[1]]["score"] if len(order) > 1 else 0.0)
-        described = s_struct.describe() + (", waves" if s_wave == (True,) else "")
+        described = s_struct.describe()
         if not scores[best]["compatible"]:
             reason = (f"no exercise of the library does what this session does ({described}); nearest is {best} "
-                      f"({self.structures[k].describe()}{', waves' if self.waving[k] == (True,) else ''})")  # fmt: skip
+                      f"({self.structures[k].describe()})")  # fmt: skip
             accepted = False
         elif scores[best]["distance_ratio"] > mc.max_distance_ratio:
             reason = (f"moves like {best} ({described}) but its signature is {scores[best]['distance_ratio']:.1f} times the "
@@ -434,7 +429,7 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     def label(a: int, b: int):
         """What a stretch looks like on its own: its structure and the nearest exercise that does the same."""
         _, d, st = piece(a, b)
-        ok = [k for k, other in enumerate(model.structures) if other == st and model.waving[k] == kind(a, b)[1]]
+        ok = [k for k, other in enumerate(model.structures) if other == st]
         return st, (model.library.templates[min(ok, key=lambda k: d[k] / model.spread[k])].exercise if ok else "")
 
     # a bout with more than max_rests resting poses (a long set passes through its resting pose
@@ -512,7 +507,7 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         none = w.sum() * limit  # the stretch as no exercise
         d = np.array([g[1] for g in got])
         total = (w[:, None] * d).sum(axis=0)
-        ok = np.array([st == s_struct and wv == kind(*main)[1] for st, wv in zip(model.structures, model.waving, strict=True)])
+        ok = np.array([st == s_struct for st in model.structures])
         if not ok.any():  # unlike every exercise of the library
             return none, "", s_struct.travels
         k = int(np.flatnonzero(ok)[np.argmin(total[ok])])

@@ -349,14 +349,20 @@ def test_real_waves_of_another_dataset_wave():
         assert _waving(sig, _structure(sig, cfg.motion), cfg.segments) == (True,), name
 
 
-def test_a_raise_is_not_judged_a_wave_of_the_same_hand():
-    # masculine_003's raise of the right hand, against the ten dev templates: its signature is
-    # nearest the wave of the same hand (a raise is a wave without the waving), so it was judged
-    # one, alone and beside waves in a routine; a take that does not wave is not a wave's
+@pytest.mark.parametrize("take", ["youthful_002", "youthful_003"])
+def test_a_raise_after_a_wave_of_the_same_hand_is_an_exercise_of_its_own(take):
+    # a wave of the left hand, 1.5 s holding its last pose, then a raise of the left hand (as the
+    # routines benchmark composes them), against the ten dev templates: a raise is a wave without
+    # the waving, near it in signature, and was taken into the wave (still so with the rule off)
+    files = [f"sessions/wave-left-hand/{take}.bvh", f"sessions/raise-up-left-hand/{take}.bvh"]
     from tests.conftest import bandai_file
 
+    motion, starts = _compose([read_bvh(bandai_file(f)) for f in files], (45, 0))
     lib = _bandai_library(("raise_up_right_hand", "wave_right_hand", "raise_up_left_hand", "wave_left_hand", "raise_up_both_hands",
                            "wave_both_hands", "walk", "run", "walk_turn_left", "walk_turn_right"))  # fmt: skip
-    r = recognize(read_bvh(bandai_file("sessions/raise-up-right-hand/masculine_003.bvh")), lib)
-    assert r.exercise == "raise_up_right_hand", r.scores
-    assert r.scores["wave_right_hand"]["compatible"] is False
+    r = recognize(motion, lib)
+    named = [(s.start, s.stop, s.exercise) for s in r.segments]
+    assert [e for _, _, e in named] == ["wave_left_hand", "raise_up_left_hand"], named
+    assert abs(r.segments[1].start - starts[1]) <= 0.5 * motion.fps, (named, starts)
+    off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(wave_reversals=0.0)))
+    assert [s.exercise for s in off.segments] == ["wave_left_hand"]
