@@ -426,8 +426,8 @@ class SegmentConfig(_Config):
         nearest to it that does the same (a set passes its rest pose at every repetition).
     wave_reversals : float
         A stretch waves when a joint of an active arm turns back this often a repetition; a
-        segment's bouts and its pieces from rest to rest (``structure_s`` or more) wave as it
-        does. Raises <= 6, waves >= 9 on every dev take: the middle of that gap in log(1 + n).
+        segment's bouts and its pieces from a bout's end to a rest pose (``structure_s`` or
+        more) wave as it does. Raises <= 6, waves >= 9 on every dev take: the middle of that gap in log(1 + n).
         Not judged while travelling; off: 0.
     """
 

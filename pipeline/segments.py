@@ -27,8 +27,8 @@ every way of grouping consecutive pieces into segments is priced:
   set);
 - a segment's pieces of ``structure_s`` seconds or more must all move the same limbs, travel and
   turn the same way (a walk and a walk with a turn are two exercises, whatever their distance);
-  its whole bouts, and its pieces from rest to rest (a take: a bout's ends and its resting poses
-  at both sides), must also wave as it does (``wave_reversals``: a raise is a wave without the
+  its whole bouts, and its pieces that start or end a bout at a resting pose (a take next to
+  the bout's pause), must also wave as it does (``wave_reversals``: a raise is a wave without the
   waving, near it in signature, and was taken into a wave set beside it);
 - a boundary with no freeze at it costs ``cut_s`` more and needs evidence: the exercises
   nearest to its two sides (among those that do what they do) differ, and where both sides
@@ -452,8 +452,10 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         kept += mine
     cuts = sorted({*cuts, *kept})
     atoms = cut_up(cuts)
-    # where the limbs are at rest: a bout's ends and its resting poses (a take starts and ends there)
-    still = {*rests, *(f for bout in bouts for f in bout)}
+    # a take that starts or ends a bout: from one of the bout's ends to a resting pose (a take
+    # starts and ends at rest; one in the middle of a bout may be a dip inside a set)
+    ends = {f for bout in bouts for f in bout}
+    still = {*rests, *ends}
     n = len(atoms)
 
     def runs(i: int, j: int) -> list[tuple[int, int]]:
@@ -498,7 +500,7 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
                 continue
             if b - a >= long and st.limbs != s_struct.limbs:
                 return np.inf, "", False
-            if b - a >= long and a in still and b in still and kind(a, b) != kind(*main):
+            if b - a >= long and a in still and b in still and (a in ends or b in ends) and kind(a, b) != kind(*main):
                 return np.inf, "", False
             if (a, b) in whole and b - a >= sc.min_s * motion.fps and (kind(a, b), st.travels) != (kind(*main), s_struct.travels):
                 return np.inf, "", False
@@ -567,10 +569,14 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     judged: list[tuple[int, int, Decision]] = []  # first atom, last atom, decision
     for i, j in groups:
         d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
-        # (again while it holds: two neighbours made one may be judged as the one before them)
+        # again while it holds (two neighbours made one may be judged as the one before them),
+        # as long as the whole is judged as its parts are (a set of pieces each within the
+        # refusal ratio may be refused as one)
         while judged and judged[-1][2].exercise == d.exercise and judged[-1][2].best == d.best:
-            i = judged.pop()[0]
-            d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
+            whole = model.decide([piece(a, b)[0] for a, b in runs(judged[-1][0], j)], stats)
+            if (whole.exercise, whole.best) != (d.exercise, d.best):
+                break
+            i, d = judged.pop()[0], whole
         judged.append((i, j, d))
     judged = [(atoms[i][0], atoms[j][1], d, runs(i, j)) for i, j, d in judged]
     out = []
