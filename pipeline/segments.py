@@ -413,7 +413,7 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         return pieces[(a, b)]
 
     def kind(a: int, b: int) -> tuple:
-        """What a piece moves: its active limbs, and which of its arms wave."""
+        """What a piece moves: its active limbs, and whether an arm waves (:func:`_waving`)."""
         piece(a, b)
         return kinds[(a, b)]
 
@@ -490,9 +490,9 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         # more moves the same limbs and travels or not as the segment; every piece of one bout
         # of structure_s or more (its parts between cuts too) moves the same limbs, and also
         # travels and turns the same way when it is all the segment holds of that bout; every
-        # whole bout, and every such piece from rest to rest, waves as the segment does. A
-        # piece that moves no limb and stays in place (standing between repetitions, where
-        # capture noise hides the freeze) belongs to any segment.
+        # whole bout, and every such piece from a bout's end to a resting pose, waves as the
+        # segment does. A piece that moves no limb and stays in place (standing between
+        # repetitions, where capture noise hides the freeze) belongs to any segment.
         main = spans[max(moving, key=lambda k: w[k])]
         for a, b in {*spans, *((a, b) for a, b, _ in atoms[i : j + 1])}:
             st = piece(a, b)[2]
@@ -569,14 +569,9 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     judged: list[tuple[int, int, Decision]] = []  # first atom, last atom, decision
     for i, j in groups:
         d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
-        # again while it holds (two neighbours made one may be judged as the one before them),
-        # as long as the whole is judged as its parts are (a set of pieces each within the
-        # refusal ratio may be refused as one)
-        while judged and judged[-1][2].exercise == d.exercise and judged[-1][2].best == d.best:
-            whole = model.decide([piece(a, b)[0] for a, b in runs(judged[-1][0], j)], stats)
-            if (whole.exercise, whole.best) != (d.exercise, d.best):
-                break
-            i, d = judged.pop()[0], whole
+        if judged and judged[-1][2].exercise == d.exercise and judged[-1][2].best == d.best:
+            i = judged.pop()[0]
+            d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
         judged.append((i, j, d))
     judged = [(atoms[i][0], atoms[j][1], d, runs(i, j)) for i, j, d in judged]
     out = []
