@@ -33,7 +33,7 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
-from pipeline.config_base import _choice, _Config, _finite, _share
+from pipeline.config_base import _choice, _Config, _finite, _integer, _share
 from pipeline.errors import ParameterError
 from schemas import lake as lake_schema
 
@@ -261,8 +261,7 @@ class AlignConfig(_Config):
         _finite("smooth_s", self.smooth_s, lo=0.0, hi=10.0)
         _choice("hindsight", self.hindsight, HINDSIGHTS)
         _finite("refine_radius_s", self.refine_radius_s, lo=0.0, hi=60.0, lo_open=True)
-        if isinstance(self.refine_widen, bool) or not isinstance(self.refine_widen, int) or not 0 <= self.refine_widen <= 10:
-            raise ParameterError(f"refine_widen={self.refine_widen!r}, must be an integer in [0, 10]")
+        _integer("refine_widen", self.refine_widen, 0, 10)
         _finite("weight_noise_deg", self.weight_noise_deg, lo=0.0, hi=180.0)
         _finite("weight_floor", self.weight_floor, lo=0.0, hi=1e3)
         for name in ("rate_aware", "cyclic"):
@@ -427,8 +426,11 @@ class SegmentConfig(_Config):
     wave_reversals : float
         A stretch waves when a joint of an active arm turns back this often a repetition; a
         segment's bouts and its pieces from a bout's end to a rest pose (``structure_s`` or
-        more) wave as it does. Raises <= 6, waves >= 9 on every dev take: the middle of that gap in log(1 + n).
-        Not judged while travelling; off: 0.
+        more) wave as it does. Raises <= 6, waves >= 9 on every dev take: the middle of that gap
+        in log(1 + n). Not judged while travelling; off: 0.
+    splice_deg : float, degrees
+        A bout may also be cut where the heading jumps more than this from one frame to the
+        next (:func:`pipeline.segments.splice_points`); off: 0.
     """
 
     enabled: bool = True
@@ -442,6 +444,7 @@ class SegmentConfig(_Config):
     max_rests: int = 20
     evidence_s: float = 3.0
     wave_reversals: float = 7.3
+    splice_deg: float = 45.0
 
     def _check(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -454,10 +457,9 @@ class SegmentConfig(_Config):
         _share("rest_depth", self.rest_depth)
         _finite("evidence_s", self.evidence_s, lo=0.0, hi=60.0, lo_open=True)
         _finite("wave_reversals", self.wave_reversals, lo=0.0, hi=1000.0)
-        if isinstance(self.max_rests, bool) or not isinstance(self.max_rests, int) or not 0 <= self.max_rests <= 1000:
-            raise ParameterError(f"max_rests={self.max_rests!r}, must be an integer in [0, 1000]")
-        if isinstance(self.max_cuts, bool) or not isinstance(self.max_cuts, int) or not 0 <= self.max_cuts <= 1000:
-            raise ParameterError(f"max_cuts={self.max_cuts!r}, must be an integer in [0, 1000]")
+        _finite("splice_deg", self.splice_deg, lo=0.0, hi=180.0)
+        _integer("max_rests", self.max_rests, 0, 1000)
+        _integer("max_cuts", self.max_cuts, 0, 1000)
 
 
 @dataclass(frozen=True)
@@ -513,8 +515,7 @@ class RecognitionConfig(_Config):
             raise ParameterError(f"segments={self.segments!r}, must be a SegmentConfig")
         _choice("rule", self.rule, RULES)
         _share("paper_min_share", self.paper_min_share)
-        if not isinstance(self.coverage_bins, int) or not 1 <= self.coverage_bins <= 1000:
-            raise ParameterError(f"coverage_bins={self.coverage_bins!r}, must be an integer in [1, 1000]")
+        _integer("coverage_bins", self.coverage_bins, 1, 1000)
         _finite("shared_weight_mix", self.shared_weight_mix, lo=0.0, hi=100.0)
         _finite("session_activity_deg", self.session_activity_deg, lo=0.0, hi=180.0, lo_open=True)
         _finite("session_activity_s", self.session_activity_s, lo=0.0, hi=10.0)
@@ -652,8 +653,7 @@ class CompareConfig(_Config):
     def _check(self) -> None:
         _finite("threshold_deg", self.threshold_deg, lo=0.0, hi=180.0, lo_open=True)
         _finite("min_fault_s", self.min_fault_s, lo=0.0, hi=60.0)
-        if isinstance(self.min_fault_frames, bool) or not isinstance(self.min_fault_frames, int) or self.min_fault_frames < 1:
-            raise ParameterError(f"min_fault_frames={self.min_fault_frames!r}, must be an integer >= 1")
+        _integer("min_fault_frames", self.min_fault_frames, 1)
         _finite("max_gap_s", self.max_gap_s, lo=0.0, hi=10.0)
         _finite("pose_smooth_s", self.pose_smooth_s, lo=0.0, hi=10.0)
         _choice("rom_reference", self.rom_reference, ROM_REFERENCES)
@@ -669,8 +669,7 @@ class CompareConfig(_Config):
         _share("edge_fraction", self.edge_fraction)
         _share("rep_enter_share", self.rep_enter_share)
         _share("rep_leave_share", self.rep_leave_share)
-        if isinstance(self.cycle_reversals, bool) or not isinstance(self.cycle_reversals, int) or self.cycle_reversals < 1:
-            raise ParameterError(f"cycle_reversals={self.cycle_reversals!r}, must be an integer >= 1")
+        _integer("cycle_reversals", self.cycle_reversals, 1)
         _finite("cycle_deg", self.cycle_deg, lo=0.0, hi=360.0, lo_open=True)
         if self.rep_leave_share > self.rep_enter_share:
             raise ParameterError(

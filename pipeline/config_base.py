@@ -5,7 +5,7 @@ Public API
 ----------
 - :class:`_Config` : the base of every frozen config part (``to_dict``, ``from_dict``,
   ``updated``; ``_check`` run on construction, through :func:`dataclasses.replace` too).
-- :func:`_finite`, :func:`_choice`, :func:`_share` : the checks, raising
+- :func:`_finite`, :func:`_integer`, :func:`_choice`, :func:`_share` : the checks, raising
   :class:`~pipeline.errors.ParameterError` that names the value and the rule.
 
 The settings themselves, every number that changes a result, are :mod:`pipeline.config`'s.
@@ -18,7 +18,7 @@ from dataclasses import fields, replace
 
 from pipeline.errors import ParameterError
 
-__all__ = ["_Config", "_choice", "_finite", "_share"]
+__all__ = ["_Config", "_choice", "_finite", "_integer", "_share"]
 
 
 def _finite(name: str, value, *, lo=None, hi=None, lo_open=False, hi_open=False) -> None:
@@ -32,6 +32,12 @@ def _finite(name: str, value, *, lo=None, hi=None, lo_open=False, hi_open=False)
         hi_s = "" if hi is None else f"{'<' if hi_open else '<='} {hi:g}"
         rng = " and ".join(s for s in (lo_s, hi_s) if s) or "finite"
         raise ParameterError(f"{name}={value!r}, must be a finite number {rng}")
+
+
+def _integer(name: str, value, lo: int, hi: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (hi is not None and value > hi):
+        rng = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ParameterError(f"{name}={value!r}, must be an integer {rng}")
 
 
 def _choice(name: str, value, options: frozenset) -> None:
