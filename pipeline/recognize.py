@@ -62,6 +62,7 @@ from pipeline.segments import (
     main_segment,
     rest_points,
     segments,
+    splice_points,
 )
 from pipeline.signature import activity_bouts, freezes
 
@@ -309,7 +310,7 @@ def recognize(session: Motion, library: Library, config: RecognitionConfig | Non
             names = np.array([t.exercise for t in library.templates])
             cuts = cut_points(names[out["which"]], bouts, session.fps, config)
             rests = rest_points(session, bouts, freezes(session, freeze), config)
-            parts = segments(session, model, bouts, cuts, stats, rests=rests)
+            parts = segments(session, model, bouts, cuts, stats, rests=rests, splices=splice_points(session, bouts, config))
         else:
             parts = [Segment(bouts[0][0], bouts[-1][1], 0, n, model.decide(bout_signatures(session, config, bouts), stats), tuple(bouts))]
     main = main_segment(parts)

@@ -8,6 +8,8 @@ Public API
 - :class:`Decision` : what ``decide`` found.
 - :func:`bout_signatures` : the signatures of spans of a recording, each as a recording of its own.
 - :func:`cut_points` : where, inside a bout, the concatenated-library path changes exercise.
+- :func:`rest_points`, :func:`splice_points` : where, inside a bout, the body comes back to its
+  resting pose, or the recording jumps (takes spliced without a pause): more candidate cuts.
 - :func:`segments` : the cheapest cut of a session into segments (:class:`Segment`).
 
 The segmental model
@@ -15,8 +17,10 @@ The segmental model
 A routine is several exercises in one recording: ten squats, a pause, knee raises, a walk to
 the next station. The session's bouts (stretches between freezes) are its natural pieces; a bout
 holding two exercises back to back (no pause between) is cut where the concatenated-library
-path (:mod:`pipeline.recognize`'s decode) changes exercise for good (:func:`cut_points`). Then
-every way of grouping consecutive pieces into segments is priced:
+path (:mod:`pipeline.recognize`'s decode) changes exercise for good (:func:`cut_points`), where
+the body passes through its resting pose (:func:`rest_points`), or where the recording jumps
+(:func:`splice_points`: a boundary as clear as a freeze). Then every way of grouping
+consecutive pieces into segments is priced:
 
 - a segment judged as exercise ``e`` costs its frames times its signature distance over the
   spread of ``e`` (the motion rule's ratio, refused beyond ``max_distance_ratio``); a refused
@@ -36,6 +40,10 @@ every way of grouping consecutive pieces into segments is priced:
   segment, nor the straight stretch of a walk that turns taken for a walk. The price of two
   segments side by side then depends on both: the dynamic programming runs over the last
   segment (O(pieces^3) boundary checks, O(pieces^2) segments priced).
+
+Neighbours judged the same are then one segment, and a refused stretch between two segments of
+one exercise is the set's when it is shorter than ``min_s`` or only rests and the whole is
+still judged that exercise.
 
 A session the model leaves in one segment is judged exactly as it was before routines existed
 (the same bouts, the same rule). Each segment's analysis covers its own frames and the pause
@@ -63,7 +71,8 @@ from pipeline.signature import (
     structure,
 )
 
-__all__ = ["Decision", "Segment", "SignatureModel", "bout_signatures", "cut_points", "cheapest_partition", "main_segment", "rest_points", "segments"]
+__all__ = ["Decision", "Segment", "SignatureModel", "bout_signatures", "cut_points", "cheapest_partition", "main_segment", "rest_points", "segments",
+           "splice_points"]
 
 
 def bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple[int, int]] | None = None) -> list[MotionSignature]:
@@ -276,6 +285,20 @@ def cut_points(path_exercise: np.ndarray, bouts: list[tuple[int, int]], fps: flo
     return out
 
 
+def splice_points(motion: Motion, bouts: list[tuple[int, int]], config: RecognitionConfig) -> list[int]:
+    """Frames inside bouts where the body's heading jumps by more than ``splice_deg`` from the
+    frame before (hips and shoulders, unsmoothed): no body turns that fast (at most 22 degrees a
+    frame on every real take here, a spinning kick at 30 fps), a recording spliced from takes
+    without a pause does. A piece reaching across the jump would measure its turn from the other
+    take's heading (a walk that turns judged a walk): the segmentation may cut there."""
+    limit = config.segments.splice_deg
+    if limit <= 0:
+        return []
+    jump = np.abs(np.diff(body_frame(motion, smooth_s=0.0).heading)) > np.radians(limit)
+    at = np.flatnonzero(jump) + 1
+    return [int(f) for f in at if any(a < f < b for a, b in bouts)]
+
+
 def _waving(sig: MotionSignature, st: Structure, sc) -> tuple[bool, ...]:
     """``(True,)`` when an active arm waves: one of its joints (shoulder, elbow, wrist) changes
     direction at least ``sc.wave_reversals`` times a repetition; ``(False,)`` when none does;
@@ -377,7 +400,7 @@ def rest_points(motion: Motion, bouts: list[tuple[int, int]], still: list[tuple[
 
 
 def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]], cuts: list[int] = (),
-             stats: dict[str, dict] | None = None, rests: list[int] = ()) -> list[Segment]:  # fmt: skip
+             stats: dict[str, dict] | None = None, rests: list[int] = (), splices: list[int] = ()) -> list[Segment]:  # fmt: skip
     """The cheapest cut of ``motion`` into segments (see the module docstring).
 
     Parameters
@@ -390,6 +413,12 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         frames where a bout may be cut (:func:`cut_points`).
     stats : dict, optional
         per exercise, what the decode's path does there (copied into each decision's scores).
+    rests : list of int
+        frames where a bout comes back to its resting pose (:func:`rest_points`): candidate
+        cuts, thinned where a bout has many.
+    splices : list of int
+        frames where the recording jumps (:func:`splice_points`): candidate cuts as clear as a
+        freeze (no evidence needed, no extra cost).
 
     Returns
     -------
@@ -450,7 +479,8 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
                 change = {r: float(np.abs((piece(*sides[r][0])[1] - piece(*sides[r][1])[1]) / model.spread).sum()) for r in mine}
                 mine = sorted(sorted(mine, key=lambda r: -change[r])[: sc.max_rests])
         kept += mine
-    cuts = sorted({*cuts, *kept})
+    cuts = sorted({*cuts, *kept, *splices})
+    jumps = set(splices)
     atoms = cut_up(cuts)
     # a take that starts or ends a bout: from one of the bout's ends to a resting pose (a take
     # starts and ends at rest; one in the middle of a bout may be a dip inside a set)
@@ -550,8 +580,8 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         sides differ, and where both travel the body stops at it. A stretch of low range inside
         a set (nearest to the exercise around it, but too far to be accepted) is then never
         cut off as a refused segment of its own, nor the straight stretch of a walk that turns
-        as a walk of its own."""
-        if before is None or atoms[run[0] - 1][2] != atoms[run[0]][2]:
+        as a walk of its own. A jump in the recording is as clear a boundary as a freeze."""
+        if before is None or atoms[run[0] - 1][2] != atoms[run[0]][2] or atoms[run[0]][0] in jumps:
             return switch
         if before[0] < reach[run[1]] or not np.isfinite(cost(before[0], run[1])):
             return switch + inner
@@ -573,6 +603,22 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             i = judged.pop()[0]
             d = model.decide([piece(a, b)[0] for a, b in runs(i, j)], stats)
         judged.append((i, j, d))
+    # a refused stretch between two segments of one exercise is part of the set, when the whole
+    # is still judged that exercise, where it is shorter than min_s (a capture glitch inside a
+    # set: its frames jump, and were cut off at the jumps) or only rests (a pause inside a set,
+    # where capture noise hides the freeze: its longest piece, whose structure it is judged by)
+    k = 1
+    while k < len(judged) - 1:
+        (i0, _, d0), (i1, j1, d1), (_, j2, d2) = judged[k - 1 : k + 2]
+        short = atoms[j1][1] - atoms[i1][0] < sc.min_s * motion.fps
+        if d1.exercise is None and d0.exercise is not None and d0.exercise == d2.exercise and (
+            short or _rests(max((piece(a, b) for a, b in runs(i1, j1)), key=lambda g: g[0].frames)[2])
+        ):
+            d = model.decide([piece(a, b)[0] for a, b in runs(i0, j2)], stats)
+            if d.exercise == d0.exercise:
+                judged[k - 1 : k + 2] = [(i0, j2, d)]
+                continue
+        k += 1
     judged = [(atoms[i][0], atoms[j][1], d, runs(i, j)) for i, j, d in judged]
     out = []
     for k, (a, b, d, spans) in enumerate(judged):

@@ -20,7 +20,7 @@ from pipeline.bvh_write import write_bvh
 from pipeline.config import FreezeConfig, RecognitionConfig, SegmentConfig
 from pipeline.motion import Motion
 from pipeline.recognize import recognize
-from pipeline.segments import cheapest_partition, main_segment, rest_points
+from pipeline.segments import cheapest_partition, main_segment, rest_points, splice_points
 from pipeline.signature import KEY_POINTS, activity_bouts, body_frame, freezes
 from pipeline.synth import EXERCISES, make_session, make_template
 from pipeline.templates import load_library
@@ -208,16 +208,29 @@ def test_a_long_set_prices_few_pieces(library, monkeypatch):
     assert len(calls) <= 4 * len(rests), (len(calls), len(rests))
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: the dropout's random angles make the stretch around it move "
-                   "other limbs, unlike every exercise, so it is cut off as no exercise")
-def test_a_glitch_inside_one_exercise_is_no_segment_of_its_own(library):
-    # a dropout of half a second in the middle of a set, no pause around it: the set should
-    # stay one segment
-    seed = 52
+@pytest.mark.parametrize("seed", [52, 3, 5])
+def test_a_glitch_inside_one_exercise_is_no_segment_of_its_own(library, seed):
+    # a dropout of half a second (random angles) in the middle of a set, no pause around it: the
+    # set stays one segment. Its frames jump (splices), so the glitch is cut off at its own
+    # edges, and a refused stretch that short between two parts of one set is the set's (seeds 3
+    # and 5). Without the jumps the stretch around the dropout moved other limbs, unlike every
+    # exercise, and was cut off as no exercise, 4 s of it (seed 52)
     s, truth = make_session(SPECS["shoulder_abduction"], n_reps=6, idle_start_s=1.0, idle_end_s=1.0, glitch=(6.0, 0.5), seed=seed)
     assert truth.glitch_frames is not None
     r = recognize(s, library)
     assert [g.exercise for g in r.segments] == ["shoulder_abduction"], [(g.start, g.stop, g.exercise, g.decision.best) for g in r.segments]
+    if seed == 52:
+        off = recognize(s, library, RecognitionConfig(segments=SegmentConfig(splice_deg=0.0)))
+        assert [g.exercise for g in off.segments] == ["shoulder_abduction", None, "shoulder_abduction"]
+
+
+@pytest.mark.parametrize("seed", [2, 8, 10])
+def test_a_pause_inside_a_set_is_part_of_the_set(library, seed):
+    # five squats with a 4 s pause after the third, capture noise over it (no freeze): the
+    # pause moves no limb and was judged a refused segment of its own, between two of squats
+    s, _ = make_session(SPECS["squat"], n_reps=5, speed=1.09, rom_scale=0.76, pause_s=4.0, seed=seed)
+    r = recognize(s, library)
+    assert [g.exercise for g in r.segments] == ["squat"], [(g.start, g.stop, g.exercise) for g in r.segments]
 
 
 def test_segment_settings_are_checked():
@@ -247,6 +260,10 @@ def _compose(motions: list[Motion], holds) -> tuple[Motion, list[int]]:
         offset = v[-1, root]
         parts.append(Motion(m.skeleton, m.frame_time, v))
     return _join(*parts)
+
+
+_CLOSED_SET = ("raise_up_right_hand", "wave_right_hand", "raise_up_left_hand", "wave_left_hand", "raise_up_both_hands",
+               "wave_both_hands", "walk", "run", "walk_turn_left", "walk_turn_right")  # fmt: skip
 
 
 def _bandai_library(names) -> object:
@@ -327,10 +344,13 @@ def test_a_wave_waves_and_a_raise_does_not_in_every_style(content):
 
     cfg = RecognitionConfig()
     want = (content.startswith("wave"),)
-    files = [f"templates/{content.replace('-', '_')}.bvh"] + [f"sessions/{content}/{s}_00{k}.bvh" for s in _STYLES for k in (2, 3)]
+    template = bandai_file(f"templates/{content.replace('-', '_')}.bvh")
+    # every take of the content, two or more in each style (the takes' numbers differ by style)
+    files = [template] + sorted((template.parents[1] / "sessions" / content).glob("*.bvh"))
+    assert {f.stem.split("_")[0] for f in files[1:]} == set(_STYLES)
     got = {}
     for f in files:
-        sig = bout_signatures(read_bvh(bandai_file(f)), cfg)[0]
+        sig = bout_signatures(read_bvh(f), cfg)[0]
         got[f] = _waving(sig, _structure(sig, cfg.motion), cfg.segments)
     assert {f: w for f, w in got.items() if w != want} == {}
     assert _waving(sig, _structure(sig, cfg.motion), SegmentConfig(wave_reversals=0.0)) == ()  # off
@@ -358,11 +378,54 @@ def test_a_raise_after_a_wave_of_the_same_hand_is_an_exercise_of_its_own(take):
     from tests.conftest import bandai_file
 
     motion, starts = _compose([read_bvh(bandai_file(f)) for f in files], (45, 0))
-    lib = _bandai_library(("raise_up_right_hand", "wave_right_hand", "raise_up_left_hand", "wave_left_hand", "raise_up_both_hands",
-                           "wave_both_hands", "walk", "run", "walk_turn_left", "walk_turn_right"))  # fmt: skip
+    lib = _bandai_library(_CLOSED_SET)
     r = recognize(motion, lib)
     named = [(s.start, s.stop, s.exercise) for s in r.segments]
     assert [e for _, _, e in named] == ["wave_left_hand", "raise_up_left_hand"], named
     assert abs(r.segments[1].start - starts[1]) <= 0.5 * motion.fps, (named, starts)
     off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(wave_reversals=0.0)))
     assert [s.exercise for s in off.segments] == ["wave_left_hand"]
+
+
+def test_no_real_take_jumps_but_at_a_t_pose_first_frame(shared_bvh):
+    # the splice rule's claim: no body turns 45 degrees between two frames (every real take of
+    # every family and frame rate here turns at most 22 a frame; a T-pose first frame jumps)
+    config = RecognitionConfig()
+    seen = 0
+    for path in sorted(shared_bvh.rglob("*.bvh")):
+        motion = read_bvh(path)
+        assert set(splice_points(motion, [(0, motion.n_frames)], config)) <= {1}, path
+        seen += 1
+    assert seen >= 30
+
+
+def test_takes_spliced_without_a_pause_are_found_where_they_meet():
+    from tests.conftest import bandai_file
+
+    files = ["sessions/walk-turn-right/normal_002.bvh", "sessions/walk-turn-right/normal_003.bvh", "sessions/walk/normal_003.bvh"]
+    motion, starts = _compose([read_bvh(bandai_file(f)) for f in files], (15, 0, 0))
+    whole = [(0, motion.n_frames)]
+    # each take starts facing its own way: after a walk that turns, the heading jumps
+    assert splice_points(motion, whole, RecognitionConfig()) == starts[1:]
+    assert splice_points(motion, [(0, starts[2])], RecognitionConfig()) == [starts[1]]  # inside bouts only
+    assert splice_points(motion, whole, RecognitionConfig(segments=SegmentConfig(splice_deg=0.0))) == []
+
+
+def test_a_walk_that_turns_spliced_into_a_walk_keeps_its_turn():
+    # two takes of a walk that turns right (half a second apart), then straight into a walk, as
+    # the routines benchmark composes a routine with no rest between two exercises. A piece that
+    # reached two frames across the jump measured its turn from the walk's heading: the second
+    # take was taken into the walk (so with the rule off)
+    from tests.conftest import bandai_file
+
+    files = ["sessions/walk-turn-right/normal_002.bvh", "sessions/walk-turn-right/normal_003.bvh", "sessions/walk/normal_003.bvh"]
+    motion, starts = _compose([read_bvh(bandai_file(f)) for f in files], (15, 0, 0))
+    lib = _bandai_library(_CLOSED_SET)
+    r = recognize(motion, lib)
+    named = [(s.start, s.stop, s.exercise) for s in r.segments]
+    assert [e for _, _, e in named] == ["walk_turn_right", "walk"], named
+    assert abs(r.segments[1].start - starts[2]) <= 0.2 * motion.fps, (named, starts)
+    assert r.segments[0].start <= 0.2 * motion.fps, named
+    off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(splice_deg=0.0)))
+    assert off.segments[-1].exercise == "walk" and off.segments[-1].start < starts[2] - motion.fps, \
+        [(s.start, s.stop, s.exercise) for s in off.segments]
