@@ -155,10 +155,12 @@ def test_equals_scipy_from_euler_sign_and_all(order, rng):
     np.testing.assert_allclose(euler_to_quat(angles, order), want, rtol=0, atol=1e-15)
 
 
-def test_rotvec_equals_scipy_bit_for_bit_and_the_axis_angle_formula(rng):
+def test_rotvec_equals_scipy_and_the_axis_angle_formula(rng):
     """quat_rotvec is scipy's as_rotvec without its per-call cost: the same numbers, the signs
     it picks where w is 0 and the Taylor series near identity included; and it is axis times
-    angle (the slow obvious reference) where the angle is defined."""
+    angle (the slow obvious reference) where the angle is defined. Bit for bit against scipy
+    1.16 and the special cases of 1.17, which orders its arithmetic otherwise (1 ulp apart on
+    8% of random quaternions): the analysis runs our formula, whatever scipy is installed."""
     from scipy.spatial.transform import Rotation
 
     from pipeline.rotations import quat_rotvec
@@ -171,7 +173,10 @@ def test_rotvec_equals_scipy_bit_for_bit_and_the_axis_angle_formula(rng):
     q[150:200, [0, 3]] = 0.0  # ... then y
     q[200:250, [0, 1, 3]] = 0.0  # ... then z
     got = quat_rotvec(q.reshape(-1, 6, 4)).reshape(-1, 3)
-    assert np.array_equal(got, Rotation.from_quat(q).as_rotvec())
+    want = Rotation.from_quat(q).as_rotvec()
+    assert np.array_equal(got[:250], want[:250])  # identity, the series, the half turns' signs
+    assert np.array_equal(np.sign(got), np.sign(want))
+    np.testing.assert_allclose(got, want, rtol=1e-15, atol=1e-15)
     u = q / np.linalg.norm(q, axis=1, keepdims=True)
     u = np.where(u[:, 3:] < 0, -u, u)
     angle = 2 * np.arccos(np.clip(u[:, 3], -1, 1))
