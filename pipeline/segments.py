@@ -34,6 +34,11 @@ consecutive pieces into segments is priced:
   its whole bouts, and its pieces that start or end a bout at a resting pose (a take next to
   the bout's pause), must also wave as it does (``wave_reversals``: a raise is a wave without the
   waving, near it in signature, and was taken into a wave set beside it);
+- a stretch from a segment's end to a cut inside its bout, ``structure_s`` or longer, that is
+  accepted as another exercise at under 1/``clear_ratio`` of its distance to the segment's
+  exercise is not the segment's: two exercises that move the same limbs, back to back, may lie
+  nearer one of them as a whole than one of them does on its own (14_14's jumping jacks and
+  jogging: the whole 0.58 spreads from the jog, the jumping jacks 0.1 from theirs, 1.2 from it);
 - a boundary with no freeze at it costs ``cut_s`` more and needs evidence: the exercises
   nearest to its two sides (among those that do what they do) differ, and where both sides
   travel the body stops at it. A stretch of low range inside a set is not cut off as a refused
@@ -508,6 +513,24 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             priced[(i, j)] = _price(i, j)
         return priced[(i, j)][0]
 
+    def _clearly_other(i: int, j: int, k: int) -> bool:
+        """Whether a stretch of atoms i..j from one of its ends to a cut inside its bout,
+        structure_s or longer, is accepted as another exercise than take k's at less than
+        1 / clear_ratio of its distance ratio to take k (see SegmentConfig.clear_ratio)."""
+        ex = model.library.templates[k].exercise
+        subs = {(atoms[i][0], atoms[m][1]) for m in range(i, j) if atoms[m][2] == atoms[i][2]}
+        subs |= {(atoms[m][0], atoms[j][1]) for m in range(i + 1, j + 1) if atoms[m][2] == atoms[j][2]}
+        for a, b in subs:
+            _, d, st = piece(a, b)
+            mine = [q for q, other in enumerate(model.structures) if other == st]
+            if b - a < long or _rests(st) or not mine:
+                continue
+            r = d / model.spread
+            q = min(mine, key=lambda q: r[q])
+            if model.library.templates[q].exercise != ex and r[q] <= limit and r[k] > sc.clear_ratio * r[q]:
+                return True
+        return False
+
     def _price(i: int, j: int) -> tuple[float, str, bool]:
         """The cost of atoms i..j as one segment, the exercise nearest to it that does what it
         does (the one it is judged, when it is accepted; "" for none) and whether it travels."""
@@ -544,6 +567,8 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             return none, "", s_struct.travels
         k = int(np.flatnonzero(ok)[np.argmin(total[ok])])
         nearest = model.library.templates[k].exercise
+        if sc.clear_ratio > 0 and _clearly_other(i, j, k):
+            return np.inf, "", False
         # as exercise e: every piece at its own distance to e's take (an unlike piece inside a
         # set costs what it is, not the refusal ratio), never more than the stretch as none
         return min(float(w @ (d[:, k] / model.spread[k])), none), nearest, s_struct.travels

@@ -429,3 +429,43 @@ def test_a_walk_that_turns_spliced_into_a_walk_keeps_its_turn():
     off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(splice_deg=0.0)))
     assert off.segments[-1].exercise == "walk" and off.segments[-1].start < starts[2] - motion.fps, \
         [(s.start, s.stop, s.exercise) for s in off.segments]
+
+
+def _cmu_14_14() -> tuple[Motion, list[tuple[int, int, str]], object]:
+    """The real routine 14_14, its human labels (mocap6, frames inclusive) and a library of
+    templates cut from it as the routines benchmark cuts them: 0.5 s to 3.0 s into each run."""
+    from tests.conftest import SHARED_BVH, real_file
+
+    motion = read_bvh(real_file("cmu-cgspeed-3dsmax/14_14.bvh"))
+    labels_csv = SHARED_BVH.parent / "routines" / "cmu-14_14.labels.csv"
+    if not labels_csv.is_file():
+        pytest.skip(f"labels of 14_14 not found at {labels_csv} (../shared is not part of a fresh clone)")
+    rows = [line.split(",") for line in labels_csv.read_text().splitlines()[1:] if line.strip()]
+    labels = [(int(a), int(b), "".join("_" + c.lower() if c.isupper() else c for c in name.strip()).lstrip("_")) for a, b, name in rows]
+    with tempfile.TemporaryDirectory() as tmp:
+        for a, _, ex in labels:
+            lo = a + round(0.5 * motion.fps)
+            write_bvh(motion.part(lo, lo + round(2.5 * motion.fps)), Path(tmp) / f"{ex}.bvh")
+        lib = load_library(tmp)
+    return motion, labels, lib
+
+
+def test_jumping_jacks_then_jogging_are_two_exercises():
+    # 14_14 starts with 3.8 s of jumping jacks and runs straight into jogging: both move every
+    # limb in place, and the two as one stretch lie nearer the jog's take (0.58 spreads) than the
+    # jumping jacks do on their own to it (1.2): a stretch from the segment's start clearly the
+    # jumping jacks (0.1) keeps them apart (SegmentConfig.clear_ratio)
+    motion, labels, lib = _cmu_14_14()
+    r = recognize(motion, lib)
+    first, second = r.segments[:2]
+    assert (first.exercise, second.exercise) == ("jump_jack", "jog")
+    assert abs(first.stop - (labels[0][1] + 1)) <= 0.5 * motion.fps  # where the labels change
+    truth = np.empty(motion.n_frames, dtype=object)
+    for a, b, ex in labels:
+        truth[a : b + 1] = ex
+    got = np.empty(motion.n_frames, dtype=object)
+    for s in r.segments:
+        got[s.span_start : s.span_stop] = s.exercise
+    assert (got == truth).mean() >= 0.9
+    off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(clear_ratio=0.0)))
+    assert off.segments[0].exercise == "jog" and off.segments[0].stop > labels[1][0] + motion.fps  # taken into the jog
