@@ -8,7 +8,7 @@ release) on the same inbox in the same run, so the two rows compare under the sa
 
     python benchmarks/bench_nightly.py                                   # 25/100/400 x 3k, 12k, 48k frames
     python benchmarks/bench_nightly.py --nights 25x3000 --baseline /tmp/prev
-    python benchmarks/bench_nightly.py --nights 20x3000,20x3000r           # a routine against one exercise
+    python benchmarks/bench_nightly.py --nights 20x3000,20x3000r --repeat 3  # a routine against one exercise
 """
 
 from __future__ import annotations
@@ -177,30 +177,39 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", type=Path, help="another checkout (the previous release) measured beside this one")
     ap.add_argument("--work", type=Path, default=REPO / "benchmarks" / "_work" / "nightly")
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "nightly.md")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run every night this many times, interleaved (all nights once, then again), and report the medians; "
+                         "with a routine night beside its one-exercise night, also the median of the rounds' ratios")
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error("--repeat must be at least 1")
 
-    rows = []
-    for spec in args.nights.split(","):
-        spec = spec.strip().lower()
-        routines = spec.endswith("r")
-        n_s, n_f = (int(x) for x in spec.rstrip("r").split("x"))
-        for label, repo in [("previous", args.baseline), ("this", REPO)]:
-            if repo is None:
-                continue
-            m = measure(args.work, n_s, n_f, args.workers, repo.resolve(), routines)
-            rows.append((label, m))
-            print(f"bench: {label} {n_s} x {n_f}: {m}", flush=True)
+    specs = [s.strip().lower() for s in args.nights.split(",")]
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for k in range(args.repeat):
+        for spec in specs:
+            routines = spec.endswith("r")
+            n_s, n_f = (int(x) for x in spec.rstrip("r").split("x"))
+            for label, repo in [("previous", args.baseline), ("this", REPO)]:
+                if repo is None:
+                    continue
+                m = measure(args.work, n_s, n_f, args.workers, repo.resolve(), routines)
+                runs.setdefault((label, spec), []).append(m)
+                print(f"bench: round {k + 1} of {args.repeat}, {label} {spec}: {m}", flush=True)
+    rows = [(label, _median_row(ms)) for (label, _), ms in runs.items()]
+    ratios = _routine_ratios(runs)
 
     load = load_average()
     lines = [
         "# Nightly job: CPU, fixed cost, memory and storage per session",
         "",
-        f"`python benchmarks/bench_nightly.py --nights {args.nights} --workers {args.workers}`"
+        f"`python benchmarks/bench_nightly.py --nights {args.nights} --workers {args.workers}"
+        + (f" --repeat {args.repeat}`" if args.repeat > 1 else "`")
         + (" `--baseline <previous release>`" if args.baseline else ""),
         "",
         f"Synthetic sessions (CMU 31 joints, 30 fps, five exercises) through `vtrainer nightly --no-site`, "
         f"{args.workers} local workers; {platform.machine()}, {os.cpu_count()} CPUs, load average at the end {load}; "
-        f"{dt.date.today()}. CPU seconds come from the whole process tree (flow, scheduler, workers); "
+        f"{dt.date.today()}; " + (f"medians of {args.repeat} interleaved rounds. " if args.repeat > 1 else "") + "CPU seconds come from the whole process tree (flow, scheduler, workers); "
         "per-session figures are the tasks' own CPU; the load is the flow process's wall seconds of the warehouse "
         "load (one writer, no worker busy meanwhile), over tree CPU in `load / tree CPU`; orchestration = tree CPU minus task CPU, the load and "
         "the fixed cost, over tree CPU; fixed cost = a second night with nothing new.",
@@ -216,8 +225,32 @@ def main(argv=None) -> int:
             f"{m['analysis_cpu']:.3f} | {m['analysis_cpu_per_min']:.2f} | {m['load']:.3f} | {m['load_share']:.1%} | {m['orchestration']:.1%} | {m['fixed_wall']:.1f} / {m['fixed_cpu']:.1f} | "
             f"{m['peak_mib']:.0f} | {m['cores_used']:.2f} | {m['storage']:.2f}x |"
         )  # fmt: skip
+    for label, (each, med) in ratios.items():
+        lines += ["", f"Routine / one exercise, analysis CPU per minute of motion ({label}): **{med:.2f}x** (median of the rounds; "
+                      f"each round's {', '.join(f'{r:.2f}' for r in each)})"]  # fmt: skip
     write_table(args.out, lines)
     return 0
+
+
+def _median_row(ms: list[dict]) -> dict:
+    """The rounds of one night as one row: each figure's median."""
+    import statistics
+
+    return {k: (statistics.median(m[k] for m in ms) if isinstance(v, float) else v) for k, v in ms[0].items()}
+
+
+def _routine_ratios(runs: dict[tuple[str, str], list[dict]]) -> dict[str, tuple[list[float], float]]:
+    """Per code, a routine night's analysis CPU per minute over that of the one-exercise night of
+    the same size in the same round (machine drift between rounds cancels), and their median."""
+    import statistics
+
+    out = {}
+    for (label, spec), ms in runs.items():
+        one = runs.get((label, spec.rstrip("r")))
+        if spec.endswith("r") and one:
+            each = [r["analysis_cpu_per_min"] / o["analysis_cpu_per_min"] for r, o in zip(ms, one, strict=True)]
+            out[f"{label}, {spec.rstrip('r')}"] = (each, statistics.median(each))
+    return out
 
 
 if __name__ == "__main__":
