@@ -157,6 +157,13 @@ class SegmentConfig(_Config):
         exercises that move the same limbs, back to back, look like one as a whole. Between 4
         (a dev routine's set then loses a stretch) and 8 (14_14's jumping jacks are then taken
         into its jogging): 6. Off: 0.
+    limb_margin : float
+        Inside a segment, a piece's limb differs from the segment's (``structure_s``, the whole
+        bouts, the take-long pieces) only where it is active in one (``MotionConfig.active_share``)
+        and under ``1 - limb_margin`` of that share in the other: a limb near the threshold is
+        not another exercise (the legs of jumping jacks move about a third as far as the arms).
+        Between 0.07 (the first 1.6 s of 14_14's jumping jacks at 30 fps, a leg at 0.279, are
+        then refused) and 0.4 (a dev routine gains an extra segment): 0.2. Off: 0.
     """
 
     enabled: bool = True
@@ -172,6 +179,7 @@ class SegmentConfig(_Config):
     wave_reversals: float = 7.3
     splice_deg: float = 45.0
     clear_ratio: float = 6.0
+    limb_margin: float = 0.2
 
     def _check(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -186,5 +194,6 @@ class SegmentConfig(_Config):
         _finite("wave_reversals", self.wave_reversals, lo=0.0, hi=1000.0)
         _finite("splice_deg", self.splice_deg, lo=0.0, hi=180.0)
         _finite("clear_ratio", self.clear_ratio, lo=0.0, hi=1000.0)
+        _share("limb_margin", self.limb_margin)
         _integer("max_rests", self.max_rests, 0, 1000)
         _integer("max_cuts", self.max_cuts, 0, 1000)

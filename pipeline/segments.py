@@ -31,6 +31,8 @@ consecutive pieces into segments is priced:
   set);
 - a segment's pieces of ``structure_s`` seconds or more must all move the same limbs, travel and
   turn the same way (a walk and a walk with a turn are two exercises, whatever their distance);
+  a limb differs only where it is active in one and clearly not in the other (``limb_margin``
+  below the activity threshold: the legs of jumping jacks move a third as far as the arms);
   its whole bouts, and its pieces that start or end a bout at a resting pose (a take next to
   the bout's pause), must also wave as it does (``wave_reversals``: a raise is a wave without the
   waving, near it in signature, and was taken into a wave set beside it);
@@ -69,6 +71,7 @@ from pipeline.motion import Motion
 from pipeline.signature import (
     KEY_POINTS,
     LIMB_JOINTS,
+    LIMBS,
     MotionSignature,
     Structure,
     body_frame,
@@ -94,6 +97,24 @@ def bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple
                              repetition_range_pct=mc.repetition_range_pct,
                              min_excursion=mc.min_excursion))
     return out
+
+
+def _limb_shares(sig: MotionSignature, mc: MotionConfig) -> list[float]:
+    """Per limb of :data:`LIMBS`, the share of the largest excursion its key points reach (0 for
+    a point under the minimum excursion): what :func:`pipeline.signature.structure` holds
+    against ``active_share``."""
+    index = {k: i for i, k in enumerate(KEY_POINTS)}
+    reach = np.linalg.norm(sig.excursion.reshape(-1, 3), axis=1)
+    return [max(float(sig.pattern[index[p]]) if reach[index[p]] >= mc.min_excursion else 0.0 for p in pts) for pts in LIMBS.values()]
+
+
+def _limbs_agree(x: MotionSignature, y: MotionSignature, mc: MotionConfig, margin: float) -> bool:
+    """Whether two stretches move the same limbs, up to a band below the threshold: a limb
+    differs where it is active in one and under ``(1 - margin) * active_share`` in the other
+    (``SegmentConfig.limb_margin``)."""
+    lo = mc.active_share * (1.0 - margin)
+    pairs = zip(_limb_shares(x, mc), _limb_shares(y, mc), strict=True)
+    return not any((p >= mc.active_share and q < lo) or (q >= mc.active_share and p < lo) for p, q in pairs)
 
 
 def _structure(sig: MotionSignature, mc: MotionConfig) -> Structure:
@@ -551,13 +572,14 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             st = piece(a, b)[2]
             if _rests(st):
                 continue
-            if b - a >= long and st.limbs != s_struct.limbs:
+            limbs_differ = st.limbs != s_struct.limbs and not _limbs_agree(piece(a, b)[0], piece(*main)[0], mc, sc.limb_margin)
+            if b - a >= long and limbs_differ:
                 return np.inf, "", False
-            if b - a >= long and a in still and b in still and (a in ends or b in ends) and kind(a, b) != kind(*main):
+            if b - a >= long and a in still and b in still and (a in ends or b in ends) and (limbs_differ or kind(a, b)[1] != kind(*main)[1]):
                 return np.inf, "", False
-            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (kind(a, b), st.travels) != (kind(*main), s_struct.travels):
+            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (limbs_differ or kind(a, b)[1] != kind(*main)[1] or st.travels != s_struct.travels):
                 return np.inf, "", False
-            if (a, b) in spans and b - a >= long and st != s_struct:
+            if (a, b) in spans and b - a >= long and (limbs_differ or (st.travels, st.turns) != (s_struct.travels, s_struct.turns)):
                 return np.inf, "", False
         none = w.sum() * limit  # the stretch as no exercise
         d = np.array([g[1] for g in got])

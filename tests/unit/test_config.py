@@ -91,6 +91,7 @@ def test_the_digest_is_stable_and_the_two_models_differ():
         (lambda: MotionConfig(scale_floors={"speed": 0.1}), r"scale_floors=.*must give a floor for each of"),
         (lambda: RecognitionConfig(coverage_bins=0), r"coverage_bins=0"),
         (lambda: SegmentConfig(clear_ratio=-1.0), r"clear_ratio=-1.0, must be a finite number >= 0"),
+        (lambda: SegmentConfig(limb_margin=1.5), r"limb_margin=1.5"),
         (lambda: SegmentConfig(max_rests=2.5), r"max_rests=2.5, must be an integer in \[0, 1000\]"),
         (lambda: CompareConfig(threshold_deg=0), r"threshold_deg=0, must be a finite number > 0"),
         (lambda: CompareConfig(rom_reference="peak"), r"rom_reference='peak'"),

@@ -466,6 +466,23 @@ def test_jumping_jacks_then_jogging_are_two_exercises():
     got = np.empty(motion.n_frames, dtype=object)
     for s in r.segments:
         got[s.span_start : s.span_stop] = s.exercise
-    assert (got == truth).mean() >= 0.9
+    assert (got == truth).mean() >= 0.95
+    assert [s.exercise for s in r.segments] == [ex for _, _, ex in labels]  # every run of the routine, in order
     off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(clear_ratio=0.0)))
     assert off.segments[0].exercise == "jog" and off.segments[0].stop > labels[1][0] + motion.fps  # taken into the jog
+
+
+def test_a_limb_near_the_activity_threshold_is_not_another_exercise():
+    # the first 500 frames of 14_14 at 30 fps (AnimatedDrawings' resample): jumping jacks, whose
+    # legs move about a third as far as the arms; over its first 1.6 s the right leg reaches
+    # 0.279 of the largest excursion, under the 0.3 that makes a limb active, so that stretch
+    # "moves other limbs" than the rest, and was refused as no exercise
+    # (SegmentConfig.limb_margin: a limb differs only where it is clearly inactive in one)
+    from tests.conftest import real_file
+
+    _, _, lib = _cmu_14_14()
+    motion = read_bvh(real_file("cmu-cgspeed-3dsmax/jumping_jacks.bvh"))
+    r = recognize(motion, lib)
+    assert [(s.start, s.stop, s.exercise) for s in r.segments] == [(0, motion.n_frames, "jump_jack")]
+    off = recognize(motion, lib, RecognitionConfig(segments=SegmentConfig(limb_margin=0.0)))
+    assert [s.exercise for s in off.segments] == [None, "jump_jack"]
