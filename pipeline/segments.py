@@ -534,6 +534,8 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             priced[(i, j)] = _price(i, j)
         return priced[(i, j)][0]
 
+    own: dict[tuple[int, int], tuple[int | None, np.ndarray]] = {}
+
     def _clearly_other(i: int, j: int, k: int) -> bool:
         """Whether a stretch of atoms i..j from one of its ends to a cut inside its bout,
         structure_s or longer, is accepted as another exercise than take k's at less than
@@ -542,13 +544,15 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
         subs = {(atoms[i][0], atoms[m][1]) for m in range(i, j) if atoms[m][2] == atoms[i][2]}
         subs |= {(atoms[m][0], atoms[j][1]) for m in range(i + 1, j + 1) if atoms[m][2] == atoms[j][2]}
         for a, b in subs:
-            _, d, st = piece(a, b)
-            mine = [q for q, other in enumerate(model.structures) if other == st]
-            if b - a < long or _rests(st) or not mine:
+            if b - a < long:
                 continue
-            r = d / model.spread
-            q = min(mine, key=lambda q: r[q])
-            if model.library.templates[q].exercise != ex and r[q] <= limit and r[k] > sc.clear_ratio * r[q]:
+            if (a, b) not in own:  # the piece's nearest take among those of its structure, its ratio
+                _, d, st = piece(a, b)
+                mine = [q for q, other in enumerate(model.structures) if other == st]
+                r = d / model.spread
+                own[(a, b)] = (None, r) if _rests(st) or not mine else (min(mine, key=lambda q: r[q]), r)
+            q, r = own[(a, b)]
+            if q is not None and model.library.templates[q].exercise != ex and r[q] <= limit and r[k] > sc.clear_ratio * r[q]:
                 return True
         return False
 
