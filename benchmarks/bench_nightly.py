@@ -19,6 +19,7 @@ import math
 import os
 import platform
 import shutil
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -234,16 +235,12 @@ def main(argv=None) -> int:
 
 def _median_row(ms: list[dict]) -> dict:
     """The rounds of one night as one row: each figure's median."""
-    import statistics
-
     return {k: (statistics.median(m[k] for m in ms) if isinstance(v, float) else v) for k, v in ms[0].items()}
 
 
 def _routine_ratios(runs: dict[tuple[str, str], list[dict]]) -> dict[str, tuple[list[float], float]]:
     """Per code, a routine night's analysis CPU per minute over that of the one-exercise night of
     the same size in the same round (machine drift between rounds cancels), and their median."""
-    import statistics
-
     out = {}
     for (label, spec), ms in runs.items():
         one = runs.get((label, spec.rstrip("r")))

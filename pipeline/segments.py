@@ -71,10 +71,10 @@ from pipeline.motion import Motion
 from pipeline.signature import (
     KEY_POINTS,
     LIMB_JOINTS,
-    LIMBS,
     MotionSignature,
     Structure,
     body_frame,
+    limb_shares,
     signature,
     structure,
 )
@@ -99,21 +99,12 @@ def bout_signatures(motion: Motion, config: RecognitionConfig, spans: list[tuple
     return out
 
 
-def _limb_shares(sig: MotionSignature, mc: MotionConfig) -> list[float]:
-    """Per limb of :data:`LIMBS`, the share of the largest excursion its key points reach (0 for
-    a point under the minimum excursion): what :func:`pipeline.signature.structure` holds
-    against ``active_share``."""
-    index = {k: i for i, k in enumerate(KEY_POINTS)}
-    reach = np.linalg.norm(sig.excursion.reshape(-1, 3), axis=1)
-    return [max(float(sig.pattern[index[p]]) if reach[index[p]] >= mc.min_excursion else 0.0 for p in pts) for pts in LIMBS.values()]
-
-
 def _limbs_agree(x: MotionSignature, y: MotionSignature, mc: MotionConfig, margin: float) -> bool:
     """Whether two stretches move the same limbs, up to a band below the threshold: a limb
     differs where it is active in one and under ``(1 - margin) * active_share`` in the other
     (``SegmentConfig.limb_margin``)."""
     lo = mc.active_share * (1.0 - margin)
-    pairs = zip(_limb_shares(x, mc), _limb_shares(y, mc), strict=True)
+    pairs = zip(limb_shares(x, min_excursion=mc.min_excursion), limb_shares(y, min_excursion=mc.min_excursion), strict=True)
     return not any((p >= mc.active_share and q < lo) or (q >= mc.active_share and p < lo) for p, q in pairs)
 
 
@@ -456,7 +447,7 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
     mc, sc = config.motion, config.segments
     limit = mc.max_distance_ratio
     pieces: dict[tuple[int, int], tuple[MotionSignature, np.ndarray, Structure]] = {}
-    kinds: dict[tuple[int, int], tuple] = {}
+    waving: dict[tuple[int, int], tuple] = {}
 
     def piece(a: int, b: int):
         if (a, b) not in pieces:
@@ -464,13 +455,13 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             sig = bout_signatures(motion, config, whole)[0]
             st = _structure(sig, mc)
             pieces[(a, b)] = (sig, model.distances(sig), st)
-            kinds[(a, b)] = (st.limbs, _waving(sig, st, sc))
+            waving[(a, b)] = _waving(sig, st, sc)
         return pieces[(a, b)]
 
-    def kind(a: int, b: int) -> tuple:
-        """What a piece moves: its active limbs, and whether an arm waves (:func:`_waving`)."""
+    def waves(a: int, b: int) -> tuple:
+        """Whether an arm of a piece waves (:func:`_waving`)."""
         piece(a, b)
-        return kinds[(a, b)]
+        return waving[(a, b)]
 
     long = sc.structure_s * motion.fps
 
@@ -579,9 +570,9 @@ def segments(motion: Motion, model: SignatureModel, bouts: list[tuple[int, int]]
             limbs_differ = st.limbs != s_struct.limbs and not _limbs_agree(piece(a, b)[0], piece(*main)[0], mc, sc.limb_margin)
             if b - a >= long and limbs_differ:
                 return np.inf, "", False
-            if b - a >= long and a in still and b in still and (a in ends or b in ends) and (limbs_differ or kind(a, b)[1] != kind(*main)[1]):
+            if b - a >= long and a in still and b in still and (a in ends or b in ends) and (limbs_differ or waves(a, b) != waves(*main)):
                 return np.inf, "", False
-            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (limbs_differ or kind(a, b)[1] != kind(*main)[1] or st.travels != s_struct.travels):
+            if (a, b) in whole and b - a >= sc.min_s * motion.fps and (limbs_differ or waves(a, b) != waves(*main) or st.travels != s_struct.travels):
                 return np.inf, "", False
             if (a, b) in spans and b - a >= long and (limbs_differ or (st.travels, st.turns) != (s_struct.travels, s_struct.turns)):
                 return np.inf, "", False

@@ -11,7 +11,8 @@ Public API
 - :func:`signature` : :class:`MotionSignature` of a stretch: which limbs move, how far, how high,
   how often they change direction, how fast and which way the body travels and turns, how long.
 - :func:`structure` : :class:`Structure`, the categorical part of a signature (which limbs are
-  active, whether the body travels, which way it turns).
+  active, whether the body travels, which way it turns); :func:`limb_shares`, how far each limb
+  is from being active.
 - :data:`KEY_POINTS`, :data:`LIMBS`, :data:`SIGNATURE_GROUPS`.
 
 Why these features
@@ -70,6 +71,7 @@ __all__ = [
     "reversals",
     "signature",
     "structure",
+    "limb_shares",
 ]
 
 #: The key points, by anatomical name (:func:`pipeline.anatomy.anatomical_names`).
@@ -509,6 +511,15 @@ class Structure:
         return ", ".join(parts)
 
 
+def limb_shares(sig: MotionSignature, *, min_excursion: float = MotionConfig.min_excursion) -> list[float]:
+    """Per limb of :data:`LIMBS`, in order: the largest ``pattern`` share of its key points whose
+    excursion reaches ``min_excursion`` body sizes (-inf when none does). A limb is active
+    (:func:`structure`) where this reaches ``active_share``."""
+    index = {k: i for i, k in enumerate(KEY_POINTS)}
+    reach = np.linalg.norm(sig.excursion.reshape(-1, 3), axis=1)
+    return [max((float(sig.pattern[index[p]]) for p in pts if reach[index[p]] >= min_excursion), default=-np.inf) for pts in LIMBS.values()]
+
+
 def structure(
     sig: MotionSignature,
     *,
@@ -519,13 +530,7 @@ def structure(
 ) -> Structure:
     """The :class:`Structure` of ``sig`` (see the attributes for the three rules; a limb's
     excursion must also reach ``min_excursion`` body sizes)."""
-    index = {k: i for i, k in enumerate(KEY_POINTS)}
-    reach = np.linalg.norm(sig.excursion.reshape(-1, 3), axis=1)
-
-    def active(pts) -> bool:
-        return any(sig.pattern[index[p]] >= active_share and reach[index[p]] >= min_excursion for p in pts)
-
-    limbs = tuple((name, active(pts)) for name, pts in LIMBS.items())
+    limbs = tuple((name, share >= active_share) for name, share in zip(LIMBS, limb_shares(sig, min_excursion=min_excursion), strict=True))
     travels = bool(sig.speed[0] >= travel_speed)
     t = float(sig.turn[0])
     turns = 0 if (abs(t) < np.radians(turn_deg) or not travels) else (1 if t > 0 else -1)
